@@ -1,0 +1,1 @@
+//! Value rules, variable elimination by message passing, and the SCQ learner.

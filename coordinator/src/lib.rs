@@ -1,0 +1,1 @@
+//! Experiment schedule, test protocol, results and plots.

@@ -1,0 +1,1 @@
+//! The predator-prey world and the env-server state machine.

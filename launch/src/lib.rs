@@ -1,0 +1,1 @@
+//! The scq launcher library.

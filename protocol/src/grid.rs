@@ -1,0 +1,193 @@
+//! Toroidal grid geometry shared by the world and the agents.
+
+use serde::{Deserialize, Serialize};
+
+/// Number of actions of a predator.
+pub const NUM_ACTIONS: usize = 5;
+
+/// A predator's move. The discriminant is the action index used everywhere (rules, VE tables).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[repr(u8)]
+pub enum Action {
+    /// Stay on the current cell.
+    None = 0,
+    /// y − 1.
+    North = 1,
+    /// x + 1.
+    East = 2,
+    /// y + 1.
+    South = 3,
+    /// x − 1.
+    West = 4,
+}
+
+impl Action {
+    /// All actions in index order.
+    pub const ALL: [Action; NUM_ACTIONS] =
+        [Action::None, Action::North, Action::East, Action::South, Action::West];
+
+    /// The action with this index, if any.
+    pub fn from_index(i: usize) -> Option<Action> {
+        Self::ALL.get(i).copied()
+    }
+
+    /// The displacement of this action.
+    pub fn delta(self) -> (i32, i32) {
+        match self {
+            Action::None => (0, 0),
+            Action::North => (0, -1),
+            Action::East => (1, 0),
+            Action::South => (0, 1),
+            Action::West => (-1, 0),
+        }
+    }
+
+    /// Lower-case name used in rule files.
+    pub fn name(self) -> &'static str {
+        match self {
+            Action::None => "none",
+            Action::North => "north",
+            Action::East => "east",
+            Action::South => "south",
+            Action::West => "west",
+        }
+    }
+
+    /// Parses a name as written by [`Action::name`] (also `move_none`, `n`, `e`, … forms).
+    pub fn parse(s: &str) -> Option<Action> {
+        let s = s.trim().to_ascii_lowercase();
+        let s = s.strip_prefix("move_").unwrap_or(&s);
+        match s {
+            "none" | "stay" | "0" => Some(Action::None),
+            "north" | "n" | "1" => Some(Action::North),
+            "east" | "e" | "2" => Some(Action::East),
+            "south" | "s" | "3" => Some(Action::South),
+            "west" | "w" | "4" => Some(Action::West),
+            _ => None,
+        }
+    }
+}
+
+/// An absolute cell of the grid.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
+pub struct Pos {
+    /// Column, `0..width`.
+    pub x: u16,
+    /// Row, `0..height`.
+    pub y: u16,
+}
+
+/// A relative position, centred: `dx` in `[-w/2, w - w/2)`, `dy` likewise.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
+pub struct Offset {
+    /// Horizontal displacement.
+    pub dx: i16,
+    /// Vertical displacement.
+    pub dy: i16,
+}
+
+/// A W×H toroidal grid.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Grid {
+    /// Number of columns.
+    pub width: u16,
+    /// Number of rows.
+    pub height: u16,
+}
+
+impl Grid {
+    /// Number of cells.
+    pub fn cells(self) -> usize {
+        self.width as usize * self.height as usize
+    }
+
+    /// The cell reached from `p` by `a` (wrapping around).
+    pub fn step(self, p: Pos, a: Action) -> Pos {
+        let (dx, dy) = a.delta();
+        Pos {
+            x: (p.x as i32 + dx).rem_euclid(self.width as i32) as u16,
+            y: (p.y as i32 + dy).rem_euclid(self.height as i32) as u16,
+        }
+    }
+
+    /// Centred offset of `to` as seen from `from`.
+    pub fn offset(self, from: Pos, to: Pos) -> Offset {
+        let w = self.width as i32;
+        let h = self.height as i32;
+        let centre = |d: i32, n: i32| {
+            let d = d.rem_euclid(n);
+            if d >= n - n / 2 {
+                d - n
+            } else {
+                d
+            }
+        };
+        Offset {
+            dx: centre(to.x as i32 - from.x as i32, w) as i16,
+            dy: centre(to.y as i32 - from.y as i32, h) as i16,
+        }
+    }
+
+    /// The cell at `off` from `from`.
+    pub fn apply(self, from: Pos, off: Offset) -> Pos {
+        Pos {
+            x: (from.x as i32 + off.dx as i32).rem_euclid(self.width as i32) as u16,
+            y: (from.y as i32 + off.dy as i32).rem_euclid(self.height as i32) as u16,
+        }
+    }
+
+    /// Dense index of an offset, `0..cells()`; offset (0,0) has index 0.
+    pub fn offset_index(self, off: Offset) -> u16 {
+        let x = (off.dx as i32).rem_euclid(self.width as i32);
+        let y = (off.dy as i32).rem_euclid(self.height as i32);
+        (x * self.height as i32 + y) as u16
+    }
+
+    /// Inverse of [`Grid::offset_index`].
+    pub fn offset_from_index(self, idx: u16) -> Offset {
+        let x = idx as i32 / self.height as i32;
+        let y = idx as i32 % self.height as i32;
+        self.offset(Pos { x: 0, y: 0 }, Pos { x: x as u16, y: y as u16 })
+    }
+
+    /// Toroidal Manhattan length of an offset (offsets are already centred).
+    pub fn manhattan(off: Offset) -> u32 {
+        off.dx.unsigned_abs() as u32 + off.dy.unsigned_abs() as u32
+    }
+
+    /// Toroidal Manhattan distance between two cells.
+    pub fn distance(self, a: Pos, b: Pos) -> u32 {
+        Self::manhattan(self.offset(a, b))
+    }
+
+    /// Difference of two offsets seen from the same origin (`b − a`), centred.
+    pub fn sub(self, b: Offset, a: Offset) -> Offset {
+        let origin = Pos { x: 0, y: 0 };
+        self.offset(self.apply(origin, a), self.apply(origin, b))
+    }
+
+    /// Cell index `y * width + x`.
+    pub fn cell_index(self, p: Pos) -> usize {
+        p.y as usize * self.width as usize + p.x as usize
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn offsets_round_trip_and_wrap() {
+        let g = Grid { width: 10, height: 10 };
+        for i in 0..100u16 {
+            assert_eq!(g.offset_index(g.offset_from_index(i)), i);
+        }
+        let o = g.offset(Pos { x: 9, y: 0 }, Pos { x: 0, y: 9 });
+        assert_eq!(o, Offset { dx: 1, dy: -1 });
+        assert_eq!(g.step(Pos { x: 0, y: 0 }, Action::West), Pos { x: 9, y: 0 });
+        assert_eq!(g.distance(Pos { x: 0, y: 0 }, Pos { x: 5, y: 5 }), 10);
+        for a in Action::ALL {
+            assert_eq!(Action::parse(a.name()), Some(a));
+        }
+    }
+}

@@ -1,0 +1,27 @@
+//! The shared vocabulary of scq.
+//!
+//! Everything two of the other crates must agree on lives here and nowhere else: agent and
+//! run ids, the grid geometry and the world's configuration, what a predator observes and how
+//! it is turned into rule features, the messages of the variable-elimination and learning
+//! protocol (each carrying many *lanes*), and the one codec module.
+
+pub mod codec;
+pub mod config;
+pub mod grid;
+pub mod message;
+pub mod observation;
+
+pub use config::{CaptureSupport, ConfigError, PenaltyReplacement, WorldConfig};
+pub use grid::{Action, Grid, Offset, Pos, NUM_ACTIONS};
+pub use message::*;
+pub use observation::{Feature, FeatureVec, Observation, NO_VALUE};
+
+/// Largest number of predators (agents) the protocol carries. Fixed so that per-lane records
+/// are plain fixed-size data that can later be sent without serialisation.
+pub const MAX_AGENTS: usize = 8;
+
+/// Version of the message protocol; a message of another version is rejected.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// Index of an agent (predator), `0..predators`.
+pub type AgentId = u8;

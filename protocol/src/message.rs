@@ -1,0 +1,553 @@
+//! Messages of the scq protocol.
+//!
+//! Every message carries a [`Header`] (protocol version, run id, step) and many **lanes**:
+//! independent environment instances that advance in lock step, so that the cost of one hop is
+//! paid once per step for all of them. The per-lane records are fixed-size plain data.
+//!
+//! One step of the protocol, for an elimination order `o₀ … oₙ₋₁`:
+//! 1. env → every agent: [`Observations`] (the new observation, the reward and the executed
+//!    joint action of the previous transition).
+//! 2. pre-round: an agent sends the local payoff functions whose first member in the order is an
+//!    earlier agent to that agent ([`Factors`] with [`FactorRound::Local`]); with the usual order
+//!    (owners first) these messages are empty and skipped.
+//! 3. forward pass: `oₖ` eliminates itself from the payoff functions it holds and forwards
+//!    the pending conditional payoffs to `oₖ₊₁` ([`Factors`], [`FactorRound::Bundle`]).
+//! 4. backward pass: `oₙ₋₁` fixes its action; each agent sends the growing [`Assignment`] back.
+//!    Every agent sends its executed action to the env ([`Actions`]).
+//! 5. learning (Eq. 10): [`Decisions`] (greedy actions) to the owners of rules one is a member
+//!    of, [`Contributions`] (ρ_j/n_j summed per member) from owners to members, [`Deltas`]
+//!    (`R_i + γQ_i(s',a*) − Q_i(s,a)`) from members back to owners, who then write.
+
+use serde::{Deserialize, Serialize};
+
+use crate::observation::Observation;
+use crate::{AgentId, MAX_AGENTS, PROTOCOL_VERSION};
+
+/// "No action" marker in per-lane action arrays.
+pub const NO_ACTION: u8 = u8::MAX;
+
+/// Who sends or receives a message.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Endpoint {
+    /// The coordinator process.
+    Coordinator,
+    /// The env-server process.
+    Env,
+    /// Agent process `i`.
+    Agent(AgentId),
+}
+
+impl std::fmt::Display for Endpoint {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Endpoint::Coordinator => write!(f, "coordinator"),
+            Endpoint::Env => write!(f, "env-server"),
+            Endpoint::Agent(i) => write!(f, "agent-{i}"),
+        }
+    }
+}
+
+/// Header of every message.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[repr(C)]
+pub struct Header {
+    /// [`PROTOCOL_VERSION`] of the sender.
+    pub version: u32,
+    /// The run (experiment) this message belongs to.
+    pub run_id: u64,
+    /// Phase counter (one per training or test phase).
+    pub phase: u32,
+    /// Step within the phase.
+    pub step: u32,
+}
+
+/// A message that must not be acted on.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ProtocolError {
+    /// Sent by a process speaking another protocol version.
+    #[error("message from {from} has protocol version {got}, expected {expected}")]
+    Version {
+        /// Sender.
+        from: Endpoint,
+        /// Its version.
+        got: u32,
+        /// Ours.
+        expected: u32,
+    },
+    /// Sent by a process of another run.
+    #[error("message from {from} belongs to run {got:#x}, this is run {expected:#x}")]
+    Run {
+        /// Sender.
+        from: Endpoint,
+        /// Its run id.
+        got: u64,
+        /// Ours.
+        expected: u64,
+    },
+    /// Structurally wrong for this receiver (wrong lane count, unexpected sender, …).
+    #[error("malformed message from {from}: {what}")]
+    Malformed {
+        /// Sender.
+        from: Endpoint,
+        /// What is wrong.
+        what: String,
+    },
+}
+
+impl Header {
+    /// A header of this protocol version.
+    pub fn new(run_id: u64, phase: u32, step: u32) -> Self {
+        Header { version: PROTOCOL_VERSION, run_id, phase, step }
+    }
+
+    /// Rejects a header of another version or run.
+    pub fn check(&self, from: Endpoint, run_id: u64) -> Result<(), ProtocolError> {
+        if self.version != PROTOCOL_VERSION {
+            return Err(ProtocolError::Version { from, got: self.version, expected: PROTOCOL_VERSION });
+        }
+        if self.run_id != run_id {
+            return Err(ProtocolError::Run { from, got: self.run_id, expected: run_id });
+        }
+        Ok(())
+    }
+}
+
+/// What a lane does with the previous transition.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[repr(u8)]
+pub enum Learn {
+    /// Nothing to learn (first state of an episode, or a test lane).
+    Nothing = 0,
+    /// Learn from the transition, bootstrapping from this observation.
+    Bootstrap = 1,
+    /// Learn from the transition, which ended the episode (no bootstrap).
+    Terminal = 2,
+}
+
+/// One lane of an [`Observations`] message.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[repr(C)]
+pub struct LaneObservation {
+    /// The reward of the previous transition for the receiving agent.
+    pub reward: f64,
+    /// What to learn from the previous transition.
+    pub learn: Learn,
+    /// Whether the agent acts in `obs` (false: the lane is idle after the learning).
+    pub act: bool,
+    /// The executed joint action of the previous transition ([`NO_ACTION`] past `predators`).
+    pub joint_action: [u8; MAX_AGENTS],
+    /// The observation (the start of a new episode after a terminal transition).
+    pub obs: Observation,
+}
+
+impl LaneObservation {
+    /// An idle lane.
+    pub fn idle() -> Self {
+        LaneObservation {
+            reward: 0.0,
+            learn: Learn::Nothing,
+            act: false,
+            joint_action: [NO_ACTION; MAX_AGENTS],
+            obs: Observation::default(),
+        }
+    }
+}
+
+/// env → agent: the step's observations.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Observations {
+    /// Header.
+    pub header: Header,
+    /// Receiving agent.
+    pub to: AgentId,
+    /// One record per lane.
+    pub lanes: Vec<LaneObservation>,
+}
+
+/// agent → env: executed actions, [`NO_ACTION`] for lanes that do not act.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Actions {
+    /// Header.
+    pub header: Header,
+    /// Sending agent.
+    pub from: AgentId,
+    /// One action per lane.
+    pub lanes: Vec<u8>,
+}
+
+/// A payoff function's scope and where its table starts in [`FactorBatch::values`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[repr(C)]
+pub struct FactorHeader {
+    /// Agents of the scope, ascending; the table is row-major over them (first slowest).
+    pub scope: [AgentId; MAX_AGENTS],
+    /// Number of agents in the scope.
+    pub len: u8,
+    /// Offset of the table in `values`.
+    pub offset: u32,
+}
+
+impl FactorHeader {
+    /// The scope's agents.
+    pub fn agents(&self) -> &[AgentId] {
+        &self.scope[..self.len as usize]
+    }
+}
+
+/// Payoff functions of many lanes, flattened.
+#[derive(Clone, Debug, PartialEq, Default, Serialize, Deserialize)]
+pub struct FactorBatch {
+    /// Lane `l`'s factors are `factors[lane_start[l]..lane_start[l+1]]`.
+    pub lane_start: Vec<u32>,
+    /// Factor headers.
+    pub factors: Vec<FactorHeader>,
+    /// All tables, concatenated.
+    pub values: Vec<f64>,
+    /// Per lane: payoff already maximised out (from eliminations with an empty remaining scope).
+    pub constants: Vec<f64>,
+}
+
+impl FactorBatch {
+    /// Empties the batch, keeping capacity.
+    pub fn clear(&mut self) {
+        self.lane_start.clear();
+        self.lane_start.push(0);
+        self.factors.clear();
+        self.values.clear();
+        self.constants.clear();
+    }
+
+    /// Number of lanes.
+    pub fn lanes(&self) -> usize {
+        self.lane_start.len().saturating_sub(1)
+    }
+
+    /// The factors of lane `l`.
+    pub fn lane(&self, l: usize) -> &[FactorHeader] {
+        &self.factors[self.lane_start[l] as usize..self.lane_start[l + 1] as usize]
+    }
+
+    /// The table of a factor (its length is given by the action counts of its scope).
+    pub fn table(&self, h: &FactorHeader, len: usize) -> &[f64] {
+        &self.values[h.offset as usize..h.offset as usize + len]
+    }
+
+    /// Appends a factor to the lane being built.
+    pub fn push(&mut self, scope: &[AgentId], table: &[f64]) {
+        let mut s = [0; MAX_AGENTS];
+        s[..scope.len()].copy_from_slice(scope);
+        self.factors.push(FactorHeader { scope: s, len: scope.len() as u8, offset: self.values.len() as u32 });
+        self.values.extend_from_slice(table);
+    }
+
+    /// Closes the lane being built.
+    pub fn end_lane(&mut self, constant: f64) {
+        self.lane_start.push(self.factors.len() as u32);
+        self.constants.push(constant);
+    }
+
+    /// Checks internal consistency against the action counts (for messages from outside).
+    pub fn validate(&self, actions: &[u8], lanes: usize) -> Result<(), String> {
+        if self.lane_start.len() != lanes + 1 || self.constants.len() != lanes {
+            return Err(format!("factor batch has {} lanes, expected {lanes}", self.lanes()));
+        }
+        if self.lane_start.windows(2).any(|w| w[0] > w[1]) || self.lane_start[lanes] as usize != self.factors.len() {
+            return Err("factor batch lane offsets are inconsistent".into());
+        }
+        for h in &self.factors {
+            let scope = h.agents();
+            if h.len as usize > MAX_AGENTS || scope.windows(2).any(|w| w[0] >= w[1]) {
+                return Err("factor scope is not ascending".into());
+            }
+            let mut len = 1usize;
+            for &a in scope {
+                len *= *actions.get(a as usize).ok_or_else(|| format!("factor names unknown agent {a}"))? as usize;
+            }
+            if h.offset as usize + len > self.values.len() {
+                return Err("factor table runs past the values".into());
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Which round of variable elimination a [`Factors`] message belongs to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum FactorRound {
+    /// Pre-round: local payoff functions sent to their first member in the order.
+    Local,
+    /// Forward pass: the pending conditional payoffs, from one agent to the next in the order.
+    Bundle,
+}
+
+/// agent → agent: payoff functions.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Factors {
+    /// Header.
+    pub header: Header,
+    /// Sender.
+    pub from: AgentId,
+    /// Receiver.
+    pub to: AgentId,
+    /// Round.
+    pub round: FactorRound,
+    /// Payload.
+    pub batch: FactorBatch,
+}
+
+/// agent → agent (backward pass): the actions fixed so far, per lane.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Assignment {
+    /// Header.
+    pub header: Header,
+    /// Sender.
+    pub from: AgentId,
+    /// Receiver.
+    pub to: AgentId,
+    /// Per lane, the action of each agent fixed so far ([`NO_ACTION`] otherwise).
+    pub lanes: Vec<[u8; MAX_AGENTS]>,
+}
+
+/// One lane of a [`Decisions`] message.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[repr(C)]
+pub struct LaneDecision {
+    /// The sender's greedy action a*_i in the new state ([`NO_ACTION`] if it does not act).
+    pub greedy: u8,
+    /// The sender's own rules' part of its Q_i(s', a*) (used by value-mixing learners).
+    pub value: f64,
+}
+
+/// agent → agent: greedy actions, for the owners of rules the sender is a member of.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Decisions {
+    /// Header.
+    pub header: Header,
+    /// Sender.
+    pub from: AgentId,
+    /// Receiver.
+    pub to: AgentId,
+    /// Per lane.
+    pub lanes: Vec<LaneDecision>,
+}
+
+/// One lane of a [`Contributions`] message: Σ ρ_j / n_j over the sender's rules j that
+/// contain the receiver, in (s, a) and in (s', a*).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[repr(C)]
+pub struct LaneContribution {
+    /// Part of Q_i(s, a).
+    pub current: f64,
+    /// Part of Q_i(s', a*).
+    pub next: f64,
+}
+
+/// owner → member: contributions to the member's Q_i (Eq. 9).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Contributions {
+    /// Header.
+    pub header: Header,
+    /// Sender (an owner).
+    pub from: AgentId,
+    /// Receiver (a member of some of the sender's rules).
+    pub to: AgentId,
+    /// Per lane.
+    pub lanes: Vec<LaneContribution>,
+}
+
+/// member → owner: `R_i + γ Q_i(s', a*) − Q_i(s, a)` per lane (the summand of Eq. 10).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Deltas {
+    /// Header.
+    pub header: Header,
+    /// Sender (a member).
+    pub from: AgentId,
+    /// Receiver (an owner).
+    pub to: AgentId,
+    /// Per lane.
+    pub lanes: Vec<f64>,
+}
+
+/// What a phase does.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum PhaseKind {
+    /// Training: explore and learn; each lane runs `episodes` episodes of its run's
+    /// persistent world stream.
+    Train {
+        /// Episodes per lane.
+        episodes: u32,
+    },
+    /// Testing: greedy, no learning; each lane runs one episode from its start, capped.
+    Test {
+        /// Step cap of an episode (a capped episode counts as its cap).
+        max_steps: u32,
+    },
+}
+
+/// The initial positions of a test episode: prey, then predators.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[repr(C)]
+pub struct StartConfig {
+    /// The prey's cell.
+    pub prey: crate::grid::Pos,
+    /// The predators' cells (first `predators` used).
+    pub predators: [crate::grid::Pos; MAX_AGENTS],
+}
+
+/// One lane of a phase.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LaneSpec {
+    /// Which run's rule table (and, in training, world and exploration streams) this lane uses.
+    pub run: u16,
+    /// Test lanes: the start configuration.
+    pub start: Option<StartConfig>,
+    /// Test lanes: seed of the lane's own random stream (prey moves, re-placements).
+    pub seed: u64,
+}
+
+/// coordinator → env and agents: start a phase.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PhaseStart {
+    /// Header (step 0).
+    pub header: Header,
+    /// What the phase does.
+    pub kind: PhaseKind,
+    /// The elimination order for this phase.
+    pub order: Vec<AgentId>,
+    /// The lanes.
+    pub lanes: Vec<LaneSpec>,
+}
+
+/// Outcome of one lane of a phase.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub struct LaneOutcome {
+    /// Episodes finished (captured or capped).
+    pub episodes: u32,
+    /// Total steps taken.
+    pub steps: u64,
+    /// Episodes that hit the step cap.
+    pub capped: u32,
+}
+
+/// env → coordinator: a phase has ended.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PhaseDone {
+    /// Header.
+    pub header: Header,
+    /// Per lane.
+    pub lanes: Vec<LaneOutcome>,
+}
+
+/// agent → coordinator: the agent has finished all work of a phase.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AgentDone {
+    /// Header.
+    pub header: Header,
+    /// Sender.
+    pub from: AgentId,
+}
+
+/// Any message, with its destination.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum Message {
+    /// coordinator → env, agents.
+    PhaseStart(PhaseStart),
+    /// env → agent.
+    Observations(Observations),
+    /// agent → env.
+    Actions(Actions),
+    /// agent → agent.
+    Factors(Factors),
+    /// agent → agent.
+    Assignment(Assignment),
+    /// agent → agent.
+    Decisions(Decisions),
+    /// agent → agent.
+    Contributions(Contributions),
+    /// agent → agent.
+    Deltas(Deltas),
+    /// env → coordinator.
+    PhaseDone(PhaseDone),
+    /// agent → coordinator.
+    AgentDone(AgentDone),
+}
+
+impl Message {
+    /// The header.
+    pub fn header(&self) -> &Header {
+        match self {
+            Message::PhaseStart(m) => &m.header,
+            Message::Observations(m) => &m.header,
+            Message::Actions(m) => &m.header,
+            Message::Factors(m) => &m.header,
+            Message::Assignment(m) => &m.header,
+            Message::Decisions(m) => &m.header,
+            Message::Contributions(m) => &m.header,
+            Message::Deltas(m) => &m.header,
+            Message::PhaseDone(m) => &m.header,
+            Message::AgentDone(m) => &m.header,
+        }
+    }
+
+    /// The sender.
+    pub fn from(&self) -> Endpoint {
+        match self {
+            Message::PhaseStart(_) => Endpoint::Coordinator,
+            Message::Observations(_) | Message::PhaseDone(_) => Endpoint::Env,
+            Message::Actions(m) => Endpoint::Agent(m.from),
+            Message::Factors(m) => Endpoint::Agent(m.from),
+            Message::Assignment(m) => Endpoint::Agent(m.from),
+            Message::Decisions(m) => Endpoint::Agent(m.from),
+            Message::Contributions(m) => Endpoint::Agent(m.from),
+            Message::Deltas(m) => Endpoint::Agent(m.from),
+            Message::AgentDone(m) => Endpoint::Agent(m.from),
+        }
+    }
+
+    /// Checks version and run id.
+    pub fn check(&self, run_id: u64) -> Result<(), ProtocolError> {
+        self.header().check(self.from(), run_id)
+    }
+}
+
+/// A message and where it goes (a [`Message::PhaseStart`] goes to env and every agent).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Envelope {
+    /// Destination.
+    pub to: Endpoint,
+    /// The message.
+    pub msg: Message,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn wrong_run_or_version_is_rejected() {
+        let ok = Message::Deltas(Deltas { header: Header::new(7, 0, 0), from: 1, to: 0, lanes: vec![] });
+        assert!(ok.check(7).is_ok());
+        match ok.check(8) {
+            Err(ProtocolError::Run { got: 7, expected: 8, from: Endpoint::Agent(1) }) => {}
+            other => panic!("expected a run error, got {other:?}"),
+        }
+        let mut h = Header::new(7, 0, 0);
+        h.version = PROTOCOL_VERSION + 1;
+        let bad = Message::Actions(Actions { header: h, from: 0, lanes: vec![] });
+        let err = bad.check(7).unwrap_err();
+        assert!(matches!(err, ProtocolError::Version { .. }));
+        assert!(err.to_string().contains("protocol version"), "{err}");
+    }
+
+    #[test]
+    fn factor_batch_validation_catches_bad_tables() {
+        let mut b = FactorBatch::default();
+        b.clear();
+        b.push(&[0, 1], &[0.0; 25]);
+        b.end_lane(0.0);
+        assert!(b.validate(&[5, 5], 1).is_ok());
+        assert!(b.validate(&[5, 6], 1).is_err());
+        assert!(b.validate(&[5], 1).is_err());
+        assert!(b.validate(&[5, 5], 2).is_err());
+    }
+}
