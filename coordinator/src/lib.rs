@@ -1,1 +1,4 @@
 //! Experiment schedule, test protocol, results and plots.
+
+pub mod plot;
+pub mod results;

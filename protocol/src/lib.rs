@@ -14,7 +14,7 @@ pub mod observation;
 pub use config::{CaptureSupport, ConfigError, PenaltyReplacement, WorldConfig};
 pub use grid::{Action, Grid, Offset, Pos, NUM_ACTIONS};
 pub use message::*;
-pub use observation::{Feature, FeatureVec, Observation, NO_VALUE};
+pub use observation::{Feature, FeatureVec, Observation, FEATURE_SLOTS, NO_VALUE};
 
 /// Largest number of predators (agents) the protocol carries. Fixed so that per-lane records
 /// are plain fixed-size data that can later be sent without serialisation.

@@ -1,0 +1,571 @@
+//! Value rules ⟨ρ; state context ∧ action context : v⟩ and their index.
+//!
+//! A rule's **state context** is a conjunction over the owner's observation features
+//! ([`Feature`]); its **action context** is a conjunction of (agent, action) pairs. The agents of
+//! the action context are the rule's *members* (n_j of Eq. 9). An action no rule mentions is
+//! worth 0.
+//!
+//! Conditioning on an observation is an index lookup: rules are grouped by the set of features
+//! their state context mentions (a *pattern*); within a pattern, by the values of those features
+//! (a *bucket*, found by a dense or hashed key); within a bucket, by member set (a *group*, whose
+//! rules all fall into one payoff table over the members). Values live in a separate `Vec<f64>`
+//! in compiled order, one per run, so the structure is shared.
+
+use std::collections::HashMap;
+
+use protocol::{AgentId, FactorBatch, Feature, FeatureVec, Grid, NO_VALUE};
+use serde::{Deserialize, Serialize};
+
+/// A problem in a rule set; says which rule and what.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RuleError {
+    /// A rule names an agent outside `0..agents`.
+    #[error("rule {rule}: agent {agent} does not exist (there are {agents} agents)")]
+    UnknownAgent {
+        /// Index of the rule in its set.
+        rule: usize,
+        /// The agent.
+        agent: usize,
+        /// Number of agents.
+        agents: usize,
+    },
+    /// An action outside the agent's action count.
+    #[error("rule {rule}: agent {agent} has no action {action} (it has {count})")]
+    UnknownAction {
+        /// Index of the rule.
+        rule: usize,
+        /// The agent.
+        agent: usize,
+        /// The action.
+        action: usize,
+        /// Its action count.
+        count: usize,
+    },
+    /// The same agent twice in one action context.
+    #[error("rule {rule}: agent {agent} appears twice in the action context")]
+    DuplicateAgent {
+        /// Index of the rule.
+        rule: usize,
+        /// The agent.
+        agent: usize,
+    },
+    /// The same feature twice in one state context.
+    #[error("rule {rule}: feature {feature} appears twice in the state context")]
+    DuplicateFeature {
+        /// Index of the rule.
+        rule: usize,
+        /// The feature's name.
+        feature: String,
+    },
+    /// A feature value outside its domain.
+    #[error("rule {rule}: value {value} is outside the domain of feature {feature} ({domain} values)")]
+    FeatureValue {
+        /// Index of the rule.
+        rule: usize,
+        /// The feature's name.
+        feature: String,
+        /// The value.
+        value: u32,
+        /// The domain size.
+        domain: u32,
+    },
+    /// A value that is not a finite number.
+    #[error("rule {rule}: value {value} is not finite")]
+    NotFinite {
+        /// Index of the rule.
+        rule: usize,
+        /// The value.
+        value: f64,
+    },
+    /// Anything else, with context.
+    #[error("{0}")]
+    Other(String),
+}
+
+/// A value rule in its definition form.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ValueRule {
+    /// State context: (feature, value) pairs that must all hold in the owner's observation.
+    pub state: Vec<(Feature, u16)>,
+    /// Action context: (agent, action) pairs that must all hold.
+    pub actions: Vec<(AgentId, u8)>,
+    /// The rule's payoff ρ.
+    pub value: f64,
+}
+
+/// The rules one agent owns, in definition order.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, Default)]
+pub struct RuleSet {
+    /// The rules.
+    pub rules: Vec<ValueRule>,
+}
+
+impl RuleSet {
+    /// Number of rules.
+    pub fn len(&self) -> usize {
+        self.rules.len()
+    }
+
+    /// Whether the set is empty.
+    pub fn is_empty(&self) -> bool {
+        self.rules.is_empty()
+    }
+}
+
+/// A set of agents, ascending, as a fixed array.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
+pub struct Scope {
+    /// The agents (first `len`).
+    pub agents: [AgentId; protocol::MAX_AGENTS],
+    /// How many.
+    pub len: u8,
+}
+
+impl Scope {
+    /// A scope from ascending agents.
+    pub fn from_sorted(agents: &[AgentId]) -> Scope {
+        let mut s = Scope::default();
+        s.agents[..agents.len()].copy_from_slice(agents);
+        s.len = agents.len() as u8;
+        s
+    }
+
+    /// The agents.
+    pub fn as_slice(&self) -> &[AgentId] {
+        &self.agents[..self.len as usize]
+    }
+
+    /// Table length over these agents.
+    pub fn table_len(&self, actions: &[u8]) -> usize {
+        self.as_slice().iter().map(|&a| actions[a as usize] as usize).product()
+    }
+
+    /// Row-major table index of a joint action (first agent slowest).
+    #[inline]
+    pub fn index_of(&self, actions: &[u8], joint: &[u8]) -> usize {
+        let mut idx = 0usize;
+        for &a in self.as_slice() {
+            idx = idx * actions[a as usize] as usize + joint[a as usize] as usize;
+        }
+        idx
+    }
+
+    /// Whether `agent` is in the scope.
+    pub fn contains(&self, agent: AgentId) -> bool {
+        self.as_slice().contains(&agent)
+    }
+}
+
+/// A group of rules of one bucket that share a member set.
+#[derive(Clone, Copy, Debug)]
+pub struct Group {
+    /// Index into [`CompiledRules::scopes`].
+    pub scope: u16,
+    /// Compiled rule range start.
+    pub start: u32,
+    /// Compiled rule range end.
+    pub end: u32,
+    /// Whether the group has exactly one rule per table entry, in entry order (then entry e is
+    /// rule `start + e`, and conditioning is a copy).
+    pub complete: bool,
+}
+
+#[derive(Clone, Debug)]
+enum KeyIndex {
+    Dense(Vec<u32>),
+    Sparse(HashMap<u64, u32>),
+}
+
+#[derive(Clone, Debug)]
+struct Pattern {
+    features: Vec<(usize, u64)>, // (slot, multiplier)
+    index: KeyIndex,
+}
+
+/// Reusable scratch for [`CompiledRules::condition_into`].
+#[derive(Clone, Debug, Default)]
+pub struct ConditionScratch {
+    slot: Vec<u32>,
+    touched: Vec<u16>,
+}
+
+/// Bucket id meaning "no bucket".
+pub const NO_BUCKET: u32 = u32::MAX;
+
+/// A rule set compiled for conditioning by index lookup.
+#[derive(Clone, Debug)]
+pub struct CompiledRules {
+    /// Owner.
+    pub owner: AgentId,
+    /// Action count of every agent.
+    pub actions: Vec<u8>,
+    patterns: Vec<Pattern>,
+    /// Per bucket, its groups `group_start[b]..group_start[b+1]`.
+    group_start: Vec<u32>,
+    /// All groups.
+    pub groups: Vec<Group>,
+    /// Distinct member sets.
+    pub scopes: Vec<Scope>,
+    /// Per compiled rule: its entry in its scope's table.
+    pub entry: Vec<u32>,
+    /// Per compiled rule: its group's scope.
+    pub rule_scope: Vec<u16>,
+    /// Compiled position → definition index.
+    pub definition_index: Vec<u32>,
+    /// Initial values in compiled order.
+    pub initial: Vec<f64>,
+    /// Every agent that is a member of some rule.
+    pub members: Vec<AgentId>,
+}
+
+impl CompiledRules {
+    /// Compiles `set` owned by `owner`, validating every rule against the agents' action counts
+    /// and the grid (for feature domains).
+    pub fn compile(owner: AgentId, set: &RuleSet, actions: &[u8], grid: Grid) -> Result<CompiledRules, RuleError> {
+        let agents = actions.len();
+        // Validate and normalise each rule.
+        struct Norm {
+            features: Vec<(Feature, u16)>,
+            scope: Scope,
+            joint: [u8; protocol::MAX_AGENTS],
+        }
+        let mut norm = Vec::with_capacity(set.rules.len());
+        for (r, rule) in set.rules.iter().enumerate() {
+            if !rule.value.is_finite() {
+                return Err(RuleError::NotFinite { rule: r, value: rule.value });
+            }
+            let mut features = rule.state.clone();
+            features.sort_by_key(|f| f.0);
+            for w in features.windows(2) {
+                if w[0].0 == w[1].0 {
+                    return Err(RuleError::DuplicateFeature { rule: r, feature: w[0].0.name() });
+                }
+            }
+            for &(f, v) in &features {
+                if let Feature::Predator(j) = f {
+                    if j as usize >= agents || j == owner {
+                        return Err(RuleError::Other(format!(
+                            "rule {r}: feature {} is not observed by agent {owner}",
+                            f.name()
+                        )));
+                    }
+                }
+                let domain = f.domain(grid);
+                if v as u32 >= domain {
+                    return Err(RuleError::FeatureValue { rule: r, feature: f.name(), value: v as u32, domain });
+                }
+            }
+            let mut acts = rule.actions.clone();
+            acts.sort();
+            acts.dedup();
+            let mut joint = [0u8; protocol::MAX_AGENTS];
+            let mut members = Vec::with_capacity(acts.len());
+            for &(a, act) in &acts {
+                if a as usize >= agents {
+                    return Err(RuleError::UnknownAgent { rule: r, agent: a as usize, agents });
+                }
+                if act >= actions[a as usize] {
+                    return Err(RuleError::UnknownAction {
+                        rule: r,
+                        agent: a as usize,
+                        action: act as usize,
+                        count: actions[a as usize] as usize,
+                    });
+                }
+                if members.last() == Some(&a) {
+                    return Err(RuleError::DuplicateAgent { rule: r, agent: a as usize });
+                }
+                members.push(a);
+                joint[a as usize] = act;
+            }
+            norm.push(Norm { features, scope: Scope::from_sorted(&members), joint });
+        }
+
+        // Patterns: distinct feature sets.
+        let mut pattern_of: HashMap<Vec<Feature>, usize> = HashMap::new();
+        let mut pattern_feats: Vec<Vec<Feature>> = Vec::new();
+        let mut scope_of: HashMap<Scope, u16> = HashMap::new();
+        let mut scopes: Vec<Scope> = Vec::new();
+        // (pattern, key, scope, entry, def index)
+        let mut keyed: Vec<(usize, u64, u16, u32, u32)> = Vec::with_capacity(norm.len());
+        for (r, n) in norm.iter().enumerate() {
+            let fs: Vec<Feature> = n.features.iter().map(|f| f.0).collect();
+            let p = *pattern_of.entry(fs.clone()).or_insert_with(|| {
+                pattern_feats.push(fs);
+                pattern_feats.len() - 1
+            });
+            let mut key = 0u64;
+            for &(f, v) in &n.features {
+                key = key * f.domain(grid) as u64 + v as u64;
+            }
+            let s = *scope_of.entry(n.scope).or_insert_with(|| {
+                scopes.push(n.scope);
+                (scopes.len() - 1) as u16
+            });
+            if scopes.len() > u16::MAX as usize {
+                return Err(RuleError::Other("too many distinct member sets".into()));
+            }
+            let entry = n.scope.index_of(actions, &n.joint) as u32;
+            keyed.push((p, key, s, entry, r as u32));
+        }
+        keyed.sort_unstable();
+
+        let mut patterns: Vec<Pattern> = pattern_feats
+            .iter()
+            .map(|fs| {
+                let mut mult = 1u64;
+                let mut features = vec![(0usize, 0u64); fs.len()];
+                for (k, f) in fs.iter().enumerate().rev() {
+                    features[k] = (f.slot(), mult);
+                    mult = mult.saturating_mul(f.domain(grid) as u64);
+                }
+                let index = if mult <= 1 << 22 {
+                    KeyIndex::Dense(vec![NO_BUCKET; mult as usize])
+                } else {
+                    KeyIndex::Sparse(HashMap::new())
+                };
+                Pattern { features, index }
+            })
+            .collect();
+
+        let mut group_start = vec![0u32];
+        let mut groups = Vec::new();
+        let mut entry = Vec::with_capacity(keyed.len());
+        let mut rule_scope = Vec::with_capacity(keyed.len());
+        let mut definition_index = Vec::with_capacity(keyed.len());
+        let mut initial = Vec::with_capacity(keyed.len());
+        let mut i = 0;
+        while i < keyed.len() {
+            let (p, key, ..) = keyed[i];
+            let bucket = (group_start.len() - 1) as u32;
+            match &mut patterns[p].index {
+                KeyIndex::Dense(v) => v[key as usize] = bucket,
+                KeyIndex::Sparse(m) => {
+                    m.insert(key, bucket);
+                }
+            }
+            while i < keyed.len() && keyed[i].0 == p && keyed[i].1 == key {
+                let s = keyed[i].2;
+                let start = i;
+                while i < keyed.len() && keyed[i].0 == p && keyed[i].1 == key && keyed[i].2 == s {
+                    let (.., e, def) = keyed[i];
+                    entry.push(e);
+                    rule_scope.push(s);
+                    definition_index.push(def);
+                    initial.push(set.rules[def as usize].value);
+                    i += 1;
+                }
+                let len = scopes[s as usize].table_len(actions);
+                let complete = i - start == len && (start..i).all(|k| entry[k] as usize == k - start);
+                groups.push(Group { scope: s, start: start as u32, end: i as u32, complete });
+            }
+            group_start.push(groups.len() as u32);
+        }
+        let mut members: Vec<AgentId> = scopes.iter().flat_map(|s| s.as_slice().to_vec()).collect();
+        members.sort();
+        members.dedup();
+        Ok(CompiledRules {
+            owner,
+            actions: actions.to_vec(),
+            patterns,
+            group_start,
+            groups,
+            scopes,
+            entry,
+            rule_scope,
+            definition_index,
+            initial,
+            members,
+        })
+    }
+
+    /// Number of rules.
+    pub fn len(&self) -> usize {
+        self.entry.len()
+    }
+
+    /// Whether there are no rules.
+    pub fn is_empty(&self) -> bool {
+        self.entry.is_empty()
+    }
+
+    /// Number of patterns (the most buckets one observation can match).
+    pub fn patterns(&self) -> usize {
+        self.patterns.len()
+    }
+
+    /// The buckets matching a feature vector, one slot per pattern ([`NO_BUCKET`] if none).
+    #[inline]
+    pub fn matching(&self, features: &FeatureVec, out: &mut [u32]) {
+        for (p, pat) in self.patterns.iter().enumerate() {
+            let mut key = 0u64;
+            let mut ok = true;
+            for &(slot, mult) in &pat.features {
+                let v = features[slot];
+                if v == NO_VALUE {
+                    ok = false;
+                    break;
+                }
+                key += v as u64 * mult;
+            }
+            out[p] = if !ok {
+                NO_BUCKET
+            } else {
+                match &pat.index {
+                    KeyIndex::Dense(v) => v.get(key as usize).copied().unwrap_or(NO_BUCKET),
+                    KeyIndex::Sparse(m) => m.get(&key).copied().unwrap_or(NO_BUCKET),
+                }
+            };
+        }
+    }
+
+    /// The groups of a bucket.
+    #[inline]
+    pub fn bucket_groups(&self, bucket: u32) -> &[Group] {
+        let b = bucket as usize;
+        &self.groups[self.group_start[b] as usize..self.group_start[b + 1] as usize]
+    }
+
+    /// Calls `f(rule)` for every rule of `buckets` whose action context holds in `joint`.
+    #[inline]
+    pub fn for_each_active(&self, buckets: &[u32], joint: &[u8], mut f: impl FnMut(usize, &Scope)) {
+        for &b in buckets {
+            if b == NO_BUCKET {
+                continue;
+            }
+            for g in self.bucket_groups(b) {
+                let scope = &self.scopes[g.scope as usize];
+                let e = scope.index_of(&self.actions, joint);
+                if g.complete {
+                    f(g.start as usize + e, scope);
+                } else {
+                    for r in g.start as usize..g.end as usize {
+                        if self.entry[r] as usize == e {
+                            f(r, scope);
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    /// Appends to `batch` the payoff functions of the matched `buckets` with `values`: one
+    /// table per member set, summing the rules of that set (in a fixed order). Does not close
+    /// the lane.
+    pub fn condition_into(&self, buckets: &[u32], values: &[f64], batch: &mut FactorBatch, scratch: &mut ConditionScratch) {
+        if scratch.slot.len() < self.scopes.len() {
+            scratch.slot.resize(self.scopes.len(), u32::MAX);
+        }
+        let slot = &mut scratch.slot;
+        for &b in buckets {
+            if b == NO_BUCKET {
+                continue;
+            }
+            for g in self.bucket_groups(b) {
+                let scope = &self.scopes[g.scope as usize];
+                let len = scope.table_len(&self.actions);
+                let off = match slot[g.scope as usize] {
+                    u32::MAX => {
+                        let off = batch.values.len();
+                        batch.values.resize(off + len, 0.0);
+                        let mut s = [0; protocol::MAX_AGENTS];
+                        s[..scope.len as usize].copy_from_slice(scope.as_slice());
+                        batch.factors.push(protocol::FactorHeader { scope: s, len: scope.len, offset: off as u32 });
+                        slot[g.scope as usize] = off as u32;
+                        scratch.touched.push(g.scope);
+                        off
+                    }
+                    off => off as usize,
+                };
+                let table = &mut batch.values[off..off + len];
+                if g.complete {
+                    for (t, v) in table.iter_mut().zip(&values[g.start as usize..g.end as usize]) {
+                        *t += *v;
+                    }
+                } else {
+                    for r in g.start as usize..g.end as usize {
+                        table[self.entry[r] as usize] += values[r];
+                    }
+                }
+            }
+        }
+        for &t in &scratch.touched {
+            slot[t as usize] = u32::MAX;
+        }
+        scratch.touched.clear();
+    }
+
+    /// Values in definition order (to export a learned rule set).
+    pub fn to_definition_order(&self, values: &[f64]) -> Vec<f64> {
+        let mut out = vec![0.0; values.len()];
+        for (c, &d) in self.definition_index.iter().enumerate() {
+            out[d as usize] = values[c];
+        }
+        out
+    }
+
+    /// Values in compiled order from definition order.
+    pub fn from_definition_order(&self, values: &[f64]) -> Vec<f64> {
+        self.definition_index.iter().map(|&d| values[d as usize]).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use protocol::FEATURE_SLOTS;
+
+    fn grid() -> Grid {
+        Grid { width: 10, height: 10 }
+    }
+
+    #[test]
+    fn conditioning_finds_exactly_the_matching_rules() {
+        let set = RuleSet {
+            rules: vec![
+                ValueRule { state: vec![(Feature::Prey, 3)], actions: vec![(0, 1)], value: 1.0 },
+                ValueRule { state: vec![(Feature::Prey, 3)], actions: vec![(0, 2)], value: 2.0 },
+                ValueRule { state: vec![(Feature::Prey, 4)], actions: vec![(0, 2)], value: 3.0 },
+                ValueRule {
+                    state: vec![(Feature::Prey, 3), (Feature::Predator(1), 7)],
+                    actions: vec![(1, 0), (0, 2)],
+                    value: 4.0,
+                },
+                ValueRule { state: vec![], actions: vec![(1, 4)], value: 5.0 },
+            ],
+        };
+        let c = CompiledRules::compile(0, &set, &[5, 5], grid()).unwrap();
+        assert_eq!(c.len(), 5);
+        assert_eq!(c.members, vec![0, 1]);
+        let mut f = [NO_VALUE; FEATURE_SLOTS];
+        f[0] = 3;
+        f[2] = 7;
+        let mut b = vec![0; c.patterns()];
+        c.matching(&f, &mut b);
+        let mut hit = vec![];
+        c.for_each_active(&b, &[2, 0], |r, _| hit.push(c.initial[r]));
+        hit.sort_by(f64::total_cmp);
+        assert_eq!(hit, vec![2.0, 4.0]);
+        let mut hit = vec![];
+        c.for_each_active(&b, &[1, 4], |r, _| hit.push(c.initial[r]));
+        hit.sort_by(f64::total_cmp);
+        assert_eq!(hit, vec![1.0, 5.0]);
+        let back = c.to_definition_order(&c.initial);
+        assert_eq!(back, vec![1.0, 2.0, 3.0, 4.0, 5.0]);
+    }
+
+    #[test]
+    fn bad_rules_are_rejected_with_the_rule_index() {
+        let bad = RuleSet { rules: vec![ValueRule { state: vec![], actions: vec![(2, 0)], value: 1.0 }] };
+        let e = CompiledRules::compile(0, &bad, &[5, 5], grid()).unwrap_err();
+        assert!(e.to_string().contains("rule 0"), "{e}");
+        let bad = RuleSet { rules: vec![ValueRule { state: vec![], actions: vec![(0, 5)], value: 1.0 }] };
+        assert!(matches!(CompiledRules::compile(0, &bad, &[5, 5], grid()), Err(RuleError::UnknownAction { .. })));
+        let bad = RuleSet {
+            rules: vec![ValueRule { state: vec![], actions: vec![(0, 1), (0, 2)], value: 1.0 }],
+        };
+        assert!(matches!(CompiledRules::compile(0, &bad, &[5, 5], grid()), Err(RuleError::DuplicateAgent { .. })));
+        let bad = RuleSet { rules: vec![ValueRule { state: vec![(Feature::Prey, 100)], actions: vec![], value: 1.0 }] };
+        assert!(matches!(CompiledRules::compile(0, &bad, &[5, 5], grid()), Err(RuleError::FeatureValue { .. })));
+    }
+}

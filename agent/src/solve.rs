@@ -1,0 +1,244 @@
+//! Coordination problems without state context: the input of `scq solve`, solved by the
+//! distributed [`Eliminator`]s with an in-process message queue, and by brute force (for tests).
+
+use std::collections::VecDeque;
+
+use protocol::{AgentId, Endpoint, Envelope, Grid, Header, Message, FEATURE_SLOTS, MAX_AGENTS, NO_VALUE};
+use serde::{Deserialize, Serialize};
+
+use crate::rules::{CompiledRules, ConditionScratch, RuleSet, ValueRule};
+use crate::ve::{Eliminator, Topology};
+
+/// One agent of a problem file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProblemAgent {
+    /// Number of actions, 1..=255.
+    pub actions: u8,
+}
+
+/// One rule of a problem file: its value counts when every (agent, action) pair holds.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProblemRule {
+    /// The action context as `[agent, action]` pairs.
+    pub actions: Vec<(usize, usize)>,
+    /// The payoff.
+    pub value: f64,
+    /// Which agent holds the rule (default: its lowest-numbered member, or agent 0).
+    #[serde(default)]
+    pub owner: Option<usize>,
+}
+
+/// A coordination problem: `{"agents": [{"actions": 5}, …], "rules": [{"actions": [[0, 1]], "value": 2}]}`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Problem {
+    /// The agents.
+    pub agents: Vec<ProblemAgent>,
+    /// The rules.
+    pub rules: Vec<ProblemRule>,
+    /// Elimination order (default `0..n`).
+    #[serde(default)]
+    pub order: Option<Vec<usize>>,
+}
+
+/// The answer: a maximising joint action and its payoff.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Solution {
+    /// One action per agent.
+    pub actions: Vec<u8>,
+    /// The total payoff of `actions`.
+    pub payoff: f64,
+}
+
+impl Problem {
+    fn action_counts(&self) -> Result<Vec<u8>, String> {
+        if self.agents.is_empty() || self.agents.len() > MAX_AGENTS {
+            return Err(format!("a problem needs 1..={MAX_AGENTS} agents, this one has {}", self.agents.len()));
+        }
+        self.agents
+            .iter()
+            .enumerate()
+            .map(|(i, a)| {
+                if a.actions == 0 {
+                    Err(format!("agents[{i}]: an agent needs at least one action"))
+                } else {
+                    Ok(a.actions)
+                }
+            })
+            .collect()
+    }
+
+    /// The payoff of a joint action: the sum of the values of the rules that hold.
+    pub fn payoff(&self, joint: &[u8]) -> f64 {
+        self.rules
+            .iter()
+            .filter(|r| r.actions.iter().all(|&(a, act)| joint.get(a).is_some_and(|&x| x as usize == act)))
+            .map(|r| r.value)
+            .sum()
+    }
+
+    /// Exhaustive search (lowest joint action in row-major order wins ties).
+    pub fn brute_force(&self) -> Result<Solution, String> {
+        let counts = self.action_counts()?;
+        let mut joint = vec![0u8; counts.len()];
+        let mut best = Solution { actions: joint.clone(), payoff: f64::NEG_INFINITY };
+        loop {
+            let p = self.payoff(&joint);
+            if p > best.payoff {
+                best = Solution { actions: joint.clone(), payoff: p };
+            }
+            let mut i = counts.len();
+            loop {
+                if i == 0 {
+                    return Ok(best);
+                }
+                i -= 1;
+                joint[i] += 1;
+                if joint[i] < counts[i] {
+                    break;
+                }
+                joint[i] = 0;
+            }
+        }
+    }
+
+    /// Solves by distributed variable elimination: every agent gets only its own rules and the
+    /// agents exchange messages through an in-process queue.
+    pub fn solve(&self) -> Result<Solution, String> {
+        let counts = self.action_counts()?;
+        let n = counts.len();
+        let order: Vec<AgentId> = match &self.order {
+            Some(o) => o.iter().map(|&a| a as AgentId).collect(),
+            None => (0..n as AgentId).collect(),
+        };
+        let mut sets = vec![RuleSet::default(); n];
+        for (r, rule) in self.rules.iter().enumerate() {
+            let owner = rule.owner.unwrap_or_else(|| rule.actions.iter().map(|a| a.0).min().unwrap_or(0));
+            if owner >= n {
+                return Err(format!("rules[{r}]: owner {owner} does not exist"));
+            }
+            let mut actions = Vec::with_capacity(rule.actions.len());
+            for &(a, act) in &rule.actions {
+                if a >= n || act >= counts[a] as usize {
+                    return Err(format!("rules[{r}]: agent {a} has no action {act}"));
+                }
+                actions.push((a as AgentId, act as u8));
+            }
+            sets[owner].rules.push(ValueRule { state: vec![], actions, value: rule.value });
+        }
+        let grid = Grid { width: 3, height: 3 };
+        let compiled: Vec<CompiledRules> = sets
+            .iter()
+            .enumerate()
+            .map(|(k, s)| CompiledRules::compile(k as AgentId, s, &counts, grid).map_err(|e| format!("agent {k}: {e}")))
+            .collect::<Result<_, _>>()?;
+        let topology = Topology { actions: counts.clone(), members: compiled.iter().map(|c| c.members.clone()).collect() };
+        let mut elim: Vec<Eliminator> =
+            (0..n).map(|k| Eliminator::new(k as AgentId, &topology, &order)).collect::<Result<_, _>>()?;
+        let header = Header::new(0, 0, 0);
+        let mut queue: VecDeque<Envelope> = VecDeque::new();
+        let features = [NO_VALUE; FEATURE_SLOTS];
+        let mut scratch = ConditionScratch::default();
+        for (k, c) in compiled.iter().enumerate() {
+            let mut buckets = vec![0u32; c.patterns()];
+            c.matching(&features, &mut buckets);
+            let mut batch = protocol::FactorBatch::default();
+            batch.clear();
+            c.condition_into(&buckets, &c.initial, &mut batch, &mut scratch);
+            batch.end_lane(0.0);
+            let mut out = Vec::new();
+            elim[k].start(header, &[true], batch, &mut out);
+            queue.extend(out);
+        }
+        while let Some(env) = queue.pop_front() {
+            let Endpoint::Agent(to) = env.to else { return Err("message to a non-agent".into()) };
+            let mut out = Vec::new();
+            let e = &mut elim[to as usize];
+            match &env.msg {
+                Message::Factors(m) => e.on_factors(m, &mut out),
+                Message::Assignment(m) => e.on_assignment(m, &mut out),
+                other => return Err(format!("unexpected message {other:?}")),
+            }
+            .map_err(|e| e.to_string())?;
+            queue.extend(out);
+        }
+        let first = order[0] as usize;
+        let joint = elim[first].assignment()[0];
+        if joint[..n].contains(&protocol::NO_ACTION) {
+            return Err("variable elimination did not finish".into());
+        }
+        let actions = joint[..n].to_vec();
+        let payoff = self.payoff(&actions);
+        let last = *order.last().unwrap_or(&0) as usize;
+        let ve_payoff = elim[last].payoff()[0];
+        if (ve_payoff - payoff).abs() > 1e-9 * (1.0 + payoff.abs()) {
+            return Err(format!("internal error: VE payoff {ve_payoff} differs from the chosen action's {payoff}"));
+        }
+        Ok(Solution { actions, payoff })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// The example of the paper's Fig. 2 (after conditioning on s = true): the optimum is
+    /// {a1, ā2, ā3} with payoff 11 (true = action 1).
+    #[test]
+    fn paper_figure_2() {
+        let p: Problem = serde_json::from_str(
+            r#"{"agents":[{"actions":2},{"actions":2},{"actions":2}],
+                "rules":[{"actions":[[0,1],[2,0]],"value":4},
+                         {"actions":[[2,1],[1,1]],"value":5},
+                         {"actions":[[0,1],[1,0]],"value":7},
+                         {"actions":[[0,0],[1,1]],"value":0}],
+                "order":[2,1,0]}"#,
+        )
+        .unwrap();
+        let s = p.solve().unwrap();
+        assert_eq!(s, Solution { actions: vec![1, 0, 0], payoff: 11.0 });
+        assert_eq!(p.brute_force().unwrap().payoff, 11.0);
+    }
+
+    fn problem() -> impl Strategy<Value = Problem> {
+        (2usize..=8).prop_flat_map(|n| {
+            let agents = proptest::collection::vec(2u8..=5, n);
+            agents.prop_flat_map(move |counts| {
+                let counts2 = counts.clone();
+                let rule = (proptest::sample::subsequence((0..n).collect::<Vec<_>>(), 0..=3.min(n)), -10i32..10, 0..n)
+                    .prop_flat_map(move |(members, value, owner)| {
+                        let c = counts2.clone();
+                        let acts: Vec<_> = members.iter().map(|&m| (Just(m), 0..c[m] as usize)).collect();
+                        (acts, Just(value), Just(owner))
+                    })
+                    .prop_map(|(actions, value, owner)| ProblemRule {
+                        actions,
+                        value: value as f64 / 2.0,
+                        owner: Some(owner),
+                    });
+                let order = Just((0..n).collect::<Vec<_>>()).prop_shuffle();
+                (Just(counts), proptest::collection::vec(rule, 0..24), order)
+            })
+        })
+        .prop_map(|(counts, rules, order)| Problem {
+            agents: counts.into_iter().map(|actions| ProblemAgent { actions }).collect(),
+            rules,
+            order: Some(order),
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 300, ..ProptestConfig::default() })]
+        /// Distributed VE finds the optimum for random graphs, owners and elimination orders.
+        #[test]
+        fn distributed_ve_equals_brute_force(p in problem()) {
+            let ve = p.solve().unwrap();
+            let bf = p.brute_force().unwrap();
+            prop_assert!((ve.payoff - bf.payoff).abs() < 1e-9, "ve {:?} bf {:?}", ve, bf);
+            prop_assert_eq!(p.payoff(&ve.actions), ve.payoff);
+        }
+    }
+}

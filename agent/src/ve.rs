@@ -1,0 +1,459 @@
+//! Variable elimination as a message protocol between agents (paper §5).
+//!
+//! Each agent runs an [`Eliminator`]: a transport-free state machine. Given its conditioned
+//! local payoff functions (one [`FactorBatch`] lane per environment instance), it
+//! 1. sends each local payoff function whose first member in the elimination order is an
+//!    earlier agent to that agent (the pre-round; empty when owners come first in the order),
+//! 2. waits for the pending payoffs from its predecessor in the order, eliminates itself —
+//!    `f(x) = max_{a_me} Σ_{factors ∋ me} φ(x, a_me)` with its conditional strategy
+//!    `a_me*(x)` kept — and forwards the pending payoffs to its successor,
+//! 3. in the backward pass fixes its action from the actions of the later agents and sends the
+//!    growing assignment to its predecessor.
+//!
+//! The result is exact for any number of agents and any elimination order. Ties are broken
+//! towards the lowest action index, so every agent and every transport gets the same answer.
+
+use protocol::{
+    AgentId, Assignment, Endpoint, Envelope, FactorBatch, FactorRound, Factors, Header, Message, ProtocolError,
+    MAX_AGENTS, NO_ACTION,
+};
+
+use crate::rules::Scope;
+
+/// The static shape of the coordination problem: action counts and which agents' rules
+/// mention which agents. Known to every agent; holds no rule.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Topology {
+    /// Action count of every agent.
+    pub actions: Vec<u8>,
+    /// `members[k]`: the agents that appear in agent k's rules (may include k).
+    pub members: Vec<Vec<AgentId>>,
+}
+
+impl Topology {
+    /// Number of agents.
+    pub fn agents(&self) -> usize {
+        self.actions.len()
+    }
+
+    /// Agents other than `k` that appear in k's rules.
+    pub fn members_of(&self, k: AgentId) -> Vec<AgentId> {
+        self.members[k as usize].iter().copied().filter(|&m| m != k).collect()
+    }
+
+    /// Agents other than `k` whose rules mention k.
+    pub fn owners_of(&self, k: AgentId) -> Vec<AgentId> {
+        (0..self.agents() as AgentId).filter(|&o| o != k && self.members[o as usize].contains(&k)).collect()
+    }
+}
+
+/// Computes `max_{a_me}` of the sum of `factors` (each a scope and a row-major table) and the
+/// conditional strategy. Returns the remaining scope; writes its table to `values` and the best
+/// action per entry to `best` (both appended). Ties go to the lowest action.
+pub fn eliminate(
+    me: AgentId,
+    actions: &[u8],
+    factors: &[(&[AgentId], &[f64])],
+    values: &mut Vec<f64>,
+    best: &mut Vec<u8>,
+) -> Scope {
+    // Remaining scope: union of scopes without me.
+    let mut present = [false; MAX_AGENTS];
+    for (scope, _) in factors {
+        for &a in scope.iter() {
+            present[a as usize] = true;
+        }
+    }
+    present[me as usize] = false;
+    let mut rest = Scope::default();
+    for (a, &p) in present.iter().enumerate() {
+        if p {
+            rest.agents[rest.len as usize] = a as AgentId;
+            rest.len += 1;
+        }
+    }
+    // Per factor, the stride of every agent (0 if absent).
+    let mut strides = [[0usize; MAX_AGENTS]; 32];
+    let mut stride_vec;
+    let strides: &mut [[usize; MAX_AGENTS]] = if factors.len() <= 32 {
+        &mut strides[..factors.len()]
+    } else {
+        stride_vec = vec![[0usize; MAX_AGENTS]; factors.len()];
+        &mut stride_vec[..]
+    };
+    for (f, (scope, _)) in factors.iter().enumerate() {
+        let mut s = 1usize;
+        for &a in scope.iter().rev() {
+            strides[f][a as usize] = s;
+            s *= actions[a as usize] as usize;
+        }
+    }
+    let n_me = actions[me as usize] as usize;
+    let rest_agents = rest.as_slice();
+    let mut x = [0u8; MAX_AGENTS];
+    let total = rest.table_len(actions);
+    for _ in 0..total {
+        let mut best_v = f64::NEG_INFINITY;
+        let mut best_a = 0u8;
+        for a in 0..n_me {
+            let mut v = 0.0;
+            for (f, (_, table)) in factors.iter().enumerate() {
+                let st = &strides[f];
+                let mut idx = a * st[me as usize];
+                for &u in rest_agents {
+                    idx += x[u as usize] as usize * st[u as usize];
+                }
+                v += table[idx];
+            }
+            if v > best_v {
+                best_v = v;
+                best_a = a as u8;
+            }
+        }
+        values.push(best_v);
+        best.push(best_a);
+        // Advance the row-major counter over the remaining scope (last agent fastest).
+        for &u in rest_agents.iter().rev() {
+            x[u as usize] += 1;
+            if (x[u as usize] as usize) < actions[u as usize] as usize {
+                break;
+            }
+            x[u as usize] = 0;
+        }
+    }
+    rest
+}
+
+/// Where an [`Eliminator`] stands in the current step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum VeState {
+    /// No step in progress.
+    Idle,
+    /// Waiting for payoff functions (pre-round or predecessor).
+    Collecting,
+    /// Eliminated; waiting for the backward pass.
+    Eliminated,
+    /// The own greedy action is known for every lane.
+    Decided,
+}
+
+/// One agent's side of distributed variable elimination.
+#[derive(Clone, Debug)]
+pub struct Eliminator {
+    me: AgentId,
+    actions: Vec<u8>,
+    order: Vec<AgentId>,
+    pos: usize,
+    local_to: Vec<AgentId>,
+    local_from: Vec<AgentId>,
+    state: VeState,
+    header: Header,
+    active: Vec<bool>,
+    own: FactorBatch,
+    received_local: Vec<Option<FactorBatch>>,
+    bundle: Option<FactorBatch>,
+    strategy_scope: Vec<Scope>,
+    strategy_offset: Vec<u32>,
+    best: Vec<u8>,
+    assignment: Vec<[u8; MAX_AGENTS]>,
+    payoff: Vec<f64>,
+    scratch_values: Vec<f64>,
+}
+
+impl Eliminator {
+    /// An eliminator for agent `me` with elimination `order` (a permutation of all agents).
+    pub fn new(me: AgentId, topology: &Topology, order: &[AgentId]) -> Result<Eliminator, String> {
+        let n = topology.agents();
+        let mut seen = vec![false; n];
+        for &a in order {
+            if a as usize >= n || std::mem::replace(&mut seen[a as usize], true) {
+                return Err(format!("elimination order {order:?} is not a permutation of 0..{n}"));
+            }
+        }
+        if order.len() != n {
+            return Err(format!("elimination order {order:?} is not a permutation of 0..{n}"));
+        }
+        let pos_of = |a: AgentId| order.iter().position(|&o| o == a).unwrap_or(usize::MAX);
+        let pos = pos_of(me);
+        let local_to = topology.members_of(me).into_iter().filter(|&m| pos_of(m) < pos).collect();
+        let local_from = topology.owners_of(me).into_iter().filter(|&o| pos_of(o) > pos).collect::<Vec<_>>();
+        Ok(Eliminator {
+            me,
+            actions: topology.actions.clone(),
+            order: order.to_vec(),
+            pos,
+            received_local: vec![None; local_from.len()],
+            local_to,
+            local_from,
+            state: VeState::Idle,
+            header: Header::new(0, 0, 0),
+            active: Vec::new(),
+            own: FactorBatch::default(),
+            bundle: None,
+            strategy_scope: Vec::new(),
+            strategy_offset: Vec::new(),
+            best: Vec::new(),
+            assignment: Vec::new(),
+            payoff: Vec::new(),
+            scratch_values: Vec::new(),
+        })
+    }
+
+    /// Current state.
+    pub fn state(&self) -> VeState {
+        self.state
+    }
+
+    /// Starts a step: `local` holds this agent's conditioned payoff functions, one lane per
+    /// entry of `active` (inactive lanes have no factors and get no action).
+    pub fn start(&mut self, header: Header, active: &[bool], local: FactorBatch, out: &mut Vec<Envelope>) {
+        self.header = header;
+        self.active.clear();
+        self.active.extend_from_slice(active);
+        let lanes = active.len();
+        self.assignment.clear();
+        self.assignment.resize(lanes, [NO_ACTION; MAX_AGENTS]);
+        self.payoff.clear();
+        self.payoff.resize(lanes, 0.0);
+        for r in self.received_local.iter_mut() {
+            *r = None;
+        }
+        self.bundle = None;
+        // Pre-round: factors whose first member in the order comes before me go to that member.
+        if self.local_to.is_empty() {
+            self.own = local;
+        } else {
+            let mut keep = FactorBatch::default();
+            keep.clear();
+            let mut sends: Vec<FactorBatch> = self
+                .local_to
+                .iter()
+                .map(|_| {
+                    let mut b = FactorBatch::default();
+                    b.clear();
+                    b
+                })
+                .collect();
+            for l in 0..lanes {
+                for h in local.lane(l) {
+                    let scope = h.agents();
+                    let len = Scope::from_sorted(scope).table_len(&self.actions);
+                    let table = local.table(h, len);
+                    let first = scope.iter().copied().min_by_key(|&a| self.position(a));
+                    match first.and_then(|f| self.local_to.iter().position(|&t| t == f)) {
+                        Some(k) => sends[k].push(scope, table),
+                        None => keep.push(scope, table),
+                    }
+                }
+                keep.end_lane(local.constants[l]);
+                for s in sends.iter_mut() {
+                    s.end_lane(0.0);
+                }
+            }
+            for (k, batch) in sends.into_iter().enumerate() {
+                out.push(Envelope {
+                    to: Endpoint::Agent(self.local_to[k]),
+                    msg: Message::Factors(Factors {
+                        header,
+                        from: self.me,
+                        to: self.local_to[k],
+                        round: FactorRound::Local,
+                        batch,
+                    }),
+                });
+            }
+            self.own = keep;
+        }
+        self.state = VeState::Collecting;
+        self.try_eliminate(out);
+    }
+
+    fn position(&self, a: AgentId) -> usize {
+        self.order.iter().position(|&o| o == a).unwrap_or(usize::MAX)
+    }
+
+    /// Handles a [`Factors`] message of the current step.
+    pub fn on_factors(&mut self, m: &Factors, out: &mut Vec<Envelope>) -> Result<(), ProtocolError> {
+        let from = Endpoint::Agent(m.from);
+        let bad = |what: String| ProtocolError::Malformed { from, what };
+        if self.state != VeState::Collecting {
+            return Err(bad(format!("payoff functions arrived while agent {} is {:?}", self.me, self.state)));
+        }
+        m.batch.validate(&self.actions, self.active.len()).map_err(bad)?;
+        match m.round {
+            FactorRound::Local => {
+                let k = self
+                    .local_from
+                    .iter()
+                    .position(|&o| o == m.from)
+                    .ok_or_else(|| bad(format!("agent {} expects no local payoffs from it", self.me)))?;
+                if self.received_local[k].replace(m.batch.clone()).is_some() {
+                    return Err(bad("local payoffs sent twice in one step".into()));
+                }
+            }
+            FactorRound::Bundle => {
+                if self.pos == 0 || self.order[self.pos - 1] != m.from {
+                    return Err(bad(format!("agent {} expects the forward pass from its predecessor", self.me)));
+                }
+                if self.bundle.replace(m.batch.clone()).is_some() {
+                    return Err(bad("forward pass sent twice in one step".into()));
+                }
+            }
+        }
+        self.try_eliminate(out);
+        Ok(())
+    }
+
+    fn try_eliminate(&mut self, out: &mut Vec<Envelope>) {
+        if self.state != VeState::Collecting
+            || (self.pos > 0 && self.bundle.is_none())
+            || self.received_local.iter().any(Option::is_none)
+        {
+            return;
+        }
+        let lanes = self.active.len();
+        let last = self.pos + 1 == self.order.len();
+        let mut forward = FactorBatch::default();
+        forward.clear();
+        self.strategy_scope.clear();
+        self.strategy_offset.clear();
+        self.best.clear();
+        let bundle = self.bundle.take();
+        for l in 0..lanes {
+            self.strategy_offset.push(self.best.len() as u32);
+            if !self.active[l] {
+                self.strategy_scope.push(Scope::default());
+                self.best.push(0);
+                forward.end_lane(0.0);
+                continue;
+            }
+            let mut constant = self.own.constants[l];
+            let mut mine: Vec<(&[AgentId], &[f64])> = Vec::new();
+            let sources = std::iter::once(&self.own)
+                .chain(self.received_local.iter().flatten())
+                .chain(bundle.as_ref());
+            for batch in sources {
+                if batch.lanes() == 0 {
+                    continue;
+                }
+                if !std::ptr::eq(batch, &self.own) {
+                    constant += batch.constants[l];
+                }
+                for h in batch.lane(l) {
+                    let scope = h.agents();
+                    let len = Scope::from_sorted(scope).table_len(&self.actions);
+                    let table = batch.table(h, len);
+                    if scope.contains(&self.me) {
+                        mine.push((scope, table));
+                    } else if scope.is_empty() {
+                        constant += table[0];
+                    } else {
+                        forward.push(scope, table);
+                    }
+                }
+            }
+            self.scratch_values.clear();
+            let rest = eliminate(self.me, &self.actions, &mine, &mut self.scratch_values, &mut self.best);
+            self.strategy_scope.push(rest);
+            if rest.len == 0 {
+                constant += self.scratch_values[0];
+            } else {
+                forward.push(rest.as_slice(), &self.scratch_values);
+            }
+            forward.end_lane(constant);
+            self.payoff[l] = constant;
+        }
+        self.state = VeState::Eliminated;
+        if last {
+            // Nothing can be pending for later agents; fix my action now.
+            let assignment = vec![[NO_ACTION; MAX_AGENTS]; lanes];
+            self.decide(&assignment, out);
+        } else {
+            let next = self.order[self.pos + 1];
+            out.push(Envelope {
+                to: Endpoint::Agent(next),
+                msg: Message::Factors(Factors {
+                    header: self.header,
+                    from: self.me,
+                    to: next,
+                    round: FactorRound::Bundle,
+                    batch: forward,
+                }),
+            });
+        }
+    }
+
+    fn decide(&mut self, later: &[[u8; MAX_AGENTS]], out: &mut Vec<Envelope>) {
+        for l in 0..self.active.len() {
+            let mut joint = later[l];
+            if self.active[l] {
+                let scope = &self.strategy_scope[l];
+                let idx = scope.index_of(&self.actions, &joint);
+                joint[self.me as usize] = self.best[self.strategy_offset[l] as usize + idx];
+            }
+            self.assignment[l] = joint;
+        }
+        self.state = VeState::Decided;
+        if self.pos > 0 {
+            let prev = self.order[self.pos - 1];
+            out.push(Envelope {
+                to: Endpoint::Agent(prev),
+                msg: Message::Assignment(Assignment {
+                    header: self.header,
+                    from: self.me,
+                    to: prev,
+                    lanes: self.assignment.clone(),
+                }),
+            });
+        }
+    }
+
+    /// Handles the backward pass from the successor.
+    pub fn on_assignment(&mut self, m: &Assignment, out: &mut Vec<Envelope>) -> Result<(), ProtocolError> {
+        let from = Endpoint::Agent(m.from);
+        let bad = |what: String| ProtocolError::Malformed { from, what };
+        if self.state != VeState::Eliminated || self.order.get(self.pos + 1) != Some(&m.from) {
+            return Err(bad(format!("unexpected assignment for agent {} ({:?})", self.me, self.state)));
+        }
+        if m.lanes.len() != self.active.len() {
+            return Err(bad(format!("assignment has {} lanes, expected {}", m.lanes.len(), self.active.len())));
+        }
+        for (l, joint) in m.lanes.iter().enumerate() {
+            if !self.active[l] {
+                continue;
+            }
+            for &u in self.strategy_scope[l].as_slice() {
+                if joint[u as usize] >= self.actions[u as usize] {
+                    return Err(bad(format!("lane {l}: action of agent {u} missing or out of range")));
+                }
+            }
+        }
+        self.decide(&m.lanes, out);
+        Ok(())
+    }
+
+    /// Per lane, the joint action known here after deciding: this agent's and every later
+    /// agent's actions (the first agent in the order knows the whole joint action).
+    pub fn assignment(&self) -> &[[u8; MAX_AGENTS]] {
+        &self.assignment
+    }
+
+    /// This agent's greedy action in lane `l` ([`NO_ACTION`] for inactive lanes).
+    pub fn greedy(&self, l: usize) -> u8 {
+        if self.active[l] {
+            self.assignment[l][self.me as usize]
+        } else {
+            NO_ACTION
+        }
+    }
+
+    /// On the last agent of the order: the maximal total payoff per lane.
+    pub fn payoff(&self) -> &[f64] {
+        &self.payoff
+    }
+
+    /// Marks the step as finished (the caller has read the results).
+    pub fn finish(&mut self) {
+        self.state = VeState::Idle;
+    }
+}
