@@ -5,6 +5,10 @@
 //! machine, and learns by Eq. 10 through the [`learner::Agent`] state machine; neither does any
 //! I/O, so an in-process driver and the iceoryx2 transport give the same results.
 
+pub mod generators;
+pub mod learner;
+pub mod manual;
+pub mod rule_file;
 pub mod rules;
 pub mod solve;
 pub mod ve;

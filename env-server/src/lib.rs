@@ -10,6 +10,8 @@
 //!   [`Observations`](protocol::Observations) and, at the end of a phase, a
 //!   [`PhaseDone`](protocol::PhaseDone), running many lanes (world instances) in lock step.
 
+#![warn(missing_docs)]
+
 pub mod server;
 pub mod starts;
 pub mod world;

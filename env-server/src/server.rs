@@ -1,0 +1,1239 @@
+//! The env-server's transport-free state machine.
+//!
+//! [`EnvServer::on_message`] takes one incoming message and returns the envelopes to send.
+//! A phase goes:
+//!
+//! 1. coordinator → env: [`PhaseStart`]. Every lane gets a world: a training lane uses the
+//!    persistent world of its run (created on first use, seeded by [`run_world_seed`]) and runs
+//!    `episodes` episodes, each started with [`PredatorPrey::reset_random`]; a test lane gets a
+//!    fresh world seeded with its [`LaneSpec::seed`](protocol::LaneSpec::seed), starts from its [`LaneSpec::start`](protocol::LaneSpec::start) and
+//!    runs one episode of at most `max_steps` steps. The env replies with step 0's
+//!    [`Observations`] to every agent.
+//! 2. every agent → env: [`Actions`] for the current step. Once all agents have sent theirs,
+//!    every acting lane's world executes the joint action and the env replies with the next
+//!    [`Observations`] (reward, executed joint action, what to learn, whether to act).
+//! 3. When no lane acts any more, the final [`Observations`] (carrying the terminal
+//!    transitions) go out together with a [`PhaseDone`] to the coordinator.
+//!
+//! A message that is rejected (an [`EnvError`]) changes nothing.
+
+use std::collections::BTreeMap;
+
+use protocol::{
+    Action, Actions, Endpoint, Envelope, Header, LaneObservation, LaneOutcome, Learn, Message,
+    Observations, PhaseDone, PhaseKind, PhaseStart, ProtocolError, WorldConfig, MAX_AGENTS,
+    NO_ACTION, NUM_ACTIONS,
+};
+
+use crate::world::{PredatorPrey, WorldError};
+
+/// A message the env-server rejects.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EnvError {
+    /// Another protocol version or run (from [`Message::check`]), or a malformed message.
+    #[error(transparent)]
+    Protocol(#[from] ProtocolError),
+    /// The server cannot be built: the world configuration is invalid.
+    #[error("invalid world configuration: {0}")]
+    World(#[from] WorldError),
+    /// The server cannot be built: the number of agents is not the number of predators.
+    #[error("{agents} agents for a world of {predators} predators")]
+    AgentCount {
+        /// Agents asked for.
+        agents: u8,
+        /// Predators of the world.
+        predators: u8,
+    },
+    /// A kind of message the env-server does not handle.
+    #[error("unexpected {kind} message from {from}")]
+    Unexpected {
+        /// The message kind.
+        kind: &'static str,
+        /// Its sender.
+        from: Endpoint,
+    },
+    /// A phase start while another phase is still running.
+    #[error("phase {running} is still running, cannot start phase {requested}")]
+    PhaseRunning {
+        /// The running phase.
+        running: u32,
+        /// The phase that was to start.
+        requested: u32,
+    },
+    /// Actions while no phase is running.
+    #[error("actions from agent {agent} for phase {phase} step {step}, but no phase is running")]
+    NoPhase {
+        /// The sender.
+        agent: u8,
+        /// The message's phase.
+        phase: u32,
+        /// The message's step.
+        step: u32,
+    },
+    /// Actions for another phase or step than the current one.
+    #[error(
+        "actions from agent {agent} for phase {got_phase} step {got_step}, \
+         expected phase {phase} step {step}"
+    )]
+    WrongStep {
+        /// The sender.
+        agent: u8,
+        /// The message's phase.
+        got_phase: u32,
+        /// The message's step.
+        got_step: u32,
+        /// The current phase.
+        phase: u32,
+        /// The current step.
+        step: u32,
+    },
+    /// Actions from an agent that does not exist.
+    #[error("actions from agent {agent}, but there are only {agents} agents")]
+    UnknownAgent {
+        /// The sender.
+        agent: u8,
+        /// Number of agents.
+        agents: u8,
+    },
+    /// A second set of actions from the same agent in one step.
+    #[error("agent {agent} already sent its actions for step {step}")]
+    DuplicateActions {
+        /// The sender.
+        agent: u8,
+        /// The current step.
+        step: u32,
+    },
+    /// A message with another number of lanes than the phase has.
+    #[error("{from} sent {got} lanes, the phase has {expected}")]
+    LaneCount {
+        /// The sender.
+        from: Endpoint,
+        /// Lanes in the message.
+        got: usize,
+        /// Lanes of the phase.
+        expected: usize,
+    },
+    /// An action value that is not valid for its lane.
+    #[error(
+        "agent {agent} lane {lane}: action {value} is invalid for {} lane",
+        if *acting { "an acting" } else { "an idle" }
+    )]
+    InvalidAction {
+        /// The sender.
+        agent: u8,
+        /// The lane.
+        lane: usize,
+        /// The value sent.
+        value: u8,
+        /// Whether the lane acts (then the value must be an action index, else [`NO_ACTION`]).
+        acting: bool,
+    },
+    /// A test lane without a start configuration.
+    #[error("test lane {lane} has no start configuration")]
+    MissingStart {
+        /// The lane.
+        lane: usize,
+    },
+    /// A test lane whose start configuration is invalid.
+    #[error("test lane {lane}: {source}")]
+    BadStart {
+        /// The lane.
+        lane: usize,
+        /// What is wrong.
+        source: WorldError,
+    },
+    /// Two training lanes of one phase use the same run (and so the same world).
+    #[error("training lanes {first} and {second} both use run {run}")]
+    DuplicateRun {
+        /// The run.
+        run: u16,
+        /// The first lane using it.
+        first: usize,
+        /// The second lane using it.
+        second: usize,
+    },
+    /// A test phase with a step cap of 0.
+    #[error("a test phase needs max_steps ≥ 1")]
+    ZeroStepCap,
+}
+
+/// Purpose tag of the training worlds' seeds in [`protocol::derive_seed`].
+pub const WORLD_SEED_PURPOSE: u64 = 0x3011D;
+
+/// The seed of run `run`'s persistent training world, derived from the server's seed with
+/// [`protocol::derive_seed`]`(seed, WORLD_SEED_PURPOSE, run)`.
+pub fn run_world_seed(seed: u64, run: u16) -> u64 {
+    protocol::derive_seed(seed, WORLD_SEED_PURPOSE, run as u64)
+}
+
+/// The name of a message's kind, for errors.
+fn kind_name(msg: &Message) -> &'static str {
+    match msg {
+        Message::PhaseStart(_) => "PhaseStart",
+        Message::Observations(_) => "Observations",
+        Message::Actions(_) => "Actions",
+        Message::Factors(_) => "Factors",
+        Message::Assignment(_) => "Assignment",
+        Message::Decisions(_) => "Decisions",
+        Message::Contributions(_) => "Contributions",
+        Message::Deltas(_) => "Deltas",
+        Message::PhaseDone(_) => "PhaseDone",
+        Message::AgentDone(_) => "AgentDone",
+    }
+}
+
+/// One lane of the running phase.
+#[derive(Clone, Debug, PartialEq)]
+struct Lane {
+    /// The run (for returning a training world).
+    run: u16,
+    /// The lane's world.
+    world: PredatorPrey,
+    /// Whether the agents act in the lane this step.
+    acting: bool,
+    /// Steps of the current episode.
+    episode_steps: u32,
+    /// What the lane has done so far.
+    outcome: LaneOutcome,
+}
+
+/// The running phase.
+#[derive(Clone, Debug, PartialEq)]
+struct Phase {
+    /// Phase counter.
+    id: u32,
+    /// What the phase does.
+    kind: PhaseKind,
+    /// Current step.
+    step: u32,
+    /// The lanes.
+    lanes: Vec<Lane>,
+    /// Per lane, the actions received for the current step.
+    joint: Vec<[u8; MAX_AGENTS]>,
+    /// Which agents have sent their actions for the current step.
+    received: [bool; MAX_AGENTS],
+}
+
+/// The env-server: the worlds of every lane, driven by [`Message`]s.
+#[derive(Clone, Debug, PartialEq)]
+pub struct EnvServer {
+    run_id: u64,
+    cfg: WorldConfig,
+    seed: u64,
+    agents: u8,
+    /// The persistent training worlds of the runs not in the running phase.
+    run_worlds: BTreeMap<u16, PredatorPrey>,
+    phase: Option<Phase>,
+}
+
+impl EnvServer {
+    /// A server for run `run_id`, worlds of `cfg`, seed `seed` (mixed per run for the training
+    /// worlds) and `agents` agents (one per predator).
+    ///
+    /// # Panics
+    ///
+    /// If `cfg` is invalid or `agents` is not `cfg.predators`; see [`EnvServer::try_new`].
+    pub fn new(run_id: u64, cfg: WorldConfig, seed: u64, agents: u8) -> Self {
+        match Self::try_new(run_id, cfg, seed, agents) {
+            Ok(s) => s,
+            Err(e) => panic!("cannot build the env-server: {e}"),
+        }
+    }
+
+    /// Like [`EnvServer::new`], but returns an error for an invalid configuration.
+    pub fn try_new(run_id: u64, cfg: WorldConfig, seed: u64, agents: u8) -> Result<Self, EnvError> {
+        cfg.validate("world.").map_err(WorldError::from)?;
+        if agents != cfg.predators {
+            return Err(EnvError::AgentCount {
+                agents,
+                predators: cfg.predators,
+            });
+        }
+        Ok(EnvServer {
+            run_id,
+            cfg,
+            seed,
+            agents,
+            run_worlds: BTreeMap::new(),
+            phase: None,
+        })
+    }
+
+    /// The run id.
+    pub fn run_id(&self) -> u64 {
+        self.run_id
+    }
+
+    /// The world configuration.
+    pub fn config(&self) -> &WorldConfig {
+        &self.cfg
+    }
+
+    /// The running phase and its current step, if a phase is running.
+    pub fn current_step(&self) -> Option<(u32, u32)> {
+        self.phase.as_ref().map(|p| (p.id, p.step))
+    }
+
+    /// Handles one message and returns what to send: [`Observations`] to the agents in index
+    /// order, then (at the end of a phase) a [`PhaseDone`] to the coordinator. On error nothing
+    /// changes.
+    pub fn on_message(&mut self, msg: &Message) -> Result<Vec<Envelope>, EnvError> {
+        msg.check(self.run_id)?;
+        match msg {
+            Message::PhaseStart(p) => self.start_phase(p),
+            Message::Actions(a) => self.on_actions(a),
+            other => Err(EnvError::Unexpected {
+                kind: kind_name(other),
+                from: other.from(),
+            }),
+        }
+    }
+
+    /// Sets up the lanes of a phase and sends step 0's observations.
+    fn start_phase(&mut self, p: &PhaseStart) -> Result<Vec<Envelope>, EnvError> {
+        let id = p.header.phase;
+        if let Some(running) = &self.phase {
+            return Err(EnvError::PhaseRunning {
+                running: running.id,
+                requested: id,
+            });
+        }
+        // Validate everything before touching the persistent worlds.
+        let mut test_worlds = Vec::new();
+        match p.kind {
+            PhaseKind::Train { .. } => {
+                let mut first_lane = BTreeMap::new();
+                for (l, spec) in p.lanes.iter().enumerate() {
+                    if let Some(&first) = first_lane.get(&spec.run) {
+                        return Err(EnvError::DuplicateRun {
+                            run: spec.run,
+                            first,
+                            second: l,
+                        });
+                    }
+                    first_lane.insert(spec.run, l);
+                }
+            }
+            PhaseKind::Test { max_steps } => {
+                if max_steps == 0 {
+                    return Err(EnvError::ZeroStepCap);
+                }
+                test_worlds.reserve(p.lanes.len());
+                for (l, spec) in p.lanes.iter().enumerate() {
+                    let start = spec.start.ok_or(EnvError::MissingStart { lane: l })?;
+                    let mut world = PredatorPrey::new(&self.cfg, spec.seed);
+                    world
+                        .reset_to(&start)
+                        .map_err(|source| EnvError::BadStart { lane: l, source })?;
+                    test_worlds.push(world);
+                }
+            }
+        }
+
+        let lanes: Vec<Lane> = match p.kind {
+            PhaseKind::Train { episodes } => p
+                .lanes
+                .iter()
+                .map(|spec| {
+                    let mut world = self.run_worlds.remove(&spec.run).unwrap_or_else(|| {
+                        PredatorPrey::new(&self.cfg, run_world_seed(self.seed, spec.run))
+                    });
+                    let acting = episodes > 0;
+                    if acting {
+                        world.reset_random();
+                    }
+                    Lane {
+                        run: spec.run,
+                        world,
+                        acting,
+                        episode_steps: 0,
+                        outcome: LaneOutcome::default(),
+                    }
+                })
+                .collect(),
+            PhaseKind::Test { .. } => p
+                .lanes
+                .iter()
+                .zip(test_worlds)
+                .map(|(spec, world)| Lane {
+                    run: spec.run,
+                    world,
+                    acting: true,
+                    episode_steps: 0,
+                    outcome: LaneOutcome::default(),
+                })
+                .collect(),
+        };
+        tracing::debug!(phase = id, kind = ?p.kind, lanes = lanes.len(), "phase start");
+
+        let mut per_agent: Vec<Vec<LaneObservation>> = (0..self.agents)
+            .map(|_| Vec::with_capacity(lanes.len()))
+            .collect();
+        for lane in &lanes {
+            for (i, obs) in per_agent.iter_mut().enumerate() {
+                obs.push(if lane.acting {
+                    LaneObservation {
+                        act: true,
+                        obs: lane.world.observe(i),
+                        ..LaneObservation::idle()
+                    }
+                } else {
+                    LaneObservation::idle()
+                });
+            }
+        }
+        let nlanes = lanes.len();
+        self.phase = Some(Phase {
+            id,
+            kind: p.kind,
+            step: 0,
+            lanes,
+            joint: vec![[NO_ACTION; MAX_AGENTS]; nlanes],
+            received: [false; MAX_AGENTS],
+        });
+        let mut out = self.send(per_agent);
+        // A phase without acting lanes (no lanes, or zero episodes) ends at once.
+        out.extend(self.finish_if_idle());
+        Ok(out)
+    }
+
+    /// Stores one agent's actions; steps the lanes once every agent's are in.
+    fn on_actions(&mut self, a: &Actions) -> Result<Vec<Envelope>, EnvError> {
+        let agent = a.from;
+        let Some(phase) = self.phase.as_mut() else {
+            return Err(EnvError::NoPhase {
+                agent,
+                phase: a.header.phase,
+                step: a.header.step,
+            });
+        };
+        if (a.header.phase, a.header.step) != (phase.id, phase.step) {
+            return Err(EnvError::WrongStep {
+                agent,
+                got_phase: a.header.phase,
+                got_step: a.header.step,
+                phase: phase.id,
+                step: phase.step,
+            });
+        }
+        if agent >= self.agents {
+            return Err(EnvError::UnknownAgent {
+                agent,
+                agents: self.agents,
+            });
+        }
+        if phase.received[agent as usize] {
+            return Err(EnvError::DuplicateActions {
+                agent,
+                step: phase.step,
+            });
+        }
+        if a.lanes.len() != phase.lanes.len() {
+            return Err(EnvError::LaneCount {
+                from: Endpoint::Agent(agent),
+                got: a.lanes.len(),
+                expected: phase.lanes.len(),
+            });
+        }
+        for (l, (lane, &value)) in phase.lanes.iter().zip(&a.lanes).enumerate() {
+            let valid = if lane.acting {
+                (value as usize) < NUM_ACTIONS
+            } else {
+                value == NO_ACTION
+            };
+            if !valid {
+                return Err(EnvError::InvalidAction {
+                    agent,
+                    lane: l,
+                    value,
+                    acting: lane.acting,
+                });
+            }
+        }
+
+        for (joint, &value) in phase.joint.iter_mut().zip(&a.lanes) {
+            joint[agent as usize] = value;
+        }
+        phase.received[agent as usize] = true;
+        if phase.received[..self.agents as usize].iter().all(|&r| r) {
+            Ok(self.advance())
+        } else {
+            Ok(Vec::new())
+        }
+    }
+
+    /// Executes the stored joint actions in every acting lane and builds the replies.
+    fn advance(&mut self) -> Vec<Envelope> {
+        let agents = self.agents as usize;
+        let Some(phase) = self.phase.as_mut() else {
+            return Vec::new();
+        };
+        let mut per_agent: Vec<Vec<LaneObservation>> = (0..agents)
+            .map(|_| Vec::with_capacity(phase.lanes.len()))
+            .collect();
+        for (lane, joint) in phase.lanes.iter_mut().zip(&mut phase.joint) {
+            if !lane.acting {
+                per_agent
+                    .iter_mut()
+                    .for_each(|o| o.push(LaneObservation::idle()));
+                continue;
+            }
+            let mut actions = [Action::None; MAX_AGENTS];
+            for (a, &v) in actions.iter_mut().zip(&joint[..agents]) {
+                // Validated on receipt: `v < NUM_ACTIONS`.
+                *a = Action::ALL[v as usize];
+            }
+            let out = lane.world.step(&actions[..agents]);
+            lane.outcome.steps += 1;
+            lane.episode_steps += 1;
+
+            let learn = match phase.kind {
+                PhaseKind::Train { episodes } => {
+                    if out.done {
+                        lane.outcome.episodes += 1;
+                        lane.acting = lane.outcome.episodes < episodes;
+                        if lane.acting {
+                            lane.world.reset_random();
+                            lane.episode_steps = 0;
+                        }
+                        Learn::Terminal
+                    } else {
+                        Learn::Bootstrap
+                    }
+                }
+                PhaseKind::Test { max_steps } => {
+                    if out.done {
+                        lane.outcome.episodes += 1;
+                        lane.acting = false;
+                    } else if lane.episode_steps >= max_steps {
+                        lane.outcome.episodes += 1;
+                        lane.outcome.capped += 1;
+                        lane.acting = false;
+                    }
+                    Learn::Nothing
+                }
+            };
+
+            let executed = *joint;
+            *joint = [NO_ACTION; MAX_AGENTS];
+            for (i, obs) in per_agent.iter_mut().enumerate() {
+                obs.push(LaneObservation {
+                    reward: out.rewards[i],
+                    learn,
+                    act: lane.acting,
+                    joint_action: executed,
+                    obs: lane.world.observe(i),
+                });
+            }
+        }
+        phase.step += 1;
+        phase.received = [false; MAX_AGENTS];
+
+        let mut out = self.send(per_agent);
+        out.extend(self.finish_if_idle());
+        out
+    }
+
+    /// Wraps per-agent lane observations into messages for the current phase and step.
+    fn send(&self, per_agent: Vec<Vec<LaneObservation>>) -> Vec<Envelope> {
+        let (phase, step) = self.current_step().unwrap_or_default();
+        let header = Header::new(self.run_id, phase, step);
+        per_agent
+            .into_iter()
+            .enumerate()
+            .map(|(i, lanes)| Envelope {
+                to: Endpoint::Agent(i as u8),
+                msg: Message::Observations(Observations {
+                    header,
+                    to: i as u8,
+                    lanes,
+                }),
+            })
+            .collect()
+    }
+
+    /// Ends the phase if no lane acts any more: returns the training worlds to their runs and
+    /// gives the [`PhaseDone`] for the coordinator.
+    fn finish_if_idle(&mut self) -> Option<Envelope> {
+        if self.phase.as_ref()?.lanes.iter().any(|l| l.acting) {
+            return None;
+        }
+        let phase = self.phase.take()?;
+        let header = Header::new(self.run_id, phase.id, phase.step);
+        let train = matches!(phase.kind, PhaseKind::Train { .. });
+        let mut outcomes = Vec::with_capacity(phase.lanes.len());
+        for lane in phase.lanes {
+            outcomes.push(lane.outcome);
+            if train {
+                self.run_worlds.insert(lane.run, lane.world);
+            }
+        }
+        tracing::debug!(phase = phase.id, steps = phase.step, "phase done");
+        Some(Envelope {
+            to: Endpoint::Coordinator,
+            msg: Message::PhaseDone(PhaseDone {
+                header,
+                lanes: outcomes,
+            }),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use protocol::{LaneSpec, Pos, StartConfig};
+    use rand::{RngExt, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+    use crate::starts::random_starts;
+
+    const RUN: u64 = 0x5C0_0001;
+
+    fn cfg(width: u16) -> WorldConfig {
+        WorldConfig {
+            width,
+            height: width,
+            ..WorldConfig::default()
+        }
+    }
+
+    fn server(cfg: &WorldConfig, seed: u64) -> EnvServer {
+        EnvServer::new(RUN, cfg.clone(), seed, cfg.predators)
+    }
+
+    fn phase_start(phase: u32, kind: PhaseKind, lanes: Vec<LaneSpec>) -> Message {
+        Message::PhaseStart(PhaseStart {
+            header: Header::new(RUN, phase, 0),
+            kind,
+            order: vec![0, 1],
+            lanes,
+        })
+    }
+
+    fn train(phase: u32, episodes: u32, runs: impl IntoIterator<Item = u16>) -> Message {
+        let lanes = runs
+            .into_iter()
+            .map(|run| LaneSpec {
+                run,
+                start: None,
+                seed: 0,
+            })
+            .collect();
+        phase_start(phase, PhaseKind::Train { episodes }, lanes)
+    }
+
+    fn test(phase: u32, max_steps: u32, starts: &[StartConfig], seeds: &[u64]) -> Message {
+        let lanes = starts
+            .iter()
+            .zip(seeds)
+            .map(|(s, &seed)| LaneSpec {
+                run: 0,
+                start: Some(*s),
+                seed,
+            })
+            .collect();
+        phase_start(phase, PhaseKind::Test { max_steps }, lanes)
+    }
+
+    fn actions(phase: u32, step: u32, from: u8, lanes: Vec<u8>) -> Message {
+        Message::Actions(Actions {
+            header: Header::new(RUN, phase, step),
+            from,
+            lanes,
+        })
+    }
+
+    /// How the scripted agents act.
+    #[derive(Clone, Copy)]
+    enum Policy {
+        /// Always [`Action::None`].
+        Stay,
+        /// Uniformly random valid actions, from a stream per agent and lane seeded by the salt
+        /// and the lane's spec (so a lane's actions do not depend on the other lanes).
+        Random(u64),
+    }
+
+    /// The scripted agents' random streams, per agent and lane.
+    fn policy_rngs(start: &Message, agents: u8, policy: Policy) -> Vec<Vec<ChaCha8Rng>> {
+        let Message::PhaseStart(p) = start else {
+            panic!("not a phase start")
+        };
+        let salt = match policy {
+            Policy::Stay => 0,
+            Policy::Random(salt) => salt,
+        };
+        (0..agents as u64)
+            .map(|i| {
+                p.lanes
+                    .iter()
+                    .map(|l| {
+                        let lane = protocol::derive_seed(salt, l.seed, l.run as u64);
+                        let key = protocol::derive_seed(lane, i, 0);
+                        ChaCha8Rng::seed_from_u64(key)
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// What the agents received in one phase: per step, one message per agent.
+    struct Trace {
+        steps: Vec<Vec<Observations>>,
+        done: PhaseDone,
+    }
+
+    impl Trace {
+        /// Agent `i`'s record of lane `l`, per step.
+        fn lane(&self, i: usize, l: usize) -> Vec<LaneObservation> {
+            self.steps.iter().map(|s| s[i].lanes[l]).collect()
+        }
+    }
+
+    /// Splits replies into the agents' observations and the coordinator's phase-done, checking
+    /// their order and headers.
+    fn split(replies: Vec<Envelope>, agents: u8) -> (Vec<Observations>, Option<PhaseDone>) {
+        let mut obs = Vec::new();
+        let mut done = None;
+        for (k, e) in replies.into_iter().enumerate() {
+            match (e.to, e.msg) {
+                (Endpoint::Agent(i), Message::Observations(o)) => {
+                    assert_eq!((i as usize, o.to), (k, i));
+                    assert!(done.is_none(), "agents before coordinator");
+                    obs.push(o);
+                }
+                (Endpoint::Coordinator, Message::PhaseDone(d)) => done = Some(d),
+                other => panic!("unexpected reply {other:?}"),
+            }
+        }
+        assert_eq!(obs.len(), agents as usize);
+        let h = obs[0].header;
+        assert!(obs.iter().all(|o| o.header == h));
+        if let Some(d) = &done {
+            assert_eq!(d.header, h);
+        }
+        (obs, done)
+    }
+
+    /// Runs a phase to its end with scripted agents.
+    fn drive(server: &mut EnvServer, start: &Message, policy: Policy) -> Trace {
+        let agents = server.config().predators;
+        let mut rngs = policy_rngs(start, agents, policy);
+        let mut replies = server.on_message(start).expect("phase start accepted");
+        let mut steps = Vec::new();
+        loop {
+            let (obs, done) = split(replies, agents);
+            assert_eq!(obs[0].header.step as usize, steps.len());
+            steps.push(obs);
+            if let Some(done) = done {
+                assert_eq!(server.current_step(), None);
+                return Trace { steps, done };
+            }
+            replies = Vec::new();
+            for o in steps.last().expect("a step") {
+                assert!(replies.is_empty(), "replies only after the last agent");
+                let rngs = &mut rngs[o.to as usize];
+                let lanes = o
+                    .lanes
+                    .iter()
+                    .zip(rngs)
+                    .map(|(l, rng)| match (l.act, policy) {
+                        (false, _) => NO_ACTION,
+                        (true, Policy::Stay) => Action::None as u8,
+                        (true, Policy::Random(_)) => rng.random_range(0..NUM_ACTIONS as u8),
+                    })
+                    .collect();
+                let msg = Message::Actions(Actions {
+                    header: o.header,
+                    from: o.to,
+                    lanes,
+                });
+                replies = server.on_message(&msg).expect("actions accepted");
+            }
+            assert!(steps.len() < 1_000_000, "phase does not end");
+        }
+    }
+
+    fn is_idle(l: &LaneObservation) -> bool {
+        *l == LaneObservation::idle()
+    }
+
+    #[test]
+    fn train_lanes_complete_exactly_their_episodes() {
+        let c = cfg(5);
+        let mut s = server(&c, 1);
+        let episodes = 4;
+        let t = drive(&mut s, &train(0, episodes, 0..5), Policy::Random(1));
+        let rewards = [37.5, -50.0, -5.0, -0.5];
+        for (l, outcome) in t.done.lanes.iter().enumerate() {
+            assert_eq!(outcome.episodes, episodes);
+            assert_eq!(outcome.capped, 0);
+            for i in 0..2 {
+                let lane = t.lane(i, l);
+                assert_eq!(lane[0].learn, Learn::Nothing);
+                assert!(lane[0].act);
+                assert_eq!(lane[0].reward, 0.0);
+                assert_eq!(lane[0].joint_action, [NO_ACTION; MAX_AGENTS]);
+                let terminals = lane.iter().filter(|o| o.learn == Learn::Terminal).count();
+                assert_eq!(terminals, episodes as usize);
+                // Steps are the transitions out of acting observations.
+                let acted = lane.iter().filter(|o| o.act).count();
+                assert_eq!(acted as u64, outcome.steps);
+                let last = lane
+                    .iter()
+                    .rposition(|o| !is_idle(o))
+                    .expect("a last record");
+                assert_eq!(last as u64, outcome.steps);
+                assert_eq!(lane[last].learn, Learn::Terminal);
+                assert!(!lane[last].act);
+                assert!(lane[last + 1..].iter().all(is_idle));
+                for (k, o) in lane.iter().enumerate().take(last + 1).skip(1) {
+                    assert!(o.learn != Learn::Nothing);
+                    assert!(rewards.contains(&o.reward), "reward {}", o.reward);
+                    assert!(o.joint_action[..2].iter().all(|&a| a < 5));
+                    assert!(o.joint_action[2..].iter().all(|&a| a == NO_ACTION));
+                    assert_eq!(o.act, k < last);
+                    assert_eq!((o.obs.me as usize, o.obs.predators), (i, 2));
+                }
+            }
+        }
+        // The phase ends with the last lane.
+        let longest = t.done.lanes.iter().map(|o| o.steps).max().unwrap_or(0);
+        assert_eq!(t.done.header.step as u64, longest);
+        assert_eq!(t.steps.len() as u64, longest + 1);
+    }
+
+    #[test]
+    fn captures_and_penalties_end_train_episodes() {
+        let c = WorldConfig {
+            penalty_ends_episode: true,
+            ..cfg(6)
+        };
+        let mut s = server(&c, 2);
+        let t = drive(&mut s, &train(0, 10, [7, 8]), Policy::Random(2));
+        for l in 0..2 {
+            assert_eq!(t.done.lanes[l].episodes, 10);
+            let (a, b) = (t.lane(0, l), t.lane(1, l));
+            for (x, y) in a.iter().zip(&b).filter(|(x, _)| x.learn == Learn::Terminal) {
+                assert_eq!(y.learn, Learn::Terminal);
+                assert!(
+                    x.reward != -0.5 || y.reward != -0.5,
+                    "a capture or a penalty ends the episode"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn test_lanes_stop_at_the_cap() {
+        let c = cfg(10);
+        let starts = random_starts(&c, 3, 5);
+        let mut s = server(&c, 3);
+        let t = drive(&mut s, &test(0, 7, &starts, &[1, 2, 3]), Policy::Stay);
+        assert_eq!(t.steps.len(), 8);
+        for (l, outcome) in t.done.lanes.iter().enumerate() {
+            assert_eq!(
+                *outcome,
+                LaneOutcome {
+                    episodes: 1,
+                    steps: 7,
+                    capped: 1
+                }
+            );
+            let lane = t.lane(1, l);
+            assert!(lane.iter().all(|o| o.learn == Learn::Nothing));
+            assert!(lane[..7].iter().all(|o| o.act));
+            assert!(!lane[7].act);
+            assert!(lane[1..].iter().all(|o| o.reward == -0.5));
+        }
+        // Step 0 shows the configured start.
+        let o = t.steps[0][0].lanes[2].obs;
+        let g = c.grid();
+        assert_eq!(o.prey, g.offset(starts[2].predators[0], starts[2].prey));
+        assert_eq!(
+            o.others[1],
+            g.offset(starts[2].predators[0], starts[2].predators[1])
+        );
+    }
+
+    #[test]
+    fn test_lanes_end_at_capture_or_cap() {
+        let c = cfg(5);
+        let starts = random_starts(&c, 40, 6);
+        let seeds: Vec<u64> = (0..40).collect();
+        let mut s = server(&c, 4);
+        let cap = 200;
+        let t = drive(&mut s, &test(0, cap, &starts, &seeds), Policy::Random(3));
+        let mut captured = 0;
+        for (l, outcome) in t.done.lanes.iter().enumerate() {
+            assert_eq!(outcome.episodes, 1);
+            assert!(outcome.steps <= cap as u64);
+            let lane = t.lane(0, l);
+            let last = &lane[outcome.steps as usize];
+            assert!(!last.act);
+            assert!(lane[outcome.steps as usize + 1..].iter().all(is_idle));
+            if outcome.capped == 1 {
+                assert_eq!(outcome.steps, cap as u64);
+            } else {
+                assert_eq!(last.reward, 37.5);
+                captured += 1;
+            }
+        }
+        assert!(captured > 0, "some lane captures in {cap} steps");
+    }
+
+    #[test]
+    fn a_lane_does_not_depend_on_the_other_lanes() {
+        let c = cfg(6);
+        // Training: run 3 alone vs runs 0..=5.
+        let alone = drive(&mut server(&c, 9), &train(0, 3, [3]), Policy::Random(4));
+        let shared = drive(&mut server(&c, 9), &train(0, 3, 0..6), Policy::Random(4));
+        assert_eq!(alone.done.lanes[0], shared.done.lanes[3]);
+        for i in 0..2 {
+            let a = alone.lane(i, 0);
+            let b = shared.lane(i, 3);
+            assert_eq!(a[..], b[..a.len()]);
+            assert!(b[a.len()..].iter().all(is_idle));
+        }
+        // Testing: a lane alone vs among others.
+        let starts = random_starts(&c, 6, 1);
+        let seeds = [10, 11, 12, 13, 14, 15];
+        let alone = drive(
+            &mut server(&c, 9),
+            &test(0, 40, &starts[3..4], &seeds[3..4]),
+            Policy::Random(5),
+        );
+        let shared = drive(
+            &mut server(&c, 9),
+            &test(0, 40, &starts, &seeds),
+            Policy::Random(5),
+        );
+        assert_eq!(alone.done.lanes[0], shared.done.lanes[3]);
+        for i in 0..2 {
+            let a = alone.lane(i, 0);
+            let b = shared.lane(i, 3);
+            assert_eq!(a[..], b[..a.len()]);
+        }
+    }
+
+    #[test]
+    fn same_seed_same_observations() {
+        let c = cfg(6);
+        let run = |seed: u64| {
+            let mut s = server(&c, seed);
+            let a = drive(&mut s, &train(0, 3, 0..3), Policy::Random(6));
+            let starts = random_starts(&c, 4, 2);
+            let b = drive(
+                &mut s,
+                &test(1, 25, &starts, &[1, 2, 3, 4]),
+                Policy::Random(6),
+            );
+            (a.steps, a.done, b.steps, b.done)
+        };
+        assert_eq!(run(5), run(5));
+        assert_ne!(run(5).0, run(6).0);
+    }
+
+    #[test]
+    fn training_worlds_persist_across_phases() {
+        // Two phases of 2 episodes continue run 3's stream exactly like one phase of 4: the
+        // first two episodes are the same, and the second phase starts where the third episode
+        // of the long phase starts.
+        let c = cfg(5);
+        let mut split_server = server(&c, 8);
+        let first = drive(&mut split_server, &train(0, 2, [3]), Policy::Random(7));
+        let other = drive(&mut split_server, &train(1, 2, [4]), Policy::Random(7));
+        let second = drive(&mut split_server, &train(2, 2, [3]), Policy::Random(7));
+        let whole = drive(&mut server(&c, 8), &train(0, 4, [3]), Policy::Random(7));
+        for i in 0..2 {
+            let a = first.lane(i, 0);
+            let w = whole.lane(i, 0);
+            let n = a.len() - 1;
+            assert_eq!(a[..n], w[..n]);
+            assert_eq!((a[n].learn, w[n].learn), (Learn::Terminal, Learn::Terminal));
+            assert_eq!(a[n].reward, w[n].reward);
+            assert_eq!(second.lane(i, 0)[0].obs, w[n].obs, "episode 3 starts alike");
+        }
+        // Different runs get different worlds.
+        assert_ne!(first.lane(0, 0)[0].obs, other.lane(0, 0)[0].obs);
+        assert_ne!(run_world_seed(8, 3), run_world_seed(8, 4));
+        assert_ne!(run_world_seed(8, 3), run_world_seed(9, 3));
+    }
+
+    #[test]
+    fn empty_phases_end_at_once() {
+        let c = cfg(5);
+        let mut s = server(&c, 1);
+        let t = drive(&mut s, &train(0, 0, [0, 1]), Policy::Stay);
+        assert_eq!(t.steps.len(), 1);
+        assert!(t.steps[0].iter().all(|o| o.lanes.iter().all(is_idle)));
+        assert_eq!(t.done.lanes, vec![LaneOutcome::default(); 2]);
+        let t = drive(&mut s, &test(1, 5, &[], &[]), Policy::Stay);
+        assert!(t.done.lanes.is_empty());
+        assert_eq!(s.current_step(), None);
+    }
+
+    /// Asserts that `msg` is rejected with an error matching `want` and changes nothing.
+    fn rejected(s: &mut EnvServer, msg: &Message, want: impl Fn(&EnvError) -> bool) {
+        let before = s.clone();
+        match s.on_message(msg) {
+            Err(e) => {
+                assert!(want(&e), "unexpected error {e:?}");
+                assert!(!e.to_string().is_empty());
+            }
+            Ok(r) => panic!("accepted {msg:?}: {r:?}"),
+        }
+        assert_eq!(*s, before, "a rejected message changed the server");
+    }
+
+    #[test]
+    fn wrong_run_or_version_is_rejected() {
+        let c = cfg(10);
+        let mut s = server(&c, 1);
+        let mut bad = train(0, 1, [0]);
+        if let Message::PhaseStart(p) = &mut bad {
+            p.header.run_id = RUN + 1;
+        }
+        rejected(&mut s, &bad, |e| {
+            matches!(e, EnvError::Protocol(ProtocolError::Run { .. }))
+        });
+        s.on_message(&train(0, 1, [0])).unwrap();
+        let mut bad = actions(0, 0, 0, vec![0]);
+        if let Message::Actions(a) = &mut bad {
+            a.header.run_id = RUN + 1;
+        }
+        rejected(&mut s, &bad, |e| {
+            matches!(
+                e,
+                EnvError::Protocol(ProtocolError::Run {
+                    from: Endpoint::Agent(0),
+                    ..
+                })
+            )
+        });
+        if let Message::Actions(a) = &mut bad {
+            a.header.run_id = RUN;
+            a.header.version += 1;
+        }
+        rejected(&mut s, &bad, |e| {
+            matches!(e, EnvError::Protocol(ProtocolError::Version { .. }))
+        });
+        // The phase goes on unaffected.
+        assert!(s.on_message(&actions(0, 0, 0, vec![0])).unwrap().is_empty());
+        assert_eq!(s.on_message(&actions(0, 0, 1, vec![0])).unwrap().len(), 2);
+        assert_eq!(s.current_step(), Some((0, 1)));
+    }
+
+    #[test]
+    fn bad_actions_are_rejected() {
+        let c = cfg(10);
+        let mut s = server(&c, 1);
+        s.on_message(&train(3, 1, [0, 1])).unwrap();
+        s.on_message(&actions(3, 0, 0, vec![0, 4])).unwrap();
+        rejected(&mut s, &actions(3, 0, 0, vec![0, 4]), |e| {
+            *e == EnvError::DuplicateActions { agent: 0, step: 0 }
+        });
+        rejected(&mut s, &actions(3, 1, 1, vec![0, 0]), |e| {
+            matches!(
+                e,
+                EnvError::WrongStep {
+                    got_step: 1,
+                    step: 0,
+                    ..
+                }
+            )
+        });
+        rejected(&mut s, &actions(2, 0, 1, vec![0, 0]), |e| {
+            matches!(
+                e,
+                EnvError::WrongStep {
+                    got_phase: 2,
+                    phase: 3,
+                    ..
+                }
+            )
+        });
+        rejected(&mut s, &actions(3, 0, 2, vec![0, 0]), |e| {
+            *e == EnvError::UnknownAgent {
+                agent: 2,
+                agents: 2,
+            }
+        });
+        rejected(&mut s, &actions(3, 0, 1, vec![0]), |e| {
+            matches!(
+                e,
+                EnvError::LaneCount {
+                    got: 1,
+                    expected: 2,
+                    ..
+                }
+            )
+        });
+        rejected(&mut s, &actions(3, 0, 1, vec![0, 5]), |e| {
+            matches!(
+                e,
+                EnvError::InvalidAction {
+                    lane: 1,
+                    value: 5,
+                    acting: true,
+                    ..
+                }
+            )
+        });
+        rejected(&mut s, &actions(3, 0, 1, vec![NO_ACTION, 0]), |e| {
+            matches!(
+                e,
+                EnvError::InvalidAction {
+                    lane: 0,
+                    acting: true,
+                    ..
+                }
+            )
+        });
+        let deltas = Message::Deltas(protocol::Deltas {
+            header: Header::new(RUN, 3, 0),
+            from: 1,
+            to: 0,
+            lanes: vec![],
+        });
+        rejected(&mut s, &deltas, |e| {
+            matches!(e, EnvError::Unexpected { kind: "Deltas", .. })
+        });
+        rejected(&mut s, &train(4, 1, [0]), |e| {
+            *e == EnvError::PhaseRunning {
+                running: 3,
+                requested: 4,
+            }
+        });
+        assert_eq!(
+            s.on_message(&actions(3, 0, 1, vec![0, 0])).unwrap().len(),
+            2
+        );
+
+        // Actions after the phase is over (a test cap of one step).
+        let mut w = server(&c, 1);
+        let starts = random_starts(&c, 2, 1);
+        w.on_message(&test(0, 1, &starts, &[0, 1])).unwrap();
+        w.on_message(&actions(0, 0, 0, vec![0, 0])).unwrap();
+        let r = w.on_message(&actions(0, 0, 1, vec![0, 0])).unwrap();
+        assert!(split(r, 2).1.is_some());
+        rejected(&mut w, &actions(0, 1, 0, vec![0, 0]), |e| {
+            matches!(
+                e,
+                EnvError::NoPhase {
+                    agent: 0,
+                    step: 1,
+                    ..
+                }
+            )
+        });
+    }
+
+    #[test]
+    fn idle_lanes_take_only_no_action() {
+        // A test phase where lane 0 captures at once and lane 1 does not.
+        let c = cfg(10);
+        let p = |x, y| Pos { x, y };
+        let mut capture = StartConfig {
+            prey: p(5, 5),
+            predators: [Pos::default(); MAX_AGENTS],
+        };
+        capture.predators[0] = p(5, 4);
+        capture.predators[1] = p(6, 5);
+        let mut far = capture;
+        far.predators[1] = p(0, 0);
+        let mut s = server(&c, 1);
+        s.on_message(&test(0, 10, &[capture, far], &[0, 1]))
+            .unwrap();
+        s.on_message(&actions(0, 0, 0, vec![0, 0])).unwrap();
+        let r = s.on_message(&actions(0, 0, 1, vec![4, 0])).unwrap();
+        let (obs, done) = split(r, 2);
+        assert!(done.is_none());
+        assert_eq!(obs[1].lanes[0].reward, 37.5);
+        assert_eq!(obs[1].lanes[0].joint_action[..2], [0, 4]);
+        assert!(!obs[1].lanes[0].act && obs[1].lanes[1].act);
+        rejected(&mut s, &actions(0, 1, 0, vec![0, 0]), |e| {
+            matches!(
+                e,
+                EnvError::InvalidAction {
+                    lane: 0,
+                    value: 0,
+                    acting: false,
+                    ..
+                }
+            )
+        });
+        s.on_message(&actions(0, 1, 0, vec![NO_ACTION, 0])).unwrap();
+        let r = s.on_message(&actions(0, 1, 1, vec![NO_ACTION, 0])).unwrap();
+        let (obs, _) = split(r, 2);
+        assert!(is_idle(&obs[0].lanes[0]));
+    }
+
+    #[test]
+    fn bad_phase_starts_are_rejected() {
+        let c = cfg(10);
+        let mut s = server(&c, 1);
+        let starts = random_starts(&c, 2, 1);
+        let mut no_start = test(0, 10, &starts, &[0, 1]);
+        if let Message::PhaseStart(p) = &mut no_start {
+            p.lanes[1].start = None;
+        }
+        rejected(&mut s, &no_start, |e| {
+            *e == EnvError::MissingStart { lane: 1 }
+        });
+        let mut bad = starts.clone();
+        bad[0].predators[1] = bad[0].prey;
+        rejected(&mut s, &test(0, 10, &bad, &[0, 1]), |e| {
+            matches!(
+                e,
+                EnvError::BadStart {
+                    lane: 0,
+                    source: WorldError::SharedCell { .. }
+                }
+            )
+        });
+        bad[0].predators[1] = Pos { x: 10, y: 0 };
+        rejected(&mut s, &test(0, 10, &bad, &[0, 1]), |e| {
+            matches!(
+                e,
+                EnvError::BadStart {
+                    source: WorldError::OutOfGrid { .. },
+                    ..
+                }
+            )
+        });
+        rejected(&mut s, &test(0, 0, &starts, &[0, 1]), |e| {
+            *e == EnvError::ZeroStepCap
+        });
+        rejected(&mut s, &train(0, 1, [0, 2, 0]), |e| {
+            *e == EnvError::DuplicateRun {
+                run: 0,
+                first: 0,
+                second: 2,
+            }
+        });
+        // A persistent world survives a rejected phase start untouched.
+        s.on_message(&train(0, 1, [0])).unwrap();
+    }
+
+    #[test]
+    fn construction_is_checked() {
+        let c = cfg(10);
+        assert!(matches!(
+            EnvServer::try_new(RUN, c.clone(), 0, 3),
+            Err(EnvError::AgentCount {
+                agents: 3,
+                predators: 2
+            })
+        ));
+        let bad = WorldConfig {
+            width: 2,
+            ..c.clone()
+        };
+        assert!(matches!(
+            EnvServer::try_new(RUN, bad, 0, 2),
+            Err(EnvError::World(WorldError::Config(_)))
+        ));
+        assert_eq!(EnvServer::new(RUN, c, 0, 2).run_id(), RUN);
+    }
+}

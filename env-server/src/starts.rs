@@ -14,7 +14,7 @@ use protocol::{Pos, StartConfig, WorldConfig, MAX_AGENTS};
 use crate::world::{validate_start, PredatorPrey, WorldError};
 
 /// What is wrong with a line of a start-configuration file.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum StartsProblem {
     /// The file has no header line.
     #[error("the file is empty (expected the header `{expected}`)")]
@@ -213,8 +213,7 @@ pub fn parse_starts(
         for (i, p) in start.predators[..n].iter_mut().enumerate() {
             *p = pos(i + 1);
         }
-        validate_start(grid, n, &start)
-            .map_err(|e| invalid(line, StartsProblem::SharedCell(e)))?;
+        validate_start(grid, n, &start).map_err(|e| invalid(line, StartsProblem::SharedCell(e)))?;
         starts.push(start);
     }
     if starts.is_empty() {
@@ -225,13 +224,15 @@ pub fn parse_starts(
 
 /// The number of predators named by a header's columns, if it is a well-formed header.
 fn header_predators(columns: &[&str]) -> Option<usize> {
-    if columns.len() < 2 || columns.len() % 2 != 0 || columns[..2] != ["prey_x", "prey_y"] {
+    let (prey, preds) = columns.split_at_checked(2)?;
+    let pairs = preds.chunks_exact(2);
+    if prey != ["prey_x", "prey_y"] || !pairs.remainder().is_empty() {
         return None;
     }
-    let found = columns.len() / 2 - 1;
-    let well_formed = columns[2..].chunks(2).enumerate().all(|(k, pair)| {
-        pair[0] == format!("pred{k}_x") && pair[1] == format!("pred{k}_y")
-    });
+    let found = pairs.len();
+    let well_formed = pairs
+        .enumerate()
+        .all(|(k, pair)| pair[0] == format!("pred{k}_x") && pair[1] == format!("pred{k}_y"));
     (well_formed && found <= MAX_AGENTS).then_some(found)
 }
 
@@ -264,7 +265,11 @@ pub fn write_starts<W: Write>(
 }
 
 /// Writes `starts` to a CSV file at `path` (see [`write_starts`]).
-pub fn save_starts(path: &Path, starts: &[StartConfig], predators: usize) -> Result<(), StartsError> {
+pub fn save_starts(
+    path: &Path,
+    starts: &[StartConfig],
+    predators: usize,
+) -> Result<(), StartsError> {
     let io_err = |source| StartsError::Io {
         file: path.display().to_string(),
         source,
@@ -285,15 +290,11 @@ mod tests {
     }
 
     fn problem(text: &str, cfg: &WorldConfig) -> (usize, StartsProblem, String) {
-        match parse_starts(text, "starts.csv", cfg) {
-            Err(e @ StartsError::Invalid { .. }) => {
-                let msg = e.to_string();
-                let StartsError::Invalid { line, problem, .. } = e else {
-                    unreachable!()
-                };
-                (line, problem, msg)
-            }
-            other => panic!("expected a parse error, got {other:?}"),
+        let e = parse_starts(text, "starts.csv", cfg).expect_err("a parse error");
+        let msg = e.to_string();
+        match e {
+            StartsError::Invalid { line, problem, .. } => (line, problem, msg),
+            other => panic!("expected an invalid line, got {other:?}"),
         }
     }
 
@@ -305,7 +306,9 @@ mod tests {
             assert_eq!(s.len(), 500);
             for st in &s {
                 validate_start(c.grid(), n as usize, st).unwrap();
-                assert!(st.predators[n as usize..].iter().all(|p| *p == Pos::default()));
+                assert!(st.predators[n as usize..]
+                    .iter()
+                    .all(|p| *p == Pos::default()));
             }
             assert_eq!(s, random_starts(&c, 500, 9));
             assert_ne!(s, random_starts(&c, 500, 10));
@@ -343,13 +346,19 @@ mod tests {
 
     #[test]
     fn header_and_format() {
-        assert_eq!(starts_header(2), "prey_x,prey_y,pred0_x,pred0_y,pred1_x,pred1_y");
+        assert_eq!(
+            starts_header(2),
+            "prey_x,prey_y,pred0_x,pred0_y,pred1_x,pred1_y"
+        );
         let c = cfg(2);
         let text = "\u{feff}prey_x, prey_y ,pred0_x,pred0_y,pred1_x,pred1_y\r\n\r\n 1, 2,3,4,5,6 \r\n9,9,0,0,0,9\n\n";
         let s = parse_starts(text, "mem", &c).unwrap();
         assert_eq!(s.len(), 2);
         assert_eq!(s[0].prey, Pos { x: 1, y: 2 });
-        assert_eq!(s[0].predators[..2], [Pos { x: 3, y: 4 }, Pos { x: 5, y: 6 }]);
+        assert_eq!(
+            s[0].predators[..2],
+            [Pos { x: 3, y: 4 }, Pos { x: 5, y: 6 }]
+        );
         assert_eq!(s[1].predators[1], Pos { x: 0, y: 9 });
     }
 
@@ -363,7 +372,10 @@ mod tests {
         assert!(matches!(p, StartsProblem::Empty { .. }));
         assert!(msg.starts_with("starts.csv:1: "), "{msg}");
 
-        let (line, p, msg) = problem("prey_x,prey_y,pred0_x,pred0_y,pred2_x,pred2_y\n1,2,3,4,5,6", &c);
+        let (line, p, msg) = problem(
+            "prey_x,prey_y,pred0_x,pred0_y,pred2_x,pred2_y\n1,2,3,4,5,6",
+            &c,
+        );
         assert_eq!(line, 1);
         assert!(matches!(p, StartsProblem::Header { .. }), "{p:?}");
         assert!(msg.contains("wrong header"), "{msg}");
@@ -426,7 +438,10 @@ mod tests {
         let (line, p, msg) = problem(&format!("{h}\n1,2,3,4,5,6\n1,2,3,4,1,2"), &c);
         assert_eq!(line, 3);
         assert!(matches!(p, StartsProblem::SharedCell(_)));
-        assert!(msg.contains("prey and predator 1 share the cell (1, 2)"), "{msg}");
+        assert!(
+            msg.contains("prey and predator 1 share the cell (1, 2)"),
+            "{msg}"
+        );
 
         let (line, p, _) = problem(&format!("\n{h}\n\n"), &c);
         assert_eq!((line, p), (2, StartsProblem::NoStarts));

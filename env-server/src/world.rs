@@ -23,8 +23,10 @@
 //! 4. Every other predator gets `step_reward`.
 //!
 //! Penalised predators are re-placed on uniformly random free cells in predator index order
-//! (every predator with [`PenaltyReplacement::AllPredators`]); with `penalty_ends_episode` a
-//! penalty also ends the episode. The prey stays with probability `prey_stay_probability`,
+//! (every predator with [`PenaltyReplacement::AllPredators`]): a cell is free if neither the
+//! prey, a predator that is not re-placed, nor an already re-placed one is on it. This happens
+//! in every step with a penalty, also one with a simultaneous capture (possible from four
+//! predators on). With `penalty_ends_episode` a penalty also ends the episode. The prey stays with probability `prey_stay_probability`,
 //! otherwise it moves to a uniformly chosen adjacent cell that no predator occupies (staying if
 //! there is none).
 //!
@@ -138,7 +140,7 @@ pub fn validate_start(grid: Grid, predators: usize, start: &StartConfig) -> Resu
 }
 
 /// One predator-prey world: the grid, the prey, the predators and the world's random stream.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct PredatorPrey {
     cfg: WorldConfig,
     grid: Grid,
@@ -248,7 +250,11 @@ impl PredatorPrey {
     ///
     /// If `i` is not a predator index.
     pub fn observe(&self, i: usize) -> Observation {
-        assert!(i < self.n, "predator {i} does not exist ({} predators)", self.n);
+        assert!(
+            i < self.n,
+            "predator {i} does not exist ({} predators)",
+            self.n
+        );
         let me = self.predators[i];
         let mut others = [Default::default(); MAX_AGENTS];
         for (o, &p) in others.iter_mut().zip(&self.predators[..self.n]) {
@@ -266,7 +272,8 @@ impl PredatorPrey {
     /// what happened; see the [module docs](self) for the rules.
     ///
     /// After a step without capture no predator shares a cell with the prey or with another
-    /// predator. After a capture the capturing predator stands on the prey's cell.
+    /// predator. After a capture the prey has not moved and the capturing predator stands on
+    /// its cell (unless a simultaneous penalty re-placed every predator).
     ///
     /// # Panics
     ///
@@ -321,9 +328,9 @@ impl PredatorPrey {
                         CaptureSupport::AdjacentBefore => true,
                     }
             };
-            for j in 0..n {
+            for (j, r) in rewards[..n].iter_mut().enumerate() {
                 if supports(j) {
-                    rewards[j] = self.cfg.capture_reward;
+                    *r = self.cfg.capture_reward;
                     captured = true;
                 }
             }
@@ -396,7 +403,6 @@ impl PredatorPrey {
             self.prey = free[self.rng.random_range(0..k as u32) as usize];
         }
     }
-
 }
 
 /// A uniformly random cell of `grid`.
@@ -521,15 +527,29 @@ mod tests {
     #[test]
     fn collision_penalises_and_replaces_only_the_colliders() {
         let c = cfg(3);
-        let prey = p(0, 0);
         let third = p(8, 8);
-        // Predators 0 and 1 both move to (5,5); predator 2 stays far away.
-        let mut w = world(&c, prey, &[p(5, 4), p(5, 6), third]);
-        let o = w.step(&[South, North, Stay]);
-        assert!(o.penalised && !o.captured && !o.done);
-        assert_eq!(rewards(&o, 3), vec![-50.0, -50.0, -0.5]);
-        assert_eq!(w.predators()[2], third, "the bystander is not re-placed");
-        assert_invariant(&w);
+        let mut cells = [HashSet::new(), HashSet::new()];
+        for seed in 0..50 {
+            // Predators 0 and 1 both move to (5,5); predator 2 stays far away.
+            let mut w = PredatorPrey::new(&c, seed);
+            w.reset_to(&start(p(0, 0), &[p(5, 4), p(5, 6), third]))
+                .unwrap();
+            let o = w.step(&[South, North, Stay]);
+            assert!(o.penalised && !o.captured && !o.done);
+            assert_eq!(rewards(&o, 3), vec![-50.0, -50.0, -0.5]);
+            assert_eq!(w.predators()[2], third, "the bystander is not re-placed");
+            assert_invariant(&w);
+            for (k, set) in cells.iter_mut().enumerate() {
+                set.insert(w.predators()[k]);
+            }
+        }
+        for set in &cells {
+            assert!(
+                set.len() > 30,
+                "colliders re-placed on only {} cells",
+                set.len()
+            );
+        }
     }
 
     #[test]
@@ -552,7 +572,8 @@ mod tests {
         let mut moved = 0;
         for seed in 0..50 {
             let mut w = PredatorPrey::new(&c, seed);
-            w.reset_to(&start(p(0, 0), &[p(5, 4), p(5, 6), p(8, 8)])).unwrap();
+            w.reset_to(&start(p(0, 0), &[p(5, 4), p(5, 6), p(8, 8)]))
+                .unwrap();
             let o = w.step(&[South, North, Stay]);
             assert_eq!(rewards(&o, 3), vec![-50.0, -50.0, -0.5]);
             assert_invariant(&w);
@@ -696,7 +717,8 @@ mod tests {
         // Surrounded on three sides: must go west.
         for seed in 0..20 {
             let mut w = PredatorPrey::new(&c, seed);
-            w.reset_to(&start(p(5, 5), &[p(5, 4), p(6, 5), p(5, 6)])).unwrap();
+            w.reset_to(&start(p(5, 5), &[p(5, 4), p(6, 5), p(5, 6)]))
+                .unwrap();
             w.step(&[Stay, Stay, Stay]);
             assert_eq!(w.prey(), p(4, 5));
         }
@@ -789,6 +811,56 @@ mod tests {
     }
 
     #[test]
+    fn capture_and_collision_in_one_step() {
+        let c = cfg(4);
+        let mut w = world(&c, p(5, 5), &[p(5, 4), p(6, 5), p(0, 0), p(1, 0)]);
+        let o = w.step(&[Stay, West, East, Stay]);
+        assert!(o.captured && o.penalised && o.done);
+        assert_eq!(rewards(&o, 4), vec![37.5, 37.5, -50.0, -50.0]);
+        assert_eq!(&w.predators()[..2], &[p(5, 4), p(5, 5)]);
+        assert_ne!(
+            w.predators()[2],
+            w.predators()[3],
+            "the colliders are re-placed"
+        );
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn invariant_holds_under_every_option(
+            seed in 0u64..1000,
+            n in 2u8..=8,
+            prey_first in proptest::bool::ANY,
+            before in proptest::bool::ANY,
+            all in proptest::bool::ANY,
+            acts in proptest::collection::vec(0usize..5, 8 * 200),
+        ) {
+            let c = WorldConfig {
+                predators: n,
+                width: 6,
+                height: 5,
+                move_order: if prey_first { MoveOrder::PreyFirst } else { MoveOrder::PredatorsFirst },
+                capture_support: if before { CaptureSupport::AdjacentBefore } else { CaptureSupport::AdjacentAndStaying },
+                penalty_replacement: if all { PenaltyReplacement::AllPredators } else { PenaltyReplacement::Offenders },
+                ..WorldConfig::default()
+            };
+            let mut w = PredatorPrey::new(&c, seed);
+            w.reset_random();
+            for a in acts.chunks(8) {
+                let a: Vec<Action> = a[..n as usize].iter().map(|&k| Action::ALL[k]).collect();
+                let o = w.step(&a);
+                proptest::prop_assert!(o.rewards[n as usize..].iter().all(|&r| r == 0.0));
+                proptest::prop_assert_eq!(o.done, o.captured);
+                if o.captured {
+                    w.reset_random();
+                } else {
+                    assert_invariant(&w);
+                }
+            }
+        }
+    }
+
+    #[test]
     fn capture_across_the_wrap() {
         let c = cfg(2);
         let mut w = world(&c, p(0, 0), &[p(9, 0), p(0, 9)]);
@@ -845,7 +917,9 @@ mod tests {
                 ..
             })
         ));
-        let e = w.reset_to(&start(p(0, 0), &[p(1, 1), p(1, 1)])).unwrap_err();
+        let e = w
+            .reset_to(&start(p(0, 0), &[p(1, 1), p(1, 1)]))
+            .unwrap_err();
         assert_eq!(
             e,
             WorldError::SharedCell {
@@ -854,7 +928,10 @@ mod tests {
                 pos: p(1, 1)
             }
         );
-        assert_eq!(e.to_string(), "predator 0 and predator 1 share the cell (1, 1)");
+        assert_eq!(
+            e.to_string(),
+            "predator 0 and predator 1 share the cell (1, 1)"
+        );
         assert!(matches!(
             w.reset_to(&start(p(3, 3), &[p(3, 3), p(1, 1)])),
             Err(WorldError::SharedCell {

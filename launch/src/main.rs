@@ -1,1 +1,203 @@
-fn main() {}
+//! `scq`: Sparse Cooperative Q-learning (Kok & Vlassis 2004) for predators and prey.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::{Args, Parser, Subcommand};
+use launch::config::{parse_override, ExperimentConfig};
+use launch::experiment;
+use launch::policy::PolicyFile;
+
+/// Sparse Cooperative Q-learning: multiagent Q-learning with value rules and variable
+/// elimination, on the paper's predator-prey world.
+///
+/// Start with `scq train --method scq --runs 1 --episodes 20000 --out results/scq` (about a
+/// second), then `scq reproduce --runs 10 --episodes 500000 --out results/paper` for the
+/// paper's Table 1 and Fig. 5.
+#[derive(Parser)]
+#[command(name = "scq", version, about, long_about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train one method (all runs in this process) and write summary.json, curve.csv,
+    /// curve.svg and policy-<run>.bin into --out.
+    Train(TrainArgs),
+    /// Train every method and write table.md (the paper's Table 1) and curves.svg (Fig. 5).
+    Reproduce(ReproduceArgs),
+    /// Run a learned policy greedily on starting configurations and print JSON.
+    Eval(EvalArgs),
+    /// Solve a coordination problem (rules without state) by variable elimination; prints
+    /// {"actions": [...], "payoff": p}.
+    Solve {
+        /// Problem file: {"agents": [{"actions": 5}, ...], "rules": [{"actions": [[agent, action], ...], "value": v}]}.
+        file: PathBuf,
+    },
+    /// Measure single-thread training throughput per method (steps per second).
+    Bench(BenchArgs),
+}
+
+/// Flags shared by train and reproduce; each overrides the experiment file.
+#[derive(Args, Clone)]
+struct ExperimentArgs {
+    /// Experiment file (TOML), e.g. experiments/paper.toml. Without it, the paper's defaults.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Independent runs (schedule.runs).
+    #[arg(long)]
+    runs: Option<u16>,
+    /// Training episodes per run (schedule.episodes).
+    #[arg(long)]
+    episodes: Option<u64>,
+    /// Seed of everything random (seed).
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Number of predators (world.predators).
+    #[arg(long)]
+    predators: Option<u8>,
+    /// Any other key: --set world.width=12 --set learning.epsilon=0.1 (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE", value_parser = parse_override)]
+    set: Vec<(String, String)>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+impl ExperimentArgs {
+    fn load(&self, method: Option<&str>) -> Result<ExperimentConfig> {
+        let mut o = self.set.clone();
+        if let Some(m) = method {
+            o.push(("method".into(), format!("\"{m}\"")));
+        }
+        if let Some(r) = self.runs {
+            o.push(("schedule.runs".into(), r.to_string()));
+        }
+        if let Some(e) = self.episodes {
+            o.push(("schedule.episodes".into(), e.to_string()));
+        }
+        if let Some(s) = self.seed {
+            o.push(("seed".into(), s.to_string()));
+        }
+        if let Some(p) = self.predators {
+            o.push(("world.predators".into(), p.to_string()));
+        }
+        Ok(ExperimentConfig::load(self.config.as_deref(), &o)?)
+    }
+}
+
+#[derive(Args)]
+struct TrainArgs {
+    /// scq | il | mdp | hybrid | dvf | manual (method).
+    #[arg(long)]
+    method: Option<String>,
+    /// Output folder.
+    #[arg(long, default_value = "results/train")]
+    out: PathBuf,
+    #[command(flatten)]
+    exp: ExperimentArgs,
+}
+
+#[derive(Args)]
+struct ReproduceArgs {
+    /// Output folder (one subfolder per method, plus table.md and curves.svg).
+    #[arg(long, default_value = "results/reproduce")]
+    out: PathBuf,
+    /// Methods to run, comma-separated.
+    #[arg(long, default_value = "il,manual,scq,mdp,hybrid,dvf", value_delimiter = ',')]
+    methods: Vec<String>,
+    #[command(flatten)]
+    exp: ExperimentArgs,
+}
+
+#[derive(Args)]
+struct EvalArgs {
+    /// A policy file written by train (policy-<run>.bin).
+    #[arg(long)]
+    policy: PathBuf,
+    /// Starting configurations (CSV: prey_x,prey_y,pred0_x,pred0_y,pred1_x,pred1_y).
+    #[arg(long)]
+    starts: PathBuf,
+    /// Episodes per starting configuration.
+    #[arg(long, default_value_t = 5)]
+    repeats: u32,
+    /// Seed of the prey's moves.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Step cap of an episode.
+    #[arg(long, default_value_t = 1000)]
+    max_steps: u32,
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    /// Methods to measure.
+    #[arg(long, default_value = "scq,mdp,il,hybrid", value_delimiter = ',')]
+    methods: Vec<String>,
+    /// Training episodes per run for each measurement.
+    #[arg(long, default_value_t = 20_000)]
+    episodes: u64,
+    /// Runs (lanes) per measurement.
+    #[arg(long, default_value_t = 10)]
+    runs: u16,
+    /// Also time one full paper protocol run of SCQ (500k episodes, 1,001 test points).
+    #[arg(long)]
+    full: bool,
+}
+
+fn main() {
+    if let Err(e) = run() {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_env("SCQ_LOG").unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn")),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let cli = Cli::parse();
+    match cli.command {
+        Command::Train(a) => {
+            let cfg = a.exp.load(a.method.as_deref())?;
+            let out = experiment::train(&cfg, &a.out, !a.exp.quiet)?;
+            let s = &out.summary;
+            println!(
+                "{}: capture time {:.2} ± {:.2} over {} runs ({} rules, {:.1} s, {:.2} M training steps/s); outputs in {}",
+                s.method,
+                s.final_capture_time_mean,
+                s.final_capture_time_sd,
+                s.runs,
+                s.q_values,
+                s.wall_seconds,
+                s.training_steps_per_second / 1e6,
+                a.out.display()
+            );
+        }
+        Command::Reproduce(a) => {
+            let base = a.exp.load(None)?;
+            launch::reproduce::reproduce(&base, &a.methods, &a.out, &a.exp.set, !a.exp.quiet)?;
+        }
+        Command::Eval(a) => {
+            let policy = PolicyFile::load(&a.policy)?;
+            let cfg = policy.config()?;
+            let starts = env_server::load_starts(&a.starts, &cfg.world)?;
+            let r = experiment::eval(&policy, starts, a.repeats, a.seed, a.max_steps)?;
+            println!("{}", serde_json::to_string_pretty(&r)?);
+        }
+        Command::Solve { file } => {
+            let text = std::fs::read_to_string(&file).with_context(|| format!("cannot read {}", file.display()))?;
+            let problem: agent::solve::Problem =
+                serde_json::from_str(&text).with_context(|| format!("{} is not a valid problem", file.display()))?;
+            let s = problem.solve().map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
+            println!("{}", serde_json::to_string(&s)?);
+        }
+        Command::Bench(a) => launch::bench::bench(&a.methods, a.episodes, a.runs, a.full)?,
+    }
+    Ok(())
+}

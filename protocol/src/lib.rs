@@ -25,3 +25,13 @@ pub const PROTOCOL_VERSION: u32 = 1;
 
 /// Index of an agent (predator), `0..predators`.
 pub type AgentId = u8;
+
+/// Derives a seed for one purpose (`a`, `b`) from a run seed: splitmix64 of a mix. Portable,
+/// so every process derives the same streams from the same run seed.
+pub fn derive_seed(seed: u64, a: u64, b: u64) -> u64 {
+    let mut z = seed ^ a.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ b.wrapping_mul(0xD1B5_4A32_D192_ED03);
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}

@@ -1,0 +1,304 @@
+//! The paper's rule sets (§7 and §3–4), all as value rules for the one engine.
+//!
+//! | method | agent 0 | other agents | Eq. 10 becomes |
+//! |---|---|---|---|
+//! | `scq` | 495 individual + 25 joint per coordinated state (31,695) | 495 individual | SCQ |
+//! | `il` | individual rules over the full relative state (48,510) | same | Q-learning per agent |
+//! | `mdp` | one joint rule per state and joint action (242,550) | none | Q-learning on ΣR |
+//! | `hybrid` | joint in coordinated states + individual full-state in the others | individual | Eqs. 4, 5 |
+//!
+//! Joint rules of a pair are owned by its lower-numbered predator; with more than two
+//! predators `scq` has them for every pair.
+
+use protocol::{AgentId, Feature, Grid, Observation, Offset, WorldConfig, NUM_ACTIONS};
+use serde::{Deserialize, Serialize};
+
+use crate::rules::{RuleSet, ValueRule};
+
+/// The learning methods of the paper.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Method {
+    /// Sparse cooperative Q-learning (§6, §7).
+    Scq,
+    /// Independent learners (§3.2).
+    Il,
+    /// MDP learners: one joint table (§3.1).
+    Mdp,
+    /// The §4 coordinated-states hybrid.
+    Hybrid,
+    /// Distributed value functions (Schneider et al. 1999, §8) on the IL rule set.
+    Dvf,
+    /// The hand-written policy of §7.
+    Manual,
+}
+
+impl Method {
+    /// All methods.
+    pub const ALL: [Method; 6] = [Method::Il, Method::Manual, Method::Scq, Method::Mdp, Method::Hybrid, Method::Dvf];
+
+    /// The key used on the command line and in files.
+    pub fn key(self) -> &'static str {
+        match self {
+            Method::Scq => "scq",
+            Method::Il => "il",
+            Method::Mdp => "mdp",
+            Method::Hybrid => "hybrid",
+            Method::Dvf => "dvf",
+            Method::Manual => "manual",
+        }
+    }
+
+    /// Parses [`Method::key`].
+    pub fn parse(s: &str) -> Option<Method> {
+        Method::ALL.into_iter().find(|m| m.key() == s)
+    }
+}
+
+/// Whether SCQ's individual rules also apply in coordinated states.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum IndividualRules {
+    /// Only in uncoordinated states ("495 for the 99 uncoordinated states"): their state
+    /// context includes `coordinated = false`. Default.
+    #[default]
+    Uncoordinated,
+    /// In every state.
+    Everywhere,
+}
+
+/// Parameters of the rule construction.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RuleConfig {
+    /// Initial payoff of every rule (75, the maximal reward of an episode).
+    pub initial_value: f64,
+    /// Distance that makes two predators coordinated (2).
+    pub coordination_radius: u32,
+    /// Where SCQ's individual rules apply.
+    pub individual_rules: IndividualRules,
+    /// Largest number of rules one agent may be given (guards against exponential sets).
+    pub max_rules_per_agent: usize,
+}
+
+impl Default for RuleConfig {
+    fn default() -> Self {
+        RuleConfig {
+            initial_value: 75.0,
+            coordination_radius: 2,
+            individual_rules: IndividualRules::Uncoordinated,
+            max_rules_per_agent: 20_000_000,
+        }
+    }
+}
+
+fn valid_offsets(grid: Grid) -> Vec<Offset> {
+    (1..grid.cells() as u16).map(|i| grid.offset_from_index(i)).collect()
+}
+
+/// Every observation predator `me` can have (prey and other predators on distinct cells,
+/// none on `me`'s cell), calling `f` with it.
+fn for_each_state(world: &WorldConfig, me: AgentId, mut f: impl FnMut(&Observation)) {
+    let grid = world.grid();
+    let offs = valid_offsets(grid);
+    let n = world.predators;
+    let others: Vec<AgentId> = (0..n).filter(|&j| j != me).collect();
+    let mut obs = Observation { me, predators: n, ..Default::default() };
+    fn rec(
+        k: usize,
+        others: &[AgentId],
+        offs: &[Offset],
+        obs: &mut Observation,
+        used: &mut Vec<Offset>,
+        f: &mut dyn FnMut(&Observation),
+    ) {
+        if k == others.len() {
+            f(obs);
+            return;
+        }
+        for &q in offs {
+            if used.contains(&q) {
+                continue;
+            }
+            obs.others[others[k] as usize] = q;
+            used.push(q);
+            rec(k + 1, others, offs, obs, used, f);
+            used.pop();
+        }
+    }
+    for &p in &offs {
+        obs.prey = p;
+        let mut used = vec![p];
+        rec(0, &others, &offs, &mut obs, &mut used, &mut f);
+    }
+}
+
+/// The (prey, other) offset pairs of the coordinated states of a pair, seen from one of them
+/// (1,248 on the paper's 10×10 grid with radius 2).
+pub fn coordinated_pairs(grid: Grid, radius: u32) -> Vec<(Offset, Offset)> {
+    let offs = valid_offsets(grid);
+    let mut out = Vec::new();
+    for &p in &offs {
+        for &q in &offs {
+            if q == p {
+                continue;
+            }
+            let mut obs = Observation { me: 0, predators: 2, prey: p, ..Default::default() };
+            obs.others[1] = q;
+            if obs.pair_coordinated(grid, 0, 1, radius) {
+                out.push((p, q));
+            }
+        }
+    }
+    out
+}
+
+fn joint_actions(agents: &[AgentId]) -> Vec<Vec<(AgentId, u8)>> {
+    let mut out = vec![vec![]];
+    for &a in agents {
+        out = out
+            .into_iter()
+            .flat_map(|prefix| {
+                (0..NUM_ACTIONS as u8).map(move |act| {
+                    let mut v = prefix.clone();
+                    v.push((a, act));
+                    v
+                })
+            })
+            .collect();
+    }
+    out
+}
+
+fn full_state(obs: &Observation, grid: Grid) -> Vec<(Feature, u16)> {
+    let mut s = vec![(Feature::Prey, grid.offset_index(obs.prey))];
+    for j in 0..obs.predators {
+        if j != obs.me {
+            s.push((Feature::Predator(j), grid.offset_index(obs.others[j as usize])));
+        }
+    }
+    s
+}
+
+/// The rules agent `me` owns under `method` (empty for the manual policy).
+pub fn paper_rules(method: Method, world: &WorldConfig, rc: &RuleConfig, me: AgentId) -> Result<RuleSet, String> {
+    let grid = world.grid();
+    let n = world.predators;
+    let v = rc.initial_value;
+    let cells = grid.cells() as f64;
+    let states_full = (1..n as u32).fold(cells - 1.0, |acc, k| acc * (cells - 1.0 - k as f64));
+    let estimate = match method {
+        Method::Il | Method::Dvf | Method::Hybrid => states_full * NUM_ACTIONS as f64,
+        Method::Mdp if me == 0 => states_full * (NUM_ACTIONS as f64).powi(n as i32),
+        _ => 0.0,
+    };
+    if estimate > rc.max_rules_per_agent as f64 {
+        return Err(format!(
+            "method {} with {n} predators needs about {estimate:.0} rules for agent {me}, more than \
+             rules.max_rules_per_agent = {}",
+            method.key(),
+            rc.max_rules_per_agent
+        ));
+    }
+    let mut rules = Vec::new();
+    match method {
+        Method::Manual => {}
+        Method::Scq => {
+            for p in valid_offsets(grid) {
+                for a in 0..NUM_ACTIONS as u8 {
+                    let mut state = vec![(Feature::Prey, grid.offset_index(p))];
+                    if rc.individual_rules == IndividualRules::Uncoordinated {
+                        state.push((Feature::Coordinated, 0));
+                    }
+                    rules.push(ValueRule { state, actions: vec![(me, a)], value: v });
+                }
+            }
+            let pairs = coordinated_pairs(grid, rc.coordination_radius);
+            for j in me + 1..n {
+                for &(p, q) in &pairs {
+                    for acts in joint_actions(&[me, j]) {
+                        rules.push(ValueRule {
+                            state: vec![(Feature::Prey, grid.offset_index(p)), (Feature::Predator(j), grid.offset_index(q))],
+                            actions: acts,
+                            value: v,
+                        });
+                    }
+                }
+            }
+        }
+        Method::Il | Method::Dvf => {
+            for_each_state(world, me, |obs| {
+                for a in 0..NUM_ACTIONS as u8 {
+                    rules.push(ValueRule { state: full_state(obs, grid), actions: vec![(me, a)], value: v });
+                }
+            });
+        }
+        Method::Mdp => {
+            if me == 0 {
+                let all: Vec<AgentId> = (0..n).collect();
+                let joints = joint_actions(&all);
+                for_each_state(world, me, |obs| {
+                    for acts in &joints {
+                        rules.push(ValueRule { state: full_state(obs, grid), actions: acts.clone(), value: v });
+                    }
+                });
+            }
+        }
+        Method::Hybrid => {
+            if n != 2 {
+                return Err(format!("the §4 hybrid is defined here for 2 predators, not {n}"));
+            }
+            let coordinated = |obs: &Observation| obs.coordinated(grid, rc.coordination_radius);
+            for_each_state(world, me, |obs| {
+                if coordinated(obs) {
+                    if me == 0 {
+                        for acts in joint_actions(&[0, 1]) {
+                            rules.push(ValueRule { state: full_state(obs, grid), actions: acts, value: v });
+                        }
+                    }
+                } else {
+                    for a in 0..NUM_ACTIONS as u8 {
+                        rules.push(ValueRule { state: full_state(obs, grid), actions: vec![(me, a)], value: v });
+                    }
+                }
+            });
+        }
+    }
+    Ok(RuleSet { rules })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn count(method: Method) -> Vec<usize> {
+        let w = WorldConfig::default();
+        (0..2).map(|i| paper_rules(method, &w, &RuleConfig::default(), i).unwrap().len()).collect()
+    }
+
+    #[test]
+    fn coordinated_state_count_is_the_papers() {
+        assert_eq!(coordinated_pairs(Grid { width: 10, height: 10 }, 2).len(), 1_248);
+    }
+
+    #[test]
+    fn rule_counts_are_the_papers() {
+        assert_eq!(count(Method::Scq), vec![31_695, 495]);
+        assert_eq!(count(Method::Scq).iter().sum::<usize>(), 32_190);
+        assert_eq!(count(Method::Il), vec![48_510, 48_510]);
+        assert_eq!(count(Method::Il).iter().sum::<usize>(), 97_020);
+        assert_eq!(count(Method::Mdp), vec![242_550, 0]);
+        // §4 hybrid: 1,248 coordinated states × 25 joint + 8,454 uncoordinated × 5 per agent.
+        assert_eq!(count(Method::Hybrid), vec![31_200 + 42_270, 42_270]);
+        assert_eq!(99 * 98 - 1_248, 8_454);
+    }
+
+    #[test]
+    fn scq_for_more_predators_has_rules_for_every_pair() {
+        let w = WorldConfig { predators: 3, ..WorldConfig::default() };
+        let rc = RuleConfig::default();
+        let n: Vec<usize> = (0..3).map(|i| paper_rules(Method::Scq, &w, &rc, i).unwrap().len()).collect();
+        assert_eq!(n, vec![495 + 2 * 31_200, 495 + 31_200, 495]);
+        assert!(paper_rules(Method::Mdp, &w, &RuleConfig { max_rules_per_agent: 1_000_000, ..rc }, 0).is_err());
+    }
+}

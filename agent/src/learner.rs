@@ -1,0 +1,790 @@
+//! The agent state machine: conditioning, variable elimination, exploration and the SCQ
+//! update (Eq. 9, Eq. 10), driven only by messages.
+//!
+//! One training step for transition (s, a, R, s') at an agent `me` (all lanes at once):
+//! 1. [`Observations`] arrive with s', R_me and the executed joint action a. The agent reads
+//!    its rules active in (s, a) and their contributions ρ_j/n_j to every member's Q_i(s, a)
+//!    (Eq. 9) — after the previous step's writes and before this step's.
+//! 2. It conditions its rules on s' and runs variable elimination ([`Eliminator`]) → a*.
+//!    It explores (ε-greedy) and sends its executed action to the env.
+//! 3. [`Decisions`] (a*_me) go to the owners of rules `me` is in; with the members' a* the
+//!    owner reads its rules active in (s', a*) → contributions to Q_i(s', a*).
+//! 4. [`Contributions`] go to the members; each member sums them into Q_i(s,a), Q_i(s',a*)
+//!    and returns `δ_i = R_i + γ Q_i(s',a*) − Q_i(s,a)` in [`Deltas`] (no bootstrap after a
+//!    terminal transition).
+//! 5. The owner writes `ρ_j += α Σ_{i∈j} δ_i` (Eq. 10) for every active rule: all deltas are
+//!    complete before any rule is written.
+//!
+//! One variable elimination per step serves both the update of the previous transition and the
+//! action in s' (the greedy action in s' is computed before the update of (s, a)).
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+use protocol::{
+    Actions, AgentDone, AgentId, Contributions, Decisions, Deltas, Endpoint, Envelope, FactorBatch, Header,
+    LaneContribution, LaneDecision, Learn, Message, Observations, PhaseKind, PhaseStart, ProtocolError, WorldConfig,
+    MAX_AGENTS, NO_ACTION,
+};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::manual::manual_joint_action;
+use protocol::derive_seed;
+use crate::rules::{CompiledRules, ConditionScratch, NO_BUCKET};
+use crate::ve::{Eliminator, Topology, VeState};
+
+/// How ε-greedy exploration is drawn.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Exploration {
+    /// Each agent explores on its own: with probability ε it takes a uniformly random action.
+    /// Default.
+    #[default]
+    PerAgent,
+    /// With probability ε the whole joint action is random; every agent draws from an identical
+    /// stream seeded alike (the paper's "same random number generator" for MDP learners).
+    Joint,
+}
+
+/// What the bootstrap term of the update is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Target {
+    /// Eq. 10: `γ Q_i(s', a*)`. Default.
+    #[default]
+    Sparse,
+    /// Distributed value functions (Schneider et al. 1999, as in §8): `γ Σ_j f(i,j) Q_j(s', a*)`
+    /// with f averaging evenly over all agents. Needs rules without shared members.
+    MixedValues,
+}
+
+/// Learning parameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnConfig {
+    /// Learning rate α (0.3).
+    pub alpha: f64,
+    /// Discount γ (0.9).
+    pub gamma: f64,
+    /// Exploration probability ε (0.2).
+    pub epsilon: f64,
+    /// Exploration mode (`per_agent`).
+    pub exploration: Exploration,
+    /// Update target: Eq. 10, or mixed values for `dvf` (set by the method, not by the file).
+    #[serde(skip)]
+    pub target: Target,
+}
+
+impl Default for LearnConfig {
+    fn default() -> Self {
+        LearnConfig { alpha: 0.3, gamma: 0.9, epsilon: 0.2, exploration: Exploration::PerAgent, target: Target::Sparse }
+    }
+}
+
+impl LearnConfig {
+    /// Checks ranges; the error names the key (prefixed by `prefix`).
+    pub fn validate(&self, prefix: &str) -> Result<(), protocol::ConfigError> {
+        for (k, v, lo, hi) in
+            [("alpha", self.alpha, 0.0, 1.0), ("gamma", self.gamma, 0.0, 1.0), ("epsilon", self.epsilon, 0.0, 1.0)]
+        {
+            if !(lo..=hi).contains(&v) {
+                return Err(protocol::ConfigError::new(format!("{prefix}{k}"), format!("{v} is not in [{lo}, {hi}]")));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// How an agent chooses actions.
+#[derive(Clone, Debug)]
+pub enum Behaviour {
+    /// By its value rules (shared structure; values are per run).
+    Rules(Arc<CompiledRules>),
+    /// By the manual policy.
+    Manual,
+}
+
+/// An error that stops the agent from acting on a message.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum AgentError {
+    /// The message was rejected.
+    #[error(transparent)]
+    Protocol(#[from] ProtocolError),
+    /// A configuration that cannot work.
+    #[error("agent configuration: {0}")]
+    Config(String),
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Stage {
+    Idle,
+    Ve,
+    Decisions,
+    Contributions,
+    Deltas,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Lane {
+    run: u16,
+    learn: Learn,
+    act: bool,
+    reward: f64,
+    greedy: u8,
+    executed: u8,
+    /// Contributions of my active rules in (s, a) to each member's Q.
+    q_current: [f64; MAX_AGENTS],
+    /// Contributions of my active rules in (s', a*) to each member's Q.
+    q_next: [f64; MAX_AGENTS],
+    /// δ of every member of my rules.
+    delta: [f64; MAX_AGENTS],
+    active_start: u32,
+    active_end: u32,
+}
+
+/// One predator's agent: holds only its own rules, one value table per run.
+pub struct Agent {
+    me: AgentId,
+    run_id: u64,
+    world: WorldConfig,
+    radius: u32,
+    learn: LearnConfig,
+    behaviour: Behaviour,
+    topology: Topology,
+    members: Vec<AgentId>,
+    owners: Vec<AgentId>,
+    decision_to: Vec<AgentId>,
+    decision_from: Vec<AgentId>,
+    tables: Vec<Vec<f64>>,
+    explore: Vec<ChaCha8Rng>,
+    // Phase.
+    phase: Option<u32>,
+    kind: PhaseKind,
+    elim: Option<Eliminator>,
+    // Step.
+    header: Header,
+    stage: Stage,
+    lanes: Vec<Lane>,
+    prev_buckets: Vec<u32>,
+    cur_buckets: Vec<u32>,
+    active_rules: Vec<u32>,
+    got_decisions: Vec<Option<Vec<LaneDecision>>>,
+    got_contributions: Vec<Option<Vec<LaneContribution>>>,
+    got_deltas: Vec<Option<Vec<f64>>>,
+    deferred: VecDeque<Message>,
+    scratch: ConditionScratch,
+    local: FactorBatch,
+    steps_done: u64,
+}
+
+impl Agent {
+    /// A new agent `me` of run `run_id` with `runs` value tables, all seeded from `seed`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        me: AgentId,
+        run_id: u64,
+        seed: u64,
+        runs: usize,
+        world: WorldConfig,
+        radius: u32,
+        learn: LearnConfig,
+        behaviour: Behaviour,
+        topology: Topology,
+    ) -> Result<Agent, AgentError> {
+        let members = topology.members_of(me);
+        let owners = topology.owners_of(me);
+        let n = topology.agents() as AgentId;
+        let (decision_to, decision_from) = match learn.target {
+            Target::Sparse => (owners.clone(), members.clone()),
+            Target::MixedValues => {
+                if !members.is_empty() {
+                    return Err(AgentError::Config(format!(
+                        "the mixed-values target (dvf) needs rules without other members, agent {me} shares rules with {members:?}"
+                    )));
+                }
+                let all: Vec<AgentId> = (0..n).filter(|&j| j != me).collect();
+                (all.clone(), all)
+            }
+        };
+        let tables = match &behaviour {
+            Behaviour::Rules(c) => vec![c.initial.clone(); runs],
+            Behaviour::Manual => vec![Vec::new(); runs],
+        };
+        let explore = (0..runs)
+            .map(|r| {
+                let stream = match learn.exploration {
+                    Exploration::PerAgent => me as u64 + 1,
+                    Exploration::Joint => 0,
+                };
+                ChaCha8Rng::seed_from_u64(derive_seed(seed, 0xE8_0000 + r as u64, stream))
+            })
+            .collect();
+        Ok(Agent {
+            me,
+            run_id,
+            world,
+            radius,
+            learn,
+            behaviour,
+            got_decisions: vec![None; decision_from.len()],
+            got_contributions: vec![None; owners.len()],
+            got_deltas: vec![None; members.len()],
+            members,
+            owners,
+            decision_to,
+            decision_from,
+            topology,
+            tables,
+            explore,
+            phase: None,
+            kind: PhaseKind::Test { max_steps: 0 },
+            elim: None,
+            header: Header::new(run_id, 0, 0),
+            stage: Stage::Idle,
+            lanes: Vec::new(),
+            prev_buckets: Vec::new(),
+            cur_buckets: Vec::new(),
+            active_rules: Vec::new(),
+            deferred: VecDeque::new(),
+            scratch: ConditionScratch::default(),
+            local: FactorBatch::default(),
+            steps_done: 0,
+        })
+    }
+
+    /// This agent's id.
+    pub fn id(&self) -> AgentId {
+        self.me
+    }
+
+    /// The value table of `run`, in compiled order.
+    pub fn table(&self, run: usize) -> &[f64] {
+        &self.tables[run]
+    }
+
+    /// Replaces the value table of `run` (compiled order), e.g. from a policy file.
+    pub fn set_table(&mut self, run: usize, values: Vec<f64>) -> Result<(), AgentError> {
+        let want = self.tables[run].len();
+        if values.len() != want {
+            return Err(AgentError::Config(format!(
+                "agent {}: a table of {} values does not fit {} rules",
+                self.me,
+                values.len(),
+                want
+            )));
+        }
+        self.tables[run] = values;
+        Ok(())
+    }
+
+    /// The compiled rules, if any.
+    pub fn rules(&self) -> Option<&CompiledRules> {
+        match &self.behaviour {
+            Behaviour::Rules(c) => Some(c),
+            Behaviour::Manual => None,
+        }
+    }
+
+    /// Agent-steps processed (for throughput reports).
+    pub fn steps_done(&self) -> u64 {
+        self.steps_done
+    }
+
+    fn npat(&self) -> usize {
+        self.rules().map_or(0, |c| c.patterns())
+    }
+
+    /// Handles one message; appends what it sends to `out`.
+    pub fn on_message(&mut self, msg: Message, out: &mut Vec<Envelope>) -> Result<(), AgentError> {
+        msg.check(self.run_id)?;
+        self.handle(msg, out)?;
+        // Messages of a later step that arrived early, now that their step may have begun.
+        while let Some(pos) = self.deferred.iter().position(|m| self.ready(m)) {
+            let Some(m) = self.deferred.remove(pos) else { break };
+            self.handle(m, out)?;
+        }
+        Ok(())
+    }
+
+    fn ready(&self, m: &Message) -> bool {
+        match m {
+            Message::Observations(_) => self.stage == Stage::Idle,
+            other => self.stage != Stage::Idle && other.header().step == self.header.step,
+        }
+    }
+
+    fn handle(&mut self, msg: Message, out: &mut Vec<Envelope>) -> Result<(), AgentError> {
+        let from = msg.from();
+        let malformed = |what: String| AgentError::Protocol(ProtocolError::Malformed { from, what });
+        if let Message::PhaseStart(p) = &msg {
+            if self.stage != Stage::Idle {
+                return Err(malformed(format!("agent {} got a new phase during step {}", self.me, self.header.step)));
+            }
+            return self.start_phase(p);
+        }
+        let h = *msg.header();
+        if Some(h.phase) != self.phase {
+            return Err(malformed(format!("phase {} is not the current phase {:?}", h.phase, self.phase)));
+        }
+        let current = self.stage != Stage::Idle && h.step == self.header.step;
+        match msg {
+            Message::Observations(m) => {
+                if self.stage != Stage::Idle {
+                    if h.step > self.header.step {
+                        self.deferred.push_back(Message::Observations(m));
+                        return Ok(());
+                    }
+                    return Err(malformed(format!("observations for step {} during step {}", h.step, self.header.step)));
+                }
+                self.on_observations(m, out)?;
+            }
+            other if !current => {
+                if self.stage == Stage::Idle || h.step > self.header.step {
+                    // Belongs to the next step (its sender is ahead of us): keep it for later.
+                    self.deferred.push_back(other);
+                    return Ok(());
+                }
+                return Err(malformed(format!("message for old step {} during step {}", h.step, self.header.step)));
+            }
+            Message::Factors(m) => {
+                let elim = self.elim.as_mut().ok_or_else(|| malformed("payoffs without a phase".into()))?;
+                elim.on_factors(&m, out)?;
+                self.advance(out)?;
+            }
+            Message::Assignment(m) => {
+                let elim = self.elim.as_mut().ok_or_else(|| malformed("assignment without a phase".into()))?;
+                elim.on_assignment(&m, out)?;
+                self.advance(out)?;
+            }
+            Message::Decisions(m) => {
+                let k = self.decision_from.iter().position(|&a| a == m.from);
+                let k = k.ok_or_else(|| malformed(format!("agent {} expects no decisions from it", self.me)))?;
+                if m.lanes.len() != self.lanes.len() {
+                    return Err(malformed("decisions with a wrong lane count".into()));
+                }
+                if self.got_decisions[k].replace(m.lanes).is_some() {
+                    return Err(malformed("decisions sent twice".into()));
+                }
+                self.advance(out)?;
+            }
+            Message::Contributions(m) => {
+                let k = self.owners.iter().position(|&a| a == m.from);
+                let k = k.ok_or_else(|| malformed(format!("agent {} expects no contributions from it", self.me)))?;
+                if m.lanes.len() != self.lanes.len() {
+                    return Err(malformed("contributions with a wrong lane count".into()));
+                }
+                if self.got_contributions[k].replace(m.lanes).is_some() {
+                    return Err(malformed("contributions sent twice".into()));
+                }
+                self.advance(out)?;
+            }
+            Message::Deltas(m) => {
+                let k = self.members.iter().position(|&a| a == m.from);
+                let k = k.ok_or_else(|| malformed(format!("agent {} expects no deltas from it", self.me)))?;
+                if m.lanes.len() != self.lanes.len() {
+                    return Err(malformed("deltas with a wrong lane count".into()));
+                }
+                if self.got_deltas[k].replace(m.lanes).is_some() {
+                    return Err(malformed("deltas sent twice".into()));
+                }
+                self.advance(out)?;
+            }
+            other => return Err(malformed(format!("agents do not take {:?}", std::mem::discriminant(&other)))),
+        }
+        Ok(())
+    }
+
+    fn start_phase(&mut self, p: &PhaseStart) -> Result<(), AgentError> {
+        let from = Endpoint::Coordinator;
+        for (l, spec) in p.lanes.iter().enumerate() {
+            if spec.run as usize >= self.tables.len() {
+                return Err(AgentError::Protocol(ProtocolError::Malformed {
+                    from,
+                    what: format!("lane {l} names run {} but this agent has {} runs", spec.run, self.tables.len()),
+                }));
+            }
+        }
+        if matches!(self.behaviour, Behaviour::Rules(_)) {
+            let e = Eliminator::new(self.me, &self.topology, &p.order)
+                .map_err(|what| AgentError::Protocol(ProtocolError::Malformed { from, what }))?;
+            self.elim = Some(e);
+        }
+        self.phase = Some(p.header.phase);
+        self.kind = p.kind;
+        let lane = |run: u16| Lane {
+            run,
+            learn: Learn::Nothing,
+            act: false,
+            reward: 0.0,
+            greedy: NO_ACTION,
+            executed: NO_ACTION,
+            q_current: [0.0; MAX_AGENTS],
+            q_next: [0.0; MAX_AGENTS],
+            delta: [0.0; MAX_AGENTS],
+            active_start: 0,
+            active_end: 0,
+        };
+        self.lanes = p.lanes.iter().map(|s| lane(s.run)).collect();
+        let np = self.npat();
+        self.prev_buckets = vec![NO_BUCKET; p.lanes.len() * np];
+        self.cur_buckets = vec![NO_BUCKET; p.lanes.len() * np];
+        self.deferred.clear();
+        Ok(())
+    }
+
+    fn training(&self) -> bool {
+        matches!(self.kind, PhaseKind::Train { .. })
+    }
+
+    fn on_observations(&mut self, m: Observations, out: &mut Vec<Envelope>) -> Result<(), AgentError> {
+        let from = Endpoint::Env;
+        if m.to != self.me || m.lanes.len() != self.lanes.len() {
+            return Err(AgentError::Protocol(ProtocolError::Malformed {
+                from,
+                what: format!(
+                    "observations for agent {} with {} lanes, this is agent {} with {} lanes",
+                    m.to,
+                    m.lanes.len(),
+                    self.me,
+                    self.lanes.len()
+                ),
+            }));
+        }
+        self.header = m.header;
+        let grid = self.world.grid();
+        let training = self.training();
+        let np = self.npat();
+        self.active_rules.clear();
+        self.local.clear();
+        for (l, lo) in m.lanes.iter().enumerate() {
+            if lo.act && (lo.obs.me != self.me || lo.obs.predators as usize != self.topology.agents()) {
+                return Err(AgentError::Protocol(ProtocolError::Malformed {
+                    from,
+                    what: format!("lane {l}: observation of agent {} among {} predators", lo.obs.me, lo.obs.predators),
+                }));
+            }
+            let lane = &mut self.lanes[l];
+            lane.learn = if training { lo.learn } else { Learn::Nothing };
+            lane.act = lo.act;
+            lane.reward = lo.reward;
+            lane.q_current = [0.0; MAX_AGENTS];
+            lane.q_next = [0.0; MAX_AGENTS];
+            lane.delta = [0.0; MAX_AGENTS];
+            lane.greedy = NO_ACTION;
+            lane.executed = NO_ACTION;
+            let Behaviour::Rules(rules) = &self.behaviour else { continue };
+            lane.active_start = self.active_rules.len() as u32;
+            if lane.learn != Learn::Nothing {
+                for (a, &act) in lo.joint_action[..self.topology.agents()].iter().enumerate() {
+                    if act >= self.topology.actions[a] {
+                        return Err(AgentError::Protocol(ProtocolError::Malformed {
+                            from,
+                            what: format!("lane {l}: executed action {act} of agent {a} is out of range"),
+                        }));
+                    }
+                }
+                let table = &self.tables[lane.run as usize];
+                let active = &mut self.active_rules;
+                let q = &mut lane.q_current;
+                rules.for_each_active(&self.prev_buckets[l * np..(l + 1) * np], &lo.joint_action, |r, scope| {
+                    active.push(r as u32);
+                    let share = table[r] / scope.len as f64;
+                    for &i in scope.as_slice() {
+                        q[i as usize] += share;
+                    }
+                });
+            }
+            lane.active_end = self.active_rules.len() as u32;
+            let buckets = &mut self.cur_buckets[l * np..(l + 1) * np];
+            if lo.act {
+                let features = lo.obs.features(grid, self.radius);
+                rules.matching(&features, buckets);
+                rules.condition_into(buckets, &self.tables[lane.run as usize], &mut self.local, &mut self.scratch);
+            } else {
+                buckets.fill(NO_BUCKET);
+            }
+            self.local.end_lane(0.0);
+        }
+        for d in self.got_decisions.iter_mut() {
+            *d = None;
+        }
+        for d in self.got_contributions.iter_mut() {
+            *d = None;
+        }
+        for d in self.got_deltas.iter_mut() {
+            *d = None;
+        }
+        self.stage = Stage::Ve;
+        match &self.behaviour {
+            Behaviour::Manual => {
+                for (l, lo) in m.lanes.iter().enumerate() {
+                    if lo.act {
+                        let joint = manual_joint_action(&lo.obs, grid);
+                        self.lanes[l].greedy = joint[self.me as usize] as u8;
+                    }
+                }
+            }
+            Behaviour::Rules(_) => {
+                let active: Vec<bool> = m.lanes.iter().map(|lo| lo.act).collect();
+                if active.iter().any(|&a| a) {
+                    let local = std::mem::take(&mut self.local);
+                    if let Some(e) = self.elim.as_mut() {
+                        e.start(self.header, &active, local, out);
+                    }
+                } else if let Some(e) = self.elim.as_mut() {
+                    // Nothing to decide this step; keep the eliminator idle.
+                    e.finish();
+                }
+            }
+        }
+        self.advance(out)
+    }
+
+    fn advance(&mut self, out: &mut Vec<Envelope>) -> Result<(), AgentError> {
+        loop {
+            match self.stage {
+                Stage::Idle => return Ok(()),
+                Stage::Ve => {
+                    if let (Behaviour::Rules(_), Some(e)) = (&self.behaviour, self.elim.as_ref()) {
+                        let acting = self.lanes.iter().any(|l| l.act);
+                        if acting && e.state() != VeState::Decided {
+                            return Ok(());
+                        }
+                        if acting {
+                            for (l, lane) in self.lanes.iter_mut().enumerate() {
+                                lane.greedy = e.greedy(l);
+                            }
+                        }
+                    }
+                    self.act(out);
+                    if let Some(e) = self.elim.as_mut() {
+                        e.finish();
+                    }
+                    if !self.training() || matches!(self.behaviour, Behaviour::Manual) {
+                        self.finish_step(out);
+                        continue;
+                    }
+                    self.send_decisions(out);
+                    self.stage = Stage::Decisions;
+                }
+                Stage::Decisions => {
+                    if self.got_decisions.iter().any(Option::is_none) {
+                        return Ok(());
+                    }
+                    self.send_contributions(out);
+                    self.stage = Stage::Contributions;
+                }
+                Stage::Contributions => {
+                    if self.got_contributions.iter().any(Option::is_none) {
+                        return Ok(());
+                    }
+                    self.send_deltas(out);
+                    self.stage = Stage::Deltas;
+                }
+                Stage::Deltas => {
+                    if self.got_deltas.iter().any(Option::is_none) {
+                        return Ok(());
+                    }
+                    self.update();
+                    self.finish_step(out);
+                }
+            }
+        }
+    }
+
+    fn act(&mut self, out: &mut Vec<Envelope>) {
+        let training = self.training();
+        let eps = self.learn.epsilon;
+        let n = self.topology.agents();
+        let my_actions = self.topology.actions[self.me as usize] as u32;
+        let mut actions = Vec::with_capacity(self.lanes.len());
+        for lane in self.lanes.iter_mut() {
+            if !lane.act {
+                actions.push(NO_ACTION);
+                continue;
+            }
+            let mut a = lane.greedy;
+            if training && eps > 0.0 {
+                let rng = &mut self.explore[lane.run as usize];
+                match self.learn.exploration {
+                    Exploration::PerAgent => {
+                        if rng.random_bool(eps) {
+                            a = rng.random_range(0..my_actions) as u8;
+                        }
+                    }
+                    Exploration::Joint => {
+                        if rng.random_bool(eps) {
+                            for j in 0..n {
+                                let r = rng.random_range(0..self.topology.actions[j] as u32) as u8;
+                                if j == self.me as usize {
+                                    a = r;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            lane.executed = a;
+            actions.push(a);
+        }
+        if self.lanes.iter().any(|l| l.act) {
+            out.push(Envelope {
+                to: Endpoint::Env,
+                msg: Message::Actions(Actions { header: self.header, from: self.me, lanes: actions }),
+            });
+        }
+    }
+
+    /// The own rules' part of Q_me(s', a*) — used by the mixed-values target, where the own rules
+    /// are all of Q_me.
+    fn own_next_value(&self, l: usize) -> f64 {
+        let Behaviour::Rules(rules) = &self.behaviour else { return 0.0 };
+        let lane = &self.lanes[l];
+        if lane.learn != Learn::Bootstrap || lane.greedy == NO_ACTION {
+            return 0.0;
+        }
+        let np = rules.patterns();
+        let mut joint = [0u8; MAX_AGENTS];
+        joint[self.me as usize] = lane.greedy;
+        let table = &self.tables[lane.run as usize];
+        let mut v = 0.0;
+        rules.for_each_active(&self.cur_buckets[l * np..(l + 1) * np], &joint, |r, scope| {
+            v += table[r] / scope.len as f64;
+        });
+        v
+    }
+
+    fn send_decisions(&mut self, out: &mut Vec<Envelope>) {
+        if self.decision_to.is_empty() {
+            return;
+        }
+        let lanes: Vec<LaneDecision> = (0..self.lanes.len())
+            .map(|l| LaneDecision {
+                greedy: self.lanes[l].greedy,
+                value: if self.learn.target == Target::MixedValues { self.own_next_value(l) } else { 0.0 },
+            })
+            .collect();
+        for &to in &self.decision_to {
+            out.push(Envelope {
+                to: Endpoint::Agent(to),
+                msg: Message::Decisions(Decisions { header: self.header, from: self.me, to, lanes: lanes.clone() }),
+            });
+        }
+    }
+
+    fn send_contributions(&mut self, out: &mut Vec<Envelope>) {
+        let Behaviour::Rules(rules) = &self.behaviour else { return };
+        let np = rules.patterns();
+        let sparse = self.learn.target == Target::Sparse;
+        for l in 0..self.lanes.len() {
+            let lane = &self.lanes[l];
+            if lane.learn != Learn::Bootstrap || !sparse {
+                continue;
+            }
+            // a* restricted to my rules' members: mine and the decisions I received.
+            let mut joint = [0u8; MAX_AGENTS];
+            joint[self.me as usize] = lane.greedy;
+            for (k, &j) in self.decision_from.iter().enumerate() {
+                if let Some(d) = &self.got_decisions[k] {
+                    joint[j as usize] = d[l].greedy;
+                }
+            }
+            if self.members.iter().chain(std::iter::once(&self.me)).any(|&j| joint[j as usize] == NO_ACTION) {
+                continue;
+            }
+            let table = &self.tables[lane.run as usize];
+            let mut q = [0.0; MAX_AGENTS];
+            rules.for_each_active(&self.cur_buckets[l * np..(l + 1) * np], &joint, |r, scope| {
+                let share = table[r] / scope.len as f64;
+                for &i in scope.as_slice() {
+                    q[i as usize] += share;
+                }
+            });
+            self.lanes[l].q_next = q;
+        }
+        for &to in &self.members {
+            let lanes = self
+                .lanes
+                .iter()
+                .map(|lane| LaneContribution { current: lane.q_current[to as usize], next: lane.q_next[to as usize] })
+                .collect();
+            out.push(Envelope {
+                to: Endpoint::Agent(to),
+                msg: Message::Contributions(Contributions { header: self.header, from: self.me, to, lanes }),
+            });
+        }
+    }
+
+    fn send_deltas(&mut self, out: &mut Vec<Envelope>) {
+        let me = self.me as usize;
+        let gamma = self.learn.gamma;
+        let n = self.topology.agents() as f64;
+        let mut deltas = Vec::with_capacity(self.lanes.len());
+        for l in 0..self.lanes.len() {
+            let lane = &self.lanes[l];
+            let mut q = lane.q_current[me];
+            let mut q_next = lane.q_next[me];
+            for c in self.got_contributions.iter().flatten() {
+                q += c[l].current;
+                q_next += c[l].next;
+            }
+            if self.learn.target == Target::MixedValues {
+                // f(i, j) = 1/n for every agent j, including i.
+                let mut sum = self.own_next_value(l);
+                for d in self.got_decisions.iter().flatten() {
+                    sum += d[l].value;
+                }
+                q_next = sum / n;
+            }
+            let delta = match lane.learn {
+                Learn::Nothing => 0.0,
+                Learn::Bootstrap => lane.reward + gamma * q_next - q,
+                Learn::Terminal => lane.reward - q,
+            };
+            self.lanes[l].delta[me] = delta;
+            deltas.push(delta);
+        }
+        for &to in &self.owners {
+            out.push(Envelope {
+                to: Endpoint::Agent(to),
+                msg: Message::Deltas(Deltas { header: self.header, from: self.me, to, lanes: deltas.clone() }),
+            });
+        }
+    }
+
+    fn update(&mut self) {
+        let Behaviour::Rules(rules) = &self.behaviour else { return };
+        let alpha = self.learn.alpha;
+        for l in 0..self.lanes.len() {
+            for (k, &m) in self.members.iter().enumerate() {
+                if let Some(d) = &self.got_deltas[k] {
+                    self.lanes[l].delta[m as usize] = d[l];
+                }
+            }
+            let lane = &self.lanes[l];
+            if lane.learn == Learn::Nothing {
+                continue;
+            }
+            let table = &mut self.tables[lane.run as usize];
+            for &r in &self.active_rules[lane.active_start as usize..lane.active_end as usize] {
+                let scope = &rules.scopes[rules.rule_scope[r as usize] as usize];
+                let sum: f64 = scope.as_slice().iter().map(|&i| lane.delta[i as usize]).sum();
+                table[r as usize] += alpha * sum;
+            }
+        }
+    }
+
+    fn finish_step(&mut self, out: &mut Vec<Envelope>) {
+        std::mem::swap(&mut self.prev_buckets, &mut self.cur_buckets);
+        self.steps_done += self.lanes.iter().filter(|l| l.act).count() as u64;
+        self.stage = Stage::Idle;
+        if !self.lanes.iter().any(|l| l.act) {
+            out.push(Envelope {
+                to: Endpoint::Coordinator,
+                msg: Message::AgentDone(AgentDone { header: self.header, from: self.me }),
+            });
+        }
+    }
+}

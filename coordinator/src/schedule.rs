@@ -1,0 +1,285 @@
+//! The experiment schedule and the paper's test protocol, as a transport-free state machine.
+//!
+//! Phases alternate: a test point (greedy, no learning: every run's policy on each of the fixed
+//! starting configurations, `repeats` times, each episode capped), then `test_interval`
+//! training episodes per run, … The first test point is before any training (episode 0), so
+//! 500,000 episodes with interval 500 give 1,001 test points. The runs of the experiment are
+//! lanes of the same messages: in training one lane per run, in testing one lane per run,
+//! start and repeat.
+
+use protocol::{
+    derive_seed, AgentId, Endpoint, Header, LaneSpec, Message, PhaseDone, PhaseKind, PhaseStart, ProtocolError,
+    StartConfig,
+};
+use serde::{Deserialize, Serialize};
+
+use crate::results::{RunResult, TestPoint};
+
+/// The schedule's parameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ScheduleConfig {
+    /// Independent runs (10).
+    pub runs: u16,
+    /// Training episodes per run (500,000).
+    pub episodes: u64,
+    /// Training episodes between test points (500).
+    pub test_interval: u64,
+    /// How often each starting configuration is run per test point (5).
+    pub test_repeats: u32,
+    /// Step cap of a test episode (1,000); a capped episode counts as its cap.
+    pub test_max_steps: u32,
+    /// Number of last test points averaged for the final number (10).
+    pub final_window: usize,
+    /// Elimination order (default: 0, 1, …, n−1, so owners of joint rules come first).
+    pub elimination_order: Option<Vec<AgentId>>,
+}
+
+impl Default for ScheduleConfig {
+    fn default() -> Self {
+        ScheduleConfig {
+            runs: 10,
+            episodes: 500_000,
+            test_interval: 500,
+            test_repeats: 5,
+            test_max_steps: 1_000,
+            final_window: 10,
+            elimination_order: None,
+        }
+    }
+}
+
+impl ScheduleConfig {
+    /// Checks ranges; the error names the key (prefixed by `prefix`).
+    pub fn validate(&self, prefix: &str, agents: usize) -> Result<(), protocol::ConfigError> {
+        let err = |k: &str, m: String| Err(protocol::ConfigError::new(format!("{prefix}{k}"), m));
+        if self.runs == 0 || self.runs > 1000 {
+            return err("runs", format!("{} is not in 1..=1000", self.runs));
+        }
+        if self.test_interval == 0 {
+            return err("test_interval", "must be at least 1".into());
+        }
+        if self.test_repeats == 0 {
+            return err("test_repeats", "must be at least 1".into());
+        }
+        if self.test_max_steps == 0 {
+            return err("test_max_steps", "must be at least 1".into());
+        }
+        if self.final_window == 0 {
+            return err("final_window", "must be at least 1".into());
+        }
+        if let Some(order) = &self.elimination_order {
+            let mut sorted = order.clone();
+            sorted.sort();
+            if sorted != (0..agents as AgentId).collect::<Vec<_>>() {
+                return err("elimination_order", format!("{order:?} is not a permutation of 0..{agents}"));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What the schedule is waiting for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ScheduleState {
+    /// Ready to start the next phase.
+    Ready,
+    /// A phase is running.
+    Running,
+    /// All phases are done.
+    Finished,
+}
+
+/// The coordinator's schedule.
+pub struct Schedule {
+    run_id: u64,
+    seed: u64,
+    agents: usize,
+    cfg: ScheduleConfig,
+    starts: Vec<StartConfig>,
+    order: Vec<AgentId>,
+    phase: u32,
+    trained: u64,
+    point: u64,
+    test_due: bool,
+    current: Option<PhaseKind>,
+    env_done: Option<PhaseDone>,
+    agents_done: Vec<bool>,
+    state: ScheduleState,
+    results: Vec<RunResult>,
+}
+
+impl Schedule {
+    /// A schedule for `agents` agents testing on `starts`.
+    pub fn new(run_id: u64, seed: u64, agents: usize, cfg: ScheduleConfig, starts: Vec<StartConfig>) -> Self {
+        let order = cfg.elimination_order.clone().unwrap_or_else(|| (0..agents as AgentId).collect());
+        let results = (0..cfg.runs)
+            .map(|r| RunResult { run: r as u32, seed: derive_seed(seed, 0x5EED, r as u64), points: vec![], training_steps: 0 })
+            .collect();
+        Schedule {
+            run_id,
+            seed,
+            agents,
+            cfg,
+            starts,
+            order,
+            phase: 0,
+            trained: 0,
+            point: 0,
+            test_due: true,
+            current: None,
+            env_done: None,
+            agents_done: vec![false; agents],
+            state: ScheduleState::Ready,
+            results,
+        }
+    }
+
+    /// The state.
+    pub fn state(&self) -> ScheduleState {
+        self.state
+    }
+
+    /// Training episodes done per run so far.
+    pub fn trained(&self) -> u64 {
+        self.trained
+    }
+
+    /// Number of test points the whole schedule has.
+    pub fn total_points(&self) -> u64 {
+        self.cfg.episodes.div_ceil(self.cfg.test_interval) + 1
+    }
+
+    /// Results so far.
+    pub fn results(&self) -> &[RunResult] {
+        &self.results
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &ScheduleConfig {
+        &self.cfg
+    }
+
+    /// The next phase to start, or `None` when finished (or while a phase runs).
+    pub fn next_phase(&mut self) -> Option<PhaseStart> {
+        if self.state != ScheduleState::Ready {
+            return None;
+        }
+        // A test point comes before training starts and after every training phase.
+        let test_due = self.test_due;
+        let kind;
+        let lanes: Vec<LaneSpec>;
+        if test_due {
+            kind = PhaseKind::Test { max_steps: self.cfg.test_max_steps };
+            let per_run = self.starts.len() * self.cfg.test_repeats as usize;
+            let mut l = Vec::with_capacity(per_run * self.cfg.runs as usize);
+            for run in 0..self.cfg.runs {
+                for (s, start) in self.starts.iter().enumerate() {
+                    for rep in 0..self.cfg.test_repeats {
+                        let idx = (s * self.cfg.test_repeats as usize + rep as usize) as u64;
+                        let seed = derive_seed(self.seed ^ derive_seed(run as u64, self.point, 0x7E57), idx, 0x7E57);
+                        l.push(LaneSpec { run, start: Some(*start), seed });
+                    }
+                }
+            }
+            lanes = l;
+        } else if self.trained < self.cfg.episodes {
+            let episodes = (self.cfg.episodes - self.trained).min(self.cfg.test_interval) as u32;
+            kind = PhaseKind::Train { episodes };
+            lanes = (0..self.cfg.runs).map(|run| LaneSpec { run, start: None, seed: 0 }).collect();
+        } else {
+            self.state = ScheduleState::Finished;
+            return None;
+        }
+        self.test_due = !test_due;
+        self.current = Some(kind);
+        self.env_done = None;
+        self.agents_done.iter_mut().for_each(|d| *d = false);
+        self.state = ScheduleState::Running;
+        Some(PhaseStart { header: Header::new(self.run_id, self.phase, 0), kind, order: self.order.clone(), lanes })
+    }
+
+    /// Handles a message for the coordinator ([`Message::PhaseDone`], [`Message::AgentDone`]).
+    /// Returns true when the running phase has completed.
+    pub fn on_message(&mut self, msg: &Message) -> Result<bool, ProtocolError> {
+        msg.check(self.run_id)?;
+        let from = msg.from();
+        let bad = |what: String| ProtocolError::Malformed { from, what };
+        if self.state != ScheduleState::Running || msg.header().phase != self.phase {
+            return Err(bad(format!("message for phase {} while phase {} is {:?}", msg.header().phase, self.phase, self.state)));
+        }
+        match msg {
+            Message::PhaseDone(d) => {
+                if self.env_done.replace(d.clone()).is_some() {
+                    return Err(bad("phase reported done twice".into()));
+                }
+            }
+            Message::AgentDone(d) => {
+                let slot = self.agents_done.get_mut(d.from as usize).ok_or_else(|| bad(format!("unknown agent {}", d.from)))?;
+                if std::mem::replace(slot, true) {
+                    return Err(bad("agent reported done twice".into()));
+                }
+            }
+            _ => return Err(bad("the coordinator takes only phase reports".into())),
+        }
+        if self.env_done.is_none() || self.agents_done.iter().any(|d| !d) {
+            return Ok(false);
+        }
+        let done = self.env_done.take().ok_or_else(|| bad("no phase report".into()))?;
+        self.finish_phase(&done).map_err(bad)?;
+        Ok(true)
+    }
+
+    fn finish_phase(&mut self, done: &PhaseDone) -> Result<(), String> {
+        match self.current.take() {
+            Some(PhaseKind::Test { max_steps }) => {
+                let per_run = self.starts.len() * self.cfg.test_repeats as usize;
+                if done.lanes.len() != per_run * self.cfg.runs as usize {
+                    return Err(format!("test phase reported {} lanes, expected {}", done.lanes.len(), per_run * self.cfg.runs as usize));
+                }
+                for (run, chunk) in done.lanes.chunks(per_run).enumerate() {
+                    let total: u64 = chunk.iter().map(|o| o.steps.min(max_steps as u64)).sum();
+                    let capped = chunk.iter().map(|o| o.capped).sum();
+                    self.results[run].points.push(TestPoint {
+                        episode: self.trained,
+                        capture_time: total as f64 / per_run as f64,
+                        capped,
+                        episodes: per_run as u32,
+                    });
+                }
+                self.point += 1;
+                if self.trained >= self.cfg.episodes {
+                    self.state = ScheduleState::Finished;
+                    self.phase += 1;
+                    return Ok(());
+                }
+            }
+            Some(PhaseKind::Train { episodes }) => {
+                if done.lanes.len() != self.cfg.runs as usize {
+                    return Err(format!("training phase reported {} lanes, expected {}", done.lanes.len(), self.cfg.runs));
+                }
+                for (run, o) in done.lanes.iter().enumerate() {
+                    if o.episodes != episodes {
+                        return Err(format!("run {run} trained {} episodes, expected {episodes}", o.episodes));
+                    }
+                    self.results[run].training_steps += o.steps;
+                }
+                self.trained += episodes as u64;
+            }
+            None => return Err("no phase was running".into()),
+        }
+        self.phase += 1;
+        self.state = ScheduleState::Ready;
+        Ok(())
+    }
+
+    /// Number of agents.
+    pub fn agents(&self) -> usize {
+        self.agents
+    }
+
+    /// Where phase starts go.
+    pub fn phase_targets(&self) -> Vec<Endpoint> {
+        std::iter::once(Endpoint::Env).chain((0..self.agents as AgentId).map(Endpoint::Agent)).collect()
+    }
+}

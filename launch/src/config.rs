@@ -1,0 +1,211 @@
+//! The experiment file (TOML) and its command-line overrides.
+//!
+//! Every field can be set in the file and overridden on the command line, either by a named
+//! flag (`--runs 3`) or generically (`--set world.width=12`). Unknown keys and out-of-range
+//! values are errors that name the key.
+
+use std::path::{Path, PathBuf};
+
+use agent::generators::{Method, RuleConfig};
+use agent::learner::LearnConfig;
+use coordinator::schedule::ScheduleConfig;
+use protocol::WorldConfig;
+use serde::{Deserialize, Serialize};
+
+/// Where the test protocol's starting configurations come from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StartsConfig {
+    /// A CSV file (`prey_x,prey_y,pred0_x,pred0_y,…`); if absent, `count` random ones.
+    pub file: Option<PathBuf>,
+    /// How many random starting configurations (100).
+    pub count: usize,
+    /// Seed of the random starting configurations (fixed across runs: 2004).
+    pub seed: u64,
+}
+
+impl Default for StartsConfig {
+    fn default() -> Self {
+        StartsConfig { file: None, count: 100, seed: 2004 }
+    }
+}
+
+/// A whole experiment.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExperimentConfig {
+    /// Learning method: scq, il, mdp, hybrid, dvf or manual.
+    pub method: String,
+    /// Seed of everything random in the experiment.
+    pub seed: u64,
+    /// A rule file (JSON or TOML, see README) used instead of the method's generated rules.
+    pub rule_file: Option<PathBuf>,
+    /// The world.
+    pub world: WorldConfig,
+    /// Rule construction.
+    pub rules: RuleConfig,
+    /// Learning parameters.
+    pub learning: LearnConfig,
+    /// Schedule and test protocol.
+    pub schedule: ScheduleConfig,
+    /// Starting configurations of the test protocol.
+    pub starts: StartsConfig,
+}
+
+impl Default for ExperimentConfig {
+    fn default() -> Self {
+        ExperimentConfig {
+            method: "scq".into(),
+            seed: 1,
+            rule_file: None,
+            world: WorldConfig::default(),
+            rules: RuleConfig::default(),
+            learning: LearnConfig::default(),
+            schedule: ScheduleConfig::default(),
+            starts: StartsConfig::default(),
+        }
+    }
+}
+
+/// A configuration that cannot be used; says where and what.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigFileError {
+    /// Could not read the file.
+    #[error("cannot read config {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// Cause.
+        source: std::io::Error,
+    },
+    /// Not valid TOML, or unknown keys, or wrong types.
+    #[error("config {origin}: {message}")]
+    Parse {
+        /// File or `--set`.
+        origin: String,
+        /// The parser's message (names the key).
+        message: String,
+    },
+    /// A value out of range.
+    #[error("config {origin}: {source}")]
+    Range {
+        /// File or flags.
+        origin: String,
+        /// Names the key.
+        source: protocol::ConfigError,
+    },
+}
+
+impl ExperimentConfig {
+    /// The method.
+    pub fn method(&self) -> Result<Method, protocol::ConfigError> {
+        Method::parse(&self.method).ok_or_else(|| {
+            protocol::ConfigError::new("method", format!("`{}` is not one of scq, il, mdp, hybrid, dvf, manual", self.method))
+        })
+    }
+
+    /// Checks every range.
+    pub fn validate(&self) -> Result<(), protocol::ConfigError> {
+        self.method()?;
+        self.world.validate("world.")?;
+        self.learning.validate("learning.")?;
+        self.schedule.validate("schedule.", self.world.predators as usize)?;
+        if !self.rules.initial_value.is_finite() {
+            return Err(protocol::ConfigError::new("rules.initial_value", "must be a finite number"));
+        }
+        if self.rules.coordination_radius > 64 {
+            return Err(protocol::ConfigError::new("rules.coordination_radius", "must be at most 64"));
+        }
+        if self.starts.file.is_none() && self.starts.count == 0 {
+            return Err(protocol::ConfigError::new("starts.count", "must be at least 1"));
+        }
+        Ok(())
+    }
+
+    /// Loads `file` (if any), applies `key=value` overrides, and validates. Relative paths in the
+    /// file are taken relative to the file's folder.
+    pub fn load(file: Option<&Path>, overrides: &[(String, String)]) -> Result<ExperimentConfig, ConfigFileError> {
+        let origin = file.map_or("(defaults)".to_string(), |p| p.display().to_string());
+        let mut table: toml::Table = match file {
+            Some(p) => {
+                let text = std::fs::read_to_string(p).map_err(|source| ConfigFileError::Read { path: p.into(), source })?;
+                text.parse().map_err(|e: toml::de::Error| ConfigFileError::Parse { origin: origin.clone(), message: e.to_string() })?
+            }
+            None => toml::Table::new(),
+        };
+        for (key, value) in overrides {
+            set_key(&mut table, key, value)
+                .map_err(|message| ConfigFileError::Parse { origin: format!("override {key}={value}"), message })?;
+        }
+        let mut cfg: ExperimentConfig = ExperimentConfig::deserialize(toml::Value::Table(table))
+            .map_err(|e| ConfigFileError::Parse { origin: origin.clone(), message: e.to_string() })?;
+        if let Some(dir) = file.and_then(Path::parent) {
+            for p in [&mut cfg.rule_file, &mut cfg.starts.file].into_iter().flatten() {
+                if p.is_relative() && !dir.as_os_str().is_empty() {
+                    *p = dir.join(&*p);
+                }
+            }
+        }
+        cfg.validate().map_err(|source| ConfigFileError::Range { origin, source })?;
+        Ok(cfg)
+    }
+
+    /// The whole configuration as JSON (for `summary.json`).
+    pub fn to_json(&self) -> serde_json::Value {
+        serde_json::to_value(self).unwrap_or(serde_json::Value::Null)
+    }
+}
+
+/// Sets `a.b.c = value` in a TOML table; the value is parsed as TOML, or taken as a string.
+fn set_key(table: &mut toml::Table, key: &str, value: &str) -> Result<(), String> {
+    let parts: Vec<&str> = key.split('.').collect();
+    if parts.iter().any(|p| p.is_empty()) {
+        return Err(format!("`{key}` is not a key"));
+    }
+    let parsed: toml::Value = match format!("v = {value}").parse::<toml::Table>() {
+        Ok(mut t) => t.remove("v").unwrap_or_else(|| toml::Value::String(value.into())),
+        Err(_) => toml::Value::String(value.into()),
+    };
+    let mut t = table;
+    for p in &parts[..parts.len() - 1] {
+        let entry = t.entry(p.to_string()).or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        t = entry.as_table_mut().ok_or_else(|| format!("`{p}` in `{key}` is not a table"))?;
+    }
+    t.insert(parts[parts.len() - 1].to_string(), parsed);
+    Ok(())
+}
+
+/// Parses `key=value`.
+pub fn parse_override(s: &str) -> Result<(String, String), String> {
+    let (k, v) = s.split_once('=').ok_or_else(|| format!("`{s}` is not key=value"))?;
+    Ok((k.trim().to_string(), v.trim().to_string()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unknown_keys_and_bad_values_name_the_key() {
+        let e = ExperimentConfig::load(None, &[("world.widht".into(), "12".into())]).unwrap_err();
+        assert!(e.to_string().contains("widht"), "{e}");
+        let e = ExperimentConfig::load(None, &[("world.width".into(), "1".into())]).unwrap_err();
+        assert!(e.to_string().contains("world.width"), "{e}");
+        let e = ExperimentConfig::load(None, &[("learning.alpha".into(), "1.5".into())]).unwrap_err();
+        assert!(e.to_string().contains("learning.alpha"), "{e}");
+        let e = ExperimentConfig::load(None, &[("method".into(), "sarsa".into())]).unwrap_err();
+        assert!(e.to_string().contains("method"), "{e}");
+        let ok = ExperimentConfig::load(None, &[("world.width".into(), "12".into()), ("method".into(), "il".into())]).unwrap();
+        assert_eq!(ok.world.width, 12);
+        assert_eq!(ok.method, "il");
+    }
+
+    #[test]
+    fn the_paper_experiment_file_is_the_default() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/paper.toml");
+        let cfg = ExperimentConfig::load(Some(&path), &[]).unwrap();
+        let mut expected = ExperimentConfig::default();
+        expected.starts.file = cfg.starts.file.clone();
+        assert_eq!(cfg, expected);
+    }
+}
