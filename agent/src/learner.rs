@@ -175,7 +175,6 @@ pub struct Agent {
     got_deltas: Vec<Option<Vec<f64>>>,
     deferred: VecDeque<Message>,
     scratch: ConditionScratch,
-    local: FactorBatch,
     steps_done: u64,
 }
 
@@ -249,7 +248,6 @@ impl Agent {
             active_rules: Vec::new(),
             deferred: VecDeque::new(),
             scratch: ConditionScratch::default(),
-            local: FactorBatch::default(),
             steps_done: 0,
         })
     }
@@ -350,7 +348,7 @@ impl Agent {
             }
             Message::Factors(m) => {
                 let elim = self.elim.as_mut().ok_or_else(|| malformed("payoffs without a phase".into()))?;
-                elim.on_factors(&m, out)?;
+                elim.on_factors(m, out)?;
                 self.advance(out)?;
             }
             Message::Assignment(m) => {
@@ -457,7 +455,11 @@ impl Agent {
         let training = self.training();
         let np = self.npat();
         self.active_rules.clear();
-        self.local.clear();
+        let mut local = match self.elim.as_mut() {
+            Some(e) => std::mem::take(e.local_mut()),
+            None => FactorBatch::default(),
+        };
+        local.clear();
         for (l, lo) in m.lanes.iter().enumerate() {
             if lo.act && (lo.obs.me != self.me || lo.obs.predators as usize != self.topology.agents()) {
                 return Err(AgentError::Protocol(ProtocolError::Malformed {
@@ -474,7 +476,10 @@ impl Agent {
             lane.delta = [0.0; MAX_AGENTS];
             lane.greedy = NO_ACTION;
             lane.executed = NO_ACTION;
-            let Behaviour::Rules(rules) = &self.behaviour else { continue };
+            let Behaviour::Rules(rules) = &self.behaviour else {
+                local.end_lane(0.0);
+                continue;
+            };
             lane.active_start = self.active_rules.len() as u32;
             if lane.learn != Learn::Nothing {
                 for (a, &act) in lo.joint_action[..self.topology.agents()].iter().enumerate() {
@@ -501,11 +506,14 @@ impl Agent {
             if lo.act {
                 let features = lo.obs.features(grid, self.radius);
                 rules.matching(&features, buckets);
-                rules.condition_into(buckets, &self.tables[lane.run as usize], &mut self.local, &mut self.scratch);
+                rules.condition_into(buckets, &self.tables[lane.run as usize], &mut local, &mut self.scratch);
             } else {
                 buckets.fill(NO_BUCKET);
             }
-            self.local.end_lane(0.0);
+            local.end_lane(0.0);
+        }
+        if let Some(e) = self.elim.as_mut() {
+            *e.local_mut() = local;
         }
         for d in self.got_decisions.iter_mut() {
             *d = None;
@@ -529,9 +537,8 @@ impl Agent {
             Behaviour::Rules(_) => {
                 let active: Vec<bool> = m.lanes.iter().map(|lo| lo.act).collect();
                 if active.iter().any(|&a| a) {
-                    let local = std::mem::take(&mut self.local);
                     if let Some(e) = self.elim.as_mut() {
-                        e.start(self.header, &active, local, out);
+                        e.start(self.header, &active, out);
                     }
                 } else if let Some(e) = self.elim.as_mut() {
                     // Nothing to decide this step; keep the eliminator idle.

@@ -144,21 +144,20 @@ impl Problem {
         for (k, c) in compiled.iter().enumerate() {
             let mut buckets = vec![0u32; c.patterns()];
             c.matching(&features, &mut buckets);
-            let mut batch = protocol::FactorBatch::default();
-            batch.clear();
-            c.condition_into(&buckets, &c.initial, &mut batch, &mut scratch);
+            let batch = elim[k].local_mut();
+            c.condition_into(&buckets, &c.initial, batch, &mut scratch);
             batch.end_lane(0.0);
             let mut out = Vec::new();
-            elim[k].start(header, &[true], batch, &mut out);
+            elim[k].start(header, &[true], &mut out);
             queue.extend(out);
         }
         while let Some(env) = queue.pop_front() {
             let Endpoint::Agent(to) = env.to else { return Err("message to a non-agent".into()) };
             let mut out = Vec::new();
             let e = &mut elim[to as usize];
-            match &env.msg {
+            match env.msg {
                 Message::Factors(m) => e.on_factors(m, &mut out),
-                Message::Assignment(m) => e.on_assignment(m, &mut out),
+                Message::Assignment(m) => e.on_assignment(&m, &mut out),
                 other => return Err(format!("unexpected message {other:?}")),
             }
             .map_err(|e| e.to_string())?;

@@ -204,9 +204,18 @@ impl Eliminator {
         self.state
     }
 
-    /// Starts a step: `local` holds this agent's conditioned payoff functions, one lane per
-    /// entry of `active` (inactive lanes have no factors and get no action).
-    pub fn start(&mut self, header: Header, active: &[bool], local: FactorBatch, out: &mut Vec<Envelope>) {
+    /// The batch to fill with this agent's conditioned payoff functions before [`start`]:
+    /// cleared here, one lane per environment instance (reused across steps).
+    ///
+    /// [`start`]: Eliminator::start
+    pub fn local_mut(&mut self) -> &mut FactorBatch {
+        self.own.clear();
+        &mut self.own
+    }
+
+    /// Starts a step with the payoff functions written into [`Eliminator::local_mut`], one lane
+    /// per entry of `active` (inactive lanes have no factors and get no action).
+    pub fn start(&mut self, header: Header, active: &[bool], out: &mut Vec<Envelope>) {
         self.header = header;
         self.active.clear();
         self.active.extend_from_slice(active);
@@ -220,9 +229,8 @@ impl Eliminator {
         }
         self.bundle = None;
         // Pre-round: factors whose first member in the order comes before me go to that member.
-        if self.local_to.is_empty() {
-            self.own = local;
-        } else {
+        if !self.local_to.is_empty() {
+            let local = std::mem::take(&mut self.own);
             let mut keep = FactorBatch::default();
             keep.clear();
             let mut sends: Vec<FactorBatch> = self
@@ -273,7 +281,7 @@ impl Eliminator {
     }
 
     /// Handles a [`Factors`] message of the current step.
-    pub fn on_factors(&mut self, m: &Factors, out: &mut Vec<Envelope>) -> Result<(), ProtocolError> {
+    pub fn on_factors(&mut self, m: Factors, out: &mut Vec<Envelope>) -> Result<(), ProtocolError> {
         let from = Endpoint::Agent(m.from);
         let bad = |what: String| ProtocolError::Malformed { from, what };
         if self.state != VeState::Collecting {
@@ -287,7 +295,7 @@ impl Eliminator {
                     .iter()
                     .position(|&o| o == m.from)
                     .ok_or_else(|| bad(format!("agent {} expects no local payoffs from it", self.me)))?;
-                if self.received_local[k].replace(m.batch.clone()).is_some() {
+                if self.received_local[k].replace(m.batch).is_some() {
                     return Err(bad("local payoffs sent twice in one step".into()));
                 }
             }
@@ -295,7 +303,7 @@ impl Eliminator {
                 if self.pos == 0 || self.order[self.pos - 1] != m.from {
                     return Err(bad(format!("agent {} expects the forward pass from its predecessor", self.me)));
                 }
-                if self.bundle.replace(m.batch.clone()).is_some() {
+                if self.bundle.replace(m.batch).is_some() {
                     return Err(bad("forward pass sent twice in one step".into()));
                 }
             }
@@ -319,6 +327,7 @@ impl Eliminator {
         self.strategy_offset.clear();
         self.best.clear();
         let bundle = self.bundle.take();
+        let mut mine: Vec<(&[AgentId], &[f64])> = Vec::new();
         for l in 0..lanes {
             self.strategy_offset.push(self.best.len() as u32);
             if !self.active[l] {
@@ -328,7 +337,7 @@ impl Eliminator {
                 continue;
             }
             let mut constant = self.own.constants[l];
-            let mut mine: Vec<(&[AgentId], &[f64])> = Vec::new();
+            mine.clear();
             let sources = std::iter::once(&self.own)
                 .chain(self.received_local.iter().flatten())
                 .chain(bundle.as_ref());

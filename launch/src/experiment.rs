@@ -125,9 +125,18 @@ impl InProcess {
 
     /// Runs the next phase to completion; false when the schedule is finished.
     pub fn run_phase(&mut self) -> Result<bool> {
+        Ok(self.run_next_phase()?.is_some())
+    }
+
+    /// Runs the next phase to completion and says what it was; `None` when finished.
+    pub fn run_next_phase(&mut self) -> Result<Option<protocol::PhaseKind>> {
         let Some(start) = self.schedule.next_phase() else {
-            return Ok(self.schedule.state() != ScheduleState::Finished);
+            if self.schedule.state() != ScheduleState::Finished {
+                bail!("the schedule has no next phase but is not finished");
+            }
+            return Ok(None);
         };
+        let kind = start.kind;
         let msg = Message::PhaseStart(start);
         let mut out = Vec::new();
         for a in self.agents.iter_mut() {
@@ -153,7 +162,7 @@ impl InProcess {
                         if !self.queue.is_empty() {
                             bail!("{} messages still in flight at the end of a phase", self.queue.len());
                         }
-                        return Ok(true);
+                        return Ok(Some(kind));
                     }
                 }
             }

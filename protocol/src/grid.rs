@@ -86,6 +86,30 @@ pub struct Offset {
     pub dy: i16,
 }
 
+/// `v mod n` for `v` in `(-2n, 2n)` (all the grid ever needs), without a division.
+#[inline]
+fn wrap(v: i32, n: i32) -> i32 {
+    let v = if v < 0 { v + n } else { v };
+    let v = if v < 0 { v + n } else { v };
+    let v = if v >= n { v - n } else { v };
+    if v >= n {
+        v - n
+    } else {
+        v
+    }
+}
+
+/// The centred representative of `d mod n`: in `[-n/2, n - n/2)`.
+#[inline]
+fn centre(d: i32, n: i32) -> i32 {
+    let d = wrap(d, n);
+    if d >= n - n / 2 {
+        d - n
+    } else {
+        d
+    }
+}
+
 /// A W×H toroidal grid.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Grid {
@@ -102,26 +126,20 @@ impl Grid {
     }
 
     /// The cell reached from `p` by `a` (wrapping around).
+    #[inline]
     pub fn step(self, p: Pos, a: Action) -> Pos {
         let (dx, dy) = a.delta();
         Pos {
-            x: (p.x as i32 + dx).rem_euclid(self.width as i32) as u16,
-            y: (p.y as i32 + dy).rem_euclid(self.height as i32) as u16,
+            x: wrap(p.x as i32 + dx, self.width as i32) as u16,
+            y: wrap(p.y as i32 + dy, self.height as i32) as u16,
         }
     }
 
     /// Centred offset of `to` as seen from `from`.
+    #[inline]
     pub fn offset(self, from: Pos, to: Pos) -> Offset {
         let w = self.width as i32;
         let h = self.height as i32;
-        let centre = |d: i32, n: i32| {
-            let d = d.rem_euclid(n);
-            if d >= n - n / 2 {
-                d - n
-            } else {
-                d
-            }
-        };
         Offset {
             dx: centre(to.x as i32 - from.x as i32, w) as i16,
             dy: centre(to.y as i32 - from.y as i32, h) as i16,
@@ -129,17 +147,19 @@ impl Grid {
     }
 
     /// The cell at `off` from `from`.
+    #[inline]
     pub fn apply(self, from: Pos, off: Offset) -> Pos {
         Pos {
-            x: (from.x as i32 + off.dx as i32).rem_euclid(self.width as i32) as u16,
-            y: (from.y as i32 + off.dy as i32).rem_euclid(self.height as i32) as u16,
+            x: wrap(from.x as i32 + off.dx as i32, self.width as i32) as u16,
+            y: wrap(from.y as i32 + off.dy as i32, self.height as i32) as u16,
         }
     }
 
     /// Dense index of an offset, `0..cells()`; offset (0,0) has index 0.
+    #[inline]
     pub fn offset_index(self, off: Offset) -> u16 {
-        let x = (off.dx as i32).rem_euclid(self.width as i32);
-        let y = (off.dy as i32).rem_euclid(self.height as i32);
+        let x = wrap(off.dx as i32, self.width as i32);
+        let y = wrap(off.dy as i32, self.height as i32);
         (x * self.height as i32 + y) as u16
     }
 
@@ -161,9 +181,12 @@ impl Grid {
     }
 
     /// Difference of two offsets seen from the same origin (`b − a`), centred.
+    #[inline]
     pub fn sub(self, b: Offset, a: Offset) -> Offset {
-        let origin = Pos { x: 0, y: 0 };
-        self.offset(self.apply(origin, a), self.apply(origin, b))
+        Offset {
+            dx: centre(b.dx as i32 - a.dx as i32, self.width as i32) as i16,
+            dy: centre(b.dy as i32 - a.dy as i32, self.height as i32) as i16,
+        }
     }
 
     /// Cell index `y * width + x`.
