@@ -384,6 +384,11 @@ impl CompiledRules {
         self.entry.len()
     }
 
+    /// The distinct member sets of the rules (for the [`crate::ve::Topology`]).
+    pub fn member_sets(&self) -> Vec<Vec<AgentId>> {
+        self.scopes.iter().map(|s| s.as_slice().to_vec()).collect()
+    }
+
     /// Whether there are no rules.
     pub fn is_empty(&self) -> bool {
         self.entry.is_empty()

@@ -134,7 +134,7 @@ impl Problem {
             .enumerate()
             .map(|(k, s)| CompiledRules::compile(k as AgentId, s, &counts, grid).map_err(|e| format!("agent {k}: {e}")))
             .collect::<Result<_, _>>()?;
-        let topology = Topology { actions: counts.clone(), members: compiled.iter().map(|c| c.members.clone()).collect() };
+        let topology = Topology { actions: counts.clone(), scopes: compiled.iter().map(|c| c.member_sets()).collect() };
         let mut elim: Vec<Eliminator> =
             (0..n).map(|k| Eliminator::new(k as AgentId, &topology, &order)).collect::<Result<_, _>>()?;
         let header = Header::new(0, 0, 0);
@@ -163,15 +163,12 @@ impl Problem {
             .map_err(|e| e.to_string())?;
             queue.extend(out);
         }
-        let first = order[0] as usize;
-        let joint = elim[first].assignment()[0];
-        if joint[..n].contains(&protocol::NO_ACTION) {
+        let actions: Vec<u8> = (0..n).map(|k| elim[k].greedy(0)).collect();
+        if actions.contains(&protocol::NO_ACTION) {
             return Err("variable elimination did not finish".into());
         }
-        let actions = joint[..n].to_vec();
         let payoff = self.payoff(&actions);
-        let last = *order.last().unwrap_or(&0) as usize;
-        let ve_payoff = elim[last].payoff()[0];
+        let ve_payoff: f64 = elim.iter().map(|e| e.payoff()[0]).sum();
         if (ve_payoff - payoff).abs() > 1e-9 * (1.0 + payoff.abs()) {
             return Err(format!("internal error: VE payoff {ve_payoff} differs from the chosen action's {payoff}"));
         }

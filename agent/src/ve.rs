@@ -3,15 +3,20 @@
 //! Each agent runs an [`Eliminator`]: a transport-free state machine. Given its conditioned
 //! local payoff functions (one [`FactorBatch`] lane per environment instance), it
 //! 1. sends each local payoff function whose first member in the elimination order is an
-//!    earlier agent to that agent (the pre-round; empty when owners come first in the order),
-//! 2. waits for the pending payoffs from its predecessor in the order, eliminates itself —
-//!    `f(x) = max_{a_me} Σ_{factors ∋ me} φ(x, a_me)` with its conditional strategy
-//!    `a_me*(x)` kept — and forwards the pending payoffs to its successor,
-//! 3. in the backward pass fixes its action from the actions of the later agents and sends the
-//!    growing assignment to its predecessor.
+//!    earlier agent to that agent (the pre-round; none when owners come first in the order),
+//! 2. waits for the conditional payoffs sent to it, eliminates itself —
+//!    `f(x) = max_{a_me} Σ_{φ ∋ me} φ(x, a_me)`, keeping its conditional strategy `a_me*(x)` —
+//!    and sends `f`, with the payoffs that do not involve it, to the next agent in its scope,
+//! 3. in the backward pass fixes its action once the agents of its scope have sent theirs,
+//!    and sends its action to the agents whose scope contains it.
 //!
-//! The result is exact for any number of agents and any elimination order. Ties are broken
-//! towards the lowest action index, so every agent and every transport gets the same answer.
+//! Who sends what to whom is planned once, from the rules' member sets alone (the
+//! [`Topology`], which holds no rule): the *possible* scopes are eliminated symbolically, so
+//! every agent knows which messages to wait for, and agents that never share a payoff exchange
+//! none (independent learners decide without any message). In a given context the actual
+//! scopes are subsets of the planned ones. The result is exact for any number of agents and any
+//! elimination order. Ties go to the lowest action index, so every agent and every transport
+//! gets the same answer.
 
 use protocol::{
     AgentId, Assignment, Endpoint, Envelope, FactorBatch, FactorRound, Factors, Header, Message, ProtocolError,
@@ -20,14 +25,14 @@ use protocol::{
 
 use crate::rules::Scope;
 
-/// The static shape of the coordination problem: action counts and which agents' rules
-/// mention which agents. Known to every agent; holds no rule.
+/// The static shape of the coordination problem: action counts and the member sets of every
+/// agent's rules. Known to every agent; holds no rule.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Topology {
     /// Action count of every agent.
     pub actions: Vec<u8>,
-    /// `members[k]`: the agents that appear in agent k's rules (may include k).
-    pub members: Vec<Vec<AgentId>>,
+    /// `scopes[k]`: the distinct member sets (ascending agents) of agent k's rules.
+    pub scopes: Vec<Vec<Vec<AgentId>>>,
 }
 
 impl Topology {
@@ -38,13 +43,109 @@ impl Topology {
 
     /// Agents other than `k` that appear in k's rules.
     pub fn members_of(&self, k: AgentId) -> Vec<AgentId> {
-        self.members[k as usize].iter().copied().filter(|&m| m != k).collect()
+        let mut m: Vec<AgentId> = self.scopes[k as usize].iter().flatten().copied().filter(|&a| a != k).collect();
+        m.sort();
+        m.dedup();
+        m
     }
 
     /// Agents other than `k` whose rules mention k.
     pub fn owners_of(&self, k: AgentId) -> Vec<AgentId> {
-        (0..self.agents() as AgentId).filter(|&o| o != k && self.members[o as usize].contains(&k)).collect()
+        (0..self.agents() as AgentId)
+            .filter(|&o| o != k && self.scopes[o as usize].iter().any(|s| s.contains(&k)))
+            .collect()
     }
+
+    /// Plans the messages of variable elimination in `order` by eliminating the possible
+    /// scopes symbolically.
+    pub fn plan(&self, order: &[AgentId]) -> Result<Vec<AgentPlan>, String> {
+        let n = self.agents();
+        let mut seen = vec![false; n];
+        for &a in order {
+            if a as usize >= n || std::mem::replace(&mut seen[a as usize], true) {
+                return Err(format!("elimination order {order:?} is not a permutation of 0..{n}"));
+            }
+        }
+        if order.len() != n {
+            return Err(format!("elimination order {order:?} is not a permutation of 0..{n}"));
+        }
+        let mut pos = vec![0usize; n];
+        for (p, &a) in order.iter().enumerate() {
+            pos[a as usize] = p;
+        }
+        let mask = |s: &[AgentId]| s.iter().fold(0u32, |m, &a| m | 1 << a);
+        let first = |m: u32| (0..n).filter(|&a| m & (1 << a) != 0).min_by_key(|&a| pos[a]);
+        let mut plans = vec![AgentPlan::default(); n];
+        let mut held: Vec<Vec<u32>> = vec![Vec::new(); n];
+        for k in 0..n {
+            for s in &self.scopes[k] {
+                let m = mask(s);
+                let Some(f) = first(m) else { continue };
+                if pos[f] < pos[k] {
+                    if !plans[k].local_to.contains(&(f as AgentId)) {
+                        plans[k].local_to.push(f as AgentId);
+                        plans[f].local_from.push(k as AgentId);
+                    }
+                    held[f].push(m);
+                } else {
+                    held[k].push(m);
+                }
+            }
+        }
+        for &k in order {
+            let k = k as usize;
+            let me = 1u32 << k;
+            let mut scope = 0u32;
+            let mut outgoing = 0u32;
+            let mut forwards = Vec::new();
+            for &m in &held[k] {
+                if m & me != 0 {
+                    scope |= m;
+                } else {
+                    forwards.push(m);
+                    outgoing |= m;
+                }
+            }
+            scope &= !me;
+            plans[k].scope = (0..n as AgentId).filter(|&a| scope & (1 << a) != 0).collect();
+            if scope != 0 {
+                forwards.push(scope);
+                outgoing |= scope;
+            }
+            if let Some(t) = first(outgoing) {
+                plans[k].bundle_to = Some(t as AgentId);
+                plans[t].bundle_from.push(k as AgentId);
+                let moved = std::mem::take(&mut forwards);
+                held[t].extend(moved);
+            }
+            for &j in &plans[k].scope.clone() {
+                plans[j as usize].actions_to.push(k as AgentId);
+            }
+        }
+        for p in plans.iter_mut() {
+            p.local_from.sort();
+            p.bundle_from.sort();
+            p.actions_to.sort();
+        }
+        Ok(plans)
+    }
+}
+
+/// One agent's part of the elimination plan.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct AgentPlan {
+    /// Earlier agents that get some of my local payoff functions (pre-round).
+    pub local_to: Vec<AgentId>,
+    /// Later agents that send me some of theirs.
+    pub local_from: Vec<AgentId>,
+    /// Agents that send me conditional payoffs.
+    pub bundle_from: Vec<AgentId>,
+    /// The next agent in my (possible) scope, which gets my conditional payoff.
+    pub bundle_to: Option<AgentId>,
+    /// My possible scope after eliminating me: the agents whose actions I wait for.
+    pub scope: Vec<AgentId>,
+    /// Agents whose scope contains me: they get my action.
+    pub actions_to: Vec<AgentId>,
 }
 
 /// Computes `max_{a_me}` of the sum of `factors` (each a scope and a row-major table) and the
@@ -143,7 +244,7 @@ pub struct Eliminator {
     me: AgentId,
     actions: Vec<u8>,
     order: Vec<AgentId>,
-    pos: usize,
+    plan: AgentPlan,
     local_to: Vec<AgentId>,
     local_from: Vec<AgentId>,
     state: VeState,
@@ -151,7 +252,8 @@ pub struct Eliminator {
     active: Vec<bool>,
     own: FactorBatch,
     received_local: Vec<Option<FactorBatch>>,
-    bundle: Option<FactorBatch>,
+    received_bundle: Vec<Option<FactorBatch>>,
+    received_actions: Vec<bool>,
     strategy_scope: Vec<Scope>,
     strategy_offset: Vec<u32>,
     best: Vec<u8>,
@@ -163,33 +265,21 @@ pub struct Eliminator {
 impl Eliminator {
     /// An eliminator for agent `me` with elimination `order` (a permutation of all agents).
     pub fn new(me: AgentId, topology: &Topology, order: &[AgentId]) -> Result<Eliminator, String> {
-        let n = topology.agents();
-        let mut seen = vec![false; n];
-        for &a in order {
-            if a as usize >= n || std::mem::replace(&mut seen[a as usize], true) {
-                return Err(format!("elimination order {order:?} is not a permutation of 0..{n}"));
-            }
-        }
-        if order.len() != n {
-            return Err(format!("elimination order {order:?} is not a permutation of 0..{n}"));
-        }
-        let pos_of = |a: AgentId| order.iter().position(|&o| o == a).unwrap_or(usize::MAX);
-        let pos = pos_of(me);
-        let local_to = topology.members_of(me).into_iter().filter(|&m| pos_of(m) < pos).collect();
-        let local_from = topology.owners_of(me).into_iter().filter(|&o| pos_of(o) > pos).collect::<Vec<_>>();
+        let plan = topology.plan(order)?.swap_remove(me as usize);
         Ok(Eliminator {
             me,
             actions: topology.actions.clone(),
             order: order.to_vec(),
-            pos,
-            received_local: vec![None; local_from.len()],
-            local_to,
-            local_from,
+            received_local: vec![None; plan.local_from.len()],
+            received_bundle: vec![None; plan.bundle_from.len()],
+            received_actions: vec![false; plan.scope.len()],
+            local_to: plan.local_to.clone(),
+            local_from: plan.local_from.clone(),
+            plan,
             state: VeState::Idle,
             header: Header::new(0, 0, 0),
             active: Vec::new(),
             own: FactorBatch::default(),
-            bundle: None,
             strategy_scope: Vec::new(),
             strategy_offset: Vec::new(),
             best: Vec::new(),
@@ -197,6 +287,11 @@ impl Eliminator {
             payoff: Vec::new(),
             scratch_values: Vec::new(),
         })
+    }
+
+    /// This agent's part of the message plan.
+    pub fn plan(&self) -> &AgentPlan {
+        &self.plan
     }
 
     /// Current state.
@@ -227,7 +322,12 @@ impl Eliminator {
         for r in self.received_local.iter_mut() {
             *r = None;
         }
-        self.bundle = None;
+        for r in self.received_bundle.iter_mut() {
+            *r = None;
+        }
+        for r in self.received_actions.iter_mut() {
+            *r = false;
+        }
         // Pre-round: factors whose first member in the order comes before me go to that member.
         if !self.local_to.is_empty() {
             let local = std::mem::take(&mut self.own);
@@ -300,11 +400,14 @@ impl Eliminator {
                 }
             }
             FactorRound::Bundle => {
-                if self.pos == 0 || self.order[self.pos - 1] != m.from {
-                    return Err(bad(format!("agent {} expects the forward pass from its predecessor", self.me)));
-                }
-                if self.bundle.replace(m.batch).is_some() {
-                    return Err(bad("forward pass sent twice in one step".into()));
+                let k = self
+                    .plan
+                    .bundle_from
+                    .iter()
+                    .position(|&o| o == m.from)
+                    .ok_or_else(|| bad(format!("agent {} expects no conditional payoffs from it", self.me)))?;
+                if self.received_bundle[k].replace(m.batch).is_some() {
+                    return Err(bad("conditional payoffs sent twice in one step".into()));
                 }
             }
         }
@@ -314,19 +417,17 @@ impl Eliminator {
 
     fn try_eliminate(&mut self, out: &mut Vec<Envelope>) {
         if self.state != VeState::Collecting
-            || (self.pos > 0 && self.bundle.is_none())
+            || self.received_bundle.iter().any(Option::is_none)
             || self.received_local.iter().any(Option::is_none)
         {
             return;
         }
         let lanes = self.active.len();
-        let last = self.pos + 1 == self.order.len();
         let mut forward = FactorBatch::default();
         forward.clear();
         self.strategy_scope.clear();
         self.strategy_offset.clear();
         self.best.clear();
-        let bundle = self.bundle.take();
         let mut mine: Vec<(&[AgentId], &[f64])> = Vec::new();
         for l in 0..lanes {
             self.strategy_offset.push(self.best.len() as u32);
@@ -340,7 +441,7 @@ impl Eliminator {
             mine.clear();
             let sources = std::iter::once(&self.own)
                 .chain(self.received_local.iter().flatten())
-                .chain(bundle.as_ref());
+                .chain(self.received_bundle.iter().flatten());
             for batch in sources {
                 if batch.lanes() == 0 {
                     continue;
@@ -370,15 +471,11 @@ impl Eliminator {
                 forward.push(rest.as_slice(), &self.scratch_values);
             }
             forward.end_lane(constant);
-            self.payoff[l] = constant;
+            // A constant goes along with the conditional payoff; where none is sent, it stays.
+            self.payoff[l] = if self.plan.bundle_to.is_none() { constant } else { 0.0 };
         }
         self.state = VeState::Eliminated;
-        if last {
-            // Nothing can be pending for later agents; fix my action now.
-            let assignment = vec![[NO_ACTION; MAX_AGENTS]; lanes];
-            self.decide(&assignment, out);
-        } else {
-            let next = self.order[self.pos + 1];
+        if let Some(next) = self.plan.bundle_to {
             out.push(Envelope {
                 to: Endpoint::Agent(next),
                 msg: Message::Factors(Factors {
@@ -390,59 +487,68 @@ impl Eliminator {
                 }),
             });
         }
+        self.try_decide(out);
     }
 
-    fn decide(&mut self, later: &[[u8; MAX_AGENTS]], out: &mut Vec<Envelope>) {
+    fn try_decide(&mut self, out: &mut Vec<Envelope>) {
+        if self.state == VeState::Eliminated && self.received_actions.iter().all(|&r| r) {
+            self.decide(out);
+        }
+    }
+
+    fn decide(&mut self, out: &mut Vec<Envelope>) {
         for l in 0..self.active.len() {
-            let mut joint = later[l];
             if self.active[l] {
                 let scope = &self.strategy_scope[l];
-                let idx = scope.index_of(&self.actions, &joint);
-                joint[self.me as usize] = self.best[self.strategy_offset[l] as usize + idx];
+                let idx = scope.index_of(&self.actions, &self.assignment[l]);
+                self.assignment[l][self.me as usize] = self.best[self.strategy_offset[l] as usize + idx];
             }
-            self.assignment[l] = joint;
         }
         self.state = VeState::Decided;
-        if self.pos > 0 {
-            let prev = self.order[self.pos - 1];
+        for &to in &self.plan.actions_to {
             out.push(Envelope {
-                to: Endpoint::Agent(prev),
+                to: Endpoint::Agent(to),
                 msg: Message::Assignment(Assignment {
                     header: self.header,
                     from: self.me,
-                    to: prev,
+                    to,
                     lanes: self.assignment.clone(),
                 }),
             });
         }
     }
 
-    /// Handles the backward pass from the successor.
+    /// Handles the backward pass: the action of an agent of my scope.
     pub fn on_assignment(&mut self, m: &Assignment, out: &mut Vec<Envelope>) -> Result<(), ProtocolError> {
         let from = Endpoint::Agent(m.from);
         let bad = |what: String| ProtocolError::Malformed { from, what };
-        if self.state != VeState::Eliminated || self.order.get(self.pos + 1) != Some(&m.from) {
-            return Err(bad(format!("unexpected assignment for agent {} ({:?})", self.me, self.state)));
+        let k = self
+            .plan
+            .scope
+            .iter()
+            .position(|&a| a == m.from)
+            .ok_or_else(|| bad(format!("agent {} does not wait for the action of agent {}", self.me, m.from)))?;
+        if !matches!(self.state, VeState::Collecting | VeState::Eliminated) {
+            return Err(bad(format!("unexpected action for agent {} ({:?})", self.me, self.state)));
         }
         if m.lanes.len() != self.active.len() {
             return Err(bad(format!("assignment has {} lanes, expected {}", m.lanes.len(), self.active.len())));
         }
-        for (l, joint) in m.lanes.iter().enumerate() {
-            if !self.active[l] {
-                continue;
-            }
-            for &u in self.strategy_scope[l].as_slice() {
-                if joint[u as usize] >= self.actions[u as usize] {
-                    return Err(bad(format!("lane {l}: action of agent {u} missing or out of range")));
-                }
-            }
+        if std::mem::replace(&mut self.received_actions[k], true) {
+            return Err(bad("action sent twice in one step".into()));
         }
-        self.decide(&m.lanes, out);
+        let j = m.from as usize;
+        for (l, joint) in m.lanes.iter().enumerate() {
+            if self.active[l] && joint[j] >= self.actions[j] {
+                return Err(bad(format!("lane {l}: action of agent {j} missing or out of range")));
+            }
+            self.assignment[l][j] = joint[j];
+        }
+        self.try_decide(out);
         Ok(())
     }
 
-    /// Per lane, the joint action known here after deciding: this agent's and every later
-    /// agent's actions (the first agent in the order knows the whole joint action).
+    /// Per lane, the actions known here after deciding: this agent's and its scope's.
     pub fn assignment(&self) -> &[[u8; MAX_AGENTS]] {
         &self.assignment
     }
@@ -456,7 +562,8 @@ impl Eliminator {
         }
     }
 
-    /// On the last agent of the order: the maximal total payoff per lane.
+    /// Per lane, the payoff maximised out here (the constants this agent received and
+    /// produced); summed over all agents it is the maximal total payoff.
     pub fn payoff(&self) -> &[f64] {
         &self.payoff
     }

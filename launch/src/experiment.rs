@@ -47,7 +47,7 @@ pub fn compile(cfg: &ExperimentConfig, sets: &[RuleSet]) -> Result<Vec<Arc<Compi
 pub fn topology(cfg: &ExperimentConfig, compiled: &[Arc<CompiledRules>]) -> Topology {
     Topology {
         actions: vec![NUM_ACTIONS as u8; cfg.world.predators as usize],
-        members: compiled.iter().map(|c| c.members.clone()).collect(),
+        scopes: compiled.iter().map(|c| c.member_sets()).collect(),
     }
 }
 
