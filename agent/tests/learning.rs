@@ -1,0 +1,317 @@
+//! The learner against the paper: the worked example of Fig. 3, and Eq. 10 on the IL, MDP and
+//! §4 rule sets giving the textbook updates (Eq. 2, Eq. 4, Eq. 5). The agents are driven only
+//! through their messages, by a small in-test message queue standing in for the env.
+
+use std::collections::VecDeque;
+use std::sync::Arc;
+
+use agent::generators::{paper_rules, Method, RuleConfig};
+use agent::learner::{Agent, Behaviour, LearnConfig};
+use agent::rules::{CompiledRules, RuleSet, ValueRule};
+use agent::ve::Topology;
+use protocol::{
+    AgentId, Endpoint, Envelope, Feature, Grid, Header, LaneObservation, LaneSpec, Learn, Message, Observation,
+    Observations, Offset, PhaseKind, PhaseStart, Pos, WorldConfig, MAX_AGENTS, NO_ACTION,
+};
+
+const RUN: u64 = 42;
+
+struct Harness {
+    agents: Vec<Agent>,
+    compiled: Vec<Arc<CompiledRules>>,
+    queue: VecDeque<Envelope>,
+    actions: Vec<Vec<u8>>,
+}
+
+impl Harness {
+    fn new(world: &WorldConfig, sets: Vec<RuleSet>, actions: u8, learn: LearnConfig) -> Harness {
+        let n = sets.len();
+        let counts = vec![actions; n];
+        let compiled: Vec<Arc<CompiledRules>> = sets
+            .iter()
+            .enumerate()
+            .map(|(k, s)| Arc::new(CompiledRules::compile(k as AgentId, s, &counts, world.grid()).unwrap()))
+            .collect();
+        let topology = Topology { actions: counts, scopes: compiled.iter().map(|c| c.member_sets()).collect() };
+        let agents = (0..n)
+            .map(|k| {
+                Agent::new(
+                    k as AgentId,
+                    RUN,
+                    7,
+                    1,
+                    world.clone(),
+                    2,
+                    learn.clone(),
+                    Behaviour::Rules(compiled[k].clone()),
+                    topology.clone(),
+                )
+                .unwrap()
+            })
+            .collect();
+        let mut h = Harness { agents, compiled, queue: VecDeque::new(), actions: vec![vec![]; n] };
+        let start = Message::PhaseStart(PhaseStart {
+            header: Header::new(RUN, 0, 0),
+            kind: PhaseKind::Train { episodes: 1 },
+            order: (0..n as AgentId).collect(),
+            lanes: vec![LaneSpec { run: 0, start: None, seed: 0 }],
+        });
+        for a in h.agents.iter_mut() {
+            let mut out = Vec::new();
+            a.on_message(start.clone(), &mut out).unwrap();
+            assert!(out.is_empty());
+        }
+        h
+    }
+
+    fn set_values(&mut self, values: &[Vec<f64>]) {
+        for (k, v) in values.iter().enumerate() {
+            let c = self.compiled[k].from_definition_order(v);
+            self.agents[k].set_table(0, c).unwrap();
+        }
+    }
+
+    fn values(&self) -> Vec<Vec<f64>> {
+        self.agents.iter().zip(&self.compiled).map(|(a, c)| c.to_definition_order(a.table(0))).collect()
+    }
+
+    /// Sends one step of observations and delivers every message until all is quiet.
+    fn step(&mut self, step: u32, obs: &[Observation], learn: Learn, rewards: &[f64], joint: &[u8]) {
+        for (k, o) in obs.iter().enumerate() {
+            let mut ja = [NO_ACTION; MAX_AGENTS];
+            ja[..joint.len()].copy_from_slice(joint);
+            let lane = LaneObservation { reward: rewards[k], learn, act: true, joint_action: ja, obs: *o };
+            self.queue.push_back(Envelope {
+                to: Endpoint::Agent(k as AgentId),
+                msg: Message::Observations(Observations {
+                    header: Header::new(RUN, 0, step),
+                    to: k as AgentId,
+                    lanes: vec![lane],
+                }),
+            });
+        }
+        while let Some(e) = self.queue.pop_front() {
+            match e.to {
+                Endpoint::Agent(k) => {
+                    let mut out = Vec::new();
+                    self.agents[k as usize].on_message(e.msg, &mut out).unwrap();
+                    self.queue.extend(out);
+                }
+                Endpoint::Env => {
+                    if let Message::Actions(a) = e.msg {
+                        self.actions[a.from as usize] = a.lanes;
+                    }
+                }
+                Endpoint::Coordinator => {}
+            }
+        }
+    }
+}
+
+fn obs_with_prey_index(me: AgentId, n: u8, idx: u16) -> Observation {
+    let grid = Grid { width: 10, height: 10 };
+    Observation { me, predators: n, prey: grid.offset_from_index(idx), ..Default::default() }
+}
+
+fn rule(state: u16, actions: &[(AgentId, u8)], value: f64) -> ValueRule {
+    ValueRule { state: vec![(Feature::Prey, state)], actions: actions.to_vec(), value }
+}
+
+/// Fig. 3: a = {a1, a2, a3} in s, a* = {a1, ā2, ā3} in s'; ρ1 and ρ5 after one update are as
+/// in the text, and no other rule changes.
+#[test]
+fn paper_figure_3_worked_example() {
+    let (s, s2) = (1u16, 2u16);
+    let (v1, v2, v3, v4, v5, v6) = (1.0, 2.0, 5.0, 4.0, 3.0, 6.0);
+    let sets = vec![
+        RuleSet {
+            rules: vec![
+                rule(s, &[(0, 1)], v1),
+                rule(s2, &[(0, 0), (1, 1)], v2),
+                rule(s2, &[(0, 1), (1, 0)], v3),
+                rule(s, &[(0, 1), (1, 0)], v4),
+            ],
+        },
+        RuleSet { rules: vec![rule(s, &[(1, 1), (2, 1)], v5)] },
+        RuleSet { rules: vec![rule(s2, &[(2, 0)], v6)] },
+    ];
+    let world = WorldConfig { predators: 3, ..WorldConfig::default() };
+    let learn = LearnConfig { epsilon: 0.0, ..LearnConfig::default() };
+    let (alpha, gamma) = (learn.alpha, learn.gamma);
+    let mut h = Harness::new(&world, sets, 2, learn);
+    let at = |idx| (0..3).map(|k| obs_with_prey_index(k, 3, idx)).collect::<Vec<_>>();
+    h.step(0, &at(s), Learn::Nothing, &[0.0; 3], &[]);
+    let (r1, r2, r3) = (1.0, -0.5, 2.0);
+    h.step(1, &at(s2), Learn::Bootstrap, &[r1, r2, r3], &[1, 1, 1]);
+    // The greedy joint action in s' is a* = {a1, ā2, ā3}.
+    assert_eq!(h.actions.iter().map(|a| a[0]).collect::<Vec<_>>(), vec![1, 0, 0]);
+    let v = h.values();
+    let rho1 = v1 + alpha * (r1 + gamma * v3 / 2.0 - v1 / 1.0);
+    let rho5 = v5 + alpha * (r2 + gamma * v3 / 2.0 - v5 / 2.0 + r3 + gamma * v6 / 1.0 - v5 / 2.0);
+    assert_eq!(v[0], vec![rho1, v2, v3, v4]);
+    assert_eq!(v[1], vec![rho5]);
+    assert_eq!(v[2], vec![v6]);
+}
+
+fn observations(grid: Grid, prey: Pos, preds: &[Pos]) -> Vec<Observation> {
+    (0..preds.len())
+        .map(|i| {
+            let mut others = [Offset::default(); MAX_AGENTS];
+            for (j, p) in preds.iter().enumerate() {
+                others[j] = grid.offset(preds[i], *p);
+            }
+            Observation { me: i as AgentId, predators: preds.len() as u8, prey: grid.offset(preds[i], prey), others }
+        })
+        .collect()
+}
+
+/// Distinct, deterministic starting values so that the maxima are not all ties.
+fn scrambled(sets: &[RuleSet]) -> Vec<Vec<f64>> {
+    let mut x = 12345u64;
+    sets.iter()
+        .map(|s| {
+            (0..s.len())
+                .map(|_| {
+                    x = x.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                    40.0 + (x >> 40) as f64 / (1u64 << 24) as f64 * 40.0
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// Sum of the values of agent k's rules that hold in `obs[k]` and `joint`, per agent.
+fn q_of(world: &WorldConfig, sets: &[RuleSet], values: &[Vec<f64>], obs: &[Observation], joint: &[u8]) -> Vec<f64> {
+    let grid = world.grid();
+    sets.iter()
+        .enumerate()
+        .map(|(k, set)| {
+            let f = obs[k].features(grid, 2);
+            set.rules
+                .iter()
+                .zip(&values[k])
+                .filter(|(r, _)| r.state.iter().all(|&(feat, v)| f[feat.slot()] == v))
+                .filter(|(r, _)| r.actions.iter().all(|&(a, act)| joint[a as usize] == act))
+                .map(|(_, v)| *v)
+                .sum()
+        })
+        .collect()
+}
+
+fn changed(before: &[Vec<f64>], after: &[Vec<f64>]) -> Vec<(usize, usize, f64)> {
+    let mut out = vec![];
+    for k in 0..before.len() {
+        for r in 0..before[k].len() {
+            if before[k][r] != after[k][r] {
+                out.push((k, r, after[k][r]));
+            }
+        }
+    }
+    out
+}
+
+struct Transition {
+    s: Vec<Observation>,
+    s2: Vec<Observation>,
+    a: [u8; 2],
+    rewards: [f64; 2],
+}
+
+fn transition(prey: Pos, preds: [Pos; 2], prey2: Pos, preds2: [Pos; 2], a: [u8; 2], rewards: [f64; 2]) -> Transition {
+    let grid = Grid { width: 10, height: 10 };
+    Transition { s: observations(grid, prey, &preds), s2: observations(grid, prey2, &preds2), a, rewards }
+}
+
+fn run_one(method: Method, t: &Transition) -> (Vec<RuleSet>, Vec<Vec<f64>>, Vec<Vec<f64>>) {
+    let world = WorldConfig::default();
+    let sets: Vec<RuleSet> = (0..2).map(|i| paper_rules(method, &world, &RuleConfig::default(), i).unwrap()).collect();
+    let before = scrambled(&sets);
+    let mut h = Harness::new(&world, sets.clone(), 5, LearnConfig { epsilon: 0.0, ..LearnConfig::default() });
+    h.set_values(&before);
+    h.step(0, &t.s, Learn::Nothing, &[0.0; 2], &[]);
+    h.step(1, &t.s2, Learn::Bootstrap, &t.rewards, &t.a);
+    (sets, before, h.values())
+}
+
+fn all_joint() -> Vec<[u8; 2]> {
+    (0..25u8).map(|k| [k / 5, k % 5]).collect()
+}
+
+fn coordinated(world: &WorldConfig, obs: &[Observation]) -> bool {
+    obs[0].coordinated(world.grid(), 2)
+}
+
+#[test]
+fn independent_learners_get_textbook_q_learning() {
+    let t = transition(Pos { x: 5, y: 5 }, [Pos { x: 1, y: 1 }, Pos { x: 8, y: 2 }], Pos { x: 5, y: 6 }, [Pos { x: 1, y: 2 }, Pos { x: 8, y: 3 }], [3, 2], [-0.5, -5.0]);
+    let (sets, before, after) = run_one(Method::Il, &t);
+    let world = WorldConfig::default();
+    let (alpha, gamma) = (0.3, 0.9);
+    let ch = changed(&before, &after);
+    assert_eq!(ch.len(), 2, "one rule per agent changes: {ch:?}");
+    for i in 0..2 {
+        let q = q_of(&world, &sets, &before, &t.s, &[t.a[0], t.a[1]])[i];
+        let max_next = (0..5u8)
+            .map(|b| {
+                let mut j = [0u8; 2];
+                j[i] = b;
+                q_of(&world, &sets, &before, &t.s2, &j)[i]
+            })
+            .fold(f64::MIN, f64::max);
+        let expected = q + alpha * (t.rewards[i] + gamma * max_next - q);
+        let got = ch.iter().find(|c| c.0 == i).unwrap().2;
+        assert!((got - expected).abs() < 1e-12, "agent {i}: {got} vs textbook {expected}");
+    }
+}
+
+#[test]
+fn mdp_learners_get_textbook_q_learning_on_the_summed_reward() {
+    let t = transition(Pos { x: 5, y: 5 }, [Pos { x: 4, y: 5 }, Pos { x: 5, y: 7 }], Pos { x: 6, y: 5 }, [Pos { x: 4, y: 4 }, Pos { x: 5, y: 6 }], [1, 4], [-0.5, -0.5]);
+    let (sets, before, after) = run_one(Method::Mdp, &t);
+    let world = WorldConfig::default();
+    let ch = changed(&before, &after);
+    assert_eq!(ch.len(), 1, "{ch:?}");
+    let q = q_of(&world, &sets, &before, &t.s, &t.a)[0];
+    let max_next = all_joint().iter().map(|j| q_of(&world, &sets, &before, &t.s2, j)[0]).fold(f64::MIN, f64::max);
+    let expected = q + 0.3 * (t.rewards[0] + t.rewards[1] + 0.9 * max_next - q);
+    assert!((ch[0].2 - expected).abs() < 1e-12, "{} vs textbook {expected}", ch[0].2);
+}
+
+#[test]
+fn hybrid_gets_equations_4_and_5() {
+    let world = WorldConfig::default();
+    // Eq. 4: coordinated s (predators adjacent) → uncoordinated s'.
+    let t = transition(Pos { x: 5, y: 5 }, [Pos { x: 1, y: 1 }, Pos { x: 2, y: 1 }], Pos { x: 5, y: 5 }, [Pos { x: 0, y: 1 }, Pos { x: 3, y: 8 }], [4, 2], [-0.5, -0.5]);
+    assert!(coordinated(&world, &t.s) && !coordinated(&world, &t.s2));
+    let (sets, before, after) = run_one(Method::Hybrid, &t);
+    let ch = changed(&before, &after);
+    assert_eq!(ch.len(), 1, "{ch:?}");
+    let q = q_of(&world, &sets, &before, &t.s, &t.a)[0];
+    let mut target = 0.0;
+    for i in 0..2 {
+        let max_i = (0..5u8)
+            .map(|b| {
+                let mut j = [0u8; 2];
+                j[i] = b;
+                q_of(&world, &sets, &before, &t.s2, &j)[i]
+            })
+            .fold(f64::MIN, f64::max);
+        target += t.rewards[i] + 0.9 * max_i;
+    }
+    let expected = (1.0 - 0.3) * q + 0.3 * target;
+    assert!((ch[0].2 - expected).abs() < 1e-9, "Eq. 4: {} vs {expected}", ch[0].2);
+
+    // Eq. 5: uncoordinated s' → coordinated s''.
+    let t = transition(Pos { x: 5, y: 5 }, [Pos { x: 1, y: 1 }, Pos { x: 4, y: 1 }], Pos { x: 5, y: 5 }, [Pos { x: 1, y: 1 }, Pos { x: 3, y: 1 }], [0, 4], [-0.5, -0.5]);
+    assert!(!coordinated(&world, &t.s) && coordinated(&world, &t.s2));
+    let (sets, before, after) = run_one(Method::Hybrid, &t);
+    let ch = changed(&before, &after);
+    assert_eq!(ch.len(), 2, "{ch:?}");
+    let max_joint = all_joint().iter().map(|j| q_of(&world, &sets, &before, &t.s2, j)[0]).fold(f64::MIN, f64::max);
+    for i in 0..2 {
+        let q = q_of(&world, &sets, &before, &t.s, &t.a)[i];
+        let expected = (1.0 - 0.3) * q + 0.3 * (t.rewards[i] + 0.9 * max_joint / 2.0);
+        let got = ch.iter().find(|c| c.0 == i).unwrap().2;
+        assert!((got - expected).abs() < 1e-9, "Eq. 5 agent {i}: {got} vs {expected}");
+    }
+}
