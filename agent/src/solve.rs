@@ -115,16 +115,19 @@ impl Problem {
         };
         let mut sets = vec![RuleSet::default(); n];
         for (r, rule) in self.rules.iter().enumerate() {
-            let owner = rule.owner.unwrap_or_else(|| rule.actions.iter().map(|a| a.0).min().unwrap_or(0));
-            if owner >= n {
-                return Err(format!("rules[{r}]: owner {owner} does not exist"));
-            }
             let mut actions = Vec::with_capacity(rule.actions.len());
             for &(a, act) in &rule.actions {
-                if a >= n || act >= counts[a] as usize {
-                    return Err(format!("rules[{r}]: agent {a} has no action {act}"));
+                if a >= n {
+                    return Err(format!("rules[{r}]: agent {a} does not exist ({n} agents)"));
+                }
+                if act >= counts[a] as usize {
+                    return Err(format!("rules[{r}]: agent {a} has no action {act} (it has {})", counts[a]));
                 }
                 actions.push((a as AgentId, act as u8));
+            }
+            let owner = rule.owner.unwrap_or_else(|| rule.actions.iter().map(|a| a.0).min().unwrap_or(0));
+            if owner >= n {
+                return Err(format!("rules[{r}]: owner {owner} does not exist ({n} agents)"));
             }
             sets[owner].rules.push(ValueRule { state: vec![], actions, value: rule.value });
         }

@@ -106,7 +106,7 @@ struct ReproduceArgs {
     #[arg(long, default_value = "results/reproduce")]
     out: PathBuf,
     /// Methods to run, comma-separated.
-    #[arg(long, default_value = "il,manual,scq,mdp,hybrid,dvf", value_delimiter = ',')]
+    #[arg(long, default_value = "il,manual,scq,scq-everywhere,mdp,hybrid,dvf", value_delimiter = ',')]
     methods: Vec<String>,
     #[command(flatten)]
     exp: ExperimentArgs,

@@ -1,0 +1,120 @@
+//! `scq` as a user runs it: train, eval, solve, reproduce, and clear errors.
+
+use scq_tests::{json, run, run_ok, scratch};
+
+/// A short seeded SCQ run learns a policy close to the hand-written one on the same starts,
+/// and far better than where it started; all outputs are written.
+#[test]
+fn short_scq_run_learns_and_writes_its_outputs() {
+    let dir = scratch("train");
+    let scq_dir = dir.join("scq");
+    let manual_dir = dir.join("manual");
+    let (s, m) = (scq_dir.to_str().unwrap(), manual_dir.to_str().unwrap());
+    let common = ["--runs", "1", "--seed", "3", "--quiet", "--set", "schedule.test_repeats=2"];
+    let mut args = vec!["train", "--method", "scq", "--episodes", "30000", "--out", s];
+    args.extend(common);
+    run_ok(&args);
+    let mut args = vec!["train", "--method", "manual", "--episodes", "0", "--out", m];
+    args.extend(common);
+    run_ok(&args);
+    let scq = json(&scq_dir.join("summary.json"));
+    let manual = json(&manual_dir.join("summary.json"));
+    let scq_time = scq["final_capture_time_mean"].as_f64().unwrap();
+    let manual_time = manual["final_capture_time_mean"].as_f64().unwrap();
+    assert_eq!(scq["q_values"], 32_190);
+    assert_eq!(scq["capped_in_final_window"], 0);
+    assert!(manual_time < 14.0, "manual policy: {manual_time}");
+    assert!(scq_time < 1.25 * manual_time, "SCQ after 30k episodes: {scq_time} vs manual {manual_time}");
+    let curve = std::fs::read_to_string(scq_dir.join("curve.csv")).unwrap();
+    let mut lines = curve.lines();
+    assert_eq!(lines.next(), Some("point,episode,run0,mean"));
+    let first: f64 = lines.next().unwrap().split(',').nth(2).unwrap().parse().unwrap();
+    assert!(first > 3.0 * scq_time, "the untrained policy ({first}) should be far worse than the learned one ({scq_time})");
+    assert_eq!(curve.lines().count(), 1 + 61);
+    assert!(std::fs::read_to_string(scq_dir.join("curve.svg")).unwrap().contains("<svg"));
+
+    // The policy file evaluates to a comparable capture time on a CSV of starts.
+    let starts = dir.join("starts.csv");
+    std::fs::write(&starts, "prey_x,prey_y,pred0_x,pred0_y,pred1_x,pred1_y\n5,5,0,0,9,9\n2,3,7,7,2,8\n0,0,5,5,1,6\n").unwrap();
+    let policy = scq_dir.join("policy-0.bin");
+    let out = run_ok(&["eval", "--policy", policy.to_str().unwrap(), "--starts", starts.to_str().unwrap(), "--repeats", "20"]);
+    let eval: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(eval["episodes"], 60);
+    assert_eq!(eval["capped"], 0);
+    let t = eval["mean_capture_time"].as_f64().unwrap();
+    assert!(t > 1.0 && t < 30.0, "eval capture time {t}");
+
+    // A truncated policy file is an error that names it, not a crash.
+    let bytes = std::fs::read(&policy).unwrap();
+    let cut = dir.join("cut.bin");
+    std::fs::write(&cut, &bytes[..bytes.len() / 2]).unwrap();
+    let out = run(&["eval", "--policy", cut.to_str().unwrap(), "--starts", starts.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("cut.bin"), "{}", String::from_utf8_lossy(&out.stderr));
+}
+
+/// The same seed gives the same bits; another seed does not.
+#[test]
+fn training_is_deterministic_for_a_seed() {
+    let dir = scratch("determinism");
+    let train = |name: &str, seed: &str| {
+        let d = dir.join(name);
+        run_ok(&["train", "--method", "scq", "--runs", "2", "--episodes", "1500", "--seed", seed, "--quiet", "--out", d.to_str().unwrap()]);
+        (std::fs::read(d.join("curve.csv")).unwrap(), std::fs::read(d.join("policy-1.bin")).unwrap())
+    };
+    let a = train("a", "5");
+    let b = train("b", "5");
+    let c = train("c", "6");
+    assert_eq!(a, b);
+    assert_ne!(a.1, c.1);
+}
+
+#[test]
+fn solve_prints_the_optimal_joint_action() {
+    let dir = scratch("solve");
+    let f = dir.join("problem.json");
+    std::fs::write(
+        &f,
+        r#"{"agents":[{"actions":2},{"actions":3},{"actions":2}],
+            "rules":[{"actions":[[0,1],[1,2]],"value":4},{"actions":[[1,2],[2,0]],"value":-1},
+                     {"actions":[[2,1]],"value":0.5},{"actions":[[0,0]],"value":3.5}]}"#,
+    )
+    .unwrap();
+    let out: serde_json::Value = serde_json::from_str(&run_ok(&["solve", f.to_str().unwrap()])).unwrap();
+    assert_eq!(out["actions"], serde_json::json!([1, 2, 1]));
+    assert_eq!(out["payoff"], 4.5);
+    std::fs::write(&f, r#"{"agents":[{"actions":2}],"rules":[{"actions":[[3,0]],"value":1}]}"#).unwrap();
+    let bad = run(&["solve", f.to_str().unwrap()]);
+    assert!(!bad.status.success());
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("agent 3"));
+}
+
+#[test]
+fn config_errors_name_the_key() {
+    let dir = scratch("config");
+    let out = run(&["train", "--set", "world.widht=12", "--out", dir.to_str().unwrap()]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("widht"), "{}", String::from_utf8_lossy(&out.stderr));
+    let file = dir.join("bad.toml");
+    std::fs::write(&file, "method = \"scq\"\n[learning]\nepsilon = 2.0\n").unwrap();
+    let out = run(&["train", "--config", file.to_str().unwrap(), "--out", dir.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("learning.epsilon") && err.contains("bad.toml"), "{err}");
+    let out = run(&["train", "--method", "sarsa", "--out", dir.to_str().unwrap()]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("method"));
+}
+
+#[test]
+fn reproduce_writes_the_table_and_the_figure() {
+    let dir = scratch("reproduce");
+    run_ok(&[
+        "reproduce", "--runs", "2", "--episodes", "500", "--quiet", "--methods", "il,manual,scq,mdp,hybrid,dvf",
+        "--set", "starts.count=10", "--out", dir.to_str().unwrap(),
+    ]);
+    let table = std::fs::read_to_string(dir.join("table.md")).unwrap();
+    for row in ["Independent learners", "Manual policy", "Sparse cooperative", "MDP learners", "Hybrid", "Distributed value function", "32,190", "242,550", "97,020"] {
+        assert!(table.contains(row), "table.md lacks {row}:\n{table}");
+    }
+    assert!(std::fs::read_to_string(dir.join("curves.svg")).unwrap().contains("<svg"));
+}
