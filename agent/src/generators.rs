@@ -218,7 +218,10 @@ pub fn paper_rules(method: Method, world: &WorldConfig, rc: &RuleConfig, me: Age
                 for &(p, q) in &pairs {
                     for acts in joint_actions(&[me, j]) {
                         rules.push(ValueRule {
-                            state: vec![(Feature::Prey, grid.offset_index(p)), (Feature::Predator(j), grid.offset_index(q))],
+                            state: vec![
+                                (Feature::Prey, grid.offset_index(p)),
+                                (Feature::Predator(j), grid.offset_index(q)),
+                            ],
                             actions: acts,
                             value: v,
                         });

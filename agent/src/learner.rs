@@ -31,9 +31,9 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::manual::manual_joint_action;
-use protocol::derive_seed;
 use crate::rules::{CompiledRules, ConditionScratch, NO_BUCKET};
 use crate::ve::{Eliminator, Topology, VeState};
+use protocol::derive_seed;
 
 /// How ε-greedy exploration is drawn.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -334,7 +334,10 @@ impl Agent {
                         self.deferred.push_back(Message::Observations(m));
                         return Ok(());
                     }
-                    return Err(malformed(format!("observations for step {} during step {}", h.step, self.header.step)));
+                    return Err(malformed(format!(
+                        "observations for step {} during step {}",
+                        h.step, self.header.step
+                    )));
                 }
                 self.on_observations(m, out)?;
             }

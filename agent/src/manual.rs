@@ -58,7 +58,13 @@ pub fn manual_joint_action(obs: &Observation, grid: Grid) -> [Action; MAX_AGENTS
     let k = n.min(cells.len());
     let mut best: Option<(u64, Vec<usize>)> = None;
     let mut perm: Vec<usize> = Vec::with_capacity(k);
-    fn search(k: usize, n_cells: usize, cost: &dyn Fn(usize, usize) -> u64, perm: &mut Vec<usize>, best: &mut Option<(u64, Vec<usize>)>) {
+    fn search(
+        k: usize,
+        n_cells: usize,
+        cost: &dyn Fn(usize, usize) -> u64,
+        perm: &mut Vec<usize>,
+        best: &mut Option<(u64, Vec<usize>)>,
+    ) {
         if perm.len() == k {
             let total: u64 = perm.iter().enumerate().map(|(i, &c)| cost(i, c)).sum();
             if best.as_ref().is_none_or(|(b, _)| total < *b) {

@@ -84,7 +84,12 @@ pub fn rule_sets(file: &RuleFile, world: &WorldConfig) -> Result<Vec<RuleSet>, S
                     }
                     grid.offset_index(Offset { dx: *dx as i16, dy: *dy as i16 })
                 }
-                _ => return Err(format!("rules[{r}]: `{name}` needs {}", if f == Feature::Coordinated { "true or false" } else { "an offset [dx, dy]" })),
+                _ => {
+                    return Err(format!(
+                        "rules[{r}]: `{name}` needs {}",
+                        if f == Feature::Coordinated { "true or false" } else { "an offset [dx, dy]" }
+                    ))
+                }
             };
             state.push((f, value));
         }
@@ -130,7 +135,8 @@ mod tests {
         assert_eq!(a, rule_sets(&j, &w).unwrap());
         assert_eq!(a[0].rules[0].actions, vec![(0, 0), (1, 4)]);
         let bad: RuleFile =
-            serde_json::from_str(r#"{"rules":[{"owner":0,"state":{"prey":true},"actions":{"0":"none"},"value":1}]}"#).unwrap();
+            serde_json::from_str(r#"{"rules":[{"owner":0,"state":{"prey":true},"actions":{"0":"none"},"value":1}]}"#)
+                .unwrap();
         let e = rule_sets(&bad, &w).unwrap_err();
         assert!(e.contains("rules[0]") && e.contains("prey"), "{e}");
     }

@@ -457,7 +457,13 @@ impl CompiledRules {
     /// Appends to `batch` the payoff functions of the matched `buckets` with `values`: one
     /// table per member set, summing the rules of that set (in a fixed order). Does not close
     /// the lane.
-    pub fn condition_into(&self, buckets: &[u32], values: &[f64], batch: &mut FactorBatch, scratch: &mut ConditionScratch) {
+    pub fn condition_into(
+        &self,
+        buckets: &[u32],
+        values: &[f64],
+        batch: &mut FactorBatch,
+        scratch: &mut ConditionScratch,
+    ) {
         if scratch.slot.len() < self.scopes.len() {
             scratch.slot.resize(self.scopes.len(), u32::MAX);
         }
@@ -566,9 +572,7 @@ mod tests {
         assert!(e.to_string().contains("rule 0"), "{e}");
         let bad = RuleSet { rules: vec![ValueRule { state: vec![], actions: vec![(0, 5)], value: 1.0 }] };
         assert!(matches!(CompiledRules::compile(0, &bad, &[5, 5], grid()), Err(RuleError::UnknownAction { .. })));
-        let bad = RuleSet {
-            rules: vec![ValueRule { state: vec![], actions: vec![(0, 1), (0, 2)], value: 1.0 }],
-        };
+        let bad = RuleSet { rules: vec![ValueRule { state: vec![], actions: vec![(0, 1), (0, 2)], value: 1.0 }] };
         assert!(matches!(CompiledRules::compile(0, &bad, &[5, 5], grid()), Err(RuleError::DuplicateAgent { .. })));
         let bad = RuleSet { rules: vec![ValueRule { state: vec![(Feature::Prey, 100)], actions: vec![], value: 1.0 }] };
         assert!(matches!(CompiledRules::compile(0, &bad, &[5, 5], grid()), Err(RuleError::FeatureValue { .. })));

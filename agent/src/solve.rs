@@ -203,30 +203,32 @@ mod tests {
     }
 
     fn problem() -> impl Strategy<Value = Problem> {
-        (2usize..=8).prop_flat_map(|n| {
-            let agents = proptest::collection::vec(2u8..=5, n);
-            agents.prop_flat_map(move |counts| {
-                let counts2 = counts.clone();
-                let rule = (proptest::sample::subsequence((0..n).collect::<Vec<_>>(), 0..=3.min(n)), -10i32..10, 0..n)
-                    .prop_flat_map(move |(members, value, owner)| {
-                        let c = counts2.clone();
-                        let acts: Vec<_> = members.iter().map(|&m| (Just(m), 0..c[m] as usize)).collect();
-                        (acts, Just(value), Just(owner))
-                    })
-                    .prop_map(|(actions, value, owner)| ProblemRule {
-                        actions,
-                        value: value as f64 / 2.0,
-                        owner: Some(owner),
-                    });
-                let order = Just((0..n).collect::<Vec<_>>()).prop_shuffle();
-                (Just(counts), proptest::collection::vec(rule, 0..24), order)
+        (2usize..=8)
+            .prop_flat_map(|n| {
+                let agents = proptest::collection::vec(2u8..=5, n);
+                agents.prop_flat_map(move |counts| {
+                    let counts2 = counts.clone();
+                    let rule =
+                        (proptest::sample::subsequence((0..n).collect::<Vec<_>>(), 0..=3.min(n)), -10i32..10, 0..n)
+                            .prop_flat_map(move |(members, value, owner)| {
+                                let c = counts2.clone();
+                                let acts: Vec<_> = members.iter().map(|&m| (Just(m), 0..c[m] as usize)).collect();
+                                (acts, Just(value), Just(owner))
+                            })
+                            .prop_map(|(actions, value, owner)| ProblemRule {
+                                actions,
+                                value: value as f64 / 2.0,
+                                owner: Some(owner),
+                            });
+                    let order = Just((0..n).collect::<Vec<_>>()).prop_shuffle();
+                    (Just(counts), proptest::collection::vec(rule, 0..24), order)
+                })
             })
-        })
-        .prop_map(|(counts, rules, order)| Problem {
-            agents: counts.into_iter().map(|actions| ProblemAgent { actions }).collect(),
-            rules,
-            order: Some(order),
-        })
+            .prop_map(|(counts, rules, order)| Problem {
+                agents: counts.into_iter().map(|actions| ProblemAgent { actions }).collect(),
+                rules,
+                order: Some(order),
+            })
     }
 
     proptest! {

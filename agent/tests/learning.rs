@@ -243,7 +243,14 @@ fn coordinated(world: &WorldConfig, obs: &[Observation]) -> bool {
 
 #[test]
 fn independent_learners_get_textbook_q_learning() {
-    let t = transition(Pos { x: 5, y: 5 }, [Pos { x: 1, y: 1 }, Pos { x: 8, y: 2 }], Pos { x: 5, y: 6 }, [Pos { x: 1, y: 2 }, Pos { x: 8, y: 3 }], [3, 2], [-0.5, -5.0]);
+    let t = transition(
+        Pos { x: 5, y: 5 },
+        [Pos { x: 1, y: 1 }, Pos { x: 8, y: 2 }],
+        Pos { x: 5, y: 6 },
+        [Pos { x: 1, y: 2 }, Pos { x: 8, y: 3 }],
+        [3, 2],
+        [-0.5, -5.0],
+    );
     let (sets, before, after) = run_one(Method::Il, &t);
     let world = WorldConfig::default();
     let (alpha, gamma) = (0.3, 0.9);
@@ -266,7 +273,14 @@ fn independent_learners_get_textbook_q_learning() {
 
 #[test]
 fn mdp_learners_get_textbook_q_learning_on_the_summed_reward() {
-    let t = transition(Pos { x: 5, y: 5 }, [Pos { x: 4, y: 5 }, Pos { x: 5, y: 7 }], Pos { x: 6, y: 5 }, [Pos { x: 4, y: 4 }, Pos { x: 5, y: 6 }], [1, 4], [-0.5, -0.5]);
+    let t = transition(
+        Pos { x: 5, y: 5 },
+        [Pos { x: 4, y: 5 }, Pos { x: 5, y: 7 }],
+        Pos { x: 6, y: 5 },
+        [Pos { x: 4, y: 4 }, Pos { x: 5, y: 6 }],
+        [1, 4],
+        [-0.5, -0.5],
+    );
     let (sets, before, after) = run_one(Method::Mdp, &t);
     let world = WorldConfig::default();
     let ch = changed(&before, &after);
@@ -281,7 +295,14 @@ fn mdp_learners_get_textbook_q_learning_on_the_summed_reward() {
 fn hybrid_gets_equations_4_and_5() {
     let world = WorldConfig::default();
     // Eq. 4: coordinated s (predators adjacent) → uncoordinated s'.
-    let t = transition(Pos { x: 5, y: 5 }, [Pos { x: 1, y: 1 }, Pos { x: 2, y: 1 }], Pos { x: 5, y: 5 }, [Pos { x: 0, y: 1 }, Pos { x: 3, y: 8 }], [4, 2], [-0.5, -0.5]);
+    let t = transition(
+        Pos { x: 5, y: 5 },
+        [Pos { x: 1, y: 1 }, Pos { x: 2, y: 1 }],
+        Pos { x: 5, y: 5 },
+        [Pos { x: 0, y: 1 }, Pos { x: 3, y: 8 }],
+        [4, 2],
+        [-0.5, -0.5],
+    );
     assert!(coordinated(&world, &t.s) && !coordinated(&world, &t.s2));
     let (sets, before, after) = run_one(Method::Hybrid, &t);
     let ch = changed(&before, &after);
@@ -302,7 +323,14 @@ fn hybrid_gets_equations_4_and_5() {
     assert!((ch[0].2 - expected).abs() < 1e-9, "Eq. 4: {} vs {expected}", ch[0].2);
 
     // Eq. 5: uncoordinated s' → coordinated s''.
-    let t = transition(Pos { x: 5, y: 5 }, [Pos { x: 1, y: 1 }, Pos { x: 4, y: 1 }], Pos { x: 5, y: 5 }, [Pos { x: 1, y: 1 }, Pos { x: 3, y: 1 }], [0, 4], [-0.5, -0.5]);
+    let t = transition(
+        Pos { x: 5, y: 5 },
+        [Pos { x: 1, y: 1 }, Pos { x: 4, y: 1 }],
+        Pos { x: 5, y: 5 },
+        [Pos { x: 1, y: 1 }, Pos { x: 3, y: 1 }],
+        [0, 4],
+        [-0.5, -0.5],
+    );
     assert!(!coordinated(&world, &t.s) && coordinated(&world, &t.s2));
     let (sets, before, after) = run_one(Method::Hybrid, &t);
     let ch = changed(&before, &after);

@@ -33,11 +33,7 @@ impl Series {
     /// The mean curve of a [`Curve`] (e.g. read back with
     /// [`crate::results::read_curve_csv`]) as a series with the given label.
     pub fn from_curve(label: impl Into<String>, curve: &Curve) -> Self {
-        Series {
-            label: label.into(),
-            episodes: curve.episodes.clone(),
-            values: curve.mean.clone(),
-        }
+        Series { label: label.into(), episodes: curve.episodes.clone(), values: curve.mean.clone() }
     }
 }
 
@@ -53,12 +49,7 @@ pub fn auto_y_max(series: &[Series]) -> f64 {
     let mut max = f64::NEG_INFINITY;
     let mut tail = Vec::new();
     for s in series {
-        let vals: Vec<f64> = s
-            .values
-            .iter()
-            .copied()
-            .filter(|v| v.is_finite() && *v >= 0.0)
-            .collect();
+        let vals: Vec<f64> = s.values.iter().copied().filter(|v| v.is_finite() && *v >= 0.0).collect();
         if vals.is_empty() {
             continue;
         }
@@ -71,11 +62,7 @@ pub fn auto_y_max(series: &[Series]) -> f64 {
     }
     tail.sort_by(f64::total_cmp);
     let n = tail.len();
-    let median = if n % 2 == 1 {
-        tail[n / 2]
-    } else {
-        0.5 * (tail[n / 2 - 1] + tail[n / 2])
-    };
+    let median = if n % 2 == 1 { tail[n / 2] } else { 0.5 * (tail[n / 2 - 1] + tail[n / 2]) };
     let top = max.min(4.0 * median);
     if top > 0.0 && top.is_finite() {
         top
@@ -103,10 +90,7 @@ pub fn write_curves_svg(
     y_max: Option<f64>,
 ) -> Result<(), ResultsError> {
     let path = path.as_ref();
-    let inconsistent = |message: String| ResultsError::Inconsistent {
-        path: path.to_path_buf(),
-        message,
-    };
+    let inconsistent = |message: String| ResultsError::Inconsistent { path: path.to_path_buf(), message };
     for s in series {
         if s.episodes.len() != s.values.len() {
             return Err(inconsistent(format!(
@@ -122,20 +106,13 @@ pub fn write_curves_svg(
         Some(y) => return Err(inconsistent(format!("y_max must be positive, got {y}"))),
         None => auto_y_max(series),
     };
-    let x_top = series
-        .iter()
-        .flat_map(|s| s.episodes.iter().copied())
-        .max()
-        .filter(|&x| x > 0)
-        .unwrap_or(1) as f64;
+    let x_top = series.iter().flat_map(|s| s.episodes.iter().copied()).max().filter(|&x| x > 0).unwrap_or(1) as f64;
 
     let mut svg = String::new();
     {
         let root = SVGBackend::with_string(&mut svg, (WIDTH, HEIGHT)).into_drawing_area();
-        let plot_err = |e: &dyn std::fmt::Display| ResultsError::Plot {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        };
+        let plot_err =
+            |e: &dyn std::fmt::Display| ResultsError::Plot { path: path.to_path_buf(), message: e.to_string() };
         draw_chart(&root, title, series, x_top, y_top).map_err(|e| plot_err(&e))?;
         root.present().map_err(|e| plot_err(&e))?;
     }
@@ -214,36 +191,24 @@ mod tests {
     fn temp_dir(tag: &str) -> PathBuf {
         static COUNTER: AtomicU32 = AtomicU32::new(0);
         let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-        let nanos = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_nanos())
-            .unwrap_or(0);
-        let dir =
-            std::env::temp_dir().join(format!("scq-plot-{tag}-{}-{n}-{nanos}", std::process::id()));
+        let nanos =
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
+        let dir = std::env::temp_dir().join(format!("scq-plot-{tag}-{}-{n}-{nanos}", std::process::id()));
         fs::create_dir_all(&dir).expect("create temp dir");
         dir
     }
 
     fn series(label: &str, start: f64, end: f64, n: u64) -> Series {
         let episodes: Vec<u64> = (1..=n).map(|k| 500 * k).collect();
-        let values = (0..n)
-            .map(|k| end + (start - end) * (-(k as f64) / 5.0).exp())
-            .collect();
-        Series {
-            label: label.to_string(),
-            episodes,
-            values,
-        }
+        let values = (0..n).map(|k| end + (start - end) * (-(k as f64) / 5.0).exp()).collect();
+        Series { label: label.to_string(), episodes, values }
     }
 
     #[test]
     fn writes_svg_with_two_series() {
         let dir = temp_dir("two");
         let path = dir.join("fig").join("curves.svg");
-        let s = vec![
-            series("Sparse cooperative", 1000.0, 13.14, 40),
-            series("MDP learners", 1000.0, 12.87, 40),
-        ];
+        let s = vec![series("Sparse cooperative", 1000.0, 13.14, 40), series("MDP learners", 1000.0, 12.87, 40)];
         write_curves_svg(&path, "Capture times (Fig. 5)", &s, None).expect("write svg");
         let text = fs::read_to_string(&path).expect("read svg");
         assert!(text.contains("<svg"));
@@ -261,32 +226,16 @@ mod tests {
         assert!(fs::read_to_string(&empty).expect("read").contains("<svg"));
 
         let one = vec![
-            Series {
-                label: "one point".to_string(),
-                episodes: vec![500],
-                values: vec![42.0],
-            },
-            Series {
-                label: "no points".to_string(),
-                episodes: vec![],
-                values: vec![],
-            },
-            Series {
-                label: "at zero".to_string(),
-                episodes: vec![0],
-                values: vec![f64::NAN],
-            },
+            Series { label: "one point".to_string(), episodes: vec![500], values: vec![42.0] },
+            Series { label: "no points".to_string(), episodes: vec![], values: vec![] },
+            Series { label: "at zero".to_string(), episodes: vec![0], values: vec![f64::NAN] },
         ];
         let p = dir.join("one.svg");
         write_curves_svg(&p, "one", &one, None).expect("one point");
         assert!(fs::read_to_string(&p).expect("read").contains("one point"));
         write_curves_svg(&p, "one", &one, Some(100.0)).expect("explicit y_max");
 
-        let bad = vec![Series {
-            label: "bad".to_string(),
-            episodes: vec![1, 2],
-            values: vec![1.0],
-        }];
+        let bad = vec![Series { label: "bad".to_string(), episodes: vec![1, 2], values: vec![1.0] }];
         let err = write_curves_svg(dir.join("bad.svg"), "bad", &bad, None).expect_err("lengths");
         assert!(err.to_string().contains("bad.svg"));
         assert!(write_curves_svg(dir.join("bad.svg"), "bad", &one, Some(0.0)).is_err());
@@ -303,11 +252,7 @@ mod tests {
         };
         assert_eq!(auto_y_max(std::slice::from_ref(&s)), 40.0);
         // Flat curve: max wins.
-        let flat = Series {
-            label: "b".to_string(),
-            episodes: vec![1, 2],
-            values: vec![5.0, 5.0],
-        };
+        let flat = Series { label: "b".to_string(), episodes: vec![1, 2], values: vec![5.0, 5.0] };
         assert_eq!(auto_y_max(&[flat]), 5.0);
         assert_eq!(auto_y_max(&[]), 1.0);
     }

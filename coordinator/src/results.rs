@@ -79,10 +79,7 @@ pub enum ResultsError {
 impl ResultsError {
     /// Wraps an I/O error with the path it concerns.
     pub fn io(path: &Path, source: std::io::Error) -> Self {
-        ResultsError::Io {
-            path: path.to_path_buf(),
-            source,
-        }
+        ResultsError::Io { path: path.to_path_buf(), source }
     }
 }
 
@@ -213,21 +210,10 @@ pub fn summarize(
             mean(&pts.iter().map(|p| p.capture_time).collect::<Vec<_>>())
         })
         .collect();
-    let capped_test_episodes = runs
-        .iter()
-        .flat_map(|r| r.points.iter())
-        .map(|p| u64::from(p.capped))
-        .sum();
-    let capped_in_final_window = runs
-        .iter()
-        .flat_map(|r| final_points(&r.points, final_window).iter())
-        .map(|p| u64::from(p.capped))
-        .sum();
-    let episodes = runs
-        .iter()
-        .filter_map(|r| r.points.last().map(|p| p.episode))
-        .max()
-        .unwrap_or(0);
+    let capped_test_episodes = runs.iter().flat_map(|r| r.points.iter()).map(|p| u64::from(p.capped)).sum();
+    let capped_in_final_window =
+        runs.iter().flat_map(|r| final_points(&r.points, final_window).iter()).map(|p| u64::from(p.capped)).sum();
+    let episodes = runs.iter().filter_map(|r| r.points.last().map(|p| p.episode)).max().unwrap_or(0);
     let test_interval = runs
         .iter()
         .find(|r| !r.points.is_empty())
@@ -238,11 +224,7 @@ pub fn summarize(
         })
         .unwrap_or(0);
     let training_steps: u64 = runs.iter().map(|r| r.training_steps).sum();
-    let training_steps_per_second = if wall_seconds > 0.0 {
-        training_steps as f64 / wall_seconds
-    } else {
-        0.0
-    };
+    let training_steps_per_second = if wall_seconds > 0.0 { training_steps as f64 / wall_seconds } else { 0.0 };
     Summary {
         method: method.to_string(),
         runs: u32::try_from(runs.len()).unwrap_or(u32::MAX),
@@ -269,11 +251,7 @@ fn fmt4(x: f64) -> String {
         return format!("{x}");
     }
     let s = format!("{x:.4}");
-    let s = if s.contains('.') {
-        s.trim_end_matches('0').trim_end_matches('.').to_string()
-    } else {
-        s
-    };
+    let s = if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.').to_string() } else { s };
     if s == "-0" {
         "0".to_string()
     } else {
@@ -307,13 +285,8 @@ pub(crate) fn write_file(path: &Path, contents: &str) -> Result<(), ResultsError
 /// [`ResultsError::Inconsistent`] is returned and nothing is written.
 pub fn write_curve_csv(path: impl AsRef<Path>, runs: &[RunResult]) -> Result<(), ResultsError> {
     let path = path.as_ref();
-    let inconsistent = |message: String| ResultsError::Inconsistent {
-        path: path.to_path_buf(),
-        message,
-    };
-    let first = runs
-        .first()
-        .ok_or_else(|| inconsistent("no runs to write".to_string()))?;
+    let inconsistent = |message: String| ResultsError::Inconsistent { path: path.to_path_buf(), message };
+    let first = runs.first().ok_or_else(|| inconsistent("no runs to write".to_string()))?;
     for (i, r) in runs.iter().enumerate().skip(1) {
         if r.points.len() != first.points.len() {
             return Err(inconsistent(format!(
@@ -324,12 +297,8 @@ pub fn write_curve_csv(path: impl AsRef<Path>, runs: &[RunResult]) -> Result<(),
                 first.points.len()
             )));
         }
-        if let Some((k, (a, b))) = first
-            .points
-            .iter()
-            .zip(&r.points)
-            .enumerate()
-            .find(|(_, (a, b))| a.episode != b.episode)
+        if let Some((k, (a, b))) =
+            first.points.iter().zip(&r.points).enumerate().find(|(_, (a, b))| a.episode != b.episode)
         {
             return Err(inconsistent(format!(
                 "test point {k}: run {i} (id {}) is at episode {}, run 0 (id {}) at episode {}",
@@ -372,52 +341,25 @@ pub struct Curve {
 pub fn read_curve_csv(path: impl AsRef<Path>) -> Result<Curve, ResultsError> {
     let path = path.as_ref();
     let text = fs::read_to_string(path).map_err(|e| ResultsError::io(path, e))?;
-    let parse_err = |line: usize, message: String| ResultsError::Parse {
-        path: path.to_path_buf(),
-        line,
-        message,
-    };
-    let mut lines = text
-        .lines()
-        .enumerate()
-        .map(|(i, l)| (i + 1, l.trim()))
-        .filter(|(_, l)| !l.is_empty());
-    let (hline, header) = lines
-        .next()
-        .ok_or_else(|| parse_err(1, "empty file, expected a header".to_string()))?;
+    let parse_err = |line: usize, message: String| ResultsError::Parse { path: path.to_path_buf(), line, message };
+    let mut lines = text.lines().enumerate().map(|(i, l)| (i + 1, l.trim())).filter(|(_, l)| !l.is_empty());
+    let (hline, header) = lines.next().ok_or_else(|| parse_err(1, "empty file, expected a header".to_string()))?;
     let cols: Vec<&str> = header.split(',').map(str::trim).collect();
-    if cols.len() < 3
-        || cols[0] != "point"
-        || cols[1] != "episode"
-        || cols[cols.len() - 1] != "mean"
-    {
-        return Err(parse_err(
-            hline,
-            format!("expected header `point,episode,run0,...,mean`, found `{header}`"),
-        ));
+    if cols.len() < 3 || cols[0] != "point" || cols[1] != "episode" || cols[cols.len() - 1] != "mean" {
+        return Err(parse_err(hline, format!("expected header `point,episode,run0,...,mean`, found `{header}`")));
     }
     let n_runs = cols.len() - 3;
-    let mut curve = Curve {
-        episodes: Vec::new(),
-        mean: Vec::new(),
-        runs: vec![Vec::new(); n_runs],
-    };
+    let mut curve = Curve { episodes: Vec::new(), mean: Vec::new(), runs: vec![Vec::new(); n_runs] };
     for (lno, line) in lines {
         let fields: Vec<&str> = line.split(',').map(str::trim).collect();
         if fields.len() != cols.len() {
-            return Err(parse_err(
-                lno,
-                format!("expected {} fields, found {}", cols.len(), fields.len()),
-            ));
+            return Err(parse_err(lno, format!("expected {} fields, found {}", cols.len(), fields.len())));
         }
-        let episode: u64 = fields[1]
-            .parse()
-            .map_err(|e| parse_err(lno, format!("bad episode `{}`: {e}", fields[1])))?;
+        let episode: u64 =
+            fields[1].parse().map_err(|e| parse_err(lno, format!("bad episode `{}`: {e}", fields[1])))?;
         let mut values = Vec::with_capacity(n_runs + 1);
         for f in &fields[2..] {
-            let v: f64 = f
-                .parse()
-                .map_err(|e| parse_err(lno, format!("bad number `{f}`: {e}")))?;
+            let v: f64 = f.parse().map_err(|e| parse_err(lno, format!("bad number `{f}`: {e}")))?;
             values.push(v);
         }
         curve.episodes.push(episode);
@@ -432,10 +374,8 @@ pub fn read_curve_csv(path: impl AsRef<Path>) -> Result<Curve, ResultsError> {
 /// Writes a [`Summary`] as pretty-printed JSON (with a trailing newline).
 pub fn write_summary_json(path: impl AsRef<Path>, summary: &Summary) -> Result<(), ResultsError> {
     let path = path.as_ref();
-    let mut json = serde_json::to_string_pretty(summary).map_err(|e| ResultsError::Json {
-        path: path.to_path_buf(),
-        source: e,
-    })?;
+    let mut json = serde_json::to_string_pretty(summary)
+        .map_err(|e| ResultsError::Json { path: path.to_path_buf(), source: e })?;
     json.push('\n');
     write_file(path, &json)
 }
@@ -444,10 +384,7 @@ pub fn write_summary_json(path: impl AsRef<Path>, summary: &Summary) -> Result<(
 pub fn read_summary_json(path: impl AsRef<Path>) -> Result<Summary, ResultsError> {
     let path = path.as_ref();
     let text = fs::read_to_string(path).map_err(|e| ResultsError::io(path, e))?;
-    serde_json::from_str(&text).map_err(|e| ResultsError::Json {
-        path: path.to_path_buf(),
-        source: e,
-    })
+    serde_json::from_str(&text).map_err(|e| ResultsError::Json { path: path.to_path_buf(), source: e })
 }
 
 /// One row of the Table 1 style comparison written by [`write_table_md`].
@@ -530,11 +467,7 @@ fn md_cell(s: &str) -> String {
 /// paper capture time | paper #Q-values | capped test episodes. Missing
 /// values are shown as `–`. If `note` is not empty it follows the table as
 /// a paragraph.
-pub fn write_table_md(
-    path: impl AsRef<Path>,
-    rows: &[TableRow],
-    note: &str,
-) -> Result<(), ResultsError> {
+pub fn write_table_md(path: impl AsRef<Path>, rows: &[TableRow], note: &str) -> Result<(), ResultsError> {
     let path = path.as_ref();
     let dash = "–".to_string();
     let mut out = String::new();
@@ -550,12 +483,8 @@ pub fn write_table_md(
             r.mean,
             r.sd,
             r.q_values.map(thousands).unwrap_or_else(|| dash.clone()),
-            r.paper
-                .map(|p| format!("{p:.2}"))
-                .unwrap_or_else(|| dash.clone()),
-            r.paper_q_values
-                .map(thousands)
-                .unwrap_or_else(|| dash.clone()),
+            r.paper.map(|p| format!("{p:.2}")).unwrap_or_else(|| dash.clone()),
+            r.paper_q_values.map(thousands).unwrap_or_else(|| dash.clone()),
             thousands(r.capped),
         );
     }
@@ -577,14 +506,9 @@ mod tests {
     fn temp_dir(tag: &str) -> PathBuf {
         static COUNTER: AtomicU32 = AtomicU32::new(0);
         let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-        let nanos = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map(|d| d.as_nanos())
-            .unwrap_or(0);
-        let dir = std::env::temp_dir().join(format!(
-            "scq-results-{tag}-{}-{n}-{nanos}",
-            std::process::id()
-        ));
+        let nanos =
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
+        let dir = std::env::temp_dir().join(format!("scq-results-{tag}-{}-{n}-{nanos}", std::process::id()));
         fs::create_dir_all(&dir).expect("create temp dir");
         dir
     }
@@ -640,14 +564,7 @@ mod tests {
     fn summary_json_round_trip() {
         let dir = temp_dir("json");
         let runs = vec![run(0, &[50.0, 12.5])];
-        let s = summarize(
-            "mdp",
-            &runs,
-            10,
-            242_550,
-            1.5,
-            serde_json::json!({"k": "v"}),
-        );
+        let s = summarize("mdp", &runs, 10, 242_550, 1.5, serde_json::json!({"k": "v"}));
         let path = dir.join("sub").join("summary.json");
         write_summary_json(&path, &s).expect("write summary");
         let text = fs::read_to_string(&path).expect("read summary");
@@ -662,10 +579,7 @@ mod tests {
     fn curve_csv_round_trip() {
         let dir = temp_dir("csv");
         let path = dir.join("curve.csv");
-        let runs = vec![
-            run(0, &[1000.0, 20.123456, 10.0]),
-            run(1, &[1000.0, 30.5, 1.0 / 3.0]),
-        ];
+        let runs = vec![run(0, &[1000.0, 20.123456, 10.0]), run(1, &[1000.0, 30.5, 1.0 / 3.0])];
         write_curve_csv(&path, &runs).expect("write csv");
         let text = fs::read_to_string(&path).expect("read csv");
         let mut lines = text.lines();
@@ -693,14 +607,8 @@ mod tests {
         assert!(!path.exists());
 
         let runs = vec![run(0, &[10.0, 20.0]), run(1, &[10.0])];
-        assert!(matches!(
-            write_curve_csv(&path, &runs),
-            Err(ResultsError::Inconsistent { .. })
-        ));
-        assert!(matches!(
-            write_curve_csv(&path, &[]),
-            Err(ResultsError::Inconsistent { .. })
-        ));
+        assert!(matches!(write_curve_csv(&path, &runs), Err(ResultsError::Inconsistent { .. })));
+        assert!(matches!(write_curve_csv(&path, &[]), Err(ResultsError::Inconsistent { .. })));
         let _ = fs::remove_dir_all(&dir);
     }
 
@@ -740,14 +648,11 @@ mod tests {
         write_table_md(&path, &rows, "Averaged over the last 10 test points.").expect("write");
         let text = fs::read_to_string(&path).expect("read");
         assert!(text.starts_with("| Method |"));
-        assert!(text
-            .contains("| Independent learners | 13.00 ± 0.25 | 32,190 | 16.86 | 97,020 | 1,234 |"));
+        assert!(text.contains("| Independent learners | 13.00 ± 0.25 | 32,190 | 16.86 | 97,020 | 1,234 |"));
         assert!(text.contains("| Manual policy | 13.00 ± 0.25 | – | 14.43 | – | 1,234 |"));
         assert!(text.contains("| Sparse cooperative |"));
         assert!(text.contains("| MDP learners | 13.00 ± 0.25 | 32,190 | 12.87 | 242,550 |"));
-        assert!(text
-            .trim_end()
-            .ends_with("Averaged over the last 10 test points."));
+        assert!(text.trim_end().ends_with("Averaged over the last 10 test points."));
         let _ = fs::remove_dir_all(&dir);
     }
 

@@ -114,7 +114,12 @@ impl Schedule {
     pub fn new(run_id: u64, seed: u64, agents: usize, cfg: ScheduleConfig, starts: Vec<StartConfig>) -> Self {
         let order = cfg.elimination_order.clone().unwrap_or_else(|| (0..agents as AgentId).collect());
         let results = (0..cfg.runs)
-            .map(|r| RunResult { run: r as u32, seed: derive_seed(seed, 0x5EED, r as u64), points: vec![], training_steps: 0 })
+            .map(|r| RunResult {
+                run: r as u32,
+                seed: derive_seed(seed, 0x5EED, r as u64),
+                points: vec![],
+                training_steps: 0,
+            })
             .collect();
         Schedule {
             run_id,
@@ -206,7 +211,12 @@ impl Schedule {
         let from = msg.from();
         let bad = |what: String| ProtocolError::Malformed { from, what };
         if self.state != ScheduleState::Running || msg.header().phase != self.phase {
-            return Err(bad(format!("message for phase {} while phase {} is {:?}", msg.header().phase, self.phase, self.state)));
+            return Err(bad(format!(
+                "message for phase {} while phase {} is {:?}",
+                msg.header().phase,
+                self.phase,
+                self.state
+            )));
         }
         match msg {
             Message::PhaseDone(d) => {
@@ -215,7 +225,10 @@ impl Schedule {
                 }
             }
             Message::AgentDone(d) => {
-                let slot = self.agents_done.get_mut(d.from as usize).ok_or_else(|| bad(format!("unknown agent {}", d.from)))?;
+                let slot = self
+                    .agents_done
+                    .get_mut(d.from as usize)
+                    .ok_or_else(|| bad(format!("unknown agent {}", d.from)))?;
                 if std::mem::replace(slot, true) {
                     return Err(bad("agent reported done twice".into()));
                 }
@@ -235,7 +248,11 @@ impl Schedule {
             Some(PhaseKind::Test { max_steps }) => {
                 let per_run = self.starts.len() * self.cfg.test_repeats as usize;
                 if done.lanes.len() != per_run * self.cfg.runs as usize {
-                    return Err(format!("test phase reported {} lanes, expected {}", done.lanes.len(), per_run * self.cfg.runs as usize));
+                    return Err(format!(
+                        "test phase reported {} lanes, expected {}",
+                        done.lanes.len(),
+                        per_run * self.cfg.runs as usize
+                    ));
                 }
                 for (run, chunk) in done.lanes.chunks(per_run).enumerate() {
                     let total: u64 = chunk.iter().map(|o| o.steps.min(max_steps as u64)).sum();
@@ -256,7 +273,11 @@ impl Schedule {
             }
             Some(PhaseKind::Train { episodes }) => {
                 if done.lanes.len() != self.cfg.runs as usize {
-                    return Err(format!("training phase reported {} lanes, expected {}", done.lanes.len(), self.cfg.runs));
+                    return Err(format!(
+                        "training phase reported {} lanes, expected {}",
+                        done.lanes.len(),
+                        self.cfg.runs
+                    ));
                 }
                 for (run, o) in done.lanes.iter().enumerate() {
                     if o.episodes != episodes {

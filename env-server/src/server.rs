@@ -20,9 +20,8 @@
 use std::collections::BTreeMap;
 
 use protocol::{
-    Action, Actions, Endpoint, Envelope, Header, LaneObservation, LaneOutcome, Learn, Message,
-    Observations, PhaseDone, PhaseKind, PhaseStart, ProtocolError, WorldConfig, MAX_AGENTS,
-    NO_ACTION, NUM_ACTIONS,
+    Action, Actions, Endpoint, Envelope, Header, LaneObservation, LaneOutcome, Learn, Message, Observations, PhaseDone,
+    PhaseKind, PhaseStart, ProtocolError, WorldConfig, MAX_AGENTS, NO_ACTION, NUM_ACTIONS,
 };
 
 use crate::world::{PredatorPrey, WorldError};
@@ -244,19 +243,9 @@ impl EnvServer {
     pub fn try_new(run_id: u64, cfg: WorldConfig, seed: u64, agents: u8) -> Result<Self, EnvError> {
         cfg.validate("world.").map_err(WorldError::from)?;
         if agents != cfg.predators {
-            return Err(EnvError::AgentCount {
-                agents,
-                predators: cfg.predators,
-            });
+            return Err(EnvError::AgentCount { agents, predators: cfg.predators });
         }
-        Ok(EnvServer {
-            run_id,
-            cfg,
-            seed,
-            agents,
-            run_worlds: BTreeMap::new(),
-            phase: None,
-        })
+        Ok(EnvServer { run_id, cfg, seed, agents, run_worlds: BTreeMap::new(), phase: None })
     }
 
     /// The run id.
@@ -282,10 +271,7 @@ impl EnvServer {
         match msg {
             Message::PhaseStart(p) => self.start_phase(p),
             Message::Actions(a) => self.on_actions(a),
-            other => Err(EnvError::Unexpected {
-                kind: kind_name(other),
-                from: other.from(),
-            }),
+            other => Err(EnvError::Unexpected { kind: kind_name(other), from: other.from() }),
         }
     }
 
@@ -293,10 +279,7 @@ impl EnvServer {
     fn start_phase(&mut self, p: &PhaseStart) -> Result<Vec<Envelope>, EnvError> {
         let id = p.header.phase;
         if let Some(running) = &self.phase {
-            return Err(EnvError::PhaseRunning {
-                running: running.id,
-                requested: id,
-            });
+            return Err(EnvError::PhaseRunning { running: running.id, requested: id });
         }
         // Validate everything before touching the persistent worlds.
         let mut test_worlds = Vec::new();
@@ -305,11 +288,7 @@ impl EnvServer {
                 let mut first_lane = BTreeMap::new();
                 for (l, spec) in p.lanes.iter().enumerate() {
                     if let Some(&first) = first_lane.get(&spec.run) {
-                        return Err(EnvError::DuplicateRun {
-                            run: spec.run,
-                            first,
-                            second: l,
-                        });
+                        return Err(EnvError::DuplicateRun { run: spec.run, first, second: l });
                     }
                     first_lane.insert(spec.run, l);
                 }
@@ -322,9 +301,7 @@ impl EnvServer {
                 for (l, spec) in p.lanes.iter().enumerate() {
                     let start = spec.start.ok_or(EnvError::MissingStart { lane: l })?;
                     let mut world = PredatorPrey::new(&self.cfg, spec.seed);
-                    world
-                        .reset_to(&start)
-                        .map_err(|source| EnvError::BadStart { lane: l, source })?;
+                    world.reset_to(&start).map_err(|source| EnvError::BadStart { lane: l, source })?;
                     test_worlds.push(world);
                 }
             }
@@ -335,20 +312,15 @@ impl EnvServer {
                 .lanes
                 .iter()
                 .map(|spec| {
-                    let mut world = self.run_worlds.remove(&spec.run).unwrap_or_else(|| {
-                        PredatorPrey::new(&self.cfg, run_world_seed(self.seed, spec.run))
-                    });
+                    let mut world = self
+                        .run_worlds
+                        .remove(&spec.run)
+                        .unwrap_or_else(|| PredatorPrey::new(&self.cfg, run_world_seed(self.seed, spec.run)));
                     let acting = episodes > 0;
                     if acting {
                         world.reset_random();
                     }
-                    Lane {
-                        run: spec.run,
-                        world,
-                        acting,
-                        episode_steps: 0,
-                        outcome: LaneOutcome::default(),
-                    }
+                    Lane { run: spec.run, world, acting, episode_steps: 0, outcome: LaneOutcome::default() }
                 })
                 .collect(),
             PhaseKind::Test { .. } => p
@@ -366,17 +338,12 @@ impl EnvServer {
         };
         tracing::debug!(phase = id, kind = ?p.kind, lanes = lanes.len(), "phase start");
 
-        let mut per_agent: Vec<Vec<LaneObservation>> = (0..self.agents)
-            .map(|_| Vec::with_capacity(lanes.len()))
-            .collect();
+        let mut per_agent: Vec<Vec<LaneObservation>> =
+            (0..self.agents).map(|_| Vec::with_capacity(lanes.len())).collect();
         for lane in &lanes {
             for (i, obs) in per_agent.iter_mut().enumerate() {
                 obs.push(if lane.acting {
-                    LaneObservation {
-                        act: true,
-                        obs: lane.world.observe(i),
-                        ..LaneObservation::idle()
-                    }
+                    LaneObservation { act: true, obs: lane.world.observe(i), ..LaneObservation::idle() }
                 } else {
                     LaneObservation::idle()
                 });
@@ -401,11 +368,7 @@ impl EnvServer {
     fn on_actions(&mut self, a: &Actions) -> Result<Vec<Envelope>, EnvError> {
         let agent = a.from;
         let Some(phase) = self.phase.as_mut() else {
-            return Err(EnvError::NoPhase {
-                agent,
-                phase: a.header.phase,
-                step: a.header.step,
-            });
+            return Err(EnvError::NoPhase { agent, phase: a.header.phase, step: a.header.step });
         };
         if (a.header.phase, a.header.step) != (phase.id, phase.step) {
             return Err(EnvError::WrongStep {
@@ -417,16 +380,10 @@ impl EnvServer {
             });
         }
         if agent >= self.agents {
-            return Err(EnvError::UnknownAgent {
-                agent,
-                agents: self.agents,
-            });
+            return Err(EnvError::UnknownAgent { agent, agents: self.agents });
         }
         if phase.received[agent as usize] {
-            return Err(EnvError::DuplicateActions {
-                agent,
-                step: phase.step,
-            });
+            return Err(EnvError::DuplicateActions { agent, step: phase.step });
         }
         if a.lanes.len() != phase.lanes.len() {
             return Err(EnvError::LaneCount {
@@ -436,18 +393,9 @@ impl EnvServer {
             });
         }
         for (l, (lane, &value)) in phase.lanes.iter().zip(&a.lanes).enumerate() {
-            let valid = if lane.acting {
-                (value as usize) < NUM_ACTIONS
-            } else {
-                value == NO_ACTION
-            };
+            let valid = if lane.acting { (value as usize) < NUM_ACTIONS } else { value == NO_ACTION };
             if !valid {
-                return Err(EnvError::InvalidAction {
-                    agent,
-                    lane: l,
-                    value,
-                    acting: lane.acting,
-                });
+                return Err(EnvError::InvalidAction { agent, lane: l, value, acting: lane.acting });
             }
         }
 
@@ -468,14 +416,11 @@ impl EnvServer {
         let Some(phase) = self.phase.as_mut() else {
             return Vec::new();
         };
-        let mut per_agent: Vec<Vec<LaneObservation>> = (0..agents)
-            .map(|_| Vec::with_capacity(phase.lanes.len()))
-            .collect();
+        let mut per_agent: Vec<Vec<LaneObservation>> =
+            (0..agents).map(|_| Vec::with_capacity(phase.lanes.len())).collect();
         for (lane, joint) in phase.lanes.iter_mut().zip(&mut phase.joint) {
             if !lane.acting {
-                per_agent
-                    .iter_mut()
-                    .for_each(|o| o.push(LaneObservation::idle()));
+                per_agent.iter_mut().for_each(|o| o.push(LaneObservation::idle()));
                 continue;
             }
             let mut actions = [Action::None; MAX_AGENTS];
@@ -543,11 +488,7 @@ impl EnvServer {
             .enumerate()
             .map(|(i, lanes)| Envelope {
                 to: Endpoint::Agent(i as u8),
-                msg: Message::Observations(Observations {
-                    header,
-                    to: i as u8,
-                    lanes,
-                }),
+                msg: Message::Observations(Observations { header, to: i as u8, lanes }),
             })
             .collect()
     }
@@ -569,13 +510,7 @@ impl EnvServer {
             }
         }
         tracing::debug!(phase = phase.id, steps = phase.step, "phase done");
-        Some(Envelope {
-            to: Endpoint::Coordinator,
-            msg: Message::PhaseDone(PhaseDone {
-                header,
-                lanes: outcomes,
-            }),
-        })
+        Some(Envelope { to: Endpoint::Coordinator, msg: Message::PhaseDone(PhaseDone { header, lanes: outcomes }) })
     }
 }
 
@@ -591,11 +526,7 @@ mod tests {
     const RUN: u64 = 0x5C0_0001;
 
     fn cfg(width: u16) -> WorldConfig {
-        WorldConfig {
-            width,
-            height: width,
-            ..WorldConfig::default()
-        }
+        WorldConfig { width, height: width, ..WorldConfig::default() }
     }
 
     fn server(cfg: &WorldConfig, seed: u64) -> EnvServer {
@@ -603,45 +534,21 @@ mod tests {
     }
 
     fn phase_start(phase: u32, kind: PhaseKind, lanes: Vec<LaneSpec>) -> Message {
-        Message::PhaseStart(PhaseStart {
-            header: Header::new(RUN, phase, 0),
-            kind,
-            order: vec![0, 1],
-            lanes,
-        })
+        Message::PhaseStart(PhaseStart { header: Header::new(RUN, phase, 0), kind, order: vec![0, 1], lanes })
     }
 
     fn train(phase: u32, episodes: u32, runs: impl IntoIterator<Item = u16>) -> Message {
-        let lanes = runs
-            .into_iter()
-            .map(|run| LaneSpec {
-                run,
-                start: None,
-                seed: 0,
-            })
-            .collect();
+        let lanes = runs.into_iter().map(|run| LaneSpec { run, start: None, seed: 0 }).collect();
         phase_start(phase, PhaseKind::Train { episodes }, lanes)
     }
 
     fn test(phase: u32, max_steps: u32, starts: &[StartConfig], seeds: &[u64]) -> Message {
-        let lanes = starts
-            .iter()
-            .zip(seeds)
-            .map(|(s, &seed)| LaneSpec {
-                run: 0,
-                start: Some(*s),
-                seed,
-            })
-            .collect();
+        let lanes = starts.iter().zip(seeds).map(|(s, &seed)| LaneSpec { run: 0, start: Some(*s), seed }).collect();
         phase_start(phase, PhaseKind::Test { max_steps }, lanes)
     }
 
     fn actions(phase: u32, step: u32, from: u8, lanes: Vec<u8>) -> Message {
-        Message::Actions(Actions {
-            header: Header::new(RUN, phase, step),
-            from,
-            lanes,
-        })
+        Message::Actions(Actions { header: Header::new(RUN, phase, step), from, lanes })
     }
 
     /// How the scripted agents act.
@@ -656,9 +563,7 @@ mod tests {
 
     /// The scripted agents' random streams, per agent and lane.
     fn policy_rngs(start: &Message, agents: u8, policy: Policy) -> Vec<Vec<ChaCha8Rng>> {
-        let Message::PhaseStart(p) = start else {
-            panic!("not a phase start")
-        };
+        let Message::PhaseStart(p) = start else { panic!("not a phase start") };
         let salt = match policy {
             Policy::Stay => 0,
             Policy::Random(salt) => salt,
@@ -743,11 +648,7 @@ mod tests {
                         (true, Policy::Random(_)) => rng.random_range(0..NUM_ACTIONS as u8),
                     })
                     .collect();
-                let msg = Message::Actions(Actions {
-                    header: o.header,
-                    from: o.to,
-                    lanes,
-                });
+                let msg = Message::Actions(Actions { header: o.header, from: o.to, lanes });
                 replies = server.on_message(&msg).expect("actions accepted");
             }
             assert!(steps.len() < 1_000_000, "phase does not end");
@@ -779,10 +680,7 @@ mod tests {
                 // Steps are the transitions out of acting observations.
                 let acted = lane.iter().filter(|o| o.act).count();
                 assert_eq!(acted as u64, outcome.steps);
-                let last = lane
-                    .iter()
-                    .rposition(|o| !is_idle(o))
-                    .expect("a last record");
+                let last = lane.iter().rposition(|o| !is_idle(o)).expect("a last record");
                 assert_eq!(last as u64, outcome.steps);
                 assert_eq!(lane[last].learn, Learn::Terminal);
                 assert!(!lane[last].act);
@@ -805,10 +703,7 @@ mod tests {
 
     #[test]
     fn captures_and_penalties_end_train_episodes() {
-        let c = WorldConfig {
-            penalty_ends_episode: true,
-            ..cfg(6)
-        };
+        let c = WorldConfig { penalty_ends_episode: true, ..cfg(6) };
         let mut s = server(&c, 2);
         let t = drive(&mut s, &train(0, 10, [7, 8]), Policy::Random(2));
         for l in 0..2 {
@@ -816,10 +711,7 @@ mod tests {
             let (a, b) = (t.lane(0, l), t.lane(1, l));
             for (x, y) in a.iter().zip(&b).filter(|(x, _)| x.learn == Learn::Terminal) {
                 assert_eq!(y.learn, Learn::Terminal);
-                assert!(
-                    x.reward != -0.5 || y.reward != -0.5,
-                    "a capture or a penalty ends the episode"
-                );
+                assert!(x.reward != -0.5 || y.reward != -0.5, "a capture or a penalty ends the episode");
             }
         }
     }
@@ -832,14 +724,7 @@ mod tests {
         let t = drive(&mut s, &test(0, 7, &starts, &[1, 2, 3]), Policy::Stay);
         assert_eq!(t.steps.len(), 8);
         for (l, outcome) in t.done.lanes.iter().enumerate() {
-            assert_eq!(
-                *outcome,
-                LaneOutcome {
-                    episodes: 1,
-                    steps: 7,
-                    capped: 1
-                }
-            );
+            assert_eq!(*outcome, LaneOutcome { episodes: 1, steps: 7, capped: 1 });
             let lane = t.lane(1, l);
             assert!(lane.iter().all(|o| o.learn == Learn::Nothing));
             assert!(lane[..7].iter().all(|o| o.act));
@@ -850,10 +735,7 @@ mod tests {
         let o = t.steps[0][0].lanes[2].obs;
         let g = c.grid();
         assert_eq!(o.prey, g.offset(starts[2].predators[0], starts[2].prey));
-        assert_eq!(
-            o.others[1],
-            g.offset(starts[2].predators[0], starts[2].predators[1])
-        );
+        assert_eq!(o.others[1], g.offset(starts[2].predators[0], starts[2].predators[1]));
     }
 
     #[test]
@@ -898,16 +780,8 @@ mod tests {
         // Testing: a lane alone vs among others.
         let starts = random_starts(&c, 6, 1);
         let seeds = [10, 11, 12, 13, 14, 15];
-        let alone = drive(
-            &mut server(&c, 9),
-            &test(0, 40, &starts[3..4], &seeds[3..4]),
-            Policy::Random(5),
-        );
-        let shared = drive(
-            &mut server(&c, 9),
-            &test(0, 40, &starts, &seeds),
-            Policy::Random(5),
-        );
+        let alone = drive(&mut server(&c, 9), &test(0, 40, &starts[3..4], &seeds[3..4]), Policy::Random(5));
+        let shared = drive(&mut server(&c, 9), &test(0, 40, &starts, &seeds), Policy::Random(5));
         assert_eq!(alone.done.lanes[0], shared.done.lanes[3]);
         for i in 0..2 {
             let a = alone.lane(i, 0);
@@ -923,11 +797,7 @@ mod tests {
             let mut s = server(&c, seed);
             let a = drive(&mut s, &train(0, 3, 0..3), Policy::Random(6));
             let starts = random_starts(&c, 4, 2);
-            let b = drive(
-                &mut s,
-                &test(1, 25, &starts, &[1, 2, 3, 4]),
-                Policy::Random(6),
-            );
+            let b = drive(&mut s, &test(1, 25, &starts, &[1, 2, 3, 4]), Policy::Random(6));
             (a.steps, a.done, b.steps, b.done)
         };
         assert_eq!(run(5), run(5));
@@ -994,30 +864,20 @@ mod tests {
         if let Message::PhaseStart(p) = &mut bad {
             p.header.run_id = RUN + 1;
         }
-        rejected(&mut s, &bad, |e| {
-            matches!(e, EnvError::Protocol(ProtocolError::Run { .. }))
-        });
+        rejected(&mut s, &bad, |e| matches!(e, EnvError::Protocol(ProtocolError::Run { .. })));
         s.on_message(&train(0, 1, [0])).unwrap();
         let mut bad = actions(0, 0, 0, vec![0]);
         if let Message::Actions(a) = &mut bad {
             a.header.run_id = RUN + 1;
         }
         rejected(&mut s, &bad, |e| {
-            matches!(
-                e,
-                EnvError::Protocol(ProtocolError::Run {
-                    from: Endpoint::Agent(0),
-                    ..
-                })
-            )
+            matches!(e, EnvError::Protocol(ProtocolError::Run { from: Endpoint::Agent(0), .. }))
         });
         if let Message::Actions(a) = &mut bad {
             a.header.run_id = RUN;
             a.header.version += 1;
         }
-        rejected(&mut s, &bad, |e| {
-            matches!(e, EnvError::Protocol(ProtocolError::Version { .. }))
-        });
+        rejected(&mut s, &bad, |e| matches!(e, EnvError::Protocol(ProtocolError::Version { .. })));
         // The phase goes on unaffected.
         assert!(s.on_message(&actions(0, 0, 0, vec![0])).unwrap().is_empty());
         assert_eq!(s.on_message(&actions(0, 0, 1, vec![0])).unwrap().len(), 2);
@@ -1030,85 +890,26 @@ mod tests {
         let mut s = server(&c, 1);
         s.on_message(&train(3, 1, [0, 1])).unwrap();
         s.on_message(&actions(3, 0, 0, vec![0, 4])).unwrap();
-        rejected(&mut s, &actions(3, 0, 0, vec![0, 4]), |e| {
-            *e == EnvError::DuplicateActions { agent: 0, step: 0 }
-        });
+        rejected(&mut s, &actions(3, 0, 0, vec![0, 4]), |e| *e == EnvError::DuplicateActions { agent: 0, step: 0 });
         rejected(&mut s, &actions(3, 1, 1, vec![0, 0]), |e| {
-            matches!(
-                e,
-                EnvError::WrongStep {
-                    got_step: 1,
-                    step: 0,
-                    ..
-                }
-            )
+            matches!(e, EnvError::WrongStep { got_step: 1, step: 0, .. })
         });
         rejected(&mut s, &actions(2, 0, 1, vec![0, 0]), |e| {
-            matches!(
-                e,
-                EnvError::WrongStep {
-                    got_phase: 2,
-                    phase: 3,
-                    ..
-                }
-            )
+            matches!(e, EnvError::WrongStep { got_phase: 2, phase: 3, .. })
         });
-        rejected(&mut s, &actions(3, 0, 2, vec![0, 0]), |e| {
-            *e == EnvError::UnknownAgent {
-                agent: 2,
-                agents: 2,
-            }
-        });
-        rejected(&mut s, &actions(3, 0, 1, vec![0]), |e| {
-            matches!(
-                e,
-                EnvError::LaneCount {
-                    got: 1,
-                    expected: 2,
-                    ..
-                }
-            )
-        });
+        rejected(&mut s, &actions(3, 0, 2, vec![0, 0]), |e| *e == EnvError::UnknownAgent { agent: 2, agents: 2 });
+        rejected(&mut s, &actions(3, 0, 1, vec![0]), |e| matches!(e, EnvError::LaneCount { got: 1, expected: 2, .. }));
         rejected(&mut s, &actions(3, 0, 1, vec![0, 5]), |e| {
-            matches!(
-                e,
-                EnvError::InvalidAction {
-                    lane: 1,
-                    value: 5,
-                    acting: true,
-                    ..
-                }
-            )
+            matches!(e, EnvError::InvalidAction { lane: 1, value: 5, acting: true, .. })
         });
         rejected(&mut s, &actions(3, 0, 1, vec![NO_ACTION, 0]), |e| {
-            matches!(
-                e,
-                EnvError::InvalidAction {
-                    lane: 0,
-                    acting: true,
-                    ..
-                }
-            )
+            matches!(e, EnvError::InvalidAction { lane: 0, acting: true, .. })
         });
-        let deltas = Message::Deltas(protocol::Deltas {
-            header: Header::new(RUN, 3, 0),
-            from: 1,
-            to: 0,
-            lanes: vec![],
-        });
-        rejected(&mut s, &deltas, |e| {
-            matches!(e, EnvError::Unexpected { kind: "Deltas", .. })
-        });
-        rejected(&mut s, &train(4, 1, [0]), |e| {
-            *e == EnvError::PhaseRunning {
-                running: 3,
-                requested: 4,
-            }
-        });
-        assert_eq!(
-            s.on_message(&actions(3, 0, 1, vec![0, 0])).unwrap().len(),
-            2
-        );
+        let deltas =
+            Message::Deltas(protocol::Deltas { header: Header::new(RUN, 3, 0), from: 1, to: 0, lanes: vec![] });
+        rejected(&mut s, &deltas, |e| matches!(e, EnvError::Unexpected { kind: "Deltas", .. }));
+        rejected(&mut s, &train(4, 1, [0]), |e| *e == EnvError::PhaseRunning { running: 3, requested: 4 });
+        assert_eq!(s.on_message(&actions(3, 0, 1, vec![0, 0])).unwrap().len(), 2);
 
         // Actions after the phase is over (a test cap of one step).
         let mut w = server(&c, 1);
@@ -1117,16 +918,7 @@ mod tests {
         w.on_message(&actions(0, 0, 0, vec![0, 0])).unwrap();
         let r = w.on_message(&actions(0, 0, 1, vec![0, 0])).unwrap();
         assert!(split(r, 2).1.is_some());
-        rejected(&mut w, &actions(0, 1, 0, vec![0, 0]), |e| {
-            matches!(
-                e,
-                EnvError::NoPhase {
-                    agent: 0,
-                    step: 1,
-                    ..
-                }
-            )
-        });
+        rejected(&mut w, &actions(0, 1, 0, vec![0, 0]), |e| matches!(e, EnvError::NoPhase { agent: 0, step: 1, .. }));
     }
 
     #[test]
@@ -1134,17 +926,13 @@ mod tests {
         // A test phase where lane 0 captures at once and lane 1 does not.
         let c = cfg(10);
         let p = |x, y| Pos { x, y };
-        let mut capture = StartConfig {
-            prey: p(5, 5),
-            predators: [Pos::default(); MAX_AGENTS],
-        };
+        let mut capture = StartConfig { prey: p(5, 5), predators: [Pos::default(); MAX_AGENTS] };
         capture.predators[0] = p(5, 4);
         capture.predators[1] = p(6, 5);
         let mut far = capture;
         far.predators[1] = p(0, 0);
         let mut s = server(&c, 1);
-        s.on_message(&test(0, 10, &[capture, far], &[0, 1]))
-            .unwrap();
+        s.on_message(&test(0, 10, &[capture, far], &[0, 1])).unwrap();
         s.on_message(&actions(0, 0, 0, vec![0, 0])).unwrap();
         let r = s.on_message(&actions(0, 0, 1, vec![4, 0])).unwrap();
         let (obs, done) = split(r, 2);
@@ -1153,15 +941,7 @@ mod tests {
         assert_eq!(obs[1].lanes[0].joint_action[..2], [0, 4]);
         assert!(!obs[1].lanes[0].act && obs[1].lanes[1].act);
         rejected(&mut s, &actions(0, 1, 0, vec![0, 0]), |e| {
-            matches!(
-                e,
-                EnvError::InvalidAction {
-                    lane: 0,
-                    value: 0,
-                    acting: false,
-                    ..
-                }
-            )
+            matches!(e, EnvError::InvalidAction { lane: 0, value: 0, acting: false, .. })
         });
         s.on_message(&actions(0, 1, 0, vec![NO_ACTION, 0])).unwrap();
         let r = s.on_message(&actions(0, 1, 1, vec![NO_ACTION, 0])).unwrap();
@@ -1178,40 +958,18 @@ mod tests {
         if let Message::PhaseStart(p) = &mut no_start {
             p.lanes[1].start = None;
         }
-        rejected(&mut s, &no_start, |e| {
-            *e == EnvError::MissingStart { lane: 1 }
-        });
+        rejected(&mut s, &no_start, |e| *e == EnvError::MissingStart { lane: 1 });
         let mut bad = starts.clone();
         bad[0].predators[1] = bad[0].prey;
         rejected(&mut s, &test(0, 10, &bad, &[0, 1]), |e| {
-            matches!(
-                e,
-                EnvError::BadStart {
-                    lane: 0,
-                    source: WorldError::SharedCell { .. }
-                }
-            )
+            matches!(e, EnvError::BadStart { lane: 0, source: WorldError::SharedCell { .. } })
         });
         bad[0].predators[1] = Pos { x: 10, y: 0 };
         rejected(&mut s, &test(0, 10, &bad, &[0, 1]), |e| {
-            matches!(
-                e,
-                EnvError::BadStart {
-                    source: WorldError::OutOfGrid { .. },
-                    ..
-                }
-            )
+            matches!(e, EnvError::BadStart { source: WorldError::OutOfGrid { .. }, .. })
         });
-        rejected(&mut s, &test(0, 0, &starts, &[0, 1]), |e| {
-            *e == EnvError::ZeroStepCap
-        });
-        rejected(&mut s, &train(0, 1, [0, 2, 0]), |e| {
-            *e == EnvError::DuplicateRun {
-                run: 0,
-                first: 0,
-                second: 2,
-            }
-        });
+        rejected(&mut s, &test(0, 0, &starts, &[0, 1]), |e| *e == EnvError::ZeroStepCap);
+        rejected(&mut s, &train(0, 1, [0, 2, 0]), |e| *e == EnvError::DuplicateRun { run: 0, first: 0, second: 2 });
         // A persistent world survives a rejected phase start untouched.
         s.on_message(&train(0, 1, [0])).unwrap();
     }
@@ -1221,19 +979,10 @@ mod tests {
         let c = cfg(10);
         assert!(matches!(
             EnvServer::try_new(RUN, c.clone(), 0, 3),
-            Err(EnvError::AgentCount {
-                agents: 3,
-                predators: 2
-            })
+            Err(EnvError::AgentCount { agents: 3, predators: 2 })
         ));
-        let bad = WorldConfig {
-            width: 2,
-            ..c.clone()
-        };
-        assert!(matches!(
-            EnvServer::try_new(RUN, bad, 0, 2),
-            Err(EnvError::World(WorldError::Config(_)))
-        ));
+        let bad = WorldConfig { width: 2, ..c.clone() };
+        assert!(matches!(EnvServer::try_new(RUN, bad, 0, 2), Err(EnvError::World(WorldError::Config(_)))));
         assert_eq!(EnvServer::new(RUN, c, 0, 2).run_id(), RUN);
     }
 }

@@ -122,94 +122,43 @@ pub fn starts_header(predators: usize) -> String {
 }
 
 /// Parses a start-configuration CSV text for `cfg`; `file` names the source in errors.
-pub fn parse_starts(
-    text: &str,
-    file: &str,
-    cfg: &WorldConfig,
-) -> Result<Vec<StartConfig>, StartsError> {
+pub fn parse_starts(text: &str, file: &str, cfg: &WorldConfig) -> Result<Vec<StartConfig>, StartsError> {
     let n = cfg.predators as usize;
     let grid = cfg.grid();
-    let invalid = |line: usize, problem| StartsError::Invalid {
-        file: file.to_string(),
-        line,
-        problem,
-    };
+    let invalid = |line: usize, problem| StartsError::Invalid { file: file.to_string(), line, problem };
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
-    let mut lines = text
-        .lines()
-        .enumerate()
-        .map(|(k, l)| (k + 1, l.trim()))
-        .filter(|(_, l)| !l.is_empty());
+    let mut lines = text.lines().enumerate().map(|(k, l)| (k + 1, l.trim())).filter(|(_, l)| !l.is_empty());
 
     let Some((header_line, header)) = lines.next() else {
-        return Err(invalid(
-            1,
-            StartsProblem::Empty {
-                expected: starts_header(n),
-            },
-        ));
+        return Err(invalid(1, StartsProblem::Empty { expected: starts_header(n) }));
     };
     let columns: Vec<&str> = header.split(',').map(str::trim).collect();
     let found = header_predators(&columns).ok_or_else(|| {
-        invalid(
-            header_line,
-            StartsProblem::Header {
-                found: header.to_string(),
-                expected: starts_header(n),
-            },
-        )
+        invalid(header_line, StartsProblem::Header { found: header.to_string(), expected: starts_header(n) })
     })?;
     if found != n {
-        return Err(invalid(
-            header_line,
-            StartsProblem::PredatorCount { found, expected: n },
-        ));
+        return Err(invalid(header_line, StartsProblem::PredatorCount { found, expected: n }));
     }
 
     let mut starts = Vec::new();
     for (line, text) in lines {
         let fields: Vec<&str> = text.split(',').map(str::trim).collect();
         if fields.len() != columns.len() {
-            return Err(invalid(
-                line,
-                StartsProblem::ColumnCount {
-                    found: fields.len(),
-                    expected: columns.len(),
-                },
-            ));
+            return Err(invalid(line, StartsProblem::ColumnCount { found: fields.len(), expected: columns.len() }));
         }
         let mut coords = [0u16; 2 * (MAX_AGENTS + 1)];
         for (k, (field, column)) in fields.iter().zip(&columns).enumerate() {
             let value: i64 = field.parse().map_err(|_| {
-                invalid(
-                    line,
-                    StartsProblem::NotAnInteger {
-                        column: column.to_string(),
-                        value: field.to_string(),
-                    },
-                )
+                invalid(line, StartsProblem::NotAnInteger { column: column.to_string(), value: field.to_string() })
             })?;
             let limit = if k % 2 == 0 { grid.width } else { grid.height };
             if !(0..limit as i64).contains(&value) {
-                return Err(invalid(
-                    line,
-                    StartsProblem::OutOfGrid {
-                        column: column.to_string(),
-                        value,
-                        limit,
-                    },
-                ));
+                return Err(invalid(line, StartsProblem::OutOfGrid { column: column.to_string(), value, limit }));
             }
             coords[k] = value as u16;
         }
-        let pos = |k: usize| Pos {
-            x: coords[2 * k],
-            y: coords[2 * k + 1],
-        };
-        let mut start = StartConfig {
-            prey: pos(0),
-            predators: [Pos::default(); MAX_AGENTS],
-        };
+        let pos = |k: usize| Pos { x: coords[2 * k], y: coords[2 * k + 1] };
+        let mut start = StartConfig { prey: pos(0), predators: [Pos::default(); MAX_AGENTS] };
         for (i, p) in start.predators[..n].iter_mut().enumerate() {
             *p = pos(i + 1);
         }
@@ -230,28 +179,20 @@ fn header_predators(columns: &[&str]) -> Option<usize> {
         return None;
     }
     let found = pairs.len();
-    let well_formed = pairs
-        .enumerate()
-        .all(|(k, pair)| pair[0] == format!("pred{k}_x") && pair[1] == format!("pred{k}_y"));
+    let well_formed =
+        pairs.enumerate().all(|(k, pair)| pair[0] == format!("pred{k}_x") && pair[1] == format!("pred{k}_y"));
     (well_formed && found <= MAX_AGENTS).then_some(found)
 }
 
 /// Reads and parses a start-configuration CSV file for `cfg`.
 pub fn load_starts(path: &Path, cfg: &WorldConfig) -> Result<Vec<StartConfig>, StartsError> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|source| StartsError::Io {
-        file: file.clone(),
-        source,
-    })?;
+    let text = std::fs::read_to_string(path).map_err(|source| StartsError::Io { file: file.clone(), source })?;
     parse_starts(&text, &file, cfg)
 }
 
 /// Writes `starts` (the first `predators` predators of each) as CSV, header first.
-pub fn write_starts<W: Write>(
-    mut out: W,
-    starts: &[StartConfig],
-    predators: usize,
-) -> io::Result<()> {
+pub fn write_starts<W: Write>(mut out: W, starts: &[StartConfig], predators: usize) -> io::Result<()> {
     let n = predators.min(MAX_AGENTS);
     writeln!(out, "{}", starts_header(n))?;
     for s in starts {
@@ -265,15 +206,8 @@ pub fn write_starts<W: Write>(
 }
 
 /// Writes `starts` to a CSV file at `path` (see [`write_starts`]).
-pub fn save_starts(
-    path: &Path,
-    starts: &[StartConfig],
-    predators: usize,
-) -> Result<(), StartsError> {
-    let io_err = |source| StartsError::Io {
-        file: path.display().to_string(),
-        source,
-    };
+pub fn save_starts(path: &Path, starts: &[StartConfig], predators: usize) -> Result<(), StartsError> {
+    let io_err = |source| StartsError::Io { file: path.display().to_string(), source };
     let f = std::fs::File::create(path).map_err(io_err)?;
     write_starts(io::BufWriter::new(f), starts, predators).map_err(io_err)
 }
@@ -283,10 +217,7 @@ mod tests {
     use super::*;
 
     fn cfg(n: u8) -> WorldConfig {
-        WorldConfig {
-            predators: n,
-            ..WorldConfig::default()
-        }
+        WorldConfig { predators: n, ..WorldConfig::default() }
     }
 
     fn problem(text: &str, cfg: &WorldConfig) -> (usize, StartsProblem, String) {
@@ -306,9 +237,7 @@ mod tests {
             assert_eq!(s.len(), 500);
             for st in &s {
                 validate_start(c.grid(), n as usize, st).unwrap();
-                assert!(st.predators[n as usize..]
-                    .iter()
-                    .all(|p| *p == Pos::default()));
+                assert!(st.predators[n as usize..].iter().all(|p| *p == Pos::default()));
             }
             assert_eq!(s, random_starts(&c, 500, 9));
             assert_ne!(s, random_starts(&c, 500, 10));
@@ -346,19 +275,13 @@ mod tests {
 
     #[test]
     fn header_and_format() {
-        assert_eq!(
-            starts_header(2),
-            "prey_x,prey_y,pred0_x,pred0_y,pred1_x,pred1_y"
-        );
+        assert_eq!(starts_header(2), "prey_x,prey_y,pred0_x,pred0_y,pred1_x,pred1_y");
         let c = cfg(2);
         let text = "\u{feff}prey_x, prey_y ,pred0_x,pred0_y,pred1_x,pred1_y\r\n\r\n 1, 2,3,4,5,6 \r\n9,9,0,0,0,9\n\n";
         let s = parse_starts(text, "mem", &c).unwrap();
         assert_eq!(s.len(), 2);
         assert_eq!(s[0].prey, Pos { x: 1, y: 2 });
-        assert_eq!(
-            s[0].predators[..2],
-            [Pos { x: 3, y: 4 }, Pos { x: 5, y: 6 }]
-        );
+        assert_eq!(s[0].predators[..2], [Pos { x: 3, y: 4 }, Pos { x: 5, y: 6 }]);
         assert_eq!(s[1].predators[1], Pos { x: 0, y: 9 });
     }
 
@@ -372,10 +295,7 @@ mod tests {
         assert!(matches!(p, StartsProblem::Empty { .. }));
         assert!(msg.starts_with("starts.csv:1: "), "{msg}");
 
-        let (line, p, msg) = problem(
-            "prey_x,prey_y,pred0_x,pred0_y,pred2_x,pred2_y\n1,2,3,4,5,6",
-            &c,
-        );
+        let (line, p, msg) = problem("prey_x,prey_y,pred0_x,pred0_y,pred2_x,pred2_y\n1,2,3,4,5,6", &c);
         assert_eq!(line, 1);
         assert!(matches!(p, StartsProblem::Header { .. }), "{p:?}");
         assert!(msg.contains("wrong header"), "{msg}");
@@ -385,35 +305,17 @@ mod tests {
 
         let (line, p, msg) = problem(&format!("{}\n1,2,3,4,5,6,7,8", starts_header(3)), &c);
         assert_eq!(line, 1);
-        assert_eq!(
-            p,
-            StartsProblem::PredatorCount {
-                found: 3,
-                expected: 2
-            }
-        );
+        assert_eq!(p, StartsProblem::PredatorCount { found: 3, expected: 2 });
         assert!(msg.contains("3 predators"), "{msg}");
 
         let (line, p, msg) = problem(&format!("{h}\n1,2,3,4,5,6\n\n1,2,3,4,5"), &c);
         assert_eq!(line, 4);
-        assert_eq!(
-            p,
-            StartsProblem::ColumnCount {
-                found: 5,
-                expected: 6
-            }
-        );
+        assert_eq!(p, StartsProblem::ColumnCount { found: 5, expected: 6 });
         assert!(msg.starts_with("starts.csv:4: 5 columns"), "{msg}");
 
         let (line, p, msg) = problem(&format!("{h}\n1,2,3,x4,5,6"), &c);
         assert_eq!(line, 2);
-        assert_eq!(
-            p,
-            StartsProblem::NotAnInteger {
-                column: "pred0_y".into(),
-                value: "x4".into()
-            }
-        );
+        assert_eq!(p, StartsProblem::NotAnInteger { column: "pred0_y".into(), value: "x4".into() });
         assert!(msg.contains("pred0_y") && msg.contains("x4"), "{msg}");
 
         let (_, p, _) = problem(&format!("{h}\n1,2,3,4.5,5,6"), &c);
@@ -423,14 +325,7 @@ mod tests {
 
         let (line, p, msg) = problem(&format!("{h}\n1,2,3,4,10,6"), &c);
         assert_eq!(line, 2);
-        assert_eq!(
-            p,
-            StartsProblem::OutOfGrid {
-                column: "pred1_x".into(),
-                value: 10,
-                limit: 10
-            }
-        );
+        assert_eq!(p, StartsProblem::OutOfGrid { column: "pred1_x".into(), value: 10, limit: 10 });
         assert!(msg.contains("pred1_x") && msg.contains("10"), "{msg}");
         let (_, p, _) = problem(&format!("{h}\n-1,2,3,4,5,6"), &c);
         assert!(matches!(p, StartsProblem::OutOfGrid { value: -1, .. }));
@@ -438,10 +333,7 @@ mod tests {
         let (line, p, msg) = problem(&format!("{h}\n1,2,3,4,5,6\n1,2,3,4,1,2"), &c);
         assert_eq!(line, 3);
         assert!(matches!(p, StartsProblem::SharedCell(_)));
-        assert!(
-            msg.contains("prey and predator 1 share the cell (1, 2)"),
-            "{msg}"
-        );
+        assert!(msg.contains("prey and predator 1 share the cell (1, 2)"), "{msg}");
 
         let (line, p, _) = problem(&format!("\n{h}\n\n"), &c);
         assert_eq!((line, p), (2, StartsProblem::NoStarts));
@@ -449,21 +341,10 @@ mod tests {
 
     #[test]
     fn grid_size_is_respected() {
-        let c = WorldConfig {
-            width: 12,
-            height: 5,
-            ..WorldConfig::default()
-        };
+        let c = WorldConfig { width: 12, height: 5, ..WorldConfig::default() };
         let h = starts_header(2);
         assert!(parse_starts(&format!("{h}\n11,4,0,0,1,1"), "mem", &c).is_ok());
         let (_, p, _) = problem(&format!("{h}\n11,5,0,0,1,1"), &c);
-        assert_eq!(
-            p,
-            StartsProblem::OutOfGrid {
-                column: "prey_y".into(),
-                value: 5,
-                limit: 5
-            }
-        );
+        assert_eq!(p, StartsProblem::OutOfGrid { column: "prey_y".into(), value: 5, limit: 5 });
     }
 }

@@ -37,8 +37,8 @@ use std::fmt;
 
 use protocol::config::MoveOrder;
 use protocol::{
-    Action, CaptureSupport, ConfigError, Grid, Observation, PenaltyReplacement, Pos, StartConfig,
-    WorldConfig, MAX_AGENTS,
+    Action, CaptureSupport, ConfigError, Grid, Observation, PenaltyReplacement, Pos, StartConfig, WorldConfig,
+    MAX_AGENTS,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -111,28 +111,15 @@ pub struct StepOutcome {
 /// grid, no two pieces on the same cell.
 pub fn validate_start(grid: Grid, predators: usize, start: &StartConfig) -> Result<(), WorldError> {
     let n = predators.min(MAX_AGENTS);
-    let pieces = std::iter::once((Piece::Prey, start.prey)).chain(
-        start.predators[..n]
-            .iter()
-            .enumerate()
-            .map(|(i, &p)| (Piece::Predator(i as u8), p)),
-    );
+    let pieces = std::iter::once((Piece::Prey, start.prey))
+        .chain(start.predators[..n].iter().enumerate().map(|(i, &p)| (Piece::Predator(i as u8), p)));
     let mut seen: [(Piece, Pos); MAX_AGENTS + 1] = [(Piece::Prey, Pos::default()); MAX_AGENTS + 1];
     for (k, (piece, pos)) in pieces.enumerate() {
         if pos.x >= grid.width || pos.y >= grid.height {
-            return Err(WorldError::OutOfGrid {
-                piece,
-                pos,
-                width: grid.width,
-                height: grid.height,
-            });
+            return Err(WorldError::OutOfGrid { piece, pos, width: grid.width, height: grid.height });
         }
         if let Some(&(first, _)) = seen[..k].iter().find(|(_, p)| *p == pos) {
-            return Err(WorldError::SharedCell {
-                first,
-                second: piece,
-                pos,
-            });
+            return Err(WorldError::SharedCell { first, second: piece, pos });
         }
         seen[k] = (piece, pos);
     }
@@ -171,23 +158,13 @@ impl PredatorPrey {
     pub fn try_new(cfg: &WorldConfig, seed: u64) -> Result<Self, WorldError> {
         cfg.validate("world.")?;
         let grid = cfg.grid();
-        let cell = |k: usize| Pos {
-            x: (k % grid.width as usize) as u16,
-            y: (k / grid.width as usize) as u16,
-        };
+        let cell = |k: usize| Pos { x: (k % grid.width as usize) as u16, y: (k / grid.width as usize) as u16 };
         let n = cfg.predators as usize;
         let mut predators = [Pos::default(); MAX_AGENTS];
         for (i, p) in predators[..n].iter_mut().enumerate() {
             *p = cell(i + 1);
         }
-        Ok(PredatorPrey {
-            cfg: cfg.clone(),
-            grid,
-            n,
-            prey: cell(0),
-            predators,
-            rng: ChaCha8Rng::seed_from_u64(seed),
-        })
+        Ok(PredatorPrey { cfg: cfg.clone(), grid, n, prey: cell(0), predators, rng: ChaCha8Rng::seed_from_u64(seed) })
     }
 
     /// The configuration.
@@ -217,10 +194,7 @@ impl PredatorPrey {
 
     /// The current positions as a start configuration (unused predator slots are default).
     pub fn state(&self) -> StartConfig {
-        StartConfig {
-            prey: self.prey,
-            predators: self.predators,
-        }
+        StartConfig { prey: self.prey, predators: self.predators }
     }
 
     /// Starts an episode with the prey and the predators on distinct uniformly random cells
@@ -228,8 +202,7 @@ impl PredatorPrey {
     pub fn reset_random(&mut self) {
         self.prey = random_cell(&mut self.rng, self.grid);
         for i in 0..self.n {
-            self.predators[i] =
-                random_free_cell(&mut self.rng, self.grid, self.prey, &self.predators[..i]);
+            self.predators[i] = random_free_cell(&mut self.rng, self.grid, self.prey, &self.predators[..i]);
         }
     }
 
@@ -250,22 +223,13 @@ impl PredatorPrey {
     ///
     /// If `i` is not a predator index.
     pub fn observe(&self, i: usize) -> Observation {
-        assert!(
-            i < self.n,
-            "predator {i} does not exist ({} predators)",
-            self.n
-        );
+        assert!(i < self.n, "predator {i} does not exist ({} predators)", self.n);
         let me = self.predators[i];
         let mut others = [Default::default(); MAX_AGENTS];
         for (o, &p) in others.iter_mut().zip(&self.predators[..self.n]) {
             *o = self.grid.offset(me, p);
         }
-        Observation {
-            me: i as u8,
-            predators: self.n as u8,
-            prey: self.grid.offset(me, self.prey),
-            others,
-        }
+        Observation { me: i as u8, predators: self.n as u8, prey: self.grid.offset(me, self.prey), others }
     }
 
     /// Executes one joint action (`actions[i]` is predator `i`'s) and returns the rewards and
@@ -407,10 +371,7 @@ impl PredatorPrey {
 
 /// A uniformly random cell of `grid`.
 fn random_cell(rng: &mut ChaCha8Rng, grid: Grid) -> Pos {
-    Pos {
-        x: rng.random_range(0..grid.width),
-        y: rng.random_range(0..grid.height),
-    }
+    Pos { x: rng.random_range(0..grid.width), y: rng.random_range(0..grid.height) }
 }
 
 /// A uniformly random cell of `grid` that is neither `prey` nor in `taken` (rejection sampling;
@@ -442,10 +403,7 @@ mod tests {
     }
 
     fn cfg(n: u8) -> WorldConfig {
-        WorldConfig {
-            predators: n,
-            ..WorldConfig::default()
-        }
+        WorldConfig { predators: n, ..WorldConfig::default() }
     }
 
     /// A world of `cfg` set to the given positions.
@@ -491,10 +449,7 @@ mod tests {
         assert_eq!(rewards(&o, 2), vec![-0.5, -5.0]);
         assert_invariant(&w);
 
-        let c = WorldConfig {
-            capture_support: CaptureSupport::AdjacentBefore,
-            ..cfg(2)
-        };
+        let c = WorldConfig { capture_support: CaptureSupport::AdjacentBefore, ..cfg(2) };
         let mut w = world(&c, p(5, 5), &[p(5, 4), p(6, 5)]);
         let o = w.step(&[North, West]);
         assert!(o.captured && o.done && !o.penalised);
@@ -504,10 +459,7 @@ mod tests {
     #[test]
     fn adjacent_before_needs_adjacency_before_the_move() {
         // Predator 0 becomes adjacent only by moving: no support.
-        let c = WorldConfig {
-            capture_support: CaptureSupport::AdjacentBefore,
-            ..cfg(2)
-        };
+        let c = WorldConfig { capture_support: CaptureSupport::AdjacentBefore, ..cfg(2) };
         let mut w = world(&c, p(5, 5), &[p(5, 3), p(6, 5)]);
         let o = w.step(&[South, West]);
         assert!(!o.captured && o.penalised);
@@ -532,8 +484,7 @@ mod tests {
         for seed in 0..50 {
             // Predators 0 and 1 both move to (5,5); predator 2 stays far away.
             let mut w = PredatorPrey::new(&c, seed);
-            w.reset_to(&start(p(0, 0), &[p(5, 4), p(5, 6), third]))
-                .unwrap();
+            w.reset_to(&start(p(0, 0), &[p(5, 4), p(5, 6), third])).unwrap();
             let o = w.step(&[South, North, Stay]);
             assert!(o.penalised && !o.captured && !o.done);
             assert_eq!(rewards(&o, 3), vec![-50.0, -50.0, -0.5]);
@@ -544,11 +495,7 @@ mod tests {
             }
         }
         for set in &cells {
-            assert!(
-                set.len() > 30,
-                "colliders re-placed on only {} cells",
-                set.len()
-            );
+            assert!(set.len() > 30, "colliders re-placed on only {} cells", set.len());
         }
     }
 
@@ -564,16 +511,12 @@ mod tests {
 
     #[test]
     fn collision_replaces_everyone_with_all_predators() {
-        let c = WorldConfig {
-            penalty_replacement: PenaltyReplacement::AllPredators,
-            ..cfg(3)
-        };
+        let c = WorldConfig { penalty_replacement: PenaltyReplacement::AllPredators, ..cfg(3) };
         // Over many seeds the bystander must sometimes move (it is re-placed at random).
         let mut moved = 0;
         for seed in 0..50 {
             let mut w = PredatorPrey::new(&c, seed);
-            w.reset_to(&start(p(0, 0), &[p(5, 4), p(5, 6), p(8, 8)]))
-                .unwrap();
+            w.reset_to(&start(p(0, 0), &[p(5, 4), p(5, 6), p(8, 8)])).unwrap();
             let o = w.step(&[South, North, Stay]);
             assert_eq!(rewards(&o, 3), vec![-50.0, -50.0, -0.5]);
             assert_invariant(&w);
@@ -636,10 +579,7 @@ mod tests {
 
     #[test]
     fn penalty_ends_episode() {
-        let c = WorldConfig {
-            penalty_ends_episode: true,
-            ..cfg(2)
-        };
+        let c = WorldConfig { penalty_ends_episode: true, ..cfg(2) };
         let mut w = world(&c, p(5, 5), &[p(5, 4), p(9, 9)]);
         let o = w.step(&[South, Stay]);
         assert!(o.penalised && o.done && !o.captured);
@@ -654,11 +594,7 @@ mod tests {
     }
 
     fn prey_first(n: u8) -> WorldConfig {
-        WorldConfig {
-            move_order: MoveOrder::PreyFirst,
-            prey_stay_probability: 0.0,
-            ..cfg(n)
-        }
+        WorldConfig { move_order: MoveOrder::PreyFirst, prey_stay_probability: 0.0, ..cfg(n) }
     }
 
     #[test]
@@ -674,10 +610,7 @@ mod tests {
         assert_eq!(rewards(&o, 5), vec![-0.5, -0.5, -0.5, 37.5, 37.5]);
 
         // Predators first: predator 3 lands next to the prey, which is then boxed in and stays.
-        let c = WorldConfig {
-            move_order: MoveOrder::PredatorsFirst,
-            ..prey_first(5)
-        };
+        let c = WorldConfig { move_order: MoveOrder::PredatorsFirst, ..prey_first(5) };
         let mut w = world(&c, p(5, 5), &preds);
         let o = w.step(&acts);
         assert!(!o.captured && !o.penalised);
@@ -698,10 +631,7 @@ mod tests {
         assert_eq!(w.predators()[0], p(5, 5));
         assert_invariant(&w);
 
-        let c = WorldConfig {
-            move_order: MoveOrder::PredatorsFirst,
-            ..prey_first(4)
-        };
+        let c = WorldConfig { move_order: MoveOrder::PredatorsFirst, ..prey_first(4) };
         let mut w = world(&c, p(5, 5), &preds);
         let o = w.step(&acts);
         assert!(o.captured);
@@ -710,23 +640,16 @@ mod tests {
 
     #[test]
     fn prey_never_moves_onto_a_predator() {
-        let c = WorldConfig {
-            prey_stay_probability: 0.0,
-            ..cfg(3)
-        };
+        let c = WorldConfig { prey_stay_probability: 0.0, ..cfg(3) };
         // Surrounded on three sides: must go west.
         for seed in 0..20 {
             let mut w = PredatorPrey::new(&c, seed);
-            w.reset_to(&start(p(5, 5), &[p(5, 4), p(6, 5), p(5, 6)]))
-                .unwrap();
+            w.reset_to(&start(p(5, 5), &[p(5, 4), p(6, 5), p(5, 6)])).unwrap();
             w.step(&[Stay, Stay, Stay]);
             assert_eq!(w.prey(), p(4, 5));
         }
         // Surrounded on all four sides: stays.
-        let c4 = WorldConfig {
-            prey_stay_probability: 0.0,
-            ..cfg(4)
-        };
+        let c4 = WorldConfig { prey_stay_probability: 0.0, ..cfg(4) };
         let mut w = world(&c4, p(5, 5), &[p(5, 4), p(6, 5), p(5, 6), p(4, 5)]);
         let o = w.step(&[Stay, Stay, Stay, Stay]);
         assert!(!o.captured);
@@ -818,11 +741,7 @@ mod tests {
         assert!(o.captured && o.penalised && o.done);
         assert_eq!(rewards(&o, 4), vec![37.5, 37.5, -50.0, -50.0]);
         assert_eq!(&w.predators()[..2], &[p(5, 4), p(5, 5)]);
-        assert_ne!(
-            w.predators()[2],
-            w.predators()[3],
-            "the colliders are re-placed"
-        );
+        assert_ne!(w.predators()[2], w.predators()[3], "the colliders are re-placed");
     }
 
     proptest::proptest! {
@@ -872,18 +791,13 @@ mod tests {
     #[test]
     fn same_seed_same_trajectory() {
         let run = |seed: u64| {
-            let c = WorldConfig {
-                predators: 3,
-                ..WorldConfig::default()
-            };
+            let c = WorldConfig { predators: 3, ..WorldConfig::default() };
             let mut w = PredatorPrey::new(&c, seed);
             let mut r = ChaCha8Rng::seed_from_u64(99);
             w.reset_random();
             let mut trace = Vec::new();
             for _ in 0..2000 {
-                let a: Vec<Action> = (0..3)
-                    .map(|_| Action::ALL[r.random_range(0..5u32) as usize])
-                    .collect();
+                let a: Vec<Action> = (0..3).map(|_| Action::ALL[r.random_range(0..5u32) as usize]).collect();
                 let o = w.step(&a);
                 trace.push((w.state(), o.rewards, o.done));
                 if o.done {
@@ -903,41 +817,18 @@ mod tests {
         let before = w.state();
         assert_eq!(
             w.reset_to(&start(p(10, 0), &[p(1, 1), p(2, 2)])),
-            Err(WorldError::OutOfGrid {
-                piece: Piece::Prey,
-                pos: p(10, 0),
-                width: 10,
-                height: 10
-            })
+            Err(WorldError::OutOfGrid { piece: Piece::Prey, pos: p(10, 0), width: 10, height: 10 })
         );
         assert!(matches!(
             w.reset_to(&start(p(0, 0), &[p(1, 1), p(2, 10)])),
-            Err(WorldError::OutOfGrid {
-                piece: Piece::Predator(1),
-                ..
-            })
+            Err(WorldError::OutOfGrid { piece: Piece::Predator(1), .. })
         ));
-        let e = w
-            .reset_to(&start(p(0, 0), &[p(1, 1), p(1, 1)]))
-            .unwrap_err();
-        assert_eq!(
-            e,
-            WorldError::SharedCell {
-                first: Piece::Predator(0),
-                second: Piece::Predator(1),
-                pos: p(1, 1)
-            }
-        );
-        assert_eq!(
-            e.to_string(),
-            "predator 0 and predator 1 share the cell (1, 1)"
-        );
+        let e = w.reset_to(&start(p(0, 0), &[p(1, 1), p(1, 1)])).unwrap_err();
+        assert_eq!(e, WorldError::SharedCell { first: Piece::Predator(0), second: Piece::Predator(1), pos: p(1, 1) });
+        assert_eq!(e.to_string(), "predator 0 and predator 1 share the cell (1, 1)");
         assert!(matches!(
             w.reset_to(&start(p(3, 3), &[p(3, 3), p(1, 1)])),
-            Err(WorldError::SharedCell {
-                first: Piece::Prey,
-                ..
-            })
+            Err(WorldError::SharedCell { first: Piece::Prey, .. })
         ));
         assert_eq!(w.state(), before, "a rejected start changes nothing");
         // Unused slots are ignored.
@@ -949,14 +840,8 @@ mod tests {
 
     #[test]
     fn invalid_config_is_an_error() {
-        let c = WorldConfig {
-            predators: 9,
-            ..WorldConfig::default()
-        };
-        assert!(matches!(
-            PredatorPrey::try_new(&c, 0),
-            Err(WorldError::Config(_))
-        ));
+        let c = WorldConfig { predators: 9, ..WorldConfig::default() };
+        assert!(matches!(PredatorPrey::try_new(&c, 0), Err(WorldError::Config(_))));
     }
 
     #[test]

@@ -31,9 +31,9 @@ pub struct Throughput {
 
 /// Training throughput of `method` through the agent state machines (in-process driver).
 pub fn engine_throughput(method: &str, episodes: u64, runs: u16) -> Result<Throughput> {
-    let mut cfg = ExperimentConfig::default();
-    cfg.method = method.into();
-    let schedule = ScheduleConfig { runs, episodes, test_interval: episodes, test_repeats: 1, ..ScheduleConfig::default() };
+    let cfg = ExperimentConfig { method: method.into(), ..ExperimentConfig::default() };
+    let schedule =
+        ScheduleConfig { runs, episodes, test_interval: episodes, test_repeats: 1, ..ScheduleConfig::default() };
     let starts = env_server::random_starts(&cfg.world, 1, 1);
     let mut ip = InProcess::new(&cfg, schedule, starts)?;
     let mut seconds = 0.0;
@@ -103,12 +103,20 @@ pub fn table_baseline(joint: bool, episodes: u64, seed: u64) -> Throughput {
             let s2 = [state_of(&w, 0), state_of(&w, 1)];
             if joint {
                 let r = out.rewards[0] + out.rewards[1];
-                let next = if out.done { 0.0 } else { q[0][s2[0] * width..(s2[0] + 1) * width].iter().cloned().fold(f64::MIN, f64::max) };
+                let next = if out.done {
+                    0.0
+                } else {
+                    q[0][s2[0] * width..(s2[0] + 1) * width].iter().cloned().fold(f64::MIN, f64::max)
+                };
                 let e = &mut q[0][s[0] * width + acts[0] * NUM_ACTIONS + acts[1]];
                 *e += alpha * (r + gamma * next - *e);
             } else {
                 for i in 0..2 {
-                    let next = if out.done { 0.0 } else { q[i][s2[i] * width..(s2[i] + 1) * width].iter().cloned().fold(f64::MIN, f64::max) };
+                    let next = if out.done {
+                        0.0
+                    } else {
+                        q[i][s2[i] * width..(s2[i] + 1) * width].iter().cloned().fold(f64::MIN, f64::max)
+                    };
                     let e = &mut q[i][s[i] * width + acts[i]];
                     *e += alpha * (out.rewards[i] + gamma * next - *e);
                 }
@@ -140,12 +148,18 @@ pub fn bench(methods: &[String], episodes: u64, runs: u16, full: bool) -> Result
         println!("{:<28} {:>6} {:>12} {:>9.3} {:>14.2}", r.name, r.lanes, r.steps, r.seconds, r.steps_per_second / 1e6);
     }
     if full {
-        let cfg = ExperimentConfig { schedule: ScheduleConfig { runs: 1, ..ScheduleConfig::default() }, ..ExperimentConfig::default() };
+        let cfg = ExperimentConfig {
+            schedule: ScheduleConfig { runs: 1, ..ScheduleConfig::default() },
+            ..ExperimentConfig::default()
+        };
         let starts = crate::experiment::starts(&cfg)?;
         let t = Instant::now();
         let mut ip = InProcess::new(&cfg, cfg.schedule.clone(), starts)?;
         ip.run(|_| {})?;
-        println!("full SCQ protocol run (500,000 episodes, 1,001 test points, 1 run): {:.2} s", t.elapsed().as_secs_f64());
+        println!(
+            "full SCQ protocol run (500,000 episodes, 1,001 test points, 1 run): {:.2} s",
+            t.elapsed().as_secs_f64()
+        );
     }
     Ok(())
 }

@@ -100,7 +100,10 @@ impl ExperimentConfig {
     /// The method.
     pub fn method(&self) -> Result<Method, protocol::ConfigError> {
         Method::parse(&self.method).ok_or_else(|| {
-            protocol::ConfigError::new("method", format!("`{}` is not one of scq, il, mdp, hybrid, dvf, manual", self.method))
+            protocol::ConfigError::new(
+                "method",
+                format!("`{}` is not one of scq, il, mdp, hybrid, dvf, manual", self.method),
+            )
         })
     }
 
@@ -128,8 +131,12 @@ impl ExperimentConfig {
         let origin = file.map_or("(defaults)".to_string(), |p| p.display().to_string());
         let mut table: toml::Table = match file {
             Some(p) => {
-                let text = std::fs::read_to_string(p).map_err(|source| ConfigFileError::Read { path: p.into(), source })?;
-                text.parse().map_err(|e: toml::de::Error| ConfigFileError::Parse { origin: origin.clone(), message: e.to_string() })?
+                let text =
+                    std::fs::read_to_string(p).map_err(|source| ConfigFileError::Read { path: p.into(), source })?;
+                text.parse().map_err(|e: toml::de::Error| ConfigFileError::Parse {
+                    origin: origin.clone(),
+                    message: e.to_string(),
+                })?
             }
             None => toml::Table::new(),
         };
@@ -195,7 +202,8 @@ mod tests {
         assert!(e.to_string().contains("learning.alpha"), "{e}");
         let e = ExperimentConfig::load(None, &[("method".into(), "sarsa".into())]).unwrap_err();
         assert!(e.to_string().contains("method"), "{e}");
-        let ok = ExperimentConfig::load(None, &[("world.width".into(), "12".into()), ("method".into(), "il".into())]).unwrap();
+        let ok = ExperimentConfig::load(None, &[("world.width".into(), "12".into()), ("method".into(), "il".into())])
+            .unwrap();
         assert_eq!(ok.world.width, 12);
         assert_eq!(ok.method, "il");
     }

@@ -152,7 +152,8 @@ impl InProcess {
                     self.queue.extend(out);
                 }
                 Endpoint::Agent(i) => {
-                    let agent = self.agents.get_mut(i as usize).ok_or_else(|| anyhow!("message to unknown agent {i}"))?;
+                    let agent =
+                        self.agents.get_mut(i as usize).ok_or_else(|| anyhow!("message to unknown agent {i}"))?;
                     let mut out = Vec::new();
                     agent.on_message(env.msg, &mut out).map_err(|e| anyhow!("agent {i}: {e}"))?;
                     self.queue.extend(out);
@@ -289,7 +290,13 @@ pub struct EvalResult {
 }
 
 /// `scq eval`: the greedy policy of a policy file on the given starts.
-pub fn eval(policy: &PolicyFile, starts: Vec<StartConfig>, repeats: u32, seed: u64, max_steps: u32) -> Result<EvalResult> {
+pub fn eval(
+    policy: &PolicyFile,
+    starts: Vec<StartConfig>,
+    repeats: u32,
+    seed: u64,
+    max_steps: u32,
+) -> Result<EvalResult> {
     let mut cfg = policy.config()?;
     cfg.seed = seed;
     let schedule = ScheduleConfig {

@@ -29,13 +29,7 @@ pub struct PolicyFile {
 impl PolicyFile {
     /// A policy of `run` of `cfg`.
     pub fn new(cfg: &ExperimentConfig, run: u32, tables: Vec<Vec<f64>>) -> PolicyFile {
-        PolicyFile {
-            magic: MAGIC.into(),
-            version: VERSION,
-            config_json: cfg.to_json().to_string(),
-            run,
-            tables,
-        }
+        PolicyFile { magic: MAGIC.into(), version: VERSION, config_json: cfg.to_json().to_string(), run, tables }
     }
 
     /// The configuration it was learned with.

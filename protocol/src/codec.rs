@@ -43,8 +43,8 @@ pub fn encode<T: Serialize>(value: &T, what: &'static str) -> Result<Vec<u8>, Co
 
 /// Decodes a value that must fill `bytes` exactly.
 pub fn decode<T: DeserializeOwned>(bytes: &[u8], what: &'static str) -> Result<T, CodecError> {
-    let (v, used) = bincode::serde::decode_from_slice(bytes, config())
-        .map_err(|source| CodecError::Decode { what, source })?;
+    let (v, used) =
+        bincode::serde::decode_from_slice(bytes, config()).map_err(|source| CodecError::Decode { what, source })?;
     if used != bytes.len() {
         return Err(CodecError::Trailing { what, extra: bytes.len() - used });
     }

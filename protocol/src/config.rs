@@ -122,16 +122,10 @@ impl WorldConfig {
             return Err(ConfigError::new(key("width"), format!("{} is not in 3..=64", self.width)));
         }
         if !(3..=64).contains(&self.height) {
-            return Err(ConfigError::new(
-                key("height"),
-                format!("{} is not in 3..=64", self.height),
-            ));
+            return Err(ConfigError::new(key("height"), format!("{} is not in 3..=64", self.height)));
         }
         if !(2..=MAX_AGENTS as u8).contains(&self.predators) {
-            return Err(ConfigError::new(
-                key("predators"),
-                format!("{} is not in 2..={MAX_AGENTS}", self.predators),
-            ));
+            return Err(ConfigError::new(key("predators"), format!("{} is not in 2..={MAX_AGENTS}", self.predators)));
         }
         if (self.predators as usize + 1) * 2 > self.grid().cells() {
             return Err(ConfigError::new(

@@ -23,8 +23,7 @@ pub enum Action {
 
 impl Action {
     /// All actions in index order.
-    pub const ALL: [Action; NUM_ACTIONS] =
-        [Action::None, Action::North, Action::East, Action::South, Action::West];
+    pub const ALL: [Action; NUM_ACTIONS] = [Action::None, Action::North, Action::East, Action::South, Action::West];
 
     /// The action with this index, if any.
     pub fn from_index(i: usize) -> Option<Action> {
@@ -129,10 +128,7 @@ impl Grid {
     #[inline]
     pub fn step(self, p: Pos, a: Action) -> Pos {
         let (dx, dy) = a.delta();
-        Pos {
-            x: wrap(p.x as i32 + dx, self.width as i32) as u16,
-            y: wrap(p.y as i32 + dy, self.height as i32) as u16,
-        }
+        Pos { x: wrap(p.x as i32 + dx, self.width as i32) as u16, y: wrap(p.y as i32 + dy, self.height as i32) as u16 }
     }
 
     /// Centred offset of `to` as seen from `from`.
@@ -140,10 +136,7 @@ impl Grid {
     pub fn offset(self, from: Pos, to: Pos) -> Offset {
         let w = self.width as i32;
         let h = self.height as i32;
-        Offset {
-            dx: centre(to.x as i32 - from.x as i32, w) as i16,
-            dy: centre(to.y as i32 - from.y as i32, h) as i16,
-        }
+        Offset { dx: centre(to.x as i32 - from.x as i32, w) as i16, dy: centre(to.y as i32 - from.y as i32, h) as i16 }
     }
 
     /// The cell at `off` from `from`.

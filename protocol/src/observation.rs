@@ -59,7 +59,9 @@ impl Feature {
         match s {
             "prey" => Some(Feature::Prey),
             "coordinated" => Some(Feature::Coordinated),
-            _ => s.strip_prefix("pred")?.parse::<u8>().ok().filter(|j| (*j as usize) < MAX_AGENTS).map(Feature::Predator),
+            _ => {
+                s.strip_prefix("pred")?.parse::<u8>().ok().filter(|j| (*j as usize) < MAX_AGENTS).map(Feature::Predator)
+            }
         }
     }
 }

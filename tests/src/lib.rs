@@ -21,7 +21,8 @@ pub fn scq() -> &'static Path {
             .status()
             .expect("cannot run cargo build");
         assert!(status.success(), "cargo build --release -p scq failed");
-        let target = std::env::var_os("CARGO_TARGET_DIR").map(PathBuf::from).unwrap_or_else(|| workspace().join("target"));
+        let target =
+            std::env::var_os("CARGO_TARGET_DIR").map(PathBuf::from).unwrap_or_else(|| workspace().join("target"));
         target.join("release").join("scq")
     })
 }

@@ -29,15 +29,27 @@ fn short_scq_run_learns_and_writes_its_outputs() {
     let mut lines = curve.lines();
     assert_eq!(lines.next(), Some("point,episode,run0,mean"));
     let first: f64 = lines.next().unwrap().split(',').nth(2).unwrap().parse().unwrap();
-    assert!(first > 3.0 * scq_time, "the untrained policy ({first}) should be far worse than the learned one ({scq_time})");
+    assert!(
+        first > 3.0 * scq_time,
+        "the untrained policy ({first}) should be far worse than the learned one ({scq_time})"
+    );
     assert_eq!(curve.lines().count(), 1 + 61);
     assert!(std::fs::read_to_string(scq_dir.join("curve.svg")).unwrap().contains("<svg"));
 
     // The policy file evaluates to a comparable capture time on a CSV of starts.
     let starts = dir.join("starts.csv");
-    std::fs::write(&starts, "prey_x,prey_y,pred0_x,pred0_y,pred1_x,pred1_y\n5,5,0,0,9,9\n2,3,7,7,2,8\n0,0,5,5,1,6\n").unwrap();
+    std::fs::write(&starts, "prey_x,prey_y,pred0_x,pred0_y,pred1_x,pred1_y\n5,5,0,0,9,9\n2,3,7,7,2,8\n0,0,5,5,1,6\n")
+        .unwrap();
     let policy = scq_dir.join("policy-0.bin");
-    let out = run_ok(&["eval", "--policy", policy.to_str().unwrap(), "--starts", starts.to_str().unwrap(), "--repeats", "20"]);
+    let out = run_ok(&[
+        "eval",
+        "--policy",
+        policy.to_str().unwrap(),
+        "--starts",
+        starts.to_str().unwrap(),
+        "--repeats",
+        "20",
+    ]);
     let eval: serde_json::Value = serde_json::from_str(&out).unwrap();
     assert_eq!(eval["episodes"], 60);
     assert_eq!(eval["capped"], 0);
@@ -59,7 +71,20 @@ fn training_is_deterministic_for_a_seed() {
     let dir = scratch("determinism");
     let train = |name: &str, seed: &str| {
         let d = dir.join(name);
-        run_ok(&["train", "--method", "scq", "--runs", "2", "--episodes", "1500", "--seed", seed, "--quiet", "--out", d.to_str().unwrap()]);
+        run_ok(&[
+            "train",
+            "--method",
+            "scq",
+            "--runs",
+            "2",
+            "--episodes",
+            "1500",
+            "--seed",
+            seed,
+            "--quiet",
+            "--out",
+            d.to_str().unwrap(),
+        ]);
         (std::fs::read(d.join("curve.csv")).unwrap(), std::fs::read(d.join("policy-1.bin")).unwrap())
     };
     let a = train("a", "5");
@@ -109,11 +134,31 @@ fn config_errors_name_the_key() {
 fn reproduce_writes_the_table_and_the_figure() {
     let dir = scratch("reproduce");
     run_ok(&[
-        "reproduce", "--runs", "2", "--episodes", "500", "--quiet", "--methods", "il,manual,scq,mdp,hybrid,dvf",
-        "--set", "starts.count=10", "--out", dir.to_str().unwrap(),
+        "reproduce",
+        "--runs",
+        "2",
+        "--episodes",
+        "500",
+        "--quiet",
+        "--methods",
+        "il,manual,scq,mdp,hybrid,dvf",
+        "--set",
+        "starts.count=10",
+        "--out",
+        dir.to_str().unwrap(),
     ]);
     let table = std::fs::read_to_string(dir.join("table.md")).unwrap();
-    for row in ["Independent learners", "Manual policy", "Sparse cooperative", "MDP learners", "Hybrid", "Distributed value function", "32,190", "242,550", "97,020"] {
+    for row in [
+        "Independent learners",
+        "Manual policy",
+        "Sparse cooperative",
+        "MDP learners",
+        "Hybrid",
+        "Distributed value function",
+        "32,190",
+        "242,550",
+        "97,020",
+    ] {
         assert!(table.contains(row), "table.md lacks {row}:\n{table}");
     }
     assert!(std::fs::read_to_string(dir.join("curves.svg")).unwrap().contains("<svg"));
