@@ -307,6 +307,9 @@ impl Agent {
     }
 
     fn ready(&self, m: &Message) -> bool {
+        if Some(m.header().phase) != self.phase {
+            return false;
+        }
         match m {
             Message::Observations(_) => self.stage == Stage::Idle,
             other => self.stage != Stage::Idle && other.header().step == self.header.step,
@@ -324,6 +327,11 @@ impl Agent {
         }
         let h = *msg.header();
         if Some(h.phase) != self.phase {
+            if self.phase.is_none_or(|p| h.phase > p) {
+                // A peer is already in the next phase (its start reached it first): keep it.
+                self.deferred.push_back(msg);
+                return Ok(());
+            }
             return Err(malformed(format!("phase {} is not the current phase {:?}", h.phase, self.phase)));
         }
         let current = self.stage != Stage::Idle && h.step == self.header.step;
@@ -431,7 +439,7 @@ impl Agent {
         let np = self.npat();
         self.prev_buckets = vec![NO_BUCKET; p.lanes.len() * np];
         self.cur_buckets = vec![NO_BUCKET; p.lanes.len() * np];
-        self.deferred.clear();
+        self.deferred.retain(|m| m.header().phase >= p.header.phase);
         Ok(())
     }
 

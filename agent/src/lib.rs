@@ -10,5 +10,6 @@ pub mod learner;
 pub mod manual;
 pub mod rule_file;
 pub mod rules;
+pub mod setup;
 pub mod solve;
 pub mod ve;

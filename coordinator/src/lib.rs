@@ -3,3 +3,5 @@
 pub mod plot;
 pub mod results;
 pub mod schedule;
+pub mod outputs;
+pub mod policy;

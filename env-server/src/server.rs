@@ -167,18 +167,7 @@ pub fn run_world_seed(seed: u64, run: u16) -> u64 {
 
 /// The name of a message's kind, for errors.
 fn kind_name(msg: &Message) -> &'static str {
-    match msg {
-        Message::PhaseStart(_) => "PhaseStart",
-        Message::Observations(_) => "Observations",
-        Message::Actions(_) => "Actions",
-        Message::Factors(_) => "Factors",
-        Message::Assignment(_) => "Assignment",
-        Message::Decisions(_) => "Decisions",
-        Message::Contributions(_) => "Contributions",
-        Message::Deltas(_) => "Deltas",
-        Message::PhaseDone(_) => "PhaseDone",
-        Message::AgentDone(_) => "AgentDone",
-    }
+    msg.kind()
 }
 
 /// One lane of the running phase.
@@ -907,7 +896,7 @@ mod tests {
         });
         let deltas =
             Message::Deltas(protocol::Deltas { header: Header::new(RUN, 3, 0), from: 1, to: 0, lanes: vec![] });
-        rejected(&mut s, &deltas, |e| matches!(e, EnvError::Unexpected { kind: "Deltas", .. }));
+        rejected(&mut s, &deltas, |e| matches!(e, EnvError::Unexpected { kind: "deltas", .. }));
         rejected(&mut s, &train(4, 1, [0]), |e| *e == EnvError::PhaseRunning { running: 3, requested: 4 });
         assert_eq!(s.on_message(&actions(3, 0, 1, vec![0, 0])).unwrap().len(), 2);
 

@@ -2,60 +2,45 @@
 //! configuration and runs them in one process, delivering their messages through a queue.
 
 use std::collections::VecDeque;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
 
-use agent::generators::{paper_rules, Method};
-use agent::learner::{Agent, Behaviour, LearnConfig, Target};
-use agent::rules::{CompiledRules, RuleSet};
+use agent::generators::Method;
+use agent::learner::Agent;
+use agent::rules::CompiledRules;
+use agent::setup::AgentSetup;
 use agent::ve::Topology;
 use anyhow::{anyhow, bail, Context, Result};
-use coordinator::results::{self, RunResult, Summary};
+use coordinator::results::{RunResult, Summary};
 use coordinator::schedule::{Schedule, ScheduleConfig, ScheduleState};
 use env_server::EnvServer;
-use protocol::{AgentId, Endpoint, Envelope, Message, StartConfig, NUM_ACTIONS};
+use protocol::{AgentId, Endpoint, Envelope, Message, StartConfig};
 
 use crate::config::ExperimentConfig;
-use crate::policy::PolicyFile;
+use coordinator::policy::PolicyFile;
 
-/// The rule sets of every agent (definition form) for a configuration.
-pub fn rule_sets(cfg: &ExperimentConfig) -> Result<Vec<RuleSet>> {
-    let method = cfg.method()?;
-    if let Some(file) = &cfg.rule_file {
-        return agent::rule_file::load_rule_file(file, &cfg.world).map_err(|e| anyhow!(e));
+/// The setup of agent `me` for this experiment (`runs` value tables, messages tagged `run_id`).
+pub fn agent_setup(cfg: &ExperimentConfig, me: AgentId, run_id: u64, runs: usize) -> AgentSetup {
+    AgentSetup {
+        me,
+        run_id,
+        seed: cfg.seed,
+        runs,
+        method: cfg.method.clone(),
+        world: cfg.world.clone(),
+        rules: cfg.rules.clone(),
+        learning: cfg.learning.clone(),
+        rule_file: cfg.rule_file.clone(),
     }
-    (0..cfg.world.predators)
-        .map(|i| paper_rules(method, &cfg.world, &cfg.rules, i).map_err(|e| anyhow!("rules of agent {i}: {e}")))
-        .collect()
 }
 
-/// Compiled rules of every agent.
-pub fn compile(cfg: &ExperimentConfig, sets: &[RuleSet]) -> Result<Vec<Arc<CompiledRules>>> {
-    let actions = vec![NUM_ACTIONS as u8; cfg.world.predators as usize];
-    sets.iter()
-        .enumerate()
-        .map(|(i, s)| {
-            CompiledRules::compile(i as AgentId, s, &actions, cfg.world.grid())
-                .map(Arc::new)
-                .map_err(|e| anyhow!("rules of agent {i}: {e}"))
-        })
-        .collect()
-}
-
-/// The static topology (which agents' rules mention which agents).
-pub fn topology(cfg: &ExperimentConfig, compiled: &[Arc<CompiledRules>]) -> Topology {
+/// The static topology (which agents' rules have which member sets).
+pub fn topology(compiled: &[Arc<CompiledRules>]) -> Topology {
     Topology {
-        actions: vec![NUM_ACTIONS as u8; cfg.world.predators as usize],
+        actions: compiled.first().map_or(vec![], |c| c.actions.clone()),
         scopes: compiled.iter().map(|c| c.member_sets()).collect(),
     }
-}
-
-/// The learning parameters the method implies (dvf mixes values; the others use Eq. 10).
-pub fn learn_config(cfg: &ExperimentConfig) -> Result<LearnConfig> {
-    let mut l = cfg.learning.clone();
-    l.target = if cfg.method()? == Method::Dvf { Target::MixedValues } else { Target::Sparse };
-    Ok(l)
 }
 
 /// The starting configurations of the test protocol.
@@ -90,33 +75,18 @@ pub struct InProcess {
 impl InProcess {
     /// Builds everything for `cfg` with `schedule` (runs = lanes) and test `starts`.
     pub fn new(cfg: &ExperimentConfig, schedule: ScheduleConfig, starts: Vec<StartConfig>) -> Result<InProcess> {
-        let method = cfg.method()?;
-        let sets = rule_sets(cfg)?;
-        let compiled = compile(cfg, &sets)?;
-        let topo = topology(cfg, &compiled);
-        let learn = learn_config(cfg)?;
         let id = run_id(cfg);
         let runs = schedule.runs as usize;
-        let agents = (0..cfg.world.predators)
-            .map(|i| {
-                let behaviour = if method == Method::Manual && cfg.rule_file.is_none() {
-                    Behaviour::Manual
-                } else {
-                    Behaviour::Rules(compiled[i as usize].clone())
-                };
-                Agent::new(
-                    i,
-                    id,
-                    cfg.seed,
-                    runs,
-                    cfg.world.clone(),
-                    cfg.rules.coordination_radius,
-                    learn.clone(),
-                    behaviour,
-                    topo.clone(),
-                )
-                .map_err(|e| anyhow!("agent {i}: {e}"))
-            })
+        let setups: Vec<AgentSetup> = (0..cfg.world.predators).map(|i| agent_setup(cfg, i, id, runs)).collect();
+        let compiled = setups
+            .iter()
+            .map(|s| s.compile_rules().map(Arc::new).map_err(|e| anyhow!("agent {}: {e}", s.me)))
+            .collect::<Result<Vec<_>>>()?;
+        let topo = topology(&compiled);
+        let agents = setups
+            .iter()
+            .zip(&compiled)
+            .map(|(s, c)| s.build(c.clone(), topo.clone()).map_err(|e| anyhow!("agent {}: {e}", s.me)))
             .collect::<Result<Vec<_>>>()?;
         let env = EnvServer::try_new(id, cfg.world.clone(), cfg.seed, cfg.world.predators)?;
         let schedule = Schedule::new(id, cfg.seed, cfg.world.predators as usize, schedule, starts);
@@ -230,52 +200,28 @@ pub fn train(cfg: &ExperimentConfig, out: &Path, progress: bool) -> Result<Train
     bar.finish_and_clear();
     let wall = t0.elapsed().as_secs_f64();
     let runs = ip.schedule.results().to_vec();
-    write_outputs(cfg, out, &ip, &runs, wall)?;
-    let summary = results::read_summary_json(out.join("summary.json"))?;
+    let tables: Vec<Vec<Vec<f64>>> = (0..runs.len()).map(|r| ip.tables(r)).collect();
+    let summary = coordinator::outputs::write_outputs(
+        out,
+        &coordinator::outputs::Outputs {
+            method: method.key(),
+            config: &cfg.to_json(),
+            runs: &runs,
+            tables: &tables,
+            q_values: q_values(&ip.compiled, method),
+            wall_seconds: wall,
+            final_window: cfg.schedule.final_window,
+        },
+    )?;
     Ok(TrainOutput { summary, runs })
 }
 
-fn write_outputs(cfg: &ExperimentConfig, out: &Path, ip: &InProcess, runs: &[RunResult], wall: f64) -> Result<()> {
-    let method = cfg.method()?;
-    let summary = results::summarize(
-        method.key(),
-        runs,
-        cfg.schedule.final_window,
-        q_values(&ip.compiled, method),
-        wall,
-        cfg.to_json(),
-    );
-    results::write_summary_json(out.join("summary.json"), &summary)?;
-    results::write_curve_csv(out.join("curve.csv"), runs)?;
-    let series: Vec<_> = runs
-        .iter()
-        .map(|r| coordinator::plot::Series {
-            label: format!("run {}", r.run),
-            episodes: r.points.iter().map(|p| p.episode).collect(),
-            values: r.points.iter().map(|p| p.capture_time).collect(),
-        })
-        .collect();
-    let curve = results::read_curve_csv(out.join("curve.csv"))?;
-    let mut all = vec![coordinator::plot::Series::from_curve("mean", &curve)];
-    if series.len() > 1 {
-        all.extend(series);
-    }
-    coordinator::plot::write_curves_svg(
-        out.join("curve.svg"),
-        &format!("{} — capture time of the greedy policy", results::method_label(method.key())),
-        &all,
-        None,
-    )?;
-    for run in 0..runs.len() {
-        let policy = PolicyFile::new(cfg, run as u32, ip.tables(run));
-        policy.save(&policy_path(out, run))?;
-    }
-    Ok(())
-}
-
-/// Where the policy of `run` is written.
-pub fn policy_path(out: &Path, run: usize) -> PathBuf {
-    out.join(format!("policy-{run}.bin"))
+/// The experiment configuration a policy file was learned with.
+pub fn policy_config(policy: &PolicyFile) -> Result<ExperimentConfig> {
+    let cfg: ExperimentConfig = serde_json::from_str(&policy.config_json)
+        .context("the policy's embedded configuration is unreadable")?;
+    cfg.validate()?;
+    Ok(cfg)
 }
 
 /// Result of `scq eval`.
@@ -297,7 +243,7 @@ pub fn eval(
     seed: u64,
     max_steps: u32,
 ) -> Result<EvalResult> {
-    let mut cfg = policy.config()?;
+    let mut cfg = policy_config(policy)?;
     cfg.seed = seed;
     let schedule = ScheduleConfig {
         runs: 1,

@@ -4,6 +4,5 @@
 pub mod bench;
 pub mod config;
 pub mod experiment;
-pub mod policy;
 pub mod progress;
 pub mod reproduce;

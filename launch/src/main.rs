@@ -6,7 +6,7 @@ use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 use launch::config::{parse_override, ExperimentConfig};
 use launch::experiment;
-use launch::policy::PolicyFile;
+use coordinator::policy::PolicyFile;
 
 /// Sparse Cooperative Q-learning: multiagent Q-learning with value rules and variable
 /// elimination, on the paper's predator-prey world.
@@ -186,7 +186,7 @@ fn run() -> Result<()> {
         }
         Command::Eval(a) => {
             let policy = PolicyFile::load(&a.policy)?;
-            let cfg = policy.config()?;
+            let cfg = experiment::policy_config(&policy)?;
             let starts = env_server::load_starts(&a.starts, &cfg.world)?;
             let r = experiment::eval(&policy, starts, a.repeats, a.seed, a.max_steps)?;
             println!("{}", serde_json::to_string_pretty(&r)?);

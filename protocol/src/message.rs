@@ -447,6 +447,62 @@ pub struct AgentDone {
     pub from: AgentId,
 }
 
+/// Any process → coordinator, at start-up: ready, with what the coordinator must know.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Hello {
+    /// Header (phase 0, step 0).
+    pub header: Header,
+    /// Sender.
+    pub from: Endpoint,
+    /// Agents: the member sets of its rules (not the rules).
+    pub scopes: Vec<Vec<AgentId>>,
+    /// Agents: number of rules.
+    pub rules: u64,
+    /// Process id (for logs and liveness messages).
+    pub pid: u32,
+}
+
+/// coordinator → agents: the member sets of every agent's rules, from which each agent plans
+/// its variable-elimination messages.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TopologyInfo {
+    /// Header.
+    pub header: Header,
+    /// Action count of every agent.
+    pub actions: Vec<u8>,
+    /// Per agent, the member sets of its rules.
+    pub scopes: Vec<Vec<Vec<AgentId>>>,
+}
+
+/// agent → coordinator at the end of the run: the learned values, per run, in definition order.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Tables {
+    /// Header.
+    pub header: Header,
+    /// Sender.
+    pub from: AgentId,
+    /// One table per run.
+    pub tables: Vec<Vec<f64>>,
+}
+
+/// What the coordinator asks of every process outside the phases.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Control {
+    /// Agents: send your [`Tables`].
+    Export,
+    /// Everyone: the run is over, exit.
+    Shutdown,
+}
+
+/// coordinator → processes: a [`Control`] request.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ControlMsg {
+    /// Header.
+    pub header: Header,
+    /// The request.
+    pub control: Control,
+}
+
 /// Any message, with its destination.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Message {
@@ -470,6 +526,14 @@ pub enum Message {
     PhaseDone(PhaseDone),
     /// agent → coordinator.
     AgentDone(AgentDone),
+    /// any → coordinator, at start-up.
+    Hello(Hello),
+    /// coordinator → agents, at start-up.
+    Topology(TopologyInfo),
+    /// agent → coordinator, at the end.
+    Tables(Tables),
+    /// coordinator → processes.
+    Control(ControlMsg),
 }
 
 impl Message {
@@ -486,13 +550,19 @@ impl Message {
             Message::Deltas(m) => &m.header,
             Message::PhaseDone(m) => &m.header,
             Message::AgentDone(m) => &m.header,
+            Message::Hello(m) => &m.header,
+            Message::Topology(m) => &m.header,
+            Message::Tables(m) => &m.header,
+            Message::Control(m) => &m.header,
         }
     }
 
     /// The sender.
     pub fn from(&self) -> Endpoint {
         match self {
-            Message::PhaseStart(_) => Endpoint::Coordinator,
+            Message::PhaseStart(_) | Message::Topology(_) | Message::Control(_) => Endpoint::Coordinator,
+            Message::Hello(m) => m.from,
+            Message::Tables(m) => Endpoint::Agent(m.from),
             Message::Observations(_) | Message::PhaseDone(_) => Endpoint::Env,
             Message::Actions(m) => Endpoint::Agent(m.from),
             Message::Factors(m) => Endpoint::Agent(m.from),
@@ -501,6 +571,26 @@ impl Message {
             Message::Contributions(m) => Endpoint::Agent(m.from),
             Message::Deltas(m) => Endpoint::Agent(m.from),
             Message::AgentDone(m) => Endpoint::Agent(m.from),
+        }
+    }
+
+    /// A short name of the message's kind (for logs and errors).
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Message::PhaseStart(_) => "phase start",
+            Message::Observations(_) => "observations",
+            Message::Actions(_) => "actions",
+            Message::Factors(_) => "payoff functions",
+            Message::Assignment(_) => "assignment",
+            Message::Decisions(_) => "decisions",
+            Message::Contributions(_) => "contributions",
+            Message::Deltas(_) => "deltas",
+            Message::PhaseDone(_) => "phase done",
+            Message::AgentDone(_) => "agent done",
+            Message::Hello(_) => "hello",
+            Message::Topology(_) => "topology",
+            Message::Tables(_) => "tables",
+            Message::Control(_) => "control",
         }
     }
 
