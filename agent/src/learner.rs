@@ -277,6 +277,15 @@ impl Agent {
         Ok(())
     }
 
+    /// Every run's learned values, per run, in definition order (empty for the manual policy):
+    /// what a policy file stores.
+    pub fn export_tables(&self) -> Vec<Vec<f64>> {
+        match &self.behaviour {
+            Behaviour::Rules(c) => self.tables.iter().map(|t| c.to_definition_order(t)).collect(),
+            Behaviour::Manual => vec![Vec::new(); self.tables.len()],
+        }
+    }
+
     /// The compiled rules, if any.
     pub fn rules(&self) -> Option<&CompiledRules> {
         match &self.behaviour {

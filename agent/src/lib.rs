@@ -8,6 +8,7 @@
 pub mod generators;
 pub mod learner;
 pub mod manual;
+pub mod process;
 pub mod rule_file;
 pub mod rules;
 pub mod setup;

@@ -1,7 +1,8 @@
 //! Experiment schedule, test protocol, results and plots.
 
+pub mod outputs;
 pub mod plot;
+pub mod policy;
+pub mod process;
 pub mod results;
 pub mod schedule;
-pub mod outputs;
-pub mod policy;

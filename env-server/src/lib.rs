@@ -12,6 +12,7 @@
 
 #![warn(missing_docs)]
 
+pub mod process;
 pub mod server;
 pub mod starts;
 pub mod world;

@@ -9,6 +9,7 @@ use std::path::{Path, PathBuf};
 use agent::generators::{Method, RuleConfig};
 use agent::learner::LearnConfig;
 use coordinator::schedule::ScheduleConfig;
+use protocol::transport::WaitConfig;
 use protocol::WorldConfig;
 use serde::{Deserialize, Serialize};
 
@@ -50,6 +51,8 @@ pub struct ExperimentConfig {
     pub schedule: ScheduleConfig,
     /// Starting configurations of the test protocol.
     pub starts: StartsConfig,
+    /// How the processes of `scq launch` wait for each other (no effect on results).
+    pub ipc: WaitConfig,
 }
 
 impl Default for ExperimentConfig {
@@ -63,6 +66,7 @@ impl Default for ExperimentConfig {
             learning: LearnConfig::default(),
             schedule: ScheduleConfig::default(),
             starts: StartsConfig::default(),
+            ipc: WaitConfig::default(),
         }
     }
 }
@@ -157,9 +161,15 @@ impl ExperimentConfig {
         Ok(cfg)
     }
 
-    /// The whole configuration as JSON (for `summary.json`).
+    /// The configuration as JSON (for `summary.json` and policy files), without the `ipc`
+    /// section: how processes wait changes no result, so `scq train` and `scq launch` write the
+    /// same bytes.
     pub fn to_json(&self) -> serde_json::Value {
-        serde_json::to_value(self).unwrap_or(serde_json::Value::Null)
+        let mut v = serde_json::to_value(self).unwrap_or(serde_json::Value::Null);
+        if let Some(m) = v.as_object_mut() {
+            m.remove("ipc");
+        }
+        v
     }
 }
 

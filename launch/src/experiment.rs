@@ -149,13 +149,10 @@ impl InProcess {
         Ok(())
     }
 
-    /// The learned tables of `run`, per agent, in definition order.
-    pub fn tables(&self, run: usize) -> Vec<Vec<f64>> {
-        self.agents
-            .iter()
-            .zip(&self.compiled)
-            .map(|(a, c)| if a.table(run).is_empty() { vec![] } else { c.to_definition_order(a.table(run)) })
-            .collect()
+    /// The learned tables, per run, per agent, in definition order.
+    pub fn tables(&self) -> Vec<Vec<Vec<f64>>> {
+        let per_agent: Vec<Vec<Vec<f64>>> = self.agents.iter().map(|a| a.export_tables()).collect();
+        (0..self.schedule.config().runs as usize).map(|r| per_agent.iter().map(|t| t[r].clone()).collect()).collect()
     }
 
     /// Training steps summed over runs.
@@ -200,7 +197,7 @@ pub fn train(cfg: &ExperimentConfig, out: &Path, progress: bool) -> Result<Train
     bar.finish_and_clear();
     let wall = t0.elapsed().as_secs_f64();
     let runs = ip.schedule.results().to_vec();
-    let tables: Vec<Vec<Vec<f64>>> = (0..runs.len()).map(|r| ip.tables(r)).collect();
+    let tables = ip.tables();
     let summary = coordinator::outputs::write_outputs(
         out,
         &coordinator::outputs::Outputs {
@@ -218,8 +215,8 @@ pub fn train(cfg: &ExperimentConfig, out: &Path, progress: bool) -> Result<Train
 
 /// The experiment configuration a policy file was learned with.
 pub fn policy_config(policy: &PolicyFile) -> Result<ExperimentConfig> {
-    let cfg: ExperimentConfig = serde_json::from_str(&policy.config_json)
-        .context("the policy's embedded configuration is unreadable")?;
+    let cfg: ExperimentConfig =
+        serde_json::from_str(&policy.config_json).context("the policy's embedded configuration is unreadable")?;
     cfg.validate()?;
     Ok(cfg)
 }

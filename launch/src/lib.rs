@@ -4,5 +4,6 @@
 pub mod bench;
 pub mod config;
 pub mod experiment;
+pub mod multiprocess;
 pub mod progress;
 pub mod reproduce;

@@ -4,9 +4,9 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
+use coordinator::policy::PolicyFile;
 use launch::config::{parse_override, ExperimentConfig};
 use launch::experiment;
-use coordinator::policy::PolicyFile;
 
 /// Sparse Cooperative Q-learning: multiagent Q-learning with value rules and variable
 /// elimination, on the paper's predator-prey world.
@@ -26,6 +26,9 @@ enum Command {
     /// Train one method (all runs in this process) and write summary.json, curve.csv,
     /// curve.svg and policy-<run>.bin into --out.
     Train(TrainArgs),
+    /// Like train, but as separate processes over iceoryx2 shared memory: one env-server, one
+    /// agent per predator, one coordinator; logs in --out/logs. Same results as train.
+    Launch(TrainArgs),
     /// Train every method and write table.md (the paper's Table 1) and curves.svg (Fig. 5).
     Reproduce(ReproduceArgs),
     /// Run a learned policy greedily on starting configurations and print JSON.
@@ -178,6 +181,23 @@ fn run() -> Result<()> {
                 s.wall_seconds,
                 s.training_steps_per_second / 1e6,
                 a.out.display()
+            );
+        }
+        Command::Launch(a) => {
+            let cfg = a.exp.load(a.method.as_deref())?;
+            let out = launch::multiprocess::launch(&cfg, &a.out, !a.exp.quiet)?;
+            let s = &out.summary;
+            println!(
+                "{}: capture time {:.2} ± {:.2} over {} runs ({} rules, {:.1} s, {} processes); outputs in {}, logs in {}",
+                s.method,
+                s.final_capture_time_mean,
+                s.final_capture_time_sd,
+                s.runs,
+                s.q_values,
+                s.wall_seconds,
+                out.processes.len(),
+                a.out.display(),
+                a.out.join("logs").display()
             );
         }
         Command::Reproduce(a) => {

@@ -10,6 +10,8 @@ pub mod config;
 pub mod grid;
 pub mod message;
 pub mod observation;
+pub mod process;
+pub mod transport;
 
 pub use config::{CaptureSupport, ConfigError, PenaltyReplacement, WorldConfig};
 pub use grid::{Action, Grid, Offset, Pos, NUM_ACTIONS};

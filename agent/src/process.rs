@@ -1,0 +1,101 @@
+//! The agent process: builds only its own rules, announces their member sets, and runs the
+//! [`Agent`] state machine in a loop around the transport.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use protocol::transport::{Transport, TransportError, WaitConfig};
+use protocol::{Control, Endpoint, Header, Hello, Message, Tables};
+use serde::{Deserialize, Serialize};
+use tracing::{error, info};
+
+use crate::learner::Agent;
+use crate::setup::AgentSetup;
+use crate::ve::Topology;
+
+/// The agent process's configuration (written by `scq launch`).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AgentProcessConfig {
+    /// What the agent is.
+    pub setup: AgentSetup,
+    /// How to wait.
+    pub wait: WaitConfig,
+    /// Log file.
+    pub log: PathBuf,
+}
+
+impl protocol::process::HasProcessCommon for AgentProcessConfig {
+    fn log(&self) -> &std::path::Path {
+        &self.log
+    }
+    fn wait(&self) -> &WaitConfig {
+        &self.wait
+    }
+}
+
+fn recv(t: &mut Transport, what: &str) -> Result<Message, String> {
+    loop {
+        match t.recv(&|| what.to_string()) {
+            Ok(m) => return Ok(m),
+            Err(TransportError::Rejected { source, .. }) => error!("rejected a message: {source}"),
+            Err(e) => return Err(e.to_string()),
+        }
+    }
+}
+
+/// Runs one agent until the coordinator says shut down.
+pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
+    let s = &cfg.setup;
+    let me = Endpoint::Agent(s.me);
+    let agents = s.world.predators as usize;
+    let mut t = Transport::open(me, s.run_id, agents, cfg.wait.clone()).map_err(|e| e.to_string())?;
+    let rules = Arc::new(s.compile_rules().map_err(|e| e.to_string())?);
+    info!(agent = s.me, method = s.method, rules = rules.len(), runs = s.runs, "agent started with its own rules");
+    let hello = Hello {
+        header: Header::new(s.run_id, 0, 0),
+        from: me,
+        scopes: rules.member_sets(),
+        rules: rules.len() as u64,
+        pid: std::process::id(),
+    };
+    t.send(Endpoint::Coordinator, &Message::Hello(hello)).map_err(|e| e.to_string())?;
+    let mut early = Vec::new();
+    let topology = loop {
+        match recv(&mut t, "the topology from the coordinator")? {
+            Message::Topology(info) => break Topology { actions: info.actions, scopes: info.scopes },
+            other => early.push(other),
+        }
+    };
+    let mut agent: Agent = s.build(rules.clone(), topology).map_err(|e| e.to_string())?;
+    info!(members = ?agent.rules().map(|r| r.members.clone()), "topology received");
+    let mut out = Vec::new();
+    let mut phases = 0u64;
+    let mut pending = early.into_iter();
+    loop {
+        let msg = match pending.next() {
+            Some(m) => m,
+            None => recv(&mut t, "the next message of the step")?,
+        };
+        match msg {
+            Message::Control(c) => match c.control {
+                Control::Shutdown => {
+                    info!(phases, agent_steps = agent.steps_done(), sent = t.sent, received = t.received, "shutdown");
+                    return Ok(());
+                }
+                Control::Export => {
+                    let tables = Tables { header: c.header, from: s.me, tables: agent.export_tables() };
+                    t.send(Endpoint::Coordinator, &Message::Tables(tables)).map_err(|e| e.to_string())?;
+                    info!("learned tables sent to the coordinator");
+                }
+            },
+            Message::PhaseStart(p) => {
+                info!(phase = p.header.phase, kind = ?p.kind, lanes = p.lanes.len(), "phase");
+                agent.on_message(Message::PhaseStart(p), &mut out).map_err(|e| format!("agent {}: {e}", s.me))?;
+                phases += 1;
+            }
+            other => agent.on_message(other, &mut out).map_err(|e| format!("agent {}: {e}", s.me))?,
+        }
+        t.send_all(std::mem::take(&mut out)).map_err(|e| e.to_string())?;
+    }
+}

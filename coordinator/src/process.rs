@@ -1,0 +1,182 @@
+//! The coordinator process: start-up handshake, the schedule, liveness, the results. It
+//! learns the member sets of the agents' rules (never the rules) and decides the elimination
+//! order and the phases; at the end it collects the learned tables and writes the outputs.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use protocol::transport::{Transport, TransportError, WaitConfig};
+use protocol::{AgentId, Control, ControlMsg, Endpoint, Header, Message, StartConfig, TopologyInfo, NUM_ACTIONS};
+use serde::{Deserialize, Serialize};
+use tracing::{error, info};
+
+use crate::outputs::{write_outputs, Outputs};
+use crate::schedule::{Schedule, ScheduleConfig};
+
+/// The coordinator process's configuration (written by `scq launch`).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CoordinatorProcessConfig {
+    /// Run id of every message.
+    pub run_id: u64,
+    /// Seed of the experiment.
+    pub seed: u64,
+    /// Number of agents.
+    pub agents: u8,
+    /// Method key.
+    pub method: String,
+    /// The schedule.
+    pub schedule: ScheduleConfig,
+    /// Starting configurations of the test protocol.
+    pub starts: Vec<StartConfig>,
+    /// The whole experiment configuration (into the outputs).
+    pub config: serde_json::Value,
+    /// Output folder.
+    pub out: PathBuf,
+    /// Progress file (`{"points": k, "total": n, "episode": e, "capture_time": c}`), rewritten
+    /// after every test point for the launcher's progress bar.
+    pub progress: PathBuf,
+    /// How to wait.
+    pub wait: WaitConfig,
+    /// Log file.
+    pub log: PathBuf,
+}
+
+impl protocol::process::HasProcessCommon for CoordinatorProcessConfig {
+    fn log(&self) -> &std::path::Path {
+        &self.log
+    }
+    fn wait(&self) -> &WaitConfig {
+        &self.wait
+    }
+}
+
+fn recv(t: &mut Transport, what: &dyn Fn() -> String) -> Result<Message, String> {
+    loop {
+        match t.recv(what) {
+            Ok(m) => return Ok(m),
+            Err(TransportError::Rejected { source, .. }) => error!("rejected a message: {source}"),
+            Err(e) => return Err(e.to_string()),
+        }
+    }
+}
+
+fn write_progress(cfg: &CoordinatorProcessConfig, s: &Schedule) {
+    let points = s.results().first().map_or(0, |r| r.points.len());
+    let last: Vec<f64> = s.results().iter().filter_map(|r| r.points.last().map(|p| p.capture_time)).collect();
+    let mean = if last.is_empty() { 0.0 } else { last.iter().sum::<f64>() / last.len() as f64 };
+    let json =
+        serde_json::json!({"points": points, "total": s.total_points(), "episode": s.trained(), "capture_time": mean});
+    let tmp = cfg.progress.with_extension("tmp");
+    if std::fs::write(&tmp, json.to_string()).and_then(|_| std::fs::rename(&tmp, &cfg.progress)).is_err() {
+        error!("cannot write the progress file {}", cfg.progress.display());
+    }
+}
+
+/// Runs the whole experiment.
+pub fn run(cfg: &CoordinatorProcessConfig) -> Result<(), String> {
+    let n = cfg.agents as usize;
+    let started = Instant::now();
+    let mut t = Transport::open(Endpoint::Coordinator, cfg.run_id, n, cfg.wait.clone()).map_err(|e| e.to_string())?;
+    info!(run_id = format!("{:#x}", cfg.run_id), agents = n, method = cfg.method, "coordinator started");
+    // Start-up: every process says hello; agents bring the member sets of their rules.
+    let mut env_ready = false;
+    let mut scopes: Vec<Option<Vec<Vec<AgentId>>>> = vec![None; n];
+    let mut rules = 0u64;
+    while !env_ready || scopes.iter().any(Option::is_none) {
+        let missing = || {
+            let mut m: Vec<String> = (0..n).filter(|&i| scopes[i].is_none()).map(|i| format!("agent-{i}")).collect();
+            if !env_ready {
+                m.push("env-server".into());
+            }
+            format!("hello from {}", m.join(", "))
+        };
+        match recv(&mut t, &missing)? {
+            Message::Hello(h) => {
+                info!(from = %h.from, pid = h.pid, rules = h.rules, "hello");
+                match h.from {
+                    Endpoint::Env => env_ready = true,
+                    Endpoint::Agent(i) if (i as usize) < n => {
+                        rules += h.rules;
+                        scopes[i as usize] = Some(h.scopes);
+                    }
+                    other => return Err(format!("hello from unexpected {other}")),
+                }
+            }
+            other => return Err(format!("expected hello, got {} from {}", other.kind(), other.from())),
+        }
+    }
+    let header = Header::new(cfg.run_id, 0, 0);
+    let topology = TopologyInfo {
+        header,
+        actions: vec![NUM_ACTIONS as u8; n],
+        scopes: scopes.into_iter().map(Option::unwrap_or_default).collect(),
+    };
+    for i in 0..n as AgentId {
+        t.send(Endpoint::Agent(i), &Message::Topology(topology.clone())).map_err(|e| e.to_string())?;
+    }
+    let mut schedule = Schedule::new(cfg.run_id, cfg.seed, n, cfg.schedule.clone(), cfg.starts.clone());
+    write_progress(cfg, &schedule);
+    while let Some(phase) = schedule.next_phase() {
+        let (p, kind, lanes) = (phase.header.phase, phase.kind, phase.lanes.len());
+        let msg = Message::PhaseStart(phase);
+        for i in 0..n as AgentId {
+            t.send(Endpoint::Agent(i), &msg).map_err(|e| e.to_string())?;
+        }
+        t.send(Endpoint::Env, &msg).map_err(|e| e.to_string())?;
+        loop {
+            let m = recv(&mut t, &|| format!("the end of phase {p} ({kind:?}, {lanes} lanes)"))?;
+            if schedule.on_message(&m).map_err(|e| e.to_string())? {
+                break;
+            }
+        }
+        if let Some(point) = schedule.results().first().and_then(|r| r.points.last()) {
+            if point.episode == schedule.trained() && matches!(kind, protocol::PhaseKind::Test { .. }) {
+                let mean: f64 =
+                    schedule.results().iter().filter_map(|r| r.points.last()).map(|p| p.capture_time).sum::<f64>()
+                        / schedule.results().len() as f64;
+                info!(episode = point.episode, capture_time = format!("{mean:.3}"), "test point");
+                write_progress(cfg, &schedule);
+            }
+        }
+    }
+    // The end: collect the learned tables, write the outputs, send everyone home.
+    for i in 0..n as AgentId {
+        let m = Message::Control(ControlMsg { header, control: Control::Export });
+        t.send(Endpoint::Agent(i), &m).map_err(|e| e.to_string())?;
+    }
+    let mut per_agent: Vec<Option<Vec<Vec<f64>>>> = vec![None; n];
+    while per_agent.iter().any(Option::is_none) {
+        match recv(&mut t, &|| "the learned tables".into())? {
+            Message::Tables(tb) if (tb.from as usize) < n && tb.tables.len() == cfg.schedule.runs as usize => {
+                per_agent[tb.from as usize] = Some(tb.tables)
+            }
+            other => return Err(format!("expected tables, got {} from {}", other.kind(), other.from())),
+        }
+    }
+    let per_agent: Vec<Vec<Vec<f64>>> = per_agent.into_iter().map(Option::unwrap_or_default).collect();
+    let tables: Vec<Vec<Vec<f64>>> =
+        (0..cfg.schedule.runs as usize).map(|r| per_agent.iter().map(|t| t[r].clone()).collect()).collect();
+    let q_values = if cfg.method == "manual" { 0 } else { rules };
+    let summary = write_outputs(
+        &cfg.out,
+        &Outputs {
+            method: &cfg.method,
+            config: &cfg.config,
+            runs: schedule.results(),
+            tables: &tables,
+            q_values,
+            wall_seconds: started.elapsed().as_secs_f64(),
+            final_window: cfg.schedule.final_window,
+        },
+    )
+    .map_err(|e| e.to_string())?;
+    info!(capture_time = summary.final_capture_time_mean, sd = summary.final_capture_time_sd, "results written");
+    let bye = Message::Control(ControlMsg { header, control: Control::Shutdown });
+    t.send(Endpoint::Env, &bye).map_err(|e| e.to_string())?;
+    for i in 0..n as AgentId {
+        t.send(Endpoint::Agent(i), &bye).map_err(|e| e.to_string())?;
+    }
+    info!(sent = t.sent, received = t.received, seconds = started.elapsed().as_secs_f64(), "shutdown");
+    Ok(())
+}

@@ -1,0 +1,80 @@
+//! The env-server process: the [`EnvServer`] state machine in a loop around the transport.
+
+use std::path::PathBuf;
+
+use protocol::transport::{Transport, TransportError, WaitConfig};
+use protocol::{Control, Endpoint, Header, Hello, Message, WorldConfig};
+use serde::{Deserialize, Serialize};
+use tracing::{error, info};
+
+use crate::EnvServer;
+
+/// The env-server process's configuration (written by `scq launch`).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EnvProcessConfig {
+    /// Run id of every message.
+    pub run_id: u64,
+    /// Seed of the experiment.
+    pub seed: u64,
+    /// The world.
+    pub world: WorldConfig,
+    /// How to wait.
+    pub wait: WaitConfig,
+    /// Log file.
+    pub log: PathBuf,
+}
+
+/// Runs the env-server until the coordinator says shut down.
+pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
+    let agents = cfg.world.predators as usize;
+    let mut env =
+        EnvServer::try_new(cfg.run_id, cfg.world.clone(), cfg.seed, cfg.world.predators).map_err(|e| e.to_string())?;
+    let mut t = Transport::open(Endpoint::Env, cfg.run_id, agents, cfg.wait.clone()).map_err(|e| e.to_string())?;
+    info!(run_id = format!("{:#x}", cfg.run_id), agents, "env-server started");
+    let hello = Hello {
+        header: Header::new(cfg.run_id, 0, 0),
+        from: Endpoint::Env,
+        scopes: vec![],
+        rules: 0,
+        pid: std::process::id(),
+    };
+    t.send(Endpoint::Coordinator, &Message::Hello(hello)).map_err(|e| e.to_string())?;
+    let mut phases = 0u64;
+    loop {
+        let msg = match t.recv(&|| format!("actions or a phase ({:?})", env.current_step())) {
+            Ok(m) => m,
+            Err(TransportError::Rejected { source, .. }) => {
+                error!("rejected a message: {source}");
+                continue;
+            }
+            Err(e) => return Err(e.to_string()),
+        };
+        if let Message::Control(c) = &msg {
+            if c.control == Control::Shutdown {
+                info!(phases, sent = t.sent, received = t.received, "shutdown");
+                return Ok(());
+            }
+            continue;
+        }
+        let out = env.on_message(&msg).map_err(|e| format!("env-server: {e}"))?;
+        for e in &out {
+            if let Message::PhaseDone(d) = &e.msg {
+                phases += 1;
+                let episodes: u64 = d.lanes.iter().map(|l| l.episodes as u64).sum();
+                let steps: u64 = d.lanes.iter().map(|l| l.steps).sum();
+                info!(phase = d.header.phase, lanes = d.lanes.len(), episodes, steps, "phase done");
+            }
+        }
+        t.send_all(out).map_err(|e| e.to_string())?;
+    }
+}
+
+impl protocol::process::HasProcessCommon for EnvProcessConfig {
+    fn log(&self) -> &std::path::Path {
+        &self.log
+    }
+    fn wait(&self) -> &WaitConfig {
+        &self.wait
+    }
+}

@@ -1,0 +1,263 @@
+//! `scq launch`: the experiment as separate processes — one env-server, one agent per
+//! predator, one coordinator — talking over iceoryx2. This process only spawns, watches and
+//! cleans up: it reaps every child, forwards Ctrl-C / SIGTERM, stops the whole run as soon as
+//! one child fails (naming it), and removes the run's iceoryx2 files.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use agent::process::AgentProcessConfig;
+use anyhow::{anyhow, bail, Context, Result};
+use coordinator::process::CoordinatorProcessConfig;
+use coordinator::results::Summary;
+use env_server::process::EnvProcessConfig;
+use nix::sys::signal::{kill, Signal};
+use nix::unistd::Pid;
+use protocol::transport::remove_run_files;
+
+use crate::config::ExperimentConfig;
+use crate::experiment::{agent_setup, starts};
+
+/// One child process of the run.
+pub struct Process {
+    /// Its name (`coordinator`, `env-server`, `agent-0`, …).
+    pub name: String,
+    /// The child.
+    pub child: Child,
+    /// Its log file.
+    pub log: PathBuf,
+    /// Its exit status once reaped.
+    pub status: Option<ExitStatus>,
+}
+
+/// What a launched run produced.
+pub struct LaunchOutput {
+    /// The summary the coordinator wrote.
+    pub summary: Summary,
+    /// The processes' names and pids.
+    pub processes: Vec<(String, u32)>,
+}
+
+/// Where the process binaries are: next to this executable.
+fn binary(name: &str) -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("cannot locate the scq executable")?;
+    let dir = exe.parent().ok_or_else(|| anyhow!("the scq executable has no folder"))?;
+    let path = dir.join(name);
+    if !path.exists() {
+        bail!("{} not found next to {} (build the whole workspace: cargo build --release)", name, exe.display());
+    }
+    Ok(path)
+}
+
+/// A run id unique to this launch (so that two launches never share iceoryx2 services).
+fn unique_run_id(cfg: &ExperimentConfig) -> u64 {
+    let nanos = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64);
+    protocol::derive_seed(crate::experiment::run_id(cfg), std::process::id() as u64, nanos)
+}
+
+fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
+    let text = serde_json::to_string_pretty(value)?;
+    std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
+}
+
+fn spawn(name: &str, bin: &str, config: &Path, log: &Path) -> Result<Process> {
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(log)
+        .with_context(|| format!("cannot open {}", log.display()))?;
+    let child = Command::new(binary(bin)?)
+        .arg("--config")
+        .arg(config)
+        .stdin(Stdio::null())
+        .stdout(file.try_clone()?)
+        .stderr(file)
+        .spawn()
+        .with_context(|| format!("cannot start {name}"))?;
+    Ok(Process { name: name.into(), child, log: log.into(), status: None })
+}
+
+fn describe(status: ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(c), _) => format!("exited with status {c}"),
+        (None, Some(s)) => format!("was killed by signal {s}"),
+        _ => "ended".into(),
+    }
+}
+
+/// Stops every process still running: SIGTERM, then SIGKILL after a grace period; reaps all.
+fn stop_all(procs: &mut [Process], grace: Duration) {
+    for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+        let _ = kill(Pid::from_raw(p.child.id() as i32), Signal::SIGTERM);
+    }
+    let deadline = Instant::now() + grace;
+    while Instant::now() < deadline && procs.iter().any(|p| p.status.is_none()) {
+        for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+            if let Ok(Some(s)) = p.child.try_wait() {
+                p.status = Some(s);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+        let _ = p.child.kill();
+        p.status = p.child.wait().ok();
+    }
+}
+
+/// Runs the experiment as processes and waits for it; outputs and `logs/` go into `out`.
+pub fn launch(cfg: &ExperimentConfig, out: &Path, progress: bool) -> Result<LaunchOutput> {
+    let method = cfg.method()?;
+    let n = cfg.world.predators;
+    let logs = out.join("logs");
+    let run_dir = out.join("run");
+    std::fs::create_dir_all(&logs).with_context(|| format!("cannot create {}", logs.display()))?;
+    std::fs::create_dir_all(&run_dir)?;
+    for stale in ["summary.json", "progress.json"] {
+        let _ = std::fs::remove_file(out.join(stale));
+    }
+    let run_id = unique_run_id(cfg);
+    let wait = cfg.ipc.clone();
+    let progress_file = out.join("progress.json");
+
+    // One configuration file per process: each gets what it needs, no agent another's rules.
+    let coord = CoordinatorProcessConfig {
+        run_id,
+        seed: cfg.seed,
+        agents: n,
+        method: method.key().into(),
+        schedule: cfg.schedule.clone(),
+        starts: starts(cfg)?,
+        config: cfg.to_json(),
+        out: out.to_path_buf(),
+        progress: progress_file.clone(),
+        wait: wait.clone(),
+        log: logs.join("coordinator.log"),
+    };
+    write_json(&run_dir.join("coordinator.json"), &coord)?;
+    let env = EnvProcessConfig {
+        run_id,
+        seed: cfg.seed,
+        world: cfg.world.clone(),
+        wait: wait.clone(),
+        log: logs.join("env-server.log"),
+    };
+    write_json(&run_dir.join("env-server.json"), &env)?;
+    for i in 0..n {
+        let a = AgentProcessConfig {
+            setup: agent_setup(cfg, i, run_id, cfg.schedule.runs as usize),
+            wait: wait.clone(),
+            log: logs.join(format!("agent-{i}.log")),
+        };
+        write_json(&run_dir.join(format!("agent-{i}.json")), &a)?;
+    }
+
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, stop.clone()).context("cannot install signal handlers")?;
+    }
+    let mut procs: Vec<Process> = Vec::new();
+    let mut spawn_all = || -> Result<()> {
+        procs.push(spawn(
+            "coordinator",
+            "scq-coordinator",
+            &run_dir.join("coordinator.json"),
+            &logs.join("coordinator.log"),
+        )?);
+        procs.push(spawn(
+            "env-server",
+            "scq-env-server",
+            &run_dir.join("env-server.json"),
+            &logs.join("env-server.log"),
+        )?);
+        for i in 0..n {
+            let name = format!("agent-{i}");
+            procs.push(spawn(
+                &name,
+                "scq-agent",
+                &run_dir.join(format!("{name}.json")),
+                &logs.join(format!("{name}.log")),
+            )?);
+        }
+        Ok(())
+    };
+    if let Err(e) = spawn_all() {
+        stop_all(&mut procs, Duration::from_millis(500));
+        remove_run_files(run_id);
+        return Err(e);
+    }
+    let listing: Vec<(String, u32)> = procs.iter().map(|p| (p.name.clone(), p.child.id())).collect();
+    if progress {
+        for (name, pid) in &listing {
+            eprintln!("started {name:<12} pid {pid:<8} log {}", logs.join(format!("{name}.log")).display());
+        }
+    }
+
+    let mut total = 0;
+    let bar = crate::progress::bar(0, &format!("{} launch", method.key()), progress);
+    let mut coordinator_done: Option<Instant> = None;
+    let result = loop {
+        if stop.load(Ordering::Relaxed) {
+            break Err(anyhow!("interrupted: stopped every process of the run"));
+        }
+        let mut failure = None;
+        for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+            match p.child.try_wait() {
+                Ok(Some(s)) => {
+                    p.status = Some(s);
+                    if !s.success() {
+                        failure = Some(format!(
+                            "process {} (pid {}) {}; see {}",
+                            p.name,
+                            p.child.id(),
+                            describe(s),
+                            p.log.display()
+                        ));
+                    } else if p.name == "coordinator" {
+                        coordinator_done = Some(Instant::now());
+                    }
+                }
+                Ok(None) => {}
+                Err(e) => failure = Some(format!("cannot watch process {}: {e}", p.name)),
+            }
+        }
+        if let Some(f) = failure {
+            break Err(anyhow!(f));
+        }
+        if procs.iter().all(|p| p.status.is_some()) {
+            break Ok(());
+        }
+        if let Some(t) = coordinator_done {
+            if t.elapsed() > Duration::from_secs(5) {
+                let left: Vec<&str> = procs.iter().filter(|p| p.status.is_none()).map(|p| p.name.as_str()).collect();
+                break Err(anyhow!("the coordinator finished but {} did not exit", left.join(", ")));
+            }
+        }
+        if let Ok(text) = std::fs::read_to_string(&progress_file) {
+            if let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) {
+                let t = v["total"].as_u64().unwrap_or(0);
+                if t != total {
+                    total = t;
+                    bar.set_length(t);
+                }
+                bar.set_position(v["points"].as_u64().unwrap_or(0));
+                bar.set_message(format!(
+                    "episode {} capture time {:.2}",
+                    v["episode"].as_u64().unwrap_or(0),
+                    v["capture_time"].as_f64().unwrap_or(0.0)
+                ));
+            }
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    bar.finish_and_clear();
+    stop_all(&mut procs, Duration::from_secs(1));
+    remove_run_files(run_id);
+    result?;
+    let summary = coordinator::results::read_summary_json(out.join("summary.json"))?;
+    Ok(LaunchOutput { summary, processes: listing })
+}

@@ -1,0 +1,404 @@
+//! Messages between processes over iceoryx2 shared memory.
+//!
+//! Every endpoint (coordinator, env-server, agent i) has one **inbox**: a publish-subscribe
+//! service of byte slices that every other process publishes into, and a **wake-up** event
+//! service. A message is encoded by the [`codec`](crate::codec), written into a loaned shared
+//! memory slice, sent, and the receiver's listener is notified. Each run has its own iceoryx2
+//! prefix, so two runs never see each other's services.
+//!
+//! Waiting never spins without bound: a receiver checks its inbox, then yields the CPU for a
+//! bounded time (cheap wake-ups when the peer answers within microseconds), then blocks on its
+//! listener in short slices. Between slices it checks that the processes of its run are alive
+//! (iceoryx2 marks the nodes of dead processes) and gives up after a stall timeout, so no
+//! process ever waits forever.
+
+use std::time::{Duration, Instant};
+
+use iceoryx2::node::NodeView;
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::codec;
+use crate::message::{Endpoint, Message, ProtocolError};
+
+type S = ipc::Service;
+
+/// How a receiver waits.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WaitConfig {
+    /// Inbox checks in a tight loop before yielding (0: spinning on the core the peer needs
+    /// costs more than it saves on 2 cores).
+    pub spin: u32,
+    /// Microseconds of `yield` loop before blocking (50).
+    pub yield_micros: u64,
+    /// Milliseconds of one blocking wait slice (100); liveness is checked between slices.
+    pub block_slice_ms: u64,
+    /// Seconds without any message after which a process gives up (30).
+    pub stall_timeout_s: u64,
+    /// Pin every process of the run to this CPU (`None`: let the scheduler place them).
+    pub pin_cpu: Option<usize>,
+}
+
+impl Default for WaitConfig {
+    fn default() -> Self {
+        WaitConfig { spin: 0, yield_micros: 50, block_slice_ms: 100, stall_timeout_s: 30, pin_cpu: None }
+    }
+}
+
+/// What went wrong between processes.
+#[derive(Debug, thiserror::Error)]
+pub enum TransportError {
+    /// Creating nodes, services or ports failed.
+    #[error("iceoryx2 setup of {who}: {what}")]
+    Setup {
+        /// This endpoint.
+        who: Endpoint,
+        /// The iceoryx2 error.
+        what: String,
+    },
+    /// Sending failed.
+    #[error("{who} cannot send {kind} to {to}: {what}")]
+    Send {
+        /// This endpoint.
+        who: Endpoint,
+        /// The receiver.
+        to: Endpoint,
+        /// Message kind.
+        kind: &'static str,
+        /// Why.
+        what: String,
+    },
+    /// Receiving failed.
+    #[error("{who} cannot receive: {what}")]
+    Receive {
+        /// This endpoint.
+        who: Endpoint,
+        /// Why.
+        what: String,
+    },
+    /// A message that cannot be decoded.
+    #[error("{who} received an undecodable message: {source}")]
+    Codec {
+        /// This endpoint.
+        who: Endpoint,
+        /// Cause.
+        source: codec::CodecError,
+    },
+    /// A message of another run or protocol version (never acted on).
+    #[error("{who} rejected a message: {source}")]
+    Rejected {
+        /// This endpoint.
+        who: Endpoint,
+        /// Why.
+        source: ProtocolError,
+    },
+    /// A process of the run has died.
+    #[error("{who}: process {dead} of this run has died")]
+    PeerDied {
+        /// This endpoint.
+        who: Endpoint,
+        /// The dead process's name.
+        dead: String,
+    },
+    /// Nothing arrived for too long.
+    #[error("{who}: no message for {seconds} s while waiting for {waiting_for}")]
+    Stalled {
+        /// This endpoint.
+        who: Endpoint,
+        /// How long it waited.
+        seconds: u64,
+        /// What it was waiting for.
+        waiting_for: String,
+    },
+}
+
+/// The iceoryx2 node name of an endpoint (also the process name in logs and errors).
+pub fn node_name(e: Endpoint) -> String {
+    e.to_string()
+}
+
+fn inbox_service(e: Endpoint) -> String {
+    format!("scq/inbox/{e}")
+}
+
+fn wake_service(e: Endpoint) -> String {
+    format!("scq/wake/{e}")
+}
+
+/// The iceoryx2 prefix of a run (short: it ends up in Unix socket paths).
+pub fn run_prefix(run_id: u64) -> String {
+    format!("scq{:012x}_", run_id & 0xFFFF_FFFF_FFFF)
+}
+
+struct Peer {
+    to: Endpoint,
+    publisher: Publisher<S, [u8], ()>,
+    notifier: Notifier<S>,
+    connected: bool,
+}
+
+/// One process's connection to the others of its run.
+pub struct Transport {
+    me: Endpoint,
+    run_id: u64,
+    endpoints: usize,
+    node: Node<S>,
+    inbox: Subscriber<S, [u8], ()>,
+    listener: Listener<S>,
+    peers: Vec<Peer>,
+    wait: WaitConfig,
+    last_liveness: Instant,
+    /// Messages sent and received (for logs).
+    pub sent: u64,
+    /// Messages received.
+    pub received: u64,
+}
+
+const BUFFER: usize = 16;
+
+impl Transport {
+    /// Opens `me`'s inbox in the run `run_id` with `agents` agents.
+    pub fn open(me: Endpoint, run_id: u64, agents: usize, wait: WaitConfig) -> Result<Transport, TransportError> {
+        let setup = |what: String| TransportError::Setup { who: me, what };
+        let mut cfg = Config::default();
+        cfg.global.prefix =
+            FileName::new(run_prefix(run_id).as_bytes()).map_err(|e| setup(format!("prefix: {e:?}")))?;
+        let node = NodeBuilder::new()
+            .name(&NodeName::new(&node_name(me)).map_err(|e| setup(format!("node name: {e:?}")))?)
+            .config(&cfg)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<S>()
+            .map_err(|e| setup(format!("node: {e:?}")))?;
+        let endpoints = agents + 2;
+        let inbox_svc = Self::inbox(&node, me, endpoints).map_err(setup)?;
+        let inbox = inbox_svc
+            .subscriber_builder()
+            .buffer_size(BUFFER)
+            .create()
+            .map_err(|e| setup(format!("subscriber: {e:?}")))?;
+        let wake = Self::wake(&node, me, endpoints).map_err(setup)?;
+        let listener = wake.listener_builder().create().map_err(|e| setup(format!("listener: {e:?}")))?;
+        Ok(Transport {
+            me,
+            run_id,
+            endpoints,
+            node,
+            inbox,
+            listener,
+            peers: Vec::new(),
+            wait,
+            last_liveness: Instant::now(),
+            sent: 0,
+            received: 0,
+        })
+    }
+
+    fn inbox(
+        node: &Node<S>,
+        e: Endpoint,
+        endpoints: usize,
+    ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, [u8], ()>, String> {
+        let name: ServiceName = inbox_service(e).as_str().try_into().map_err(|x| format!("service name: {x:?}"))?;
+        node.service_builder(&name)
+            .publish_subscribe::<[u8]>()
+            .max_publishers(endpoints + 1)
+            .max_subscribers(2)
+            .max_nodes(endpoints + 2)
+            .subscriber_max_buffer_size(BUFFER)
+            .history_size(0)
+            .enable_safe_overflow(false)
+            .open_or_create()
+            .map_err(|x| format!("inbox service of {e}: {x:?}"))
+    }
+
+    fn wake(
+        node: &Node<S>,
+        e: Endpoint,
+        endpoints: usize,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<S>, String> {
+        let name: ServiceName = wake_service(e).as_str().try_into().map_err(|x| format!("service name: {x:?}"))?;
+        node.service_builder(&name)
+            .event()
+            .max_notifiers(endpoints + 1)
+            .max_listeners(2)
+            .max_nodes(endpoints + 2)
+            .open_or_create()
+            .map_err(|x| format!("wake-up service of {e}: {x:?}"))
+    }
+
+    /// This endpoint.
+    pub fn me(&self) -> Endpoint {
+        self.me
+    }
+
+    fn peer(&mut self, to: Endpoint) -> Result<usize, TransportError> {
+        if let Some(i) = self.peers.iter().position(|p| p.to == to) {
+            return Ok(i);
+        }
+        let me = self.me;
+        let setup = |what: String| TransportError::Setup { who: me, what };
+        let svc = Self::inbox(&self.node, to, self.endpoints).map_err(setup)?;
+        let publisher = svc
+            .publisher_builder()
+            .initial_max_slice_len(4096)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .backpressure_strategy(BackpressureStrategy::DiscardData)
+            .create()
+            .map_err(|e| setup(format!("publisher to {to}: {e:?}")))?;
+        let wake = Self::wake(&self.node, to, self.endpoints).map_err(setup)?;
+        let notifier = wake.notifier_builder().create().map_err(|e| setup(format!("notifier to {to}: {e:?}")))?;
+        self.peers.push(Peer { to, publisher, notifier, connected: false });
+        Ok(self.peers.len() - 1)
+    }
+
+    /// Sends `msg` to `to`. The first message to a peer waits (bounded) until the peer's inbox
+    /// exists; later, a full inbox is retried until the peer drains it or is found dead.
+    pub fn send(&mut self, to: Endpoint, msg: &Message) -> Result<(), TransportError> {
+        let me = self.me;
+        let kind = msg.kind();
+        let err = |what: String| TransportError::Send { who: me, to, kind, what };
+        let bytes = codec::encode(msg, "message").map_err(|e| err(e.to_string()))?;
+        let p = self.peer(to)?;
+        let started = Instant::now();
+        loop {
+            let peer = &self.peers[p];
+            let sample = peer.publisher.loan_slice_uninit(bytes.len()).map_err(|e| err(format!("loan: {e:?}")))?;
+            let reached = sample.write_from_slice(&bytes).send().map_err(|e| err(format!("{e:?}")))?;
+            if reached > 0 {
+                break;
+            }
+            // Not delivered: the peer has not opened its inbox yet, or its inbox is full.
+            if started.elapsed() > Duration::from_secs(self.wait.stall_timeout_s) {
+                return Err(err(format!(
+                    "not delivered for {} s ({})",
+                    self.wait.stall_timeout_s,
+                    if peer.connected { "its inbox stays full" } else { "it never opened its inbox" }
+                )));
+            }
+            self.check_liveness(true)?;
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        let peer = &mut self.peers[p];
+        peer.connected = true;
+        peer.notifier.notify().map_err(|e| err(format!("notify: {e:?}")))?;
+        self.sent += 1;
+        Ok(())
+    }
+
+    /// Sends every envelope, in order.
+    pub fn send_all(&mut self, envelopes: Vec<crate::message::Envelope>) -> Result<(), TransportError> {
+        for e in envelopes {
+            self.send(e.to, &e.msg)?;
+        }
+        Ok(())
+    }
+
+    /// A message if one is waiting.
+    pub fn try_recv(&mut self) -> Result<Option<Message>, TransportError> {
+        let me = self.me;
+        let sample = self.inbox.receive().map_err(|e| TransportError::Receive { who: me, what: format!("{e:?}") })?;
+        let Some(sample) = sample else { return Ok(None) };
+        let msg: Message =
+            codec::decode(sample.payload(), "message").map_err(|source| TransportError::Codec { who: me, source })?;
+        drop(sample);
+        msg.check(self.run_id).map_err(|source| TransportError::Rejected { who: me, source })?;
+        self.received += 1;
+        Ok(Some(msg))
+    }
+
+    /// Waits for the next message (bounded spin, then yield, then blocking slices with liveness
+    /// checks); `waiting_for` names what is awaited, for the stall error.
+    pub fn recv(&mut self, waiting_for: &dyn Fn() -> String) -> Result<Message, TransportError> {
+        for _ in 0..self.wait.spin {
+            if let Some(m) = self.try_recv()? {
+                return Ok(m);
+            }
+            std::hint::spin_loop();
+        }
+        let started = Instant::now();
+        let yield_for = Duration::from_micros(self.wait.yield_micros);
+        while started.elapsed() < yield_for {
+            if let Some(m) = self.try_recv()? {
+                return Ok(m);
+            }
+            std::thread::yield_now();
+        }
+        let slice = Duration::from_millis(self.wait.block_slice_ms.max(1));
+        loop {
+            if let Some(m) = self.try_recv()? {
+                return Ok(m);
+            }
+            let me = self.me;
+            self.listener
+                .timed_wait(|_| {}, slice)
+                .map_err(|e| TransportError::Receive { who: me, what: format!("wait: {e:?}") })?;
+            if let Some(m) = self.try_recv()? {
+                return Ok(m);
+            }
+            self.check_liveness(false)?;
+            let waited = started.elapsed().as_secs();
+            if waited >= self.wait.stall_timeout_s {
+                return Err(TransportError::Stalled { who: me, seconds: waited, waiting_for: waiting_for() });
+            }
+        }
+    }
+
+    /// Fails if a process of this run has died (its iceoryx2 node is dead). Cheap enough to call
+    /// every few hundred milliseconds; `force` checks now.
+    pub fn check_liveness(&mut self, force: bool) -> Result<(), TransportError> {
+        if !force && self.last_liveness.elapsed() < Duration::from_millis(200) {
+            return Ok(());
+        }
+        self.last_liveness = Instant::now();
+        let mut dead = Vec::new();
+        let me = self.me;
+        Node::<S>::list(self.node.config(), |state| {
+            if let NodeState::Dead(v) = &state {
+                let name = v.details().as_ref().map(|d| d.name().to_string()).unwrap_or_else(|| "unknown".into());
+                dead.push(name);
+            }
+            CallbackProgression::Continue
+        })
+        .map_err(|e| TransportError::Receive { who: me, what: format!("listing the run's processes: {e:?}") })?;
+        if let Some(d) = dead.into_iter().next() {
+            return Err(TransportError::PeerDied { who: me, dead: d });
+        }
+        Ok(())
+    }
+}
+
+/// Pins the calling process to `cpu` (used with [`WaitConfig::pin_cpu`]).
+pub fn pin_to_cpu(cpu: usize) -> Result<(), String> {
+    let mut set = nix::sched::CpuSet::new();
+    set.set(cpu).map_err(|e| format!("cpu {cpu}: {e}"))?;
+    nix::sched::sched_setaffinity(nix::unistd::Pid::from_raw(0), &set).map_err(|e| format!("cpu {cpu}: {e}"))
+}
+
+/// Removes what iceoryx2 leaves of a run (its prefix's files in `/dev/shm` and
+/// `/tmp/iceoryx2`); call only when no process of the run is left.
+pub fn remove_run_files(run_id: u64) -> usize {
+    let prefix = run_prefix(run_id);
+    let mut removed = 0;
+    let mut stack = vec![std::path::PathBuf::from("/dev/shm"), std::path::PathBuf::from("/tmp/iceoryx2")];
+    while let Some(dir) = stack.pop() {
+        let Ok(entries) = std::fs::read_dir(&dir) else { continue };
+        for e in entries.flatten() {
+            let path = e.path();
+            let name = e.file_name().to_string_lossy().into_owned();
+            let is_dir = e.file_type().is_ok_and(|t| t.is_dir());
+            if name.starts_with(&prefix) {
+                let ok =
+                    if is_dir { std::fs::remove_dir_all(&path).is_ok() } else { std::fs::remove_file(&path).is_ok() };
+                removed += ok as usize;
+            } else if is_dir && dir != std::path::Path::new("/dev/shm") {
+                stack.push(path);
+            }
+        }
+    }
+    removed
+}
