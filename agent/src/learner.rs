@@ -166,14 +166,21 @@ pub struct Agent {
     // Step.
     header: Header,
     stage: Stage,
+    /// Per phase lane: its run.
+    lane_runs: Vec<u16>,
+    /// Per phase lane: the buckets its last observed state matched (`patterns` each).
+    buckets: Vec<u32>,
+    /// The phase lanes present in this step, and per present lane its step state.
+    lane_ids: Vec<u32>,
     lanes: Vec<Lane>,
-    prev_buckets: Vec<u32>,
+    /// Per present lane: the buckets of the new state.
     cur_buckets: Vec<u32>,
     active_rules: Vec<u32>,
     got_decisions: Vec<Option<Vec<LaneDecision>>>,
     got_contributions: Vec<Option<Vec<LaneContribution>>>,
     got_deltas: Vec<Option<Vec<f64>>>,
     deferred: VecDeque<Message>,
+    phase_over: bool,
     scratch: ConditionScratch,
     steps_done: u64,
 }
@@ -242,11 +249,14 @@ impl Agent {
             elim: None,
             header: Header::new(run_id, 0, 0),
             stage: Stage::Idle,
+            lane_runs: Vec::new(),
+            buckets: Vec::new(),
+            lane_ids: Vec::new(),
             lanes: Vec::new(),
-            prev_buckets: Vec::new(),
             cur_buckets: Vec::new(),
             active_rules: Vec::new(),
             deferred: VecDeque::new(),
+            phase_over: true,
             scratch: ConditionScratch::default(),
             steps_done: 0,
         })
@@ -292,6 +302,11 @@ impl Agent {
             Behaviour::Rules(c) => Some(c),
             Behaviour::Manual => None,
         }
+    }
+
+    /// Whether a phase is under way (its last step not yet done): the next message is due soon.
+    pub fn in_phase(&self) -> bool {
+        self.phase.is_some() && !self.phase_over
     }
 
     /// Agent-steps processed (for throughput reports).
@@ -430,8 +445,43 @@ impl Agent {
             self.elim = Some(e);
         }
         self.phase = Some(p.header.phase);
+        self.phase_over = false;
         self.kind = p.kind;
-        let lane = |run: u16| Lane {
+        self.lane_runs = p.lanes.iter().map(|s| s.run).collect();
+        let np = self.npat();
+        self.buckets = vec![NO_BUCKET; p.lanes.len() * np];
+        self.lane_ids.clear();
+        self.lanes.clear();
+        self.cur_buckets.clear();
+        self.deferred.retain(|m| m.header().phase >= p.header.phase);
+        Ok(())
+    }
+
+    fn training(&self) -> bool {
+        matches!(self.kind, PhaseKind::Train { .. })
+    }
+
+    fn on_observations(&mut self, m: Observations, out: &mut Vec<Envelope>) -> Result<(), AgentError> {
+        let from = Endpoint::Env;
+        let nlanes = self.lane_runs.len();
+        if m.to != self.me
+            || m.lanes.len() != m.lane_ids.len()
+            || m.lane_ids.windows(2).any(|w| w[0] >= w[1])
+            || m.lane_ids.last().is_some_and(|&l| l as usize >= nlanes)
+        {
+            return Err(AgentError::Protocol(ProtocolError::Malformed {
+                from,
+                what: format!(
+                    "observations for agent {} with {} records for lanes {:?}, this is agent {} in a phase of {nlanes} lanes",
+                    m.to,
+                    m.lanes.len(),
+                    m.lane_ids.iter().take(8).collect::<Vec<_>>(),
+                    self.me,
+                ),
+            }));
+        }
+        self.lane_ids.clone_from(&m.lane_ids);
+        let blank = |run: u16| Lane {
             run,
             learn: Learn::Nothing,
             act: false,
@@ -444,32 +494,10 @@ impl Agent {
             active_start: 0,
             active_end: 0,
         };
-        self.lanes = p.lanes.iter().map(|s| lane(s.run)).collect();
-        let np = self.npat();
-        self.prev_buckets = vec![NO_BUCKET; p.lanes.len() * np];
-        self.cur_buckets = vec![NO_BUCKET; p.lanes.len() * np];
-        self.deferred.retain(|m| m.header().phase >= p.header.phase);
-        Ok(())
-    }
-
-    fn training(&self) -> bool {
-        matches!(self.kind, PhaseKind::Train { .. })
-    }
-
-    fn on_observations(&mut self, m: Observations, out: &mut Vec<Envelope>) -> Result<(), AgentError> {
-        let from = Endpoint::Env;
-        if m.to != self.me || m.lanes.len() != self.lanes.len() {
-            return Err(AgentError::Protocol(ProtocolError::Malformed {
-                from,
-                what: format!(
-                    "observations for agent {} with {} lanes, this is agent {} with {} lanes",
-                    m.to,
-                    m.lanes.len(),
-                    self.me,
-                    self.lanes.len()
-                ),
-            }));
-        }
+        self.lanes.clear();
+        self.lanes.extend(m.lane_ids.iter().map(|&l| blank(self.lane_runs[l as usize])));
+        self.cur_buckets.clear();
+        self.cur_buckets.resize(m.lanes.len() * self.npat(), NO_BUCKET);
         self.header = m.header;
         let grid = self.world.grid();
         let training = self.training();
@@ -481,6 +509,7 @@ impl Agent {
         };
         local.clear();
         for (l, lo) in m.lanes.iter().enumerate() {
+            let id = m.lane_ids[l] as usize;
             if lo.act && (lo.obs.me != self.me || lo.obs.predators as usize != self.topology.agents()) {
                 return Err(AgentError::Protocol(ProtocolError::Malformed {
                     from,
@@ -491,11 +520,6 @@ impl Agent {
             lane.learn = if training { lo.learn } else { Learn::Nothing };
             lane.act = lo.act;
             lane.reward = lo.reward;
-            lane.q_current = [0.0; MAX_AGENTS];
-            lane.q_next = [0.0; MAX_AGENTS];
-            lane.delta = [0.0; MAX_AGENTS];
-            lane.greedy = NO_ACTION;
-            lane.executed = NO_ACTION;
             let Behaviour::Rules(rules) = &self.behaviour else {
                 local.end_lane(0.0);
                 continue;
@@ -513,7 +537,7 @@ impl Agent {
                 let table = &self.tables[lane.run as usize];
                 let active = &mut self.active_rules;
                 let q = &mut lane.q_current;
-                rules.for_each_active(&self.prev_buckets[l * np..(l + 1) * np], &lo.joint_action, |r, scope| {
+                rules.for_each_active(&self.buckets[id * np..(id + 1) * np], &lo.joint_action, |r, scope| {
                     active.push(r as u32);
                     let share = table[r] / scope.len as f64;
                     for &i in scope.as_slice() {
@@ -804,10 +828,15 @@ impl Agent {
     }
 
     fn finish_step(&mut self, out: &mut Vec<Envelope>) {
-        std::mem::swap(&mut self.prev_buckets, &mut self.cur_buckets);
+        let np = self.npat();
+        for (k, &l) in self.lane_ids.iter().enumerate() {
+            let l = l as usize;
+            self.buckets[l * np..(l + 1) * np].copy_from_slice(&self.cur_buckets[k * np..(k + 1) * np]);
+        }
         self.steps_done += self.lanes.iter().filter(|l| l.act).count() as u64;
         self.stage = Stage::Idle;
         if !self.lanes.iter().any(|l| l.act) {
+            self.phase_over = true;
             out.push(Envelope {
                 to: Endpoint::Coordinator,
                 msg: Message::AgentDone(AgentDone { header: self.header, from: self.me }),

@@ -34,9 +34,9 @@ impl protocol::process::HasProcessCommon for AgentProcessConfig {
     }
 }
 
-fn recv(t: &mut Transport, what: &str) -> Result<Message, String> {
+fn recv(t: &mut Transport, timeout: std::time::Duration, what: &str) -> Result<Message, String> {
     loop {
-        match t.recv(&|| what.to_string()) {
+        match t.recv(timeout, &|| what.to_string()) {
             Ok(m) => return Ok(m),
             Err(TransportError::Rejected { source, .. }) => error!("rejected a message: {source}"),
             Err(e) => return Err(e.to_string()),
@@ -62,7 +62,8 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
     t.send(Endpoint::Coordinator, &Message::Hello(hello)).map_err(|e| e.to_string())?;
     let mut early = Vec::new();
     let topology = loop {
-        match recv(&mut t, "the topology from the coordinator")? {
+        let idle = t.idle_timeout();
+        match recv(&mut t, idle, "the topology from the coordinator")? {
             Message::Topology(info) => break Topology { actions: info.actions, scopes: info.scopes },
             other => early.push(other),
         }
@@ -75,7 +76,14 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
     loop {
         let msg = match pending.next() {
             Some(m) => m,
-            None => recv(&mut t, "the next message of the step")?,
+            None if agent.in_phase() => {
+                let step = t.step_timeout();
+                recv(&mut t, step, "the next message of the step")?
+            }
+            None => {
+                let idle = t.idle_timeout();
+                recv(&mut t, idle, "the next phase")?
+            }
         };
         match msg {
             Message::Control(c) => match c.control {

@@ -86,6 +86,7 @@ impl Harness {
                 msg: Message::Observations(Observations {
                     header: Header::new(RUN, 0, step),
                     to: k as AgentId,
+                    lane_ids: vec![0],
                     lanes: vec![lane],
                 }),
             });

@@ -51,9 +51,10 @@ impl protocol::process::HasProcessCommon for CoordinatorProcessConfig {
     }
 }
 
-fn recv(t: &mut Transport, what: &dyn Fn() -> String) -> Result<Message, String> {
+fn recv(t: &mut Transport, timeout: std::time::Duration, what: &dyn Fn() -> String) -> Result<Message, String> {
     loop {
-        match t.recv(what) {
+        match t.recv(timeout, what) {
+            Ok(Message::Heartbeat(_)) => continue,
             Ok(m) => return Ok(m),
             Err(TransportError::Rejected { source, .. }) => error!("rejected a message: {source}"),
             Err(e) => return Err(e.to_string()),
@@ -91,7 +92,8 @@ pub fn run(cfg: &CoordinatorProcessConfig) -> Result<(), String> {
             }
             format!("hello from {}", m.join(", "))
         };
-        match recv(&mut t, &missing)? {
+        let idle = t.idle_timeout();
+        match recv(&mut t, idle, &missing)? {
             Message::Hello(h) => {
                 info!(from = %h.from, pid = h.pid, rules = h.rules, "hello");
                 match h.from {
@@ -125,7 +127,11 @@ pub fn run(cfg: &CoordinatorProcessConfig) -> Result<(), String> {
         }
         t.send(Endpoint::Env, &msg).map_err(|e| e.to_string())?;
         loop {
-            let m = recv(&mut t, &|| format!("the end of phase {p} ({kind:?}, {lanes} lanes)"))?;
+            // The env-server's heartbeats keep this wait short even in long phases.
+            let step = t.step_timeout();
+            let m = recv(&mut t, step, &|| {
+                format!("the env-server and the agents in phase {p} ({kind:?}, {lanes} lanes)")
+            })?;
             if schedule.on_message(&m).map_err(|e| e.to_string())? {
                 break;
             }
@@ -147,7 +153,8 @@ pub fn run(cfg: &CoordinatorProcessConfig) -> Result<(), String> {
     }
     let mut per_agent: Vec<Option<Vec<Vec<f64>>>> = vec![None; n];
     while per_agent.iter().any(Option::is_none) {
-        match recv(&mut t, &|| "the learned tables".into())? {
+        let idle = t.idle_timeout();
+        match recv(&mut t, idle, &|| "the learned tables".into())? {
             Message::Tables(tb) if (tb.from as usize) < n && tb.tables.len() == cfg.schedule.runs as usize => {
                 per_agent[tb.from as usize] = Some(tb.tables)
             }

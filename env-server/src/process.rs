@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 
 use protocol::transport::{Transport, TransportError, WaitConfig};
-use protocol::{Control, Endpoint, Header, Hello, Message, WorldConfig};
+use protocol::{Control, Endpoint, Header, Heartbeat, Hello, Message, WorldConfig};
 use serde::{Deserialize, Serialize};
 use tracing::{error, info};
 
@@ -41,8 +41,19 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
     };
     t.send(Endpoint::Coordinator, &Message::Hello(hello)).map_err(|e| e.to_string())?;
     let mut phases = 0u64;
+    let heartbeat = std::time::Duration::from_millis(cfg.wait.heartbeat_ms.max(1));
+    let mut last_beat = std::time::Instant::now();
     loop {
-        let msg = match t.recv(&|| format!("actions or a phase ({:?})", env.current_step())) {
+        let in_phase = env.current_step().is_some();
+        if in_phase && last_beat.elapsed() >= heartbeat {
+            let (phase, step) = env.current_step().unwrap_or_default();
+            let beat = Heartbeat { header: Header::new(cfg.run_id, phase, step), from: Endpoint::Env };
+            t.send(Endpoint::Coordinator, &Message::Heartbeat(beat)).map_err(|e| e.to_string())?;
+            last_beat = std::time::Instant::now();
+        }
+        let timeout = if in_phase { t.step_timeout() } else { t.idle_timeout() };
+        let msg = match t.recv(timeout, &|| format!("the agents' actions or the next phase ({:?})", env.current_step()))
+        {
             Ok(m) => m,
             Err(TransportError::Rejected { source, .. }) => {
                 error!("rejected a message: {source}");

@@ -103,7 +103,7 @@ pub enum EnvError {
         step: u32,
     },
     /// A message with another number of lanes than the phase has.
-    #[error("{from} sent {got} lanes, the phase has {expected}")]
+    #[error("{from} sent {got} lanes, the step has {expected} present lanes")]
     LaneCount {
         /// The sender.
         from: Endpoint,
@@ -200,6 +200,8 @@ struct Phase {
     joint: Vec<[u8; MAX_AGENTS]>,
     /// Which agents have sent their actions for the current step.
     received: [bool; MAX_AGENTS],
+    /// The lanes present in the current step's observations (acting or learning), ascending.
+    present: Vec<u32>,
 }
 
 /// The env-server: the worlds of every lane, driven by [`Message`]s.
@@ -329,13 +331,14 @@ impl EnvServer {
 
         let mut per_agent: Vec<Vec<LaneObservation>> =
             (0..self.agents).map(|_| Vec::with_capacity(lanes.len())).collect();
-        for lane in &lanes {
+        let mut present = Vec::with_capacity(lanes.len());
+        for (l, lane) in lanes.iter().enumerate() {
+            if !lane.acting {
+                continue;
+            }
+            present.push(l as u32);
             for (i, obs) in per_agent.iter_mut().enumerate() {
-                obs.push(if lane.acting {
-                    LaneObservation { act: true, obs: lane.world.observe(i), ..LaneObservation::idle() }
-                } else {
-                    LaneObservation::idle()
-                });
+                obs.push(LaneObservation { act: true, obs: lane.world.observe(i), ..LaneObservation::idle() });
             }
         }
         let nlanes = lanes.len();
@@ -346,6 +349,7 @@ impl EnvServer {
             lanes,
             joint: vec![[NO_ACTION; MAX_AGENTS]; nlanes],
             received: [false; MAX_AGENTS],
+            present,
         });
         let mut out = self.send(per_agent);
         // A phase without acting lanes (no lanes, or zero episodes) ends at once.
@@ -374,22 +378,23 @@ impl EnvServer {
         if phase.received[agent as usize] {
             return Err(EnvError::DuplicateActions { agent, step: phase.step });
         }
-        if a.lanes.len() != phase.lanes.len() {
+        if a.lanes.len() != phase.present.len() {
             return Err(EnvError::LaneCount {
                 from: Endpoint::Agent(agent),
                 got: a.lanes.len(),
-                expected: phase.lanes.len(),
+                expected: phase.present.len(),
             });
         }
-        for (l, (lane, &value)) in phase.lanes.iter().zip(&a.lanes).enumerate() {
+        for (&l, &value) in phase.present.iter().zip(&a.lanes) {
+            let lane = &phase.lanes[l as usize];
             let valid = if lane.acting { (value as usize) < NUM_ACTIONS } else { value == NO_ACTION };
             if !valid {
-                return Err(EnvError::InvalidAction { agent, lane: l, value, acting: lane.acting });
+                return Err(EnvError::InvalidAction { agent, lane: l as usize, value, acting: lane.acting });
             }
         }
 
-        for (joint, &value) in phase.joint.iter_mut().zip(&a.lanes) {
-            joint[agent as usize] = value;
+        for (&l, &value) in phase.present.iter().zip(&a.lanes) {
+            phase.joint[l as usize][agent as usize] = value;
         }
         phase.received[agent as usize] = true;
         if phase.received[..self.agents as usize].iter().all(|&r| r) {
@@ -406,10 +411,12 @@ impl EnvServer {
             return Vec::new();
         };
         let mut per_agent: Vec<Vec<LaneObservation>> =
-            (0..agents).map(|_| Vec::with_capacity(phase.lanes.len())).collect();
-        for (lane, joint) in phase.lanes.iter_mut().zip(&mut phase.joint) {
+            (0..agents).map(|_| Vec::with_capacity(phase.present.len())).collect();
+        let mut present = Vec::with_capacity(phase.present.len());
+        for &l in &phase.present {
+            let (lane, joint) = (&mut phase.lanes[l as usize], &mut phase.joint[l as usize]);
             if !lane.acting {
-                per_agent.iter_mut().for_each(|o| o.push(LaneObservation::idle()));
+                // It only had a transition to learn; it has left the step.
                 continue;
             }
             let mut actions = [Action::None; MAX_AGENTS];
@@ -450,6 +457,10 @@ impl EnvServer {
 
             let executed = *joint;
             *joint = [NO_ACTION; MAX_AGENTS];
+            if !lane.acting && learn == Learn::Nothing {
+                continue;
+            }
+            present.push(l);
             for (i, obs) in per_agent.iter_mut().enumerate() {
                 obs.push(LaneObservation {
                     reward: out.rewards[i],
@@ -462,6 +473,7 @@ impl EnvServer {
         }
         phase.step += 1;
         phase.received = [false; MAX_AGENTS];
+        phase.present = present;
 
         let mut out = self.send(per_agent);
         out.extend(self.finish_if_idle());
@@ -472,12 +484,13 @@ impl EnvServer {
     fn send(&self, per_agent: Vec<Vec<LaneObservation>>) -> Vec<Envelope> {
         let (phase, step) = self.current_step().unwrap_or_default();
         let header = Header::new(self.run_id, phase, step);
+        let lane_ids = self.phase.as_ref().map(|p| p.present.clone()).unwrap_or_default();
         per_agent
             .into_iter()
             .enumerate()
             .map(|(i, lanes)| Envelope {
                 to: Endpoint::Agent(i as u8),
-                msg: Message::Observations(Observations { header, to: i as u8, lanes }),
+                msg: Message::Observations(Observations { header, to: i as u8, lane_ids: lane_ids.clone(), lanes }),
             })
             .collect()
     }
@@ -550,7 +563,7 @@ mod tests {
         Random(u64),
     }
 
-    /// The scripted agents' random streams, per agent and lane.
+    /// The scripted agents' random streams, per agent and phase lane.
     fn policy_rngs(start: &Message, agents: u8, policy: Policy) -> Vec<Vec<ChaCha8Rng>> {
         let Message::PhaseStart(p) = start else { panic!("not a phase start") };
         let salt = match policy {
@@ -571,16 +584,61 @@ mod tests {
             .collect()
     }
 
+    /// A scripted agent's answer to its observations: one action per present lane, in the
+    /// order of `lane_ids`, drawn from that phase lane's stream ([`NO_ACTION`] where it does
+    /// not act).
+    fn respond(o: &Observations, rngs: &mut [ChaCha8Rng], policy: Policy) -> Vec<u8> {
+        o.lane_ids
+            .iter()
+            .zip(&o.lanes)
+            .map(|(&l, r)| match (r.act, policy) {
+                (false, _) => NO_ACTION,
+                (true, Policy::Stay) => Action::None as u8,
+                (true, Policy::Random(_)) => rngs[l as usize].random_range(0..NUM_ACTIONS as u8),
+            })
+            .collect()
+    }
+
+    /// The record of phase lane `l` in an agent's observations, if the lane is present.
+    fn record(o: &Observations, l: usize) -> Option<&LaneObservation> {
+        o.lane_ids.iter().position(|&id| id as usize == l).map(|k| &o.lanes[k])
+    }
+
+    fn is_idle(l: &LaneObservation) -> bool {
+        *l == LaneObservation::idle()
+    }
+
+    /// Whether phase lane `l` is absent from (or idle in) an agent's observations.
+    fn absent_or_idle(o: &Observations, l: usize) -> bool {
+        record(o, l).is_none_or(is_idle)
+    }
+
     /// What the agents received in one phase: per step, one message per agent.
     struct Trace {
         steps: Vec<Vec<Observations>>,
+        /// Per step but the last, per agent, the actions sent (in the order of the step's
+        /// `lane_ids`).
+        sent: Vec<Vec<Vec<u8>>>,
         done: PhaseDone,
     }
 
     impl Trace {
-        /// Agent `i`'s record of lane `l`, per step.
+        /// Agent `i`'s records of phase lane `l`, per step. A lane is present in a prefix of
+        /// the steps (checked here: once absent, it never comes back), so entry `k` is step `k`.
         fn lane(&self, i: usize, l: usize) -> Vec<LaneObservation> {
-            self.steps.iter().map(|s| s[i].lanes[l]).collect()
+            let present: Vec<Option<LaneObservation>> = self.steps.iter().map(|s| record(&s[i], l).copied()).collect();
+            let n = present.iter().take_while(|r| r.is_some()).count();
+            assert!(present[n..].iter().all(Option::is_none), "lane {l} came back after leaving");
+            present.into_iter().flatten().collect()
+        }
+
+        /// The actions agent `i` sent for phase lane `l`, per step (entry `k` is step `k`).
+        fn sent(&self, i: usize, l: usize) -> Vec<u8> {
+            self.steps
+                .iter()
+                .zip(&self.sent)
+                .map_while(|(s, a)| s[i].lane_ids.iter().position(|&id| id as usize == l).map(|k| a[i][k]))
+                .collect()
         }
     }
 
@@ -609,43 +667,100 @@ mod tests {
         (obs, done)
     }
 
-    /// Runs a phase to its end with scripted agents.
+    /// Checks the sparse-lane contract of one step's observations: given the phase, the
+    /// previous step's observations and the actions answered to them (none at step 0), and
+    /// whether the phase ended with this step.
+    fn check_step(p: &PhaseStart, obs: &[Observations], prev: Option<(&[Observations], &[Vec<u8>])>, done: bool) {
+        let agents = obs.len();
+        let train = matches!(p.kind, PhaseKind::Train { .. });
+        let ids = &obs[0].lane_ids;
+        assert!(ids.windows(2).all(|w| w[0] < w[1]), "lane ids ascending: {ids:?}");
+        assert!(ids.iter().all(|&l| (l as usize) < p.lanes.len()), "lane ids within the phase: {ids:?}");
+        for o in obs {
+            assert_eq!(o.lane_ids, *ids, "every agent gets the same lanes");
+            assert_eq!(o.lanes.len(), ids.len(), "one record per present lane");
+        }
+        for (k, &l) in ids.iter().enumerate() {
+            let r = obs[0].lanes[k];
+            for o in obs {
+                assert_eq!((o.lanes[k].act, o.lanes[k].learn), (r.act, r.learn), "lane {l}: agents agree");
+            }
+            assert!(!is_idle(&r), "lane {l}: a present lane acts or learns");
+            if !r.act {
+                assert!(train && r.learn == Learn::Terminal, "lane {l}: present without acting only to learn");
+            }
+            if !train {
+                assert_eq!(r.learn, Learn::Nothing, "lane {l}: test lanes do not learn");
+            }
+        }
+        match prev {
+            None => {
+                let all: Vec<u32> = match p.kind {
+                    PhaseKind::Train { episodes: 0 } => Vec::new(),
+                    _ => (0..p.lanes.len() as u32).collect(),
+                };
+                assert_eq!(*ids, all, "step 0 has every acting lane");
+                for o in obs {
+                    assert!(o
+                        .lanes
+                        .iter()
+                        .all(|r| *r == LaneObservation { act: true, obs: r.obs, ..LaneObservation::idle() }));
+                }
+            }
+            Some((prev, sent)) => {
+                let acted: Vec<u32> =
+                    prev[0].lane_ids.iter().zip(&prev[0].lanes).filter(|(_, r)| r.act).map(|(&l, _)| l).collect();
+                if train {
+                    // Present while acting and once more with the terminal transition.
+                    assert_eq!(*ids, acted, "train lanes present at step {}", obs[0].header.step);
+                } else {
+                    // Present only while acting.
+                    assert!(ids.iter().all(|l| acted.contains(l)), "test lanes {ids:?} did not act before");
+                }
+                for (k, &l) in ids.iter().enumerate() {
+                    let pk = prev[0].lane_ids.iter().position(|&id| id == l).expect("present before");
+                    for o in obs {
+                        let joint = &o.lanes[k].joint_action;
+                        assert!((0..agents).all(|i| joint[i] == sent[i][pk]), "lane {l}: executed what was sent");
+                        assert!(joint[agents..].iter().all(|&a| a == NO_ACTION));
+                    }
+                }
+            }
+        }
+        assert_eq!(done, obs[0].lanes.iter().all(|r| !r.act), "the phase ends when no lane acts");
+    }
+
+    /// Runs a phase to its end with scripted agents, checking every step's lanes.
     fn drive(server: &mut EnvServer, start: &Message, policy: Policy) -> Trace {
+        let Message::PhaseStart(p) = start else { panic!("not a phase start") };
         let agents = server.config().predators;
         let mut rngs = policy_rngs(start, agents, policy);
         let mut replies = server.on_message(start).expect("phase start accepted");
-        let mut steps = Vec::new();
+        let mut steps: Vec<Vec<Observations>> = Vec::new();
+        let mut sent: Vec<Vec<Vec<u8>>> = Vec::new();
         loop {
             let (obs, done) = split(replies, agents);
             assert_eq!(obs[0].header.step as usize, steps.len());
+            let prev = steps.last().zip(sent.last()).map(|(o, a)| (&o[..], &a[..]));
+            check_step(p, &obs, prev, done.is_some());
             steps.push(obs);
             if let Some(done) = done {
                 assert_eq!(server.current_step(), None);
-                return Trace { steps, done };
+                assert_eq!(done.lanes.len(), p.lanes.len());
+                return Trace { steps, sent, done };
             }
             replies = Vec::new();
+            let mut answers = Vec::new();
             for o in steps.last().expect("a step") {
                 assert!(replies.is_empty(), "replies only after the last agent");
-                let rngs = &mut rngs[o.to as usize];
-                let lanes = o
-                    .lanes
-                    .iter()
-                    .zip(rngs)
-                    .map(|(l, rng)| match (l.act, policy) {
-                        (false, _) => NO_ACTION,
-                        (true, Policy::Stay) => Action::None as u8,
-                        (true, Policy::Random(_)) => rng.random_range(0..NUM_ACTIONS as u8),
-                    })
-                    .collect();
+                let lanes = respond(o, &mut rngs[o.to as usize], policy);
+                answers.push(lanes.clone());
                 let msg = Message::Actions(Actions { header: o.header, from: o.to, lanes });
                 replies = server.on_message(&msg).expect("actions accepted");
             }
+            sent.push(answers);
             assert!(steps.len() < 1_000_000, "phase does not end");
         }
-    }
-
-    fn is_idle(l: &LaneObservation) -> bool {
-        *l == LaneObservation::idle()
     }
 
     #[test]
@@ -669,12 +784,15 @@ mod tests {
                 // Steps are the transitions out of acting observations.
                 let acted = lane.iter().filter(|o| o.act).count();
                 assert_eq!(acted as u64, outcome.steps);
-                let last = lane.iter().rposition(|o| !is_idle(o)).expect("a last record");
+                // Present at every step up to the last terminal transition, which is there
+                // exactly once more without acting; absent from then on.
+                let last = lane.len() - 1;
                 assert_eq!(last as u64, outcome.steps);
                 assert_eq!(lane[last].learn, Learn::Terminal);
                 assert!(!lane[last].act);
-                assert!(lane[last + 1..].iter().all(is_idle));
-                for (k, o) in lane.iter().enumerate().take(last + 1).skip(1) {
+                assert_eq!(lane.iter().filter(|o| !o.act).count(), 1);
+                assert!(t.steps[last + 1..].iter().all(|s| record(&s[i], l).is_none()));
+                for (k, o) in lane.iter().enumerate().skip(1) {
                     assert!(o.learn != Learn::Nothing);
                     assert!(rewards.contains(&o.reward), "reward {}", o.reward);
                     assert!(o.joint_action[..2].iter().all(|&a| a < 5));
@@ -684,10 +802,14 @@ mod tests {
                 }
             }
         }
-        // The phase ends with the last lane.
+        // The phase ends with the last lane, whose terminal transition is all that is left.
         let longest = t.done.lanes.iter().map(|o| o.steps).max().unwrap_or(0);
         assert_eq!(t.done.header.step as u64, longest);
         assert_eq!(t.steps.len() as u64, longest + 1);
+        let last = &t.steps[longest as usize][0];
+        assert!(!last.lane_ids.is_empty() && last.lanes.iter().all(|o| !o.act && o.learn == Learn::Terminal));
+        // Lanes finish at different steps, so some steps carry only some of the lanes.
+        assert!(t.steps.iter().any(|s| s[0].lane_ids.len() < 5 && !s[0].lane_ids.is_empty()));
     }
 
     #[test]
@@ -698,6 +820,7 @@ mod tests {
         for l in 0..2 {
             assert_eq!(t.done.lanes[l].episodes, 10);
             let (a, b) = (t.lane(0, l), t.lane(1, l));
+            assert_eq!(a.len(), b.len());
             for (x, y) in a.iter().zip(&b).filter(|(x, _)| x.learn == Learn::Terminal) {
                 assert_eq!(y.learn, Learn::Terminal);
                 assert!(x.reward != -0.5 || y.reward != -0.5, "a capture or a penalty ends the episode");
@@ -715,13 +838,14 @@ mod tests {
         for (l, outcome) in t.done.lanes.iter().enumerate() {
             assert_eq!(*outcome, LaneOutcome { episodes: 1, steps: 7, capped: 1 });
             let lane = t.lane(1, l);
-            assert!(lane.iter().all(|o| o.learn == Learn::Nothing));
-            assert!(lane[..7].iter().all(|o| o.act));
-            assert!(!lane[7].act);
+            // Present while it acts (steps 0 to 6), absent from the capped step on.
+            assert_eq!(lane.len(), 7);
+            assert!(lane.iter().all(|o| o.learn == Learn::Nothing && o.act));
             assert!(lane[1..].iter().all(|o| o.reward == -0.5));
         }
+        assert!(t.steps[7].iter().all(|o| o.lane_ids.is_empty() && o.lanes.is_empty()));
         // Step 0 shows the configured start.
-        let o = t.steps[0][0].lanes[2].obs;
+        let o = t.lane(0, 2)[0].obs;
         let g = c.grid();
         assert_eq!(o.prey, g.offset(starts[2].predators[0], starts[2].prey));
         assert_eq!(o.others[1], g.offset(starts[2].predators[0], starts[2].predators[1]));
@@ -739,14 +863,40 @@ mod tests {
         for (l, outcome) in t.done.lanes.iter().enumerate() {
             assert_eq!(outcome.episodes, 1);
             assert!(outcome.steps <= cap as u64);
-            let lane = t.lane(0, l);
-            let last = &lane[outcome.steps as usize];
-            assert!(!last.act);
-            assert!(lane[outcome.steps as usize + 1..].iter().all(is_idle));
+            let steps = outcome.steps as usize;
+            // Present exactly while it acts, absent once it has ended.
+            let lanes: Vec<Vec<LaneObservation>> = (0..2).map(|i| t.lane(i, l)).collect();
+            for (i, lane) in lanes.iter().enumerate() {
+                assert_eq!(lane.len(), steps);
+                assert!(lane.iter().all(|o| o.act && o.learn == Learn::Nothing));
+                assert!(t.steps[steps..].iter().all(|s| record(&s[i], l).is_none()));
+                assert!(t.steps[steps..].iter().all(|s| absent_or_idle(&s[i], l)));
+            }
+            // The agents no longer see how it ended: replay its world with the actions sent.
+            let sent: Vec<Vec<u8>> = (0..2).map(|i| t.sent(i, l)).collect();
+            assert!(sent.iter().all(|a| a.len() == steps));
+            let mut world = PredatorPrey::new(&c, seeds[l]);
+            world.reset_to(&starts[l]).expect("a valid start");
+            let mut last = None;
+            for k in 0..steps {
+                for (i, lane) in lanes.iter().enumerate() {
+                    assert_eq!(lane[k].obs, world.observe(i), "lane {l} step {k}");
+                }
+                let joint: Vec<Action> = sent.iter().map(|a| Action::ALL[a[k] as usize]).collect();
+                let out = world.step(&joint);
+                if k + 1 < steps {
+                    assert!(!out.done);
+                    assert!(lanes.iter().enumerate().all(|(i, lane)| lane[k + 1].reward == out.rewards[i]));
+                }
+                last = Some(out);
+            }
+            let last = last.expect("at least one step");
             if outcome.capped == 1 {
                 assert_eq!(outcome.steps, cap as u64);
+                assert!(!last.done);
             } else {
-                assert_eq!(last.reward, 37.5);
+                assert!(last.done && last.captured);
+                assert_eq!(last.rewards[..2], [37.5, 37.5]);
                 captured += 1;
             }
         }
@@ -761,10 +911,11 @@ mod tests {
         let shared = drive(&mut server(&c, 9), &train(0, 3, 0..6), Policy::Random(4));
         assert_eq!(alone.done.lanes[0], shared.done.lanes[3]);
         for i in 0..2 {
+            // The same records, and absent (or idle) once done.
             let a = alone.lane(i, 0);
             let b = shared.lane(i, 3);
-            assert_eq!(a[..], b[..a.len()]);
-            assert!(b[a.len()..].iter().all(is_idle));
+            assert_eq!(a, b);
+            assert!(shared.steps[a.len()..].iter().all(|s| absent_or_idle(&s[i], 3)));
         }
         // Testing: a lane alone vs among others.
         let starts = random_starts(&c, 6, 1);
@@ -775,7 +926,8 @@ mod tests {
         for i in 0..2 {
             let a = alone.lane(i, 0);
             let b = shared.lane(i, 3);
-            assert_eq!(a[..], b[..a.len()]);
+            assert_eq!(a, b);
+            assert!(shared.steps[a.len()..].iter().all(|s| absent_or_idle(&s[i], 3)));
         }
     }
 
@@ -825,9 +977,11 @@ mod tests {
         let mut s = server(&c, 1);
         let t = drive(&mut s, &train(0, 0, [0, 1]), Policy::Stay);
         assert_eq!(t.steps.len(), 1);
-        assert!(t.steps[0].iter().all(|o| o.lanes.iter().all(is_idle)));
+        assert!(t.steps[0].iter().all(|o| o.lane_ids.is_empty() && o.lanes.is_empty()));
+        assert!(t.steps[0].iter().all(|o| (0..2).all(|l| absent_or_idle(o, l))));
         assert_eq!(t.done.lanes, vec![LaneOutcome::default(); 2]);
         let t = drive(&mut s, &test(1, 5, &[], &[]), Policy::Stay);
+        assert!(t.steps[0].iter().all(|o| o.lane_ids.is_empty() && o.lanes.is_empty()));
         assert!(t.done.lanes.is_empty());
         assert_eq!(s.current_step(), None);
     }
@@ -888,6 +1042,9 @@ mod tests {
         });
         rejected(&mut s, &actions(3, 0, 2, vec![0, 0]), |e| *e == EnvError::UnknownAgent { agent: 2, agents: 2 });
         rejected(&mut s, &actions(3, 0, 1, vec![0]), |e| matches!(e, EnvError::LaneCount { got: 1, expected: 2, .. }));
+        rejected(&mut s, &actions(3, 0, 1, vec![0, 0, 0]), |e| {
+            matches!(e, EnvError::LaneCount { got: 3, expected: 2, .. })
+        });
         rejected(&mut s, &actions(3, 0, 1, vec![0, 5]), |e| {
             matches!(e, EnvError::InvalidAction { lane: 1, value: 5, acting: true, .. })
         });
@@ -906,13 +1063,69 @@ mod tests {
         w.on_message(&test(0, 1, &starts, &[0, 1])).unwrap();
         w.on_message(&actions(0, 0, 0, vec![0, 0])).unwrap();
         let r = w.on_message(&actions(0, 0, 1, vec![0, 0])).unwrap();
-        assert!(split(r, 2).1.is_some());
+        let (obs, done) = split(r, 2);
+        assert!(done.is_some());
+        assert!(obs.iter().all(|o| o.lane_ids.is_empty() && o.lanes.is_empty()));
+        rejected(&mut w, &actions(0, 1, 0, vec![]), |e| matches!(e, EnvError::NoPhase { agent: 0, step: 1, .. }));
         rejected(&mut w, &actions(0, 1, 0, vec![0, 0]), |e| matches!(e, EnvError::NoPhase { agent: 0, step: 1, .. }));
     }
 
     #[test]
     fn idle_lanes_take_only_no_action() {
-        // A test phase where lane 0 captures at once and lane 1 does not.
+        // Training: a lane that has finished its episodes is present once more (to learn its
+        // terminal transition) and takes only NO_ACTION while other lanes go on acting; after
+        // that it is absent and an old-style dense message is refused.
+        let c = WorldConfig { penalty_ends_episode: true, ..cfg(5) };
+        let mut s = server(&c, 1);
+        let policy = Policy::Random(8);
+        let start = train(0, 1, 0..4);
+        let mut rngs = policy_rngs(&start, 2, policy);
+        let (mut obs, done) = split(s.on_message(&start).unwrap(), 2);
+        assert!(done.is_none());
+        let (mut learning, mut left) = (false, false);
+        loop {
+            let o = &obs[0];
+            let (phase, step) = (o.header.phase, o.header.step);
+            let answers: Vec<Vec<u8>> = obs.iter().map(|o| respond(o, &mut rngs[o.to as usize], policy)).collect();
+            let stopped = o.lanes.iter().position(|r| !r.act);
+            if let (Some(k), Some(m)) = (stopped, o.lanes.iter().position(|r| r.act)) {
+                learning = true;
+                assert_eq!(o.lanes[k].learn, Learn::Terminal);
+                let (l, lm) = (o.lane_ids[k] as usize, o.lane_ids[m] as usize);
+                let mut bad = answers[0].clone();
+                bad[k] = 0;
+                rejected(&mut s, &actions(phase, step, 0, bad), |e| {
+                    *e == EnvError::InvalidAction { agent: 0, lane: l, value: 0, acting: false }
+                });
+                let mut bad = answers[0].clone();
+                bad[m] = NO_ACTION;
+                rejected(&mut s, &actions(phase, step, 0, bad), |e| {
+                    *e == EnvError::InvalidAction { agent: 0, lane: lm, value: NO_ACTION, acting: true }
+                });
+            }
+            if o.lane_ids.len() < 4 {
+                // Some lane has left: one action per phase lane is the wrong length.
+                left = true;
+                let dense: Vec<u8> =
+                    (0..4).map(|l| record(o, l).map_or(NO_ACTION, |r| if r.act { 0 } else { NO_ACTION })).collect();
+                rejected(&mut s, &actions(phase, step, 1, dense), |e| {
+                    *e == EnvError::LaneCount { from: Endpoint::Agent(1), got: 4, expected: o.lane_ids.len() }
+                });
+            }
+            assert!(s.on_message(&actions(phase, step, 0, answers[0].clone())).unwrap().is_empty());
+            let (next, done) = split(s.on_message(&actions(phase, step, 1, answers[1].clone())).unwrap(), 2);
+            // A lane that was present without acting has left.
+            for (&l, _) in o.lane_ids.iter().zip(&o.lanes).filter(|(_, r)| !r.act) {
+                assert!(next.iter().all(|n| record(n, l as usize).is_none()), "lane {l} left");
+            }
+            if done.is_some() {
+                break;
+            }
+            obs = next;
+        }
+        assert!(learning && left, "the phase shows a learning-only lane and a lane that has left");
+
+        // Testing: lane 0 captures at once and is absent from then on; lane 1 goes on.
         let c = cfg(10);
         let p = |x, y| Pos { x, y };
         let mut capture = StartConfig { prey: p(5, 5), predators: [Pos::default(); MAX_AGENTS] };
@@ -926,16 +1139,36 @@ mod tests {
         let r = s.on_message(&actions(0, 0, 1, vec![4, 0])).unwrap();
         let (obs, done) = split(r, 2);
         assert!(done.is_none());
-        assert_eq!(obs[1].lanes[0].reward, 37.5);
-        assert_eq!(obs[1].lanes[0].joint_action[..2], [0, 4]);
-        assert!(!obs[1].lanes[0].act && obs[1].lanes[1].act);
-        rejected(&mut s, &actions(0, 1, 0, vec![0, 0]), |e| {
-            matches!(e, EnvError::InvalidAction { lane: 0, value: 0, acting: false, .. })
+        for o in &obs {
+            assert_eq!(o.lane_ids, [1]);
+            assert!(absent_or_idle(o, 0));
+            assert!(o.lanes[0].act);
+            assert_eq!(o.lanes[0].joint_action[..2], [0, 0]);
+        }
+        // The old dense format (NO_ACTION for the finished lane) is refused.
+        rejected(&mut s, &actions(0, 1, 0, vec![NO_ACTION, 0]), |e| {
+            *e == EnvError::LaneCount { from: Endpoint::Agent(0), got: 2, expected: 1 }
         });
-        s.on_message(&actions(0, 1, 0, vec![NO_ACTION, 0])).unwrap();
-        let r = s.on_message(&actions(0, 1, 1, vec![NO_ACTION, 0])).unwrap();
-        let (obs, _) = split(r, 2);
-        assert!(is_idle(&obs[0].lanes[0]));
+        rejected(&mut s, &actions(0, 1, 0, vec![NO_ACTION]), |e| {
+            *e == EnvError::InvalidAction { agent: 0, lane: 1, value: NO_ACTION, acting: true }
+        });
+        // Lane 1 stays in place to its cap; lane 0 ended with its capture in one step.
+        let mut step = 1;
+        let done = loop {
+            s.on_message(&actions(0, step, 0, vec![0])).unwrap();
+            let (obs, done) = split(s.on_message(&actions(0, step, 1, vec![0])).unwrap(), 2);
+            step += 1;
+            if let Some(done) = done {
+                assert!(obs.iter().all(|o| o.lane_ids.is_empty()));
+                break done;
+            }
+            assert!(obs.iter().all(|o| o.lane_ids == [1] && absent_or_idle(o, 0)));
+        };
+        assert_eq!(step, 10);
+        assert_eq!(
+            done.lanes,
+            [LaneOutcome { episodes: 1, steps: 1, capped: 0 }, LaneOutcome { episodes: 1, steps: 10, capped: 1 }]
+        );
     }
 
     #[test]

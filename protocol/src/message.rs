@@ -154,17 +154,25 @@ impl LaneObservation {
 }
 
 /// env → agent: the step's observations.
+///
+/// Only the lanes that act or still have a transition to learn are present: `lane_ids[k]` is
+/// the phase lane of `lanes[k]`, ascending. Every other message of the step (actions, payoffs,
+/// assignments, decisions, contributions, deltas) lists its lanes in this same order, so a lane
+/// that has finished its episodes costs nothing in later steps.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Observations {
     /// Header.
     pub header: Header,
     /// Receiving agent.
     pub to: AgentId,
-    /// One record per lane.
+    /// The phase lanes present in this step, ascending.
+    pub lane_ids: Vec<u32>,
+    /// One record per present lane.
     pub lanes: Vec<LaneObservation>,
 }
 
-/// agent → env: executed actions, [`NO_ACTION`] for lanes that do not act.
+/// agent → env: executed actions, one per present lane of the step's [`Observations`]
+/// ([`NO_ACTION`] for lanes that only learn).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Actions {
     /// Header.
@@ -503,6 +511,17 @@ pub struct ControlMsg {
     pub control: Control,
 }
 
+/// env-server → coordinator during a phase, every [`heartbeat_ms`]: still stepping.
+///
+/// [`heartbeat_ms`]: crate::transport::WaitConfig::heartbeat_ms
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Heartbeat {
+    /// Header (the current phase and step).
+    pub header: Header,
+    /// Sender.
+    pub from: Endpoint,
+}
+
 /// Any message, with its destination.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Message {
@@ -534,6 +553,8 @@ pub enum Message {
     Tables(Tables),
     /// coordinator → processes.
     Control(ControlMsg),
+    /// env-server → coordinator.
+    Heartbeat(Heartbeat),
 }
 
 impl Message {
@@ -554,6 +575,7 @@ impl Message {
             Message::Topology(m) => &m.header,
             Message::Tables(m) => &m.header,
             Message::Control(m) => &m.header,
+            Message::Heartbeat(m) => &m.header,
         }
     }
 
@@ -562,6 +584,7 @@ impl Message {
         match self {
             Message::PhaseStart(_) | Message::Topology(_) | Message::Control(_) => Endpoint::Coordinator,
             Message::Hello(m) => m.from,
+            Message::Heartbeat(m) => m.from,
             Message::Tables(m) => Endpoint::Agent(m.from),
             Message::Observations(_) | Message::PhaseDone(_) => Endpoint::Env,
             Message::Actions(m) => Endpoint::Agent(m.from),
@@ -591,6 +614,7 @@ impl Message {
             Message::Topology(_) => "topology",
             Message::Tables(_) => "tables",
             Message::Control(_) => "control",
+            Message::Heartbeat(_) => "heartbeat",
         }
     }
 

@@ -37,21 +37,28 @@ pub fn init_logging(log: &Path) -> Result<tracing_appender::non_blocking::Worker
 /// The common `main` of the scq processes: `PROGRAM --config FILE`; reads the configuration,
 /// starts logging into the file it names, pins the process if asked, dies with its parent,
 /// runs `body`, and logs the outcome.
-pub fn main_with_config<T>(body: impl FnOnce(&T) -> Result<(), String>) -> Result<(), ()>
+pub fn main_with_config<T>(body: impl FnOnce(&T) -> Result<(), String>) -> std::process::ExitCode
 where
     T: DeserializeOwned + HasProcessCommon,
 {
     let args: Vec<String> = std::env::args().collect();
     let program = args.first().cloned().unwrap_or_else(|| "scq-process".into());
+    let fail = |e: String| {
+        eprintln!("{program}: {e}");
+        std::process::ExitCode::FAILURE
+    };
     let path = match args.as_slice() {
         [_, flag, path] if flag == "--config" => std::path::PathBuf::from(path),
-        _ => {
-            eprintln!("usage: {program} --config FILE (this process is started by `scq launch`)");
-            return Err(());
-        }
+        _ => return fail("usage: --config FILE (this process is started by `scq launch`)".into()),
     };
-    let cfg: T = read_config(&path).map_err(|e| eprintln!("{program}: {e}"))?;
-    let _guard = init_logging(cfg.log()).map_err(|e| eprintln!("{program}: {e}"))?;
+    let cfg: T = match read_config(&path) {
+        Ok(c) => c,
+        Err(e) => return fail(e),
+    };
+    let _guard = match init_logging(cfg.log()) {
+        Ok(g) => g,
+        Err(e) => return fail(e),
+    };
     // If `scq launch` dies, so does this process.
     let parent = nix::unistd::getppid();
     if let Err(e) = nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGKILL) {
@@ -59,7 +66,7 @@ where
     }
     if nix::unistd::getppid() != parent {
         tracing::error!("the launcher is gone");
-        return Err(());
+        return std::process::ExitCode::FAILURE;
     }
     if let Some(cpu) = cfg.wait().pin_cpu {
         match crate::transport::pin_to_cpu(cpu) {
@@ -68,11 +75,10 @@ where
         }
     }
     match body(&cfg) {
-        Ok(()) => Ok(()),
+        Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             tracing::error!("{e}");
-            eprintln!("{program}: {e}");
-            Err(())
+            fail(e)
         }
     }
 }

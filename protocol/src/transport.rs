@@ -38,15 +38,30 @@ pub struct WaitConfig {
     pub yield_micros: u64,
     /// Milliseconds of one blocking wait slice (100); liveness is checked between slices.
     pub block_slice_ms: u64,
-    /// Seconds without any message after which a process gives up (30).
-    pub stall_timeout_s: u64,
+    /// Within a phase, milliseconds without the next message after which a process gives up
+    /// (2,000): the peer has stopped answering. Steps take microseconds; the env-server sends the
+    /// coordinator a heartbeat during long phases.
+    pub step_timeout_ms: u64,
+    /// Between phases and at start-up (building large rule sets, writing results), seconds
+    /// without a message after which a process gives up (600); dead peers are found sooner.
+    pub idle_timeout_s: u64,
+    /// Milliseconds between the env-server's heartbeats to the coordinator (500).
+    pub heartbeat_ms: u64,
     /// Pin every process of the run to this CPU (`None`: let the scheduler place them).
     pub pin_cpu: Option<usize>,
 }
 
 impl Default for WaitConfig {
     fn default() -> Self {
-        WaitConfig { spin: 0, yield_micros: 50, block_slice_ms: 100, stall_timeout_s: 30, pin_cpu: None }
+        WaitConfig {
+            spin: 0,
+            yield_micros: 50,
+            block_slice_ms: 100,
+            step_timeout_ms: 2_000,
+            idle_timeout_s: 600,
+            heartbeat_ms: 500,
+            pin_cpu: None,
+        }
     }
 }
 
@@ -106,12 +121,12 @@ pub enum TransportError {
         dead: String,
     },
     /// Nothing arrived for too long.
-    #[error("{who}: no message for {seconds} s while waiting for {waiting_for}")]
+    #[error("{who}: no message for {seconds:.1} s while waiting for {waiting_for}")]
     Stalled {
         /// This endpoint.
         who: Endpoint,
         /// How long it waited.
-        seconds: u64,
+        seconds: f64,
         /// What it was waiting for.
         waiting_for: String,
     },
@@ -273,10 +288,12 @@ impl Transport {
                 break;
             }
             // Not delivered: the peer has not opened its inbox yet, or its inbox is full.
-            if started.elapsed() > Duration::from_secs(self.wait.stall_timeout_s) {
+            let limit =
+                if peer.connected { self.step_timeout() } else { Duration::from_secs(self.wait.idle_timeout_s) };
+            if started.elapsed() > limit {
                 return Err(err(format!(
-                    "not delivered for {} s ({})",
-                    self.wait.stall_timeout_s,
+                    "not delivered for {:.1} s ({})",
+                    limit.as_secs_f64(),
                     if peer.connected { "its inbox stays full" } else { "it never opened its inbox" }
                 )));
             }
@@ -311,9 +328,24 @@ impl Transport {
         Ok(Some(msg))
     }
 
-    /// Waits for the next message (bounded spin, then yield, then blocking slices with liveness
-    /// checks); `waiting_for` names what is awaited, for the stall error.
-    pub fn recv(&mut self, waiting_for: &dyn Fn() -> String) -> Result<Message, TransportError> {
+    /// The step timeout.
+    pub fn step_timeout(&self) -> Duration {
+        Duration::from_millis(self.wait.step_timeout_ms)
+    }
+
+    /// The idle timeout.
+    pub fn idle_timeout(&self) -> Duration {
+        Duration::from_secs(self.wait.idle_timeout_s)
+    }
+
+    /// The wait settings.
+    pub fn wait_config(&self) -> &WaitConfig {
+        &self.wait
+    }
+
+    /// Waits up to `timeout` for the next message (bounded spin, then yield, then blocking
+    /// slices with liveness checks); `waiting_for` names what is awaited, for the stall error.
+    pub fn recv(&mut self, timeout: Duration, waiting_for: &dyn Fn() -> String) -> Result<Message, TransportError> {
         for _ in 0..self.wait.spin {
             if let Some(m) = self.try_recv()? {
                 return Ok(m);
@@ -328,7 +360,7 @@ impl Transport {
             }
             std::thread::yield_now();
         }
-        let slice = Duration::from_millis(self.wait.block_slice_ms.max(1));
+        let slice = Duration::from_millis(self.wait.block_slice_ms.max(1)).min(timeout.max(Duration::from_millis(1)));
         loop {
             if let Some(m) = self.try_recv()? {
                 return Ok(m);
@@ -341,9 +373,13 @@ impl Transport {
                 return Ok(m);
             }
             self.check_liveness(false)?;
-            let waited = started.elapsed().as_secs();
-            if waited >= self.wait.stall_timeout_s {
-                return Err(TransportError::Stalled { who: me, seconds: waited, waiting_for: waiting_for() });
+            let waited = started.elapsed();
+            if waited >= timeout {
+                return Err(TransportError::Stalled {
+                    who: me,
+                    seconds: waited.as_secs_f64(),
+                    waiting_for: waiting_for(),
+                });
             }
         }
     }

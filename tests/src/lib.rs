@@ -16,7 +16,7 @@ pub fn scq() -> &'static Path {
     BIN.get_or_init(|| {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let status = Command::new(cargo)
-            .args(["build", "--release", "--quiet", "-p", "scq", "--bins"])
+            .args(["build", "--release", "--quiet", "--workspace", "--bins"])
             .current_dir(workspace())
             .status()
             .expect("cannot run cargo build");

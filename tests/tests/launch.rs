@@ -1,0 +1,210 @@
+//! `scq launch`: every agent its own process over iceoryx2 — the same bits as `scq train`,
+//! per-process logs, a crashed process stops the run, two runs at once do not cross.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use scq_tests::{run_ok, scq, scratch};
+
+/// Runs `train` and `launch` with the same flags and compares the policy files and the curve
+/// byte for byte.
+fn same_as_train(name: &str, method: &str, predators: &str, episodes: &str, runs: usize) {
+    let dir = scratch(name);
+    let flags = [
+        "--method",
+        method,
+        "--predators",
+        predators,
+        "--episodes",
+        episodes,
+        "--seed",
+        "11",
+        "--quiet",
+        "--set",
+        "starts.count=10",
+        "--set",
+        "schedule.test_interval=100",
+        "--set",
+        "schedule.test_repeats=2",
+    ];
+    let runs = runs.to_string();
+    let mut results = Vec::new();
+    for command in ["train", "launch"] {
+        let out = dir.join(command);
+        let mut args = vec![command, "--runs", &runs, "--out", out.to_str().unwrap()];
+        args.extend(flags);
+        run_ok(&args);
+        let mut files = vec![std::fs::read(out.join("curve.csv")).unwrap()];
+        for r in 0..runs.parse().unwrap() {
+            files.push(std::fs::read(out.join(format!("policy-{r}.bin"))).unwrap());
+        }
+        results.push(files);
+    }
+    assert_eq!(results[0].len(), results[1].len());
+    for (k, (a, b)) in results[0].iter().zip(&results[1]).enumerate() {
+        assert!(a == b, "{method} with {predators} predators: file {k} differs between train and launch");
+    }
+}
+
+#[test]
+fn launch_equals_train_for_every_method_with_two_predators() {
+    for method in ["scq", "il", "mdp", "hybrid", "dvf", "manual"] {
+        same_as_train(&format!("eq2-{method}"), method, "2", "400", 2);
+    }
+}
+
+#[test]
+fn launch_equals_train_with_three_and_four_predators() {
+    same_as_train("eq3", "scq", "3", "300", 2);
+    same_as_train("eq4", "scq", "4", "200", 1);
+    same_as_train("eq4-manual", "manual", "4", "0", 1);
+}
+
+fn log_field(log: &Path, needle: &str) -> Option<String> {
+    let text = std::fs::read_to_string(log).ok()?;
+    let line = text.lines().find(|l| l.contains(needle))?;
+    let rest = &line[line.find(needle)? + needle.len()..];
+    Some(rest.split(|c: char| c.is_whitespace()).next()?.trim_matches('"').to_string())
+}
+
+#[test]
+fn every_process_logs_what_it_did() {
+    let dir = scratch("logs");
+    run_ok(&[
+        "launch",
+        "--runs",
+        "1",
+        "--episodes",
+        "300",
+        "--quiet",
+        "--set",
+        "starts.count=5",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    for (name, words) in [
+        ("coordinator", &["coordinator started", "hello", "test point", "results written", "shutdown"][..]),
+        ("env-server", &["env-server started", "phase done", "shutdown"][..]),
+        ("agent-0", &["agent started", "rules=31695", "phase", "learned tables sent", "shutdown"][..]),
+        ("agent-1", &["agent started", "rules=495", "phase", "shutdown"][..]),
+    ] {
+        let log = std::fs::read_to_string(dir.join("logs").join(format!("{name}.log"))).unwrap();
+        for w in words {
+            assert!(log.contains(w), "{name}.log lacks `{w}`:\n{log}");
+        }
+    }
+}
+
+fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .map(|s| !s.rsplit(')').next().unwrap_or("").trim_start().starts_with('Z'))
+        .unwrap_or(false)
+}
+
+#[test]
+fn killing_an_agent_stops_the_run_and_names_it() {
+    let dir = scratch("kill");
+    let mut child = Command::new(scq())
+        .args(["launch", "--runs", "2", "--episodes", "1000000", "--quiet", "--out", dir.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let coordinator_log = dir.join("logs/coordinator.log");
+    let start = Instant::now();
+    let mut pids = Vec::new();
+    while pids.len() < 3 && start.elapsed() < Duration::from_secs(60) {
+        std::thread::sleep(Duration::from_millis(100));
+        pids = ["env-server", "agent-0", "agent-1"]
+            .iter()
+            .filter_map(|n| log_field(&coordinator_log, &format!("from={n} pid=")))
+            .filter_map(|p| p.parse::<u32>().ok())
+            .collect();
+    }
+    assert_eq!(pids.len(), 3, "the processes did not start");
+    let coordinator_pid: u32 = std::fs::read_to_string(&coordinator_log)
+        .ok()
+        .and_then(|_| {
+            let out =
+                Command::new("pgrep").args(["-f", &format!("{}/run/coordinator.json", dir.display())]).output().ok()?;
+            String::from_utf8_lossy(&out.stdout).split_whitespace().next()?.parse().ok()
+        })
+        .unwrap_or(0);
+    let run_id = log_field(&coordinator_log, "run_id=").unwrap();
+    std::thread::sleep(Duration::from_millis(500));
+    let victim = pids[2];
+    Command::new("kill").args(["-9", &victim.to_string()]).status().unwrap();
+    let killed = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        assert!(killed.elapsed() < Duration::from_secs(10), "scq launch did not stop after agent-1 was killed");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let took = killed.elapsed();
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!status.success());
+    assert!(stderr.contains("agent-1"), "the error does not name agent-1: {stderr}");
+    assert!(took < Duration::from_secs(5), "took {took:?}");
+    for pid in pids.iter().chain(std::iter::once(&coordinator_pid)).filter(|&&p| p != 0) {
+        assert!(!alive(*pid), "process {pid} of the run is still alive");
+    }
+    // No iceoryx2 file of the run is left.
+    let hex = u64::from_str_radix(run_id.trim_start_matches("0x"), 16).unwrap();
+    let prefix = format!("scq{:012x}_", hex & 0xFFFF_FFFF_FFFF);
+    let left: Vec<String> = std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(&prefix))
+        .collect();
+    assert!(left.is_empty(), "files of the run left in /dev/shm: {left:?}");
+}
+
+#[test]
+fn two_launches_at_once_do_not_cross() {
+    let dir = scratch("concurrent");
+    let spawn = |name: &str, seed: &str| {
+        Command::new(scq())
+            .args(["launch", "--runs", "2", "--episodes", "600", "--seed", seed, "--quiet", "--set", "starts.count=10"])
+            .arg("--out")
+            .arg(dir.join(name))
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let a = spawn("a", "1");
+    let b = spawn("b", "2");
+    for (c, name) in [(a, "a"), (b, "b")] {
+        let out = c.wait_with_output().unwrap();
+        assert!(out.status.success(), "launch {name} failed: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    for (name, seed) in [("a", "1"), ("b", "2")] {
+        let alone = dir.join(format!("{name}-alone"));
+        run_ok(&[
+            "train",
+            "--runs",
+            "2",
+            "--episodes",
+            "600",
+            "--seed",
+            seed,
+            "--quiet",
+            "--set",
+            "starts.count=10",
+            "--out",
+            alone.to_str().unwrap(),
+        ]);
+        for f in ["curve.csv", "policy-0.bin", "policy-1.bin"] {
+            assert_eq!(
+                std::fs::read(dir.join(name).join(f)).unwrap(),
+                std::fs::read(alone.join(f)).unwrap(),
+                "{name}/{f}"
+            );
+        }
+    }
+}
