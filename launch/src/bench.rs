@@ -163,3 +163,107 @@ pub fn bench(methods: &[String], episodes: u64, runs: u16, full: bool) -> Result
     }
     Ok(())
 }
+
+/// The echo side of `scq bench --ipc` (a hidden subcommand): answers every message in kind.
+pub fn ipc_echo(run_id: u64) -> Result<()> {
+    use protocol::transport::{Transport, WaitConfig};
+    use protocol::Endpoint;
+    let mut t = Transport::open(Endpoint::Env, run_id, 1, WaitConfig::default())?;
+    let long = Duration::from_secs(30);
+    loop {
+        let bytes = t.recv_bytes(long, &|| "a ping".into())?;
+        match bytes.first() {
+            Some(0) => t.send_bytes(Endpoint::Coordinator, &bytes, "raw")?,
+            Some(1) => {
+                // A real message: decode it, encode it again, send it back.
+                let msg: protocol::Message = protocol::codec::decode(&bytes[1..], "message")?;
+                let mut back = vec![1u8];
+                back.extend(protocol::codec::encode(&msg, "message")?);
+                t.send_bytes(Endpoint::Coordinator, &back, "message")?;
+            }
+            _ => return Ok(()),
+        }
+    }
+}
+
+use std::time::Duration;
+
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// `scq bench --ipc`: the raw iceoryx2 round trip with the chosen wait strategy (the floor),
+/// the round trip of real step messages of 1, 10 and 100 lanes, and multi-process against
+/// in-process training throughput for 1, 10 and 100 lanes.
+pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
+    use protocol::transport::{remove_run_files, Transport, WaitConfig};
+    use protocol::{Endpoint, Header, LaneObservation, Message, Observations};
+    let run_id = protocol::derive_seed(std::process::id() as u64, 0xBE_4C, 1);
+    let mut t = Transport::open(Endpoint::Coordinator, run_id, 1, WaitConfig::default())?;
+    let exe = std::env::current_exe()?;
+    let mut child = std::process::Command::new(exe).args(["bench-echo", "--run-id", &run_id.to_string()]).spawn()?;
+    let long = Duration::from_secs(30);
+    let mut ping = |payload: &[u8], n: usize| -> Result<f64> {
+        let mut times = Vec::with_capacity(n);
+        for _ in 0..n {
+            let t0 = Instant::now();
+            t.send_bytes(Endpoint::Env, payload, "ping")?;
+            t.recv_bytes(long, &|| "the echo".into())?;
+            times.push(t0.elapsed().as_secs_f64() * 1e6);
+        }
+        Ok(median(&mut times))
+    };
+    let mut raw = vec![0u8; 64];
+    raw[0] = 0;
+    ping(&raw, 1000)?; // warm up
+    let floor = ping(&raw, round_trips)?;
+    println!(
+        "raw iceoryx2 round trip, 64-byte slice, yield {} µs then block: {floor:.2} µs (one hop {:.2} µs)",
+        WaitConfig::default().yield_micros,
+        floor / 2.0
+    );
+    for lanes in [1usize, 10, 100] {
+        let obs = Message::Observations(Observations {
+            header: Header::new(run_id, 0, 0),
+            to: 0,
+            lane_ids: (0..lanes as u32).collect(),
+            lanes: vec![LaneObservation::idle(); lanes],
+        });
+        let mut bytes = vec![1u8];
+        bytes.extend(protocol::codec::encode(&obs, "message")?);
+        let rt = ping(&bytes, round_trips / 2)?;
+        println!(
+            "observations of {lanes:>3} lanes ({:>5} bytes), encoded, sent, decoded both ways: {rt:.2} µs round trip = {:.2}× the raw floor",
+            bytes.len(),
+            rt / floor
+        );
+    }
+    t.send_bytes(Endpoint::Env, &[2u8], "quit")?;
+    let _ = child.wait();
+    drop(t);
+    remove_run_files(run_id);
+
+    println!("\n{:<8} {:>14} {:>14} {:>8}", "lanes", "train steps/s", "launch steps/s", "ratio");
+    for lanes in [1u16, 10, 100] {
+        let per_lane = (episodes / lanes as u64).max(20);
+        let mut cfg = ExperimentConfig {
+            schedule: ScheduleConfig {
+                runs: lanes,
+                episodes: per_lane,
+                test_interval: per_lane,
+                test_repeats: 1,
+                ..ScheduleConfig::default()
+            },
+            ..ExperimentConfig::default()
+        };
+        cfg.starts.count = 1;
+        let dir = std::env::temp_dir().join(format!("scq-bench-ipc-{}-{lanes}", std::process::id()));
+        let train = crate::experiment::train(&cfg, &dir.join("train"), false)?;
+        let launch = crate::multiprocess::launch(&cfg, &dir.join("launch"), false)?;
+        let (a, b) = (train.summary.training_steps_per_second, launch.summary.training_steps_per_second);
+        println!("{lanes:<8} {:>14.0} {:>14.0} {:>8.2}", a, b, a / b);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    Ok(())
+}

@@ -39,8 +39,16 @@ enum Command {
         /// Problem file: {"agents": [{"actions": 5}, ...], "rules": [{"actions": [[agent, action], ...], "value": v}]}.
         file: PathBuf,
     },
-    /// Measure single-thread training throughput per method (steps per second).
+    /// Measure single-thread training throughput per method (steps per second); with --ipc,
+    /// the cost of the processes' messages.
     Bench(BenchArgs),
+    /// The echo process of `scq bench --ipc`.
+    #[command(hide = true)]
+    BenchEcho {
+        /// Run id of the benchmark.
+        #[arg(long)]
+        run_id: u64,
+    },
 }
 
 /// Flags shared by train and reproduce; each overrides the experiment file.
@@ -148,6 +156,13 @@ struct BenchArgs {
     /// Also time one full paper protocol run of SCQ (500k episodes, 1,001 test points).
     #[arg(long)]
     full: bool,
+    /// Measure the inter-process messages instead: raw round trip, message round trips, and
+    /// train against launch for 1, 10 and 100 lanes.
+    #[arg(long)]
+    ipc: bool,
+    /// Round trips per measurement (--ipc).
+    #[arg(long, default_value_t = 20_000)]
+    round_trips: usize,
 }
 
 fn main() {
@@ -218,7 +233,9 @@ fn run() -> Result<()> {
             let s = problem.solve().map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
             println!("{}", serde_json::to_string(&s)?);
         }
+        Command::Bench(a) if a.ipc => launch::bench::bench_ipc(a.round_trips, a.episodes)?,
         Command::Bench(a) => launch::bench::bench(&a.methods, a.episodes, a.runs, a.full)?,
+        Command::BenchEcho { run_id } => launch::bench::ipc_echo(run_id)?,
     }
     Ok(())
 }

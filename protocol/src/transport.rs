@@ -276,14 +276,25 @@ impl Transport {
     pub fn send(&mut self, to: Endpoint, msg: &Message) -> Result<(), TransportError> {
         let me = self.me;
         let kind = msg.kind();
+        let bytes = codec::encode(msg, "message").map_err(|e| TransportError::Send {
+            who: me,
+            to,
+            kind,
+            what: e.to_string(),
+        })?;
+        self.send_bytes(to, &bytes, kind)
+    }
+
+    /// Sends an already encoded message (also the raw floor measured by `scq bench --ipc`).
+    pub fn send_bytes(&mut self, to: Endpoint, bytes: &[u8], kind: &'static str) -> Result<(), TransportError> {
+        let me = self.me;
         let err = |what: String| TransportError::Send { who: me, to, kind, what };
-        let bytes = codec::encode(msg, "message").map_err(|e| err(e.to_string()))?;
         let p = self.peer(to)?;
         let started = Instant::now();
         loop {
             let peer = &self.peers[p];
             let sample = peer.publisher.loan_slice_uninit(bytes.len()).map_err(|e| err(format!("loan: {e:?}")))?;
-            let reached = sample.write_from_slice(&bytes).send().map_err(|e| err(format!("{e:?}")))?;
+            let reached = sample.write_from_slice(bytes).send().map_err(|e| err(format!("{e:?}")))?;
             if reached > 0 {
                 break;
             }
@@ -315,14 +326,19 @@ impl Transport {
         Ok(())
     }
 
+    /// The bytes of the next waiting message, if any, handed to `f` (no decoding).
+    pub fn try_recv_bytes<R>(&mut self, f: impl FnOnce(&[u8]) -> R) -> Result<Option<R>, TransportError> {
+        let me = self.me;
+        let sample = self.inbox.receive().map_err(|e| TransportError::Receive { who: me, what: format!("{e:?}") })?;
+        Ok(sample.map(|s| f(s.payload())))
+    }
+
     /// A message if one is waiting.
     pub fn try_recv(&mut self) -> Result<Option<Message>, TransportError> {
         let me = self.me;
-        let sample = self.inbox.receive().map_err(|e| TransportError::Receive { who: me, what: format!("{e:?}") })?;
-        let Some(sample) = sample else { return Ok(None) };
-        let msg: Message =
-            codec::decode(sample.payload(), "message").map_err(|source| TransportError::Codec { who: me, source })?;
-        drop(sample);
+        let decoded = self.try_recv_bytes(|b| codec::decode::<Message>(b, "message"))?;
+        let Some(decoded) = decoded else { return Ok(None) };
+        let msg = decoded.map_err(|source| TransportError::Codec { who: me, source })?;
         msg.check(self.run_id).map_err(|source| TransportError::Rejected { who: me, source })?;
         self.received += 1;
         Ok(Some(msg))
@@ -346,8 +362,26 @@ impl Transport {
     /// Waits up to `timeout` for the next message (bounded spin, then yield, then blocking
     /// slices with liveness checks); `waiting_for` names what is awaited, for the stall error.
     pub fn recv(&mut self, timeout: Duration, waiting_for: &dyn Fn() -> String) -> Result<Message, TransportError> {
+        self.wait_for(timeout, waiting_for, |t| t.try_recv())
+    }
+
+    /// Like [`Transport::recv`], for raw bytes (copied out).
+    pub fn recv_bytes(
+        &mut self,
+        timeout: Duration,
+        waiting_for: &dyn Fn() -> String,
+    ) -> Result<Vec<u8>, TransportError> {
+        self.wait_for(timeout, waiting_for, |t| t.try_recv_bytes(|b| b.to_vec()))
+    }
+
+    fn wait_for<R>(
+        &mut self,
+        timeout: Duration,
+        waiting_for: &dyn Fn() -> String,
+        mut attempt: impl FnMut(&mut Self) -> Result<Option<R>, TransportError>,
+    ) -> Result<R, TransportError> {
         for _ in 0..self.wait.spin {
-            if let Some(m) = self.try_recv()? {
+            if let Some(m) = attempt(self)? {
                 return Ok(m);
             }
             std::hint::spin_loop();
@@ -355,21 +389,21 @@ impl Transport {
         let started = Instant::now();
         let yield_for = Duration::from_micros(self.wait.yield_micros);
         while started.elapsed() < yield_for {
-            if let Some(m) = self.try_recv()? {
+            if let Some(m) = attempt(self)? {
                 return Ok(m);
             }
             std::thread::yield_now();
         }
         let slice = Duration::from_millis(self.wait.block_slice_ms.max(1)).min(timeout.max(Duration::from_millis(1)));
         loop {
-            if let Some(m) = self.try_recv()? {
+            if let Some(m) = attempt(self)? {
                 return Ok(m);
             }
             let me = self.me;
             self.listener
                 .timed_wait(|_| {}, slice)
                 .map_err(|e| TransportError::Receive { who: me, what: format!("wait: {e:?}") })?;
-            if let Some(m) = self.try_recv()? {
+            if let Some(m) = attempt(self)? {
                 return Ok(m);
             }
             self.check_liveness(false)?;
