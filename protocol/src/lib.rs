@@ -12,6 +12,7 @@ pub mod message;
 pub mod observation;
 pub mod process;
 pub mod transport;
+pub mod wire;
 
 pub use config::{CaptureSupport, ConfigError, PenaltyReplacement, WorldConfig};
 pub use grid::{Action, Grid, Offset, Pos, NUM_ACTIONS};

@@ -166,8 +166,10 @@ pub struct Observations {
     /// Receiving agent.
     pub to: AgentId,
     /// The phase lanes present in this step, ascending.
+    #[serde(with = "crate::wire::lanes")]
     pub lane_ids: Vec<u32>,
     /// One record per present lane.
+    #[serde(with = "crate::wire::lanes")]
     pub lanes: Vec<LaneObservation>,
 }
 
@@ -180,6 +182,7 @@ pub struct Actions {
     /// Sending agent.
     pub from: AgentId,
     /// One action per lane.
+    #[serde(with = "crate::wire::lanes")]
     pub lanes: Vec<u8>,
 }
 
@@ -206,12 +209,16 @@ impl FactorHeader {
 #[derive(Clone, Debug, PartialEq, Default, Serialize, Deserialize)]
 pub struct FactorBatch {
     /// Lane `l`'s factors are `factors[lane_start[l]..lane_start[l+1]]`.
+    #[serde(with = "crate::wire::lanes")]
     pub lane_start: Vec<u32>,
     /// Factor headers.
+    #[serde(with = "crate::wire::lanes")]
     pub factors: Vec<FactorHeader>,
     /// All tables, concatenated.
+    #[serde(with = "crate::wire::lanes")]
     pub values: Vec<f64>,
     /// Per lane: payoff already maximised out (from eliminations with an empty remaining scope).
+    #[serde(with = "crate::wire::lanes")]
     pub constants: Vec<f64>,
 }
 
@@ -313,6 +320,7 @@ pub struct Assignment {
     /// Receiver.
     pub to: AgentId,
     /// Per lane, the action of each agent fixed so far ([`NO_ACTION`] otherwise).
+    #[serde(with = "crate::wire::lanes")]
     pub lanes: Vec<[u8; MAX_AGENTS]>,
 }
 
@@ -336,6 +344,7 @@ pub struct Decisions {
     /// Receiver.
     pub to: AgentId,
     /// Per lane.
+    #[serde(with = "crate::wire::lanes")]
     pub lanes: Vec<LaneDecision>,
 }
 
@@ -360,6 +369,7 @@ pub struct Contributions {
     /// Receiver (a member of some of the sender's rules).
     pub to: AgentId,
     /// Per lane.
+    #[serde(with = "crate::wire::lanes")]
     pub lanes: Vec<LaneContribution>,
 }
 
@@ -373,6 +383,7 @@ pub struct Deltas {
     /// Receiver (an owner).
     pub to: AgentId,
     /// Per lane.
+    #[serde(with = "crate::wire::lanes")]
     pub lanes: Vec<f64>,
 }
 

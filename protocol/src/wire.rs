@@ -1,0 +1,226 @@
+//! Per-lane arrays as one byte block each: the hot path of the codec.
+//!
+//! A message of a step carries arrays with one fixed-size record per lane. Serialised field by
+//! field they cost the codec a call per field (≈10 µs for 100 lanes); written here as one
+//! little-endian byte block they cost a copy. Used through `#[serde(with = "crate::wire::lanes")]`;
+//! the block is checked on decoding (length, enum values), so a truncated or corrupt message is
+//! an error, never a wrong record.
+
+use serde::de::{Error as _, SeqAccess, Visitor};
+use serde::{Deserializer, Serializer};
+
+use crate::grid::Offset;
+use crate::message::{FactorHeader, LaneContribution, LaneDecision, LaneObservation, Learn};
+use crate::observation::Observation;
+use crate::MAX_AGENTS;
+
+/// A fixed-size record with a little-endian byte form.
+pub trait Wire: Sized {
+    /// Bytes per record.
+    const SIZE: usize;
+    /// Appends the record.
+    fn put(&self, out: &mut Vec<u8>);
+    /// Reads a record from exactly `SIZE` bytes.
+    fn get(b: &[u8]) -> Result<Self, String>;
+}
+
+impl Wire for u8 {
+    const SIZE: usize = 1;
+    fn put(&self, out: &mut Vec<u8>) {
+        out.push(*self);
+    }
+    fn get(b: &[u8]) -> Result<Self, String> {
+        Ok(b[0])
+    }
+}
+
+impl Wire for u32 {
+    const SIZE: usize = 4;
+    fn put(&self, out: &mut Vec<u8>) {
+        out.extend_from_slice(&self.to_le_bytes());
+    }
+    fn get(b: &[u8]) -> Result<Self, String> {
+        Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+    }
+}
+
+impl Wire for f64 {
+    const SIZE: usize = 8;
+    fn put(&self, out: &mut Vec<u8>) {
+        out.extend_from_slice(&self.to_le_bytes());
+    }
+    fn get(b: &[u8]) -> Result<Self, String> {
+        let mut a = [0u8; 8];
+        a.copy_from_slice(&b[..8]);
+        Ok(f64::from_le_bytes(a))
+    }
+}
+
+impl Wire for [u8; MAX_AGENTS] {
+    const SIZE: usize = MAX_AGENTS;
+    fn put(&self, out: &mut Vec<u8>) {
+        out.extend_from_slice(self);
+    }
+    fn get(b: &[u8]) -> Result<Self, String> {
+        let mut a = [0u8; MAX_AGENTS];
+        a.copy_from_slice(&b[..MAX_AGENTS]);
+        Ok(a)
+    }
+}
+
+fn put_offset(o: &Offset, out: &mut Vec<u8>) {
+    out.extend_from_slice(&o.dx.to_le_bytes());
+    out.extend_from_slice(&o.dy.to_le_bytes());
+}
+
+fn get_offset(b: &[u8]) -> Offset {
+    Offset { dx: i16::from_le_bytes([b[0], b[1]]), dy: i16::from_le_bytes([b[2], b[3]]) }
+}
+
+impl Wire for LaneObservation {
+    const SIZE: usize = 8 + 1 + 1 + MAX_AGENTS + 2 + 4 + 4 * MAX_AGENTS;
+    fn put(&self, out: &mut Vec<u8>) {
+        out.extend_from_slice(&self.reward.to_le_bytes());
+        out.push(self.learn as u8);
+        out.push(self.act as u8);
+        out.extend_from_slice(&self.joint_action);
+        out.push(self.obs.me);
+        out.push(self.obs.predators);
+        put_offset(&self.obs.prey, out);
+        for o in &self.obs.others {
+            put_offset(o, out);
+        }
+    }
+    fn get(b: &[u8]) -> Result<Self, String> {
+        let reward = f64::get(b)?;
+        let learn = match b[8] {
+            0 => Learn::Nothing,
+            1 => Learn::Bootstrap,
+            2 => Learn::Terminal,
+            v => return Err(format!("learn value {v} is not 0, 1 or 2")),
+        };
+        let act = match b[9] {
+            0 => false,
+            1 => true,
+            v => return Err(format!("act value {v} is not a boolean")),
+        };
+        let joint_action = <[u8; MAX_AGENTS]>::get(&b[10..])?;
+        let o = 10 + MAX_AGENTS;
+        let mut others = [Offset::default(); MAX_AGENTS];
+        for (k, x) in others.iter_mut().enumerate() {
+            *x = get_offset(&b[o + 6 + 4 * k..]);
+        }
+        let obs = Observation { me: b[o], predators: b[o + 1], prey: get_offset(&b[o + 2..]), others };
+        Ok(LaneObservation { reward, learn, act, joint_action, obs })
+    }
+}
+
+impl Wire for LaneDecision {
+    const SIZE: usize = 9;
+    fn put(&self, out: &mut Vec<u8>) {
+        out.push(self.greedy);
+        self.value.put(out);
+    }
+    fn get(b: &[u8]) -> Result<Self, String> {
+        Ok(LaneDecision { greedy: b[0], value: f64::get(&b[1..])? })
+    }
+}
+
+impl Wire for LaneContribution {
+    const SIZE: usize = 16;
+    fn put(&self, out: &mut Vec<u8>) {
+        self.current.put(out);
+        self.next.put(out);
+    }
+    fn get(b: &[u8]) -> Result<Self, String> {
+        Ok(LaneContribution { current: f64::get(b)?, next: f64::get(&b[8..])? })
+    }
+}
+
+impl Wire for FactorHeader {
+    const SIZE: usize = MAX_AGENTS + 1 + 4;
+    fn put(&self, out: &mut Vec<u8>) {
+        out.extend_from_slice(&self.scope);
+        out.push(self.len);
+        self.offset.put(out);
+    }
+    fn get(b: &[u8]) -> Result<Self, String> {
+        Ok(FactorHeader {
+            scope: <[u8; MAX_AGENTS]>::get(b)?,
+            len: b[MAX_AGENTS],
+            offset: u32::get(&b[MAX_AGENTS + 1..])?,
+        })
+    }
+}
+
+/// `#[serde(with = "crate::wire::lanes")]` for a `Vec<T: Wire>`.
+pub mod lanes {
+    use super::*;
+
+    /// Writes the array as one byte block.
+    pub fn serialize<T: Wire, S: Serializer>(v: &[T], s: S) -> Result<S::Ok, S::Error> {
+        let mut buf = Vec::with_capacity(v.len() * T::SIZE);
+        for x in v {
+            x.put(&mut buf);
+        }
+        s.serialize_bytes(&buf)
+    }
+
+    /// Reads an array written by [`serialize`].
+    pub fn deserialize<'de, T: Wire, D: Deserializer<'de>>(d: D) -> Result<Vec<T>, D::Error> {
+        struct V<T>(std::marker::PhantomData<T>);
+        impl<'de, T: Wire> Visitor<'de> for V<T> {
+            type Value = Vec<T>;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                write!(f, "a byte block of {}-byte lane records", T::SIZE)
+            }
+            fn visit_bytes<E: serde::de::Error>(self, b: &[u8]) -> Result<Vec<T>, E> {
+                if b.len() % T::SIZE != 0 {
+                    return Err(E::custom(format!("{} bytes are not whole {}-byte lane records", b.len(), T::SIZE)));
+                }
+                b.chunks_exact(T::SIZE).map(|c| T::get(c).map_err(E::custom)).collect()
+            }
+            fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Vec<T>, A::Error> {
+                let mut b = Vec::new();
+                while let Some(x) = seq.next_element::<u8>()? {
+                    b.push(x);
+                }
+                self.visit_bytes(&b)
+            }
+        }
+        d.deserialize_bytes(V(std::marker::PhantomData)).map_err(|e| D::Error::custom(format!("lane array: {e}")))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::message::{Header, Message, Observations};
+
+    #[test]
+    fn lane_records_round_trip_and_bad_bytes_are_errors() {
+        let mut lo = LaneObservation::idle();
+        lo.reward = -0.5;
+        lo.learn = Learn::Terminal;
+        lo.act = true;
+        lo.joint_action[1] = 3;
+        lo.obs = Observation { me: 1, predators: 2, prey: Offset { dx: -3, dy: 4 }, ..Default::default() };
+        lo.obs.others[0] = Offset { dx: 2, dy: -5 };
+        let msg = Message::Observations(Observations {
+            header: Header::new(9, 1, 2),
+            to: 1,
+            lane_ids: vec![3, 7],
+            lanes: vec![lo, LaneObservation::idle()],
+        });
+        let bytes = crate::codec::encode(&msg, "test").unwrap();
+        let back: Message = crate::codec::decode(&bytes, "test").unwrap();
+        assert_eq!(back, msg);
+        // Corrupt the `learn` byte of the first lane record.
+        let at = bytes.windows(8).position(|w| w == (-0.5f64).to_le_bytes()).unwrap() + 8;
+        let mut bad = bytes.clone();
+        bad[at] = 7;
+        let err = crate::codec::decode::<Message>(&bad, "test").unwrap_err().to_string();
+        assert!(err.contains("learn value 7"), "{err}");
+        assert!(crate::codec::decode::<Message>(&bytes[..bytes.len() - 5], "test").is_err());
+    }
+}
