@@ -175,7 +175,7 @@ pub mod lanes {
                 write!(f, "a byte block of {}-byte lane records", T::SIZE)
             }
             fn visit_bytes<E: serde::de::Error>(self, b: &[u8]) -> Result<Vec<T>, E> {
-                if b.len() % T::SIZE != 0 {
+                if !b.len().is_multiple_of(T::SIZE) {
                     return Err(E::custom(format!("{} bytes are not whole {}-byte lane records", b.len(), T::SIZE)));
                 }
                 b.chunks_exact(T::SIZE).map(|c| T::get(c).map_err(E::custom)).collect()
