@@ -181,6 +181,13 @@ pub struct Agent {
     got_deltas: Vec<Option<Vec<f64>>>,
     deferred: VecDeque<Message>,
     phase_over: bool,
+    /// This step's learning rides on the elimination messages (see [`AgentPlan`]).
+    ///
+    /// [`AgentPlan`]: crate::ve::AgentPlan
+    on_the_way: bool,
+    /// On the way: per owner of my rules (in `owners` order), its contributions to my Q.
+    got_on_the_way: Vec<Option<FactorBatch>>,
+    own_delta_done: bool,
     scratch: ConditionScratch,
     steps_done: u64,
 }
@@ -257,6 +264,9 @@ impl Agent {
             active_rules: Vec::new(),
             deferred: VecDeque::new(),
             phase_over: true,
+            on_the_way: false,
+            got_on_the_way: Vec::new(),
+            own_delta_done: false,
             scratch: ConditionScratch::default(),
             steps_done: 0,
         })
@@ -381,14 +391,37 @@ impl Agent {
                 }
                 return Err(malformed(format!("message for old step {} during step {}", h.step, self.header.step)));
             }
-            Message::Factors(m) => {
+            Message::Factors(mut m) => {
+                if self.on_the_way && m.round == protocol::FactorRound::Bundle {
+                    if let Some(k) = self.owners.iter().position(|&o| o == m.from) {
+                        let c = std::mem::take(&mut m.contributions);
+                        let n = self.lanes.len();
+                        c.validate(&self.topology.actions, n).map_err(|e| malformed(format!("contributions: {e}")))?;
+                        if (0..n).any(|l| c.lane(l).len() != 1) {
+                            return Err(malformed("contributions need one table per lane".into()));
+                        }
+                        if self.got_on_the_way[k].replace(c).is_some() {
+                            return Err(malformed("contributions sent twice".into()));
+                        }
+                    }
+                }
                 let elim = self.elim.as_mut().ok_or_else(|| malformed("payoffs without a phase".into()))?;
                 elim.on_factors(m, out)?;
+                self.release_held(out)?;
                 self.advance(out)?;
             }
             Message::Assignment(m) => {
+                if self.on_the_way && self.members.contains(&m.from) {
+                    if m.deltas.len() != self.lanes.len() {
+                        return Err(malformed(format!("{} deltas for {} lanes", m.deltas.len(), self.lanes.len())));
+                    }
+                    for (lane, &d) in self.lanes.iter_mut().zip(&m.deltas) {
+                        lane.delta[m.from as usize] = d;
+                    }
+                }
                 let elim = self.elim.as_mut().ok_or_else(|| malformed("assignment without a phase".into()))?;
                 elim.on_assignment(&m, out)?;
+                self.release_held(out)?;
                 self.advance(out)?;
             }
             Message::Decisions(m) => {
@@ -440,8 +473,10 @@ impl Agent {
             }
         }
         if matches!(self.behaviour, Behaviour::Rules(_)) {
-            let e = Eliminator::new(self.me, &self.topology, &p.order)
+            let mut e = Eliminator::new(self.me, &self.topology, &p.order)
                 .map_err(|what| AgentError::Protocol(ProtocolError::Malformed { from, what }))?;
+            let training = matches!(p.kind, PhaseKind::Train { .. });
+            e.set_hold(training && e.plan().learning_on_the_way && self.learn.target == Target::Sparse);
             self.elim = Some(e);
         }
         self.phase = Some(p.header.phase);
@@ -568,6 +603,13 @@ impl Agent {
         for d in self.got_deltas.iter_mut() {
             *d = None;
         }
+        self.got_on_the_way.clear();
+        self.got_on_the_way.resize(self.owners.len(), None);
+        self.own_delta_done = false;
+        self.on_the_way = self.training()
+            && self.learn.target == Target::Sparse
+            && self.lanes.iter().any(|l| l.act)
+            && self.elim.as_ref().is_some_and(|e| e.plan().learning_on_the_way);
         self.stage = Stage::Ve;
         match &self.behaviour {
             Behaviour::Manual => {
@@ -584,6 +626,7 @@ impl Agent {
                     if let Some(e) = self.elim.as_mut() {
                         e.start(self.header, &active, out);
                     }
+                    self.release_held(out)?;
                 } else if let Some(e) = self.elim.as_mut() {
                     // Nothing to decide this step; keep the eliminator idle.
                     e.finish();
@@ -617,6 +660,16 @@ impl Agent {
                         self.finish_step(out);
                         continue;
                     }
+                    if self.on_the_way {
+                        // Every member's δ came with its action; mine went with mine.
+                        if !self.own_delta_done {
+                            self.own_deltas_on_the_way()?;
+                            self.own_delta_done = true;
+                        }
+                        self.update();
+                        self.finish_step(out);
+                        continue;
+                    }
                     self.send_decisions(out);
                     self.stage = Stage::Decisions;
                 }
@@ -643,6 +696,122 @@ impl Agent {
                 }
             }
         }
+    }
+
+    /// Adds learning to the eliminator's held messages and sends them: contributions to the
+    /// forward pass (my share of the receiver's Q in (s, a), and in (s', a*) as a table over my
+    /// scope with my best response filled in), my δ to the backward pass.
+    fn release_held(&mut self, out: &mut Vec<Envelope>) -> Result<(), AgentError> {
+        let Some(e) = self.elim.as_mut() else { return Ok(()) };
+        let held = e.take_held();
+        let decided = e.state() == VeState::Decided;
+        if self.on_the_way && decided && !self.own_delta_done {
+            self.own_deltas_on_the_way()?;
+            self.own_delta_done = true;
+        }
+        for mut env in held {
+            match &mut env.msg {
+                Message::Factors(f) if self.members.contains(&f.to) => {
+                    f.contributions = self.contributions_on_the_way(f.to);
+                }
+                Message::Assignment(a) if self.owners.contains(&a.to) => {
+                    a.deltas = self.lanes.iter().map(|l| l.delta[self.me as usize]).collect();
+                }
+                _ => {}
+            }
+            out.push(env);
+        }
+        Ok(())
+    }
+
+    fn contributions_on_the_way(&self, to: AgentId) -> FactorBatch {
+        let mut batch = FactorBatch::default();
+        batch.clear();
+        let (Behaviour::Rules(rules), Some(e)) = (&self.behaviour, self.elim.as_ref()) else { return batch };
+        let np = rules.patterns();
+        let actions = &self.topology.actions;
+        let mut table = Vec::new();
+        for (l, lane) in self.lanes.iter().enumerate() {
+            table.clear();
+            let (scope, best) = e.strategy(l);
+            if lane.learn == Learn::Bootstrap && lane.act {
+                let values = &self.tables[lane.run as usize];
+                let buckets = &self.cur_buckets[l * np..(l + 1) * np];
+                let mut joint = [0u8; MAX_AGENTS];
+                for (x, &b) in best.iter().enumerate() {
+                    let mut rest = x;
+                    for &a in scope.as_slice().iter().rev() {
+                        let n = actions[a as usize] as usize;
+                        joint[a as usize] = (rest % n) as u8;
+                        rest /= n;
+                    }
+                    joint[self.me as usize] = b;
+                    let mut q = 0.0;
+                    rules.for_each_active(buckets, &joint, |r, s| {
+                        if s.contains(to) {
+                            q += values[r] / s.len as f64;
+                        }
+                    });
+                    table.push(q);
+                }
+                batch.push(scope.as_slice(), &table);
+            } else {
+                batch.push(&[], &[0.0]);
+            }
+            batch.end_lane(lane.q_current[to as usize]);
+        }
+        batch
+    }
+
+    /// δ_me per lane from my contributions and those that came with the forward pass, once my
+    /// action and my scope's actions are known.
+    fn own_deltas_on_the_way(&mut self) -> Result<(), AgentError> {
+        let (Behaviour::Rules(rules), Some(e)) = (&self.behaviour, self.elim.as_ref()) else { return Ok(()) };
+        let me = self.me as usize;
+        let np = rules.patterns();
+        let gamma = self.learn.gamma;
+        for l in 0..self.lanes.len() {
+            let joint = e.assignment()[l];
+            let lane = &self.lanes[l];
+            let mut q = lane.q_current[me];
+            let mut q_next = 0.0;
+            if lane.learn == Learn::Bootstrap {
+                let values = &self.tables[lane.run as usize];
+                rules.for_each_active(&self.cur_buckets[l * np..(l + 1) * np], &joint, |r, s| {
+                    if s.contains(self.me) {
+                        q_next += values[r] / s.len as f64;
+                    }
+                });
+            }
+            for c in self.got_on_the_way.iter() {
+                let c = c.as_ref().ok_or_else(|| {
+                    AgentError::Protocol(ProtocolError::Malformed {
+                        from: Endpoint::Agent(self.me),
+                        what: "an owner's contributions did not come with its payoffs".into(),
+                    })
+                })?;
+                q += c.constants[l];
+                if lane.learn == Learn::Bootstrap {
+                    let h = c.lane(l)[0];
+                    let scope = crate::rules::Scope::from_sorted(h.agents());
+                    if scope.as_slice().iter().any(|&a| joint[a as usize] >= self.topology.actions[a as usize]) {
+                        return Err(AgentError::Protocol(ProtocolError::Malformed {
+                            from: Endpoint::Agent(self.me),
+                            what: format!("lane {l}: contributions over agents whose actions are not known here"),
+                        }));
+                    }
+                    let len = scope.table_len(&self.topology.actions);
+                    q_next += c.table(&h, len)[scope.index_of(&self.topology.actions, &joint)];
+                }
+            }
+            let delta = match lane.learn {
+                Learn::Nothing => 0.0,
+                Learn::Bootstrap => lane.reward + gamma * q_next - q,
+                Learn::Terminal => lane.reward - q,
+            };
+            self.lanes[l].delta[me] = delta;
+        }
+        Ok(())
     }
 
     fn act(&mut self, out: &mut Vec<Envelope>) {

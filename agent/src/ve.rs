@@ -122,10 +122,15 @@ impl Topology {
                 plans[j as usize].actions_to.push(k as AgentId);
             }
         }
+        let on_the_way = (0..n).all(|k| {
+            let members = self.members_of(k as AgentId);
+            members.len() <= 1 && members.iter().all(|&m| pos[m as usize] > pos[k] && plans[k].bundle_to == Some(m))
+        });
         for p in plans.iter_mut() {
             p.local_from.sort();
             p.bundle_from.sort();
             p.actions_to.sort();
+            p.learning_on_the_way = on_the_way;
         }
         Ok(plans)
     }
@@ -146,6 +151,11 @@ pub struct AgentPlan {
     pub scope: Vec<AgentId>,
     /// Agents whose scope contains me: they get my action.
     pub actions_to: Vec<AgentId>,
+    /// Whether learning can ride on the elimination messages (the same for every agent): every
+    /// owner comes before the other members of its rules in the order and sends its conditional
+    /// payoff to the one other member there is. Then contributions travel with the forward pass
+    /// and deltas with the backward pass, and a step needs no other message.
+    pub learning_on_the_way: bool,
 }
 
 /// Computes `max_{a_me}` of the sum of `factors` (each a scope and a row-major table) and the
@@ -260,6 +270,8 @@ pub struct Eliminator {
     assignment: Vec<[u8; MAX_AGENTS]>,
     payoff: Vec<f64>,
     scratch_values: Vec<f64>,
+    hold: bool,
+    held: Vec<Envelope>,
 }
 
 impl Eliminator {
@@ -286,12 +298,34 @@ impl Eliminator {
             assignment: Vec::new(),
             payoff: Vec::new(),
             scratch_values: Vec::new(),
+            hold: false,
+            held: Vec::new(),
         })
     }
 
     /// This agent's part of the message plan.
     pub fn plan(&self) -> &AgentPlan {
         &self.plan
+    }
+
+    /// With `hold`, the forward and backward messages are kept for [`Eliminator::take_held`]
+    /// instead of being sent, so that the caller can add learning to them first.
+    pub fn set_hold(&mut self, hold: bool) {
+        self.hold = hold;
+    }
+
+    /// The held forward and backward messages (see [`Eliminator::set_hold`]).
+    pub fn take_held(&mut self) -> Vec<Envelope> {
+        std::mem::take(&mut self.held)
+    }
+
+    /// Per lane, the scope of this agent's conditional strategy and its best action for every
+    /// assignment of that scope (row-major), valid once eliminated.
+    pub fn strategy(&self, l: usize) -> (&Scope, &[u8]) {
+        let scope = &self.strategy_scope[l];
+        let start = self.strategy_offset[l] as usize;
+        let len = if self.active[l] { scope.table_len(&self.actions) } else { 1 };
+        (scope, &self.best[start..start + len])
     }
 
     /// Current state.
@@ -367,6 +401,7 @@ impl Eliminator {
                         to: self.local_to[k],
                         round: FactorRound::Local,
                         batch,
+                        contributions: FactorBatch::default(),
                     }),
                 });
             }
@@ -476,7 +511,7 @@ impl Eliminator {
         }
         self.state = VeState::Eliminated;
         if let Some(next) = self.plan.bundle_to {
-            out.push(Envelope {
+            let env = Envelope {
                 to: Endpoint::Agent(next),
                 msg: Message::Factors(Factors {
                     header: self.header,
@@ -484,8 +519,14 @@ impl Eliminator {
                     to: next,
                     round: FactorRound::Bundle,
                     batch: forward,
+                    contributions: FactorBatch::default(),
                 }),
-            });
+            };
+            if self.hold {
+                self.held.push(env);
+            } else {
+                out.push(env);
+            }
         }
         self.try_decide(out);
     }
@@ -506,15 +547,21 @@ impl Eliminator {
         }
         self.state = VeState::Decided;
         for &to in &self.plan.actions_to {
-            out.push(Envelope {
+            let env = Envelope {
                 to: Endpoint::Agent(to),
                 msg: Message::Assignment(Assignment {
                     header: self.header,
                     from: self.me,
                     to,
                     lanes: self.assignment.clone(),
+                    deltas: Vec::new(),
                 }),
-            });
+            };
+            if self.hold {
+                self.held.push(env);
+            } else {
+                out.push(env);
+            }
         }
     }
 

@@ -119,6 +119,9 @@ struct ReproduceArgs {
     /// Methods to run, comma-separated.
     #[arg(long, default_value = "il,manual,scq,scq-everywhere,mdp,hybrid,dvf", value_delimiter = ',')]
     methods: Vec<String>,
+    /// Run every method as separate processes over iceoryx2 (as `scq launch`).
+    #[arg(long)]
+    launch: bool,
     #[command(flatten)]
     exp: ExperimentArgs,
 }
@@ -217,7 +220,7 @@ fn run() -> Result<()> {
         }
         Command::Reproduce(a) => {
             let base = a.exp.load(None)?;
-            launch::reproduce::reproduce(&base, &a.methods, &a.out, &a.exp.set, !a.exp.quiet)?;
+            launch::reproduce::reproduce(&base, &a.methods, &a.out, a.launch, !a.exp.quiet)?;
         }
         Command::Eval(a) => {
             let policy = PolicyFile::load(&a.policy)?;

@@ -32,12 +32,13 @@ fn configure(base: &ExperimentConfig, spec: &str) -> Result<(ExperimentConfig, S
     Ok((cfg, label))
 }
 
-/// Runs `methods` and writes `out/<method>/…`, `out/table.md` and `out/curves.svg`.
+/// Runs `methods` (in this process, or with `processes` each as `scq launch` does) and writes
+/// `out/<method>/…`, `out/table.md` and `out/curves.svg`.
 pub fn reproduce(
     base: &ExperimentConfig,
     methods: &[String],
     out: &Path,
-    _overrides: &[(String, String)],
+    processes: bool,
     progress: bool,
 ) -> Result<()> {
     std::fs::create_dir_all(out)?;
@@ -47,8 +48,12 @@ pub fn reproduce(
     for spec in methods {
         let (cfg, label) = configure(base, spec)?;
         let dir = out.join(spec);
-        let t = experiment::train(&cfg, &dir, progress)?;
-        let s = &t.summary;
+        let summary = if processes {
+            crate::multiprocess::launch(&cfg, &dir, progress)?.summary
+        } else {
+            experiment::train(&cfg, &dir, progress)?.summary
+        };
+        let s = &summary;
         println!(
             "{label}: capture time {:.2} ± {:.2} ({} runs, {:.0} s)",
             s.final_capture_time_mean, s.final_capture_time_sd, s.runs, s.wall_seconds

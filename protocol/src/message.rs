@@ -308,6 +308,11 @@ pub struct Factors {
     pub round: FactorRound,
     /// Payload.
     pub batch: FactorBatch,
+    /// Learning on the way (forward pass only, when the plan allows it): per lane, the
+    /// sender's contribution to the receiver's Q(s, a) as the lane's constant, and its
+    /// contribution to the receiver's Q(s', a*) as one table over the sender's scope (the
+    /// sender's action being its best response). Empty otherwise.
+    pub contributions: FactorBatch,
 }
 
 /// agent → agent (backward pass): the actions fixed so far, per lane.
@@ -322,6 +327,10 @@ pub struct Assignment {
     /// Per lane, the action of each agent fixed so far ([`NO_ACTION`] otherwise).
     #[serde(with = "crate::wire::lanes")]
     pub lanes: Vec<[u8; MAX_AGENTS]>,
+    /// Learning on the way back (when the plan allows it): per lane the sender's
+    /// `δ = R + γ Q(s', a*) − Q(s, a)`; empty otherwise.
+    #[serde(with = "crate::wire::lanes")]
+    pub deltas: Vec<f64>,
 }
 
 /// One lane of a [`Decisions`] message.
