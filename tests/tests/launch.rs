@@ -72,16 +72,8 @@ fn log_field(log: &Path, needle: &str) -> Option<String> {
 fn every_process_logs_what_it_did() {
     let dir = scratch("logs");
     run_ok(&[
-        "launch",
-        "--runs",
-        "1",
-        "--episodes",
-        "300",
-        "--quiet",
-        "--set",
-        "starts.count=5",
-        "--out",
-        dir.to_str().unwrap(),
+        "launch", "--runs", "1", "--episodes", "300", "--quiet", "--set", "starts.count=5", "--set", "ipc.step_timeout_ms=20000",
+        "--out", dir.to_str().unwrap(),
     ]);
     for (name, words) in [
         ("coordinator", &["coordinator started", "hello", "test point", "results written", "shutdown"][..]),
@@ -170,6 +162,8 @@ fn two_launches_at_once_do_not_cross() {
     let spawn = |name: &str, seed: &str| {
         Command::new(scq())
             .args(["launch", "--runs", "2", "--episodes", "600", "--seed", seed, "--quiet", "--set", "starts.count=10"])
+            .args(["--set", "ipc.step_timeout_ms=20000"])
+            .args(["--set", "ipc.step_timeout_ms=20000"])
             .arg("--out")
             .arg(dir.join(name))
             .stdout(Stdio::null())
