@@ -72,8 +72,18 @@ fn log_field(log: &Path, needle: &str) -> Option<String> {
 fn every_process_logs_what_it_did() {
     let dir = scratch("logs");
     run_ok(&[
-        "launch", "--runs", "1", "--episodes", "300", "--quiet", "--set", "starts.count=5", "--set", "ipc.step_timeout_ms=20000",
-        "--out", dir.to_str().unwrap(),
+        "launch",
+        "--runs",
+        "1",
+        "--episodes",
+        "300",
+        "--quiet",
+        "--set",
+        "starts.count=5",
+        "--set",
+        "ipc.step_timeout_ms=20000",
+        "--out",
+        dir.to_str().unwrap(),
     ]);
     for (name, words) in [
         ("coordinator", &["coordinator started", "hello", "test point", "results written", "shutdown"][..]),
