@@ -4,10 +4,10 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use protocol::transport::{Transport, TransportError, WaitConfig};
+use protocol::transport::{Transport, WaitConfig};
 use protocol::{Control, Endpoint, Header, Hello, Message, Tables};
 use serde::{Deserialize, Serialize};
-use tracing::{error, info};
+use tracing::info;
 
 use crate::learner::Agent;
 use crate::setup::AgentSetup;
@@ -35,13 +35,7 @@ impl protocol::process::HasProcessCommon for AgentProcessConfig {
 }
 
 fn recv(t: &mut Transport, timeout: std::time::Duration, what: &str) -> Result<Message, String> {
-    loop {
-        match t.recv(timeout, &|| what.to_string()) {
-            Ok(m) => return Ok(m),
-            Err(TransportError::Rejected { source, .. }) => error!("rejected a message: {source}"),
-            Err(e) => return Err(e.to_string()),
-        }
-    }
+    t.recv_valid(timeout, &|| what.to_string()).map_err(|e| e.to_string())
 }
 
 /// Runs one agent until the coordinator says shut down.

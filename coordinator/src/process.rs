@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use protocol::transport::{Transport, TransportError, WaitConfig};
+use protocol::transport::{Transport, WaitConfig};
 use protocol::{AgentId, Control, ControlMsg, Endpoint, Header, Message, StartConfig, TopologyInfo, NUM_ACTIONS};
 use serde::{Deserialize, Serialize};
 use tracing::{error, info};
@@ -53,11 +53,9 @@ impl protocol::process::HasProcessCommon for CoordinatorProcessConfig {
 
 fn recv(t: &mut Transport, timeout: std::time::Duration, what: &dyn Fn() -> String) -> Result<Message, String> {
     loop {
-        match t.recv(timeout, what) {
+        match t.recv_valid(timeout, what) {
             Ok(Message::Heartbeat(_)) => continue,
-            Ok(m) => return Ok(m),
-            Err(TransportError::Rejected { source, .. }) => error!("rejected a message: {source}"),
-            Err(e) => return Err(e.to_string()),
+            other => return other.map_err(|e| e.to_string()),
         }
     }
 }

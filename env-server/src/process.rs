@@ -2,10 +2,10 @@
 
 use std::path::PathBuf;
 
-use protocol::transport::{Transport, TransportError, WaitConfig};
+use protocol::transport::{Transport, WaitConfig};
 use protocol::{Control, Endpoint, Header, Heartbeat, Hello, Message, WorldConfig};
 use serde::{Deserialize, Serialize};
-use tracing::{error, info};
+use tracing::info;
 
 use crate::EnvServer;
 
@@ -52,15 +52,9 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
             last_beat = std::time::Instant::now();
         }
         let timeout = if in_phase { t.step_timeout() } else { t.idle_timeout() };
-        let msg = match t.recv(timeout, &|| format!("the agents' actions or the next phase ({:?})", env.current_step()))
-        {
-            Ok(m) => m,
-            Err(TransportError::Rejected { source, .. }) => {
-                error!("rejected a message: {source}");
-                continue;
-            }
-            Err(e) => return Err(e.to_string()),
-        };
+        let msg = t
+            .recv_valid(timeout, &|| format!("the agents' actions or the next phase ({:?})", env.current_step()))
+            .map_err(|e| e.to_string())?;
         if let Message::Control(c) = &msg {
             if c.control == Control::Shutdown {
                 info!(phases, sent = t.sent, received = t.received, "shutdown");

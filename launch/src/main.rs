@@ -168,6 +168,14 @@ struct BenchArgs {
     round_trips: usize,
 }
 
+/// The one-line result of `train` and `launch`.
+fn print_summary(s: &coordinator::results::Summary, extra: &str, place: &str) {
+    println!(
+        "{}: capture time {:.2} ± {:.2} over {} runs ({} rules, {:.1} s, {extra}); {place}",
+        s.method, s.final_capture_time_mean, s.final_capture_time_sd, s.runs, s.q_values, s.wall_seconds
+    );
+}
+
 fn main() {
     if let Err(e) = run() {
         eprintln!("error: {e:#}");
@@ -189,34 +197,14 @@ fn run() -> Result<()> {
             let cfg = a.exp.load(a.method.as_deref())?;
             let out = experiment::train(&cfg, &a.out, !a.exp.quiet)?;
             let s = &out.summary;
-            println!(
-                "{}: capture time {:.2} ± {:.2} over {} runs ({} rules, {:.1} s, {:.2} M training steps/s); outputs in {}",
-                s.method,
-                s.final_capture_time_mean,
-                s.final_capture_time_sd,
-                s.runs,
-                s.q_values,
-                s.wall_seconds,
-                s.training_steps_per_second / 1e6,
-                a.out.display()
-            );
+            let speed = format!("{:.2} M training steps/s", s.training_steps_per_second / 1e6);
+            print_summary(s, &speed, &format!("outputs in {}", a.out.display()));
         }
         Command::Launch(a) => {
             let cfg = a.exp.load(a.method.as_deref())?;
             let out = launch::multiprocess::launch(&cfg, &a.out, !a.exp.quiet)?;
-            let s = &out.summary;
-            println!(
-                "{}: capture time {:.2} ± {:.2} over {} runs ({} rules, {:.1} s, {} processes); outputs in {}, logs in {}",
-                s.method,
-                s.final_capture_time_mean,
-                s.final_capture_time_sd,
-                s.runs,
-                s.q_values,
-                s.wall_seconds,
-                out.processes.len(),
-                a.out.display(),
-                a.out.join("logs").display()
-            );
+            let place = format!("outputs in {}, logs in {}", a.out.display(), a.out.join("logs").display());
+            print_summary(&out.summary, &format!("{} processes", out.processes.len()), &place);
         }
         Command::Reproduce(a) => {
             let base = a.exp.load(None)?;

@@ -365,6 +365,21 @@ impl Transport {
         self.wait_for(timeout, waiting_for, |t| t.try_recv())
     }
 
+    /// Like [`Transport::recv`], but a message of another run or protocol version is logged as
+    /// an error and dropped (never acted on), and the wait goes on.
+    pub fn recv_valid(
+        &mut self,
+        timeout: Duration,
+        waiting_for: &dyn Fn() -> String,
+    ) -> Result<Message, TransportError> {
+        loop {
+            match self.recv(timeout, waiting_for) {
+                Err(TransportError::Rejected { source, .. }) => tracing::error!("rejected a message: {source}"),
+                other => return other,
+            }
+        }
+    }
+
     /// Like [`Transport::recv`], for raw bytes (copied out).
     pub fn recv_bytes(
         &mut self,
