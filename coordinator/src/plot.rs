@@ -186,16 +186,9 @@ mod tests {
     use super::*;
     use std::fs;
     use std::path::PathBuf;
-    use std::sync::atomic::{AtomicU32, Ordering};
 
     fn temp_dir(tag: &str) -> PathBuf {
-        static COUNTER: AtomicU32 = AtomicU32::new(0);
-        let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-        let nanos =
-            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
-        let dir = std::env::temp_dir().join(format!("scq-plot-{tag}-{}-{n}-{nanos}", std::process::id()));
-        fs::create_dir_all(&dir).expect("create temp dir");
-        dir
+        crate::test_dir(&format!("plot-{tag}"))
     }
 
     fn series(label: &str, start: f64, end: f64, n: u64) -> Series {

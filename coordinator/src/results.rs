@@ -500,17 +500,9 @@ pub fn write_table_md(path: impl AsRef<Path>, rows: &[TableRow], note: &str) -> 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::sync::atomic::{AtomicU32, Ordering};
 
-    /// A fresh, unique temporary directory (removed by the caller).
     fn temp_dir(tag: &str) -> PathBuf {
-        static COUNTER: AtomicU32 = AtomicU32::new(0);
-        let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-        let nanos =
-            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
-        let dir = std::env::temp_dir().join(format!("scq-results-{tag}-{}-{n}-{nanos}", std::process::id()));
-        fs::create_dir_all(&dir).expect("create temp dir");
-        dir
+        crate::test_dir(&format!("results-{tag}"))
     }
 
     fn run(run: u32, times: &[f64]) -> RunResult {
