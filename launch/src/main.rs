@@ -11,9 +11,10 @@ use launch::experiment;
 /// Sparse Cooperative Q-learning: multiagent Q-learning with value rules and variable
 /// elimination, on the paper's predator-prey world.
 ///
-/// Start with `scq train --method scq --runs 1 --episodes 20000 --out results/scq` (about a
-/// second), then `scq reproduce --runs 10 --episodes 500000 --out results/paper` for the
-/// paper's Table 1 and Fig. 5.
+/// Start with `scq launch --runs 2 --episodes 50000 --out results/launch` (every agent its own
+/// process, about 40 s) or `scq train` with the same flags (one process), then
+/// `scq reproduce --runs 10 --episodes 500000 --out results/paper` for the paper's Table 1 and
+/// Fig. 5.
 #[derive(Parser)]
 #[command(name = "scq", version, about, long_about)]
 struct Cli {
@@ -104,9 +105,9 @@ struct TrainArgs {
     /// scq | il | mdp | hybrid | dvf | manual (method).
     #[arg(long)]
     method: Option<String>,
-    /// Output folder.
-    #[arg(long, default_value = "results/train")]
-    out: PathBuf,
+    /// Output folder [default: results/train or results/launch].
+    #[arg(long)]
+    out: Option<PathBuf>,
     #[command(flatten)]
     exp: ExperimentArgs,
 }
@@ -195,15 +196,17 @@ fn run() -> Result<()> {
     match cli.command {
         Command::Train(a) => {
             let cfg = a.exp.load(a.method.as_deref())?;
-            let out = experiment::train(&cfg, &a.out, !a.exp.quiet)?;
+            let dir = a.out.clone().unwrap_or_else(|| PathBuf::from("results/train"));
+            let out = experiment::train(&cfg, &dir, !a.exp.quiet)?;
             let s = &out.summary;
             let speed = format!("{:.2} M training steps/s", s.training_steps_per_second / 1e6);
-            print_summary(s, &speed, &format!("outputs in {}", a.out.display()));
+            print_summary(s, &speed, &format!("outputs in {}", dir.display()));
         }
         Command::Launch(a) => {
             let cfg = a.exp.load(a.method.as_deref())?;
-            let out = launch::multiprocess::launch(&cfg, &a.out, !a.exp.quiet)?;
-            let place = format!("outputs in {}, logs in {}", a.out.display(), a.out.join("logs").display());
+            let dir = a.out.clone().unwrap_or_else(|| PathBuf::from("results/launch"));
+            let out = launch::multiprocess::launch(&cfg, &dir, !a.exp.quiet)?;
+            let place = format!("outputs in {}, logs in {}", dir.display(), dir.join("logs").display());
             print_summary(&out.summary, &format!("{} processes", out.processes.len()), &place);
         }
         Command::Reproduce(a) => {
