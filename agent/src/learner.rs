@@ -144,6 +144,27 @@ struct Lane {
     active_end: u32,
 }
 
+/// Keeps one learning message's lanes in the slot of its sender, which must be one of
+/// `senders`, send once per step, and carry `lanes` lanes.
+fn store_once<T>(
+    slots: &mut [Option<Vec<T>>],
+    senders: &[AgentId],
+    from: AgentId,
+    data: Vec<T>,
+    lanes: usize,
+    what: &str,
+) -> Result<(), String> {
+    let k =
+        senders.iter().position(|&a| a == from).ok_or_else(|| format!("no {what} are expected from agent {from}"))?;
+    if data.len() != lanes {
+        return Err(format!("{what} for {} lanes, the step has {lanes}", data.len()));
+    }
+    if slots[k].replace(data).is_some() {
+        return Err(format!("{what} sent twice in one step"));
+    }
+    Ok(())
+}
+
 /// One predator's agent: holds only its own rules, one value table per run.
 pub struct Agent {
     me: AgentId,
@@ -425,36 +446,20 @@ impl Agent {
                 self.advance(out)?;
             }
             Message::Decisions(m) => {
-                let k = self.decision_from.iter().position(|&a| a == m.from);
-                let k = k.ok_or_else(|| malformed(format!("agent {} expects no decisions from it", self.me)))?;
-                if m.lanes.len() != self.lanes.len() {
-                    return Err(malformed("decisions with a wrong lane count".into()));
-                }
-                if self.got_decisions[k].replace(m.lanes).is_some() {
-                    return Err(malformed("decisions sent twice".into()));
-                }
+                let n = self.lanes.len();
+                store_once(&mut self.got_decisions, &self.decision_from, m.from, m.lanes, n, "decisions")
+                    .map_err(malformed)?;
                 self.advance(out)?;
             }
             Message::Contributions(m) => {
-                let k = self.owners.iter().position(|&a| a == m.from);
-                let k = k.ok_or_else(|| malformed(format!("agent {} expects no contributions from it", self.me)))?;
-                if m.lanes.len() != self.lanes.len() {
-                    return Err(malformed("contributions with a wrong lane count".into()));
-                }
-                if self.got_contributions[k].replace(m.lanes).is_some() {
-                    return Err(malformed("contributions sent twice".into()));
-                }
+                let n = self.lanes.len();
+                store_once(&mut self.got_contributions, &self.owners, m.from, m.lanes, n, "contributions")
+                    .map_err(malformed)?;
                 self.advance(out)?;
             }
             Message::Deltas(m) => {
-                let k = self.members.iter().position(|&a| a == m.from);
-                let k = k.ok_or_else(|| malformed(format!("agent {} expects no deltas from it", self.me)))?;
-                if m.lanes.len() != self.lanes.len() {
-                    return Err(malformed("deltas with a wrong lane count".into()));
-                }
-                if self.got_deltas[k].replace(m.lanes).is_some() {
-                    return Err(malformed("deltas sent twice".into()));
-                }
+                let n = self.lanes.len();
+                store_once(&mut self.got_deltas, &self.members, m.from, m.lanes, n, "deltas").map_err(malformed)?;
                 self.advance(out)?;
             }
             other => return Err(malformed(format!("agents do not take {:?}", std::mem::discriminant(&other)))),

@@ -238,6 +238,18 @@ fn all_joint() -> Vec<[u8; 2]> {
     (0..25u8).map(|k| [k / 5, k % 5]).collect()
 }
 
+/// max over agent i's own actions of its own rules' value in `obs` (the other agent's action
+/// does not matter for individual rules).
+fn max_own(world: &WorldConfig, sets: &[RuleSet], values: &[Vec<f64>], obs: &[Observation], i: usize) -> f64 {
+    (0..5u8)
+        .map(|b| {
+            let mut j = [0u8; 2];
+            j[i] = b;
+            q_of(world, sets, values, obs, &j)[i]
+        })
+        .fold(f64::MIN, f64::max)
+}
+
 fn coordinated(world: &WorldConfig, obs: &[Observation]) -> bool {
     obs[0].coordinated(world.grid(), 2)
 }
@@ -259,13 +271,7 @@ fn independent_learners_get_textbook_q_learning() {
     assert_eq!(ch.len(), 2, "one rule per agent changes: {ch:?}");
     for i in 0..2 {
         let q = q_of(&world, &sets, &before, &t.s, &[t.a[0], t.a[1]])[i];
-        let max_next = (0..5u8)
-            .map(|b| {
-                let mut j = [0u8; 2];
-                j[i] = b;
-                q_of(&world, &sets, &before, &t.s2, &j)[i]
-            })
-            .fold(f64::MIN, f64::max);
+        let max_next = max_own(&world, &sets, &before, &t.s2, i);
         let expected = q + alpha * (t.rewards[i] + gamma * max_next - q);
         let got = ch.iter().find(|c| c.0 == i).unwrap().2;
         assert!((got - expected).abs() < 1e-12, "agent {i}: {got} vs textbook {expected}");
@@ -311,13 +317,7 @@ fn hybrid_gets_equations_4_and_5() {
     let q = q_of(&world, &sets, &before, &t.s, &t.a)[0];
     let mut target = 0.0;
     for i in 0..2 {
-        let max_i = (0..5u8)
-            .map(|b| {
-                let mut j = [0u8; 2];
-                j[i] = b;
-                q_of(&world, &sets, &before, &t.s2, &j)[i]
-            })
-            .fold(f64::MIN, f64::max);
+        let max_i = max_own(&world, &sets, &before, &t.s2, i);
         target += t.rewards[i] + 0.9 * max_i;
     }
     let expected = (1.0 - 0.3) * q + 0.3 * target;
