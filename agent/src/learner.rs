@@ -214,12 +214,14 @@ pub struct Agent {
 }
 
 impl Agent {
-    /// A new agent `me` of run `run_id` with `runs` value tables, all seeded from `seed`.
+    /// A new agent `me` of run `run_id` with `runs` value tables, all seeded from `seed`; its
+    /// table `r` belongs to run `first_run + r` of the experiment (exploration stream included).
     #[allow(clippy::too_many_arguments)]
     pub fn new(
         me: AgentId,
         run_id: u64,
         seed: u64,
+        first_run: u16,
         runs: usize,
         world: WorldConfig,
         radius: u32,
@@ -252,7 +254,7 @@ impl Agent {
                     Exploration::PerAgent => me as u64 + 1,
                     Exploration::Joint => 0,
                 };
-                ChaCha8Rng::seed_from_u64(derive_seed(seed, 0xE8_0000 + r as u64, stream))
+                ChaCha8Rng::seed_from_u64(derive_seed(seed, 0xE8_0000 + first_run as u64 + r as u64, stream))
             })
             .collect();
         Ok(Agent {

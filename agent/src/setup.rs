@@ -25,6 +25,9 @@ pub struct AgentSetup {
     pub seed: u64,
     /// Number of runs (one value table each).
     pub runs: usize,
+    /// Global index of this agent's run 0 (a part of an experiment split over threads).
+    #[serde(default)]
+    pub first_run: u16,
     /// Method key (scq, il, mdp, hybrid, dvf, manual).
     pub method: String,
     /// The world.
@@ -75,6 +78,7 @@ impl AgentSetup {
             self.me,
             self.run_id,
             self.seed,
+            self.first_run,
             self.runs,
             self.world.clone(),
             self.rules.coordination_radius,

@@ -39,6 +39,7 @@ impl Harness {
                     k as AgentId,
                     RUN,
                     7,
+                    0,
                     1,
                     world.clone(),
                     2,

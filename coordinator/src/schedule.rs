@@ -95,6 +95,8 @@ pub struct Schedule {
     run_id: u64,
     seed: u64,
     agents: usize,
+    /// Global index of this schedule's run 0 (see [`Schedule::new_part`]).
+    first_run: u16,
     cfg: ScheduleConfig,
     starts: Vec<StartConfig>,
     order: Vec<AgentId>,
@@ -112,11 +114,25 @@ pub struct Schedule {
 impl Schedule {
     /// A schedule for `agents` agents testing on `starts`.
     pub fn new(run_id: u64, seed: u64, agents: usize, cfg: ScheduleConfig, starts: Vec<StartConfig>) -> Self {
+        Self::new_part(run_id, seed, agents, cfg, starts, 0)
+    }
+
+    /// The schedule of one part of a larger experiment: its `cfg.runs` runs are the runs
+    /// `first_run..first_run + cfg.runs` of the whole, with the seeds, test starts and results
+    /// those runs have there, so that parts run on separate threads give the whole's bits.
+    pub fn new_part(
+        run_id: u64,
+        seed: u64,
+        agents: usize,
+        cfg: ScheduleConfig,
+        starts: Vec<StartConfig>,
+        first_run: u16,
+    ) -> Self {
         let order = cfg.elimination_order.clone().unwrap_or_else(|| (0..agents as AgentId).collect());
         let results = (0..cfg.runs)
             .map(|r| RunResult {
-                run: r as u32,
-                seed: derive_seed(seed, 0x5EED, r as u64),
+                run: (first_run + r) as u32,
+                seed: derive_seed(seed, 0x5EED, (first_run + r) as u64),
                 points: vec![],
                 training_steps: 0,
             })
@@ -125,6 +141,7 @@ impl Schedule {
             run_id,
             seed,
             agents,
+            first_run,
             cfg,
             starts,
             order,
@@ -182,7 +199,11 @@ impl Schedule {
                 for (s, start) in self.starts.iter().enumerate() {
                     for rep in 0..self.cfg.test_repeats {
                         let idx = (s * self.cfg.test_repeats as usize + rep as usize) as u64;
-                        let seed = derive_seed(self.seed ^ derive_seed(run as u64, self.point, 0x7E57), idx, 0x7E57);
+                        let seed = derive_seed(
+                            self.seed ^ derive_seed((self.first_run + run) as u64, self.point, 0x7E57),
+                            idx,
+                            0x7E57,
+                        );
                         l.push(LaneSpec { run, start: Some(*start), seed });
                     }
                 }

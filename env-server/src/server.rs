@@ -211,6 +211,8 @@ pub struct EnvServer {
     cfg: WorldConfig,
     seed: u64,
     agents: u8,
+    /// Global index of lane run 0 (see [`EnvServer::with_first_run`]).
+    first_run: u16,
     /// The persistent training worlds of the runs not in the running phase.
     run_worlds: BTreeMap<u16, PredatorPrey>,
     phase: Option<Phase>,
@@ -236,7 +238,14 @@ impl EnvServer {
         if agents != cfg.predators {
             return Err(EnvError::AgentCount { agents, predators: cfg.predators });
         }
-        Ok(EnvServer { run_id, cfg, seed, agents, run_worlds: BTreeMap::new(), phase: None })
+        Ok(EnvServer { run_id, cfg, seed, agents, first_run: 0, run_worlds: BTreeMap::new(), phase: None })
+    }
+
+    /// Makes lane run `r` the run `first_run + r` of a larger experiment (its training world
+    /// is that run's), for one part of an experiment split over threads.
+    pub fn with_first_run(mut self, first_run: u16) -> Self {
+        self.first_run = first_run;
+        self
     }
 
     /// The run id.
@@ -303,10 +312,9 @@ impl EnvServer {
                 .lanes
                 .iter()
                 .map(|spec| {
-                    let mut world = self
-                        .run_worlds
-                        .remove(&spec.run)
-                        .unwrap_or_else(|| PredatorPrey::new(&self.cfg, run_world_seed(self.seed, spec.run)));
+                    let mut world = self.run_worlds.remove(&spec.run).unwrap_or_else(|| {
+                        PredatorPrey::new(&self.cfg, run_world_seed(self.seed, self.first_run + spec.run))
+                    });
                     let acting = episodes > 0;
                     if acting {
                         world.reset_random();

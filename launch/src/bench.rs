@@ -259,7 +259,7 @@ pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
         };
         cfg.starts.count = 1;
         let dir = std::env::temp_dir().join(format!("scq-bench-ipc-{}-{lanes}", std::process::id()));
-        let train = crate::experiment::train(&cfg, &dir.join("train"), false)?;
+        let train = crate::experiment::train(&cfg, &dir.join("train"), false, Some(1))?;
         let launch = crate::multiprocess::launch(&cfg, &dir.join("launch"), false)?;
         let (a, b) = (train.summary.training_steps_per_second, launch.summary.training_steps_per_second);
         println!("{lanes:<8} {:>14.0} {:>14.0} {:>8.2}", a, b, a / b);

@@ -27,6 +27,7 @@ pub fn agent_setup(cfg: &ExperimentConfig, me: AgentId, run_id: u64, runs: usize
         run_id,
         seed: cfg.seed,
         runs,
+        first_run: 0,
         method: cfg.method.clone(),
         world: cfg.world.clone(),
         rules: cfg.rules.clone(),
@@ -75,21 +76,32 @@ pub struct InProcess {
 impl InProcess {
     /// Builds everything for `cfg` with `schedule` (runs = lanes) and test `starts`.
     pub fn new(cfg: &ExperimentConfig, schedule: ScheduleConfig, starts: Vec<StartConfig>) -> Result<InProcess> {
+        let compiled = compile_all(cfg)?;
+        Self::part(cfg, schedule, starts, compiled, 0)
+    }
+
+    /// Builds one part of an experiment: its `schedule.runs` runs are the runs
+    /// `first_run..first_run + schedule.runs` of the whole (same seeds, worlds and test
+    /// episodes), with the agents' rules already compiled (shared between parts).
+    pub fn part(
+        cfg: &ExperimentConfig,
+        schedule: ScheduleConfig,
+        starts: Vec<StartConfig>,
+        compiled: Vec<Arc<CompiledRules>>,
+        first_run: u16,
+    ) -> Result<InProcess> {
         let id = run_id(cfg);
         let runs = schedule.runs as usize;
-        let setups: Vec<AgentSetup> = (0..cfg.world.predators).map(|i| agent_setup(cfg, i, id, runs)).collect();
-        let compiled = setups
-            .iter()
-            .map(|s| s.compile_rules().map(Arc::new).map_err(|e| anyhow!("agent {}: {e}", s.me)))
-            .collect::<Result<Vec<_>>>()?;
         let topo = topology(&compiled);
-        let agents = setups
-            .iter()
+        let agents = (0..cfg.world.predators)
             .zip(&compiled)
-            .map(|(s, c)| s.build(c.clone(), topo.clone()).map_err(|e| anyhow!("agent {}: {e}", s.me)))
+            .map(|(i, c)| {
+                let s = AgentSetup { first_run, ..agent_setup(cfg, i, id, runs) };
+                s.build(c.clone(), topo.clone()).map_err(|e| anyhow!("agent {i}: {e}"))
+            })
             .collect::<Result<Vec<_>>>()?;
-        let env = EnvServer::try_new(id, cfg.world.clone(), cfg.seed, cfg.world.predators)?;
-        let schedule = Schedule::new(id, cfg.seed, cfg.world.predators as usize, schedule, starts);
+        let env = EnvServer::try_new(id, cfg.world.clone(), cfg.seed, cfg.world.predators)?.with_first_run(first_run);
+        let schedule = Schedule::new_part(id, cfg.seed, cfg.world.predators as usize, schedule, starts, first_run);
         Ok(InProcess { env, agents, schedule, compiled, queue: VecDeque::new(), messages: 0 })
     }
 
@@ -161,6 +173,37 @@ impl InProcess {
     }
 }
 
+/// Every agent's compiled rules for `cfg` (each agent builds only its own).
+pub fn compile_all(cfg: &ExperimentConfig) -> Result<Vec<Arc<CompiledRules>>> {
+    (0..cfg.world.predators)
+        .map(|i| {
+            let s = agent_setup(cfg, i, run_id(cfg), 0);
+            s.compile_rules().map(Arc::new).map_err(|e| anyhow!("agent {i}: {e}"))
+        })
+        .collect()
+}
+
+/// The number of worker threads to use: `requested`, or every core of the machine.
+pub fn thread_count(requested: Option<usize>) -> usize {
+    requested.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())).max(1)
+}
+
+/// Splits `runs` runs into at most `parts` contiguous groups of nearly equal size:
+/// `(first_run, runs)` each.
+pub fn split_runs(runs: u16, parts: usize) -> Vec<(u16, u16)> {
+    let parts = parts.clamp(1, runs.max(1) as usize) as u16;
+    let (base, extra) = (runs / parts, runs % parts);
+    let mut first = 0;
+    (0..parts)
+        .map(|p| {
+            let n = base + u16::from(p < extra);
+            let part = (first, n);
+            first += n;
+            part
+        })
+        .collect()
+}
+
 /// What `scq train` produced.
 pub struct TrainOutput {
     /// The summary written to `summary.json`.
@@ -178,26 +221,44 @@ pub fn q_values(compiled: &[Arc<CompiledRules>], method: Method) -> u64 {
     }
 }
 
-/// `scq train`: runs the experiment in one process and writes every output into `out`.
-pub fn train(cfg: &ExperimentConfig, out: &Path, progress: bool) -> Result<TrainOutput> {
+/// `scq train`: runs the experiment in this process and writes every output into `out`. The
+/// runs are split into `threads` parts (default: one per core) that train side by side; the
+/// results are the same for any thread count.
+pub fn train(cfg: &ExperimentConfig, out: &Path, progress: bool, threads: Option<usize>) -> Result<TrainOutput> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create output folder {}", out.display()))?;
     let method = cfg.method()?;
     let starts = starts(cfg)?;
     let t0 = Instant::now();
-    let mut ip = InProcess::new(cfg, cfg.schedule.clone(), starts)?;
-    let bar = crate::progress::bar(ip.schedule.total_points(), &format!("{} training", method.key()), progress);
-    ip.run(|s| {
-        bar.set_position(s.results().first().map_or(0, |r| r.points.len() as u64));
-        if let Some(p) = s.results().first().and_then(|r| r.points.last()) {
-            let mean: f64 = s.results().iter().filter_map(|r| r.points.last()).map(|p| p.capture_time).sum::<f64>()
-                / s.results().len() as f64;
-            bar.set_message(format!("episode {} capture time {mean:.2}", p.episode));
-        }
-    })?;
+    let compiled = compile_all(cfg)?;
+    let parts = split_runs(cfg.schedule.runs, thread_count(threads));
+    let total_points = cfg.schedule.episodes.div_ceil(cfg.schedule.test_interval) + 1;
+    let bar = crate::progress::bar(total_points, &format!("{} training", method.key()), progress);
+    let results: Vec<Result<InProcess>> = std::thread::scope(|scope| {
+        let handles: Vec<_> = parts
+            .iter()
+            .enumerate()
+            .map(|(k, &(first_run, runs))| {
+                let schedule = ScheduleConfig { runs, ..cfg.schedule.clone() };
+                let (starts, compiled, bar) = (starts.clone(), compiled.clone(), &bar);
+                scope.spawn(move || -> Result<InProcess> {
+                    let mut ip = InProcess::part(cfg, schedule, starts, compiled, first_run)?;
+                    ip.run(|s| {
+                        // The first part speaks for all: the parts advance alike.
+                        if k == 0 {
+                            show_progress(bar, s);
+                        }
+                    })?;
+                    Ok(ip)
+                })
+            })
+            .collect();
+        handles.into_iter().map(|h| h.join().unwrap_or_else(|_| Err(anyhow!("a training thread panicked")))).collect()
+    });
     bar.finish_and_clear();
+    let parts = results.into_iter().collect::<Result<Vec<InProcess>>>()?;
     let wall = t0.elapsed().as_secs_f64();
-    let runs = ip.schedule.results().to_vec();
-    let tables = ip.tables();
+    let runs: Vec<RunResult> = parts.iter().flat_map(|ip| ip.schedule.results().to_vec()).collect();
+    let tables: Vec<Vec<Vec<f64>>> = parts.iter().flat_map(|ip| ip.tables()).collect();
     let summary = coordinator::outputs::write_outputs(
         out,
         &coordinator::outputs::Outputs {
@@ -205,12 +266,21 @@ pub fn train(cfg: &ExperimentConfig, out: &Path, progress: bool) -> Result<Train
             config: &cfg.to_json(),
             runs: &runs,
             tables: &tables,
-            q_values: q_values(&ip.compiled, method),
+            q_values: q_values(&compiled, method),
             wall_seconds: wall,
             final_window: cfg.schedule.final_window,
         },
     )?;
     Ok(TrainOutput { summary, runs })
+}
+
+fn show_progress(bar: &indicatif::ProgressBar, s: &Schedule) {
+    bar.set_position(s.results().first().map_or(0, |r| r.points.len() as u64));
+    if let Some(p) = s.results().first().and_then(|r| r.points.last()) {
+        let mean: f64 = s.results().iter().filter_map(|r| r.points.last()).map(|p| p.capture_time).sum::<f64>()
+            / s.results().len() as f64;
+        bar.set_message(format!("episode {} capture time {mean:.2}", p.episode));
+    }
 }
 
 /// The experiment configuration a policy file was learned with.

@@ -76,6 +76,10 @@ struct ExperimentArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    /// Worker threads for in-process training (train, reproduce); the runs are spread over
+    /// them and the results are the same for any number [default: every core].
+    #[arg(long)]
+    threads: Option<usize>,
 }
 
 impl ExperimentArgs {
@@ -197,12 +201,15 @@ fn run() -> Result<()> {
         Command::Train(a) => {
             let cfg = a.exp.load(a.method.as_deref())?;
             let dir = a.out.clone().unwrap_or_else(|| PathBuf::from("results/train"));
-            let out = experiment::train(&cfg, &dir, !a.exp.quiet)?;
+            let out = experiment::train(&cfg, &dir, !a.exp.quiet, a.exp.threads)?;
             let s = &out.summary;
             let speed = format!("{:.2} M training steps/s", s.training_steps_per_second / 1e6);
             print_summary(s, &speed, &format!("outputs in {}", dir.display()));
         }
         Command::Launch(a) => {
+            if a.exp.threads.is_some() {
+                anyhow::bail!("--threads is for train and reproduce; launch runs one process per agent");
+            }
             let cfg = a.exp.load(a.method.as_deref())?;
             let dir = a.out.clone().unwrap_or_else(|| PathBuf::from("results/launch"));
             let out = launch::multiprocess::launch(&cfg, &dir, !a.exp.quiet)?;
@@ -211,7 +218,7 @@ fn run() -> Result<()> {
         }
         Command::Reproduce(a) => {
             let base = a.exp.load(None)?;
-            launch::reproduce::reproduce(&base, &a.methods, &a.out, a.launch, !a.exp.quiet)?;
+            launch::reproduce::reproduce(&base, &a.methods, &a.out, a.launch, !a.exp.quiet, a.exp.threads)?;
         }
         Command::Eval(a) => {
             let policy = PolicyFile::load(&a.policy)?;

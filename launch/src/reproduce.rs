@@ -40,6 +40,7 @@ pub fn reproduce(
     out: &Path,
     processes: bool,
     progress: bool,
+    threads: Option<usize>,
 ) -> Result<()> {
     std::fs::create_dir_all(out)?;
     let mut rows = Vec::new();
@@ -51,7 +52,7 @@ pub fn reproduce(
         let summary = if processes {
             crate::multiprocess::launch(&cfg, &dir, progress)?.summary
         } else {
-            experiment::train(&cfg, &dir, progress)?.summary
+            experiment::train(&cfg, &dir, progress, threads)?.summary
         };
         let s = &summary;
         println!(

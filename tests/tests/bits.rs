@@ -107,3 +107,13 @@ fn train_writes_the_recorded_bits() {
         .collect();
     assert!(diff.is_empty() && want.lines().count() == got.lines().count(), "the bits changed:\n{}", diff.join("\n"));
 }
+
+#[test]
+fn any_thread_count_gives_the_same_bits() {
+    for &(case, runs, episodes, flags) in CASES.iter().filter(|c| ["scq", "mdp-joint", "dvf"].contains(&c.0)) {
+        let one = record(case, runs, episodes, flags, Some("1"));
+        for threads in ["2", "3"] {
+            assert_eq!(record(case, runs, episodes, flags, Some(threads)), one, "{case} with {threads} threads");
+        }
+    }
+}
