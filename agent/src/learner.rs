@@ -19,12 +19,13 @@
 //! action in s' (the greedy action in s' is computed before the update of (s, a)).
 
 use std::collections::VecDeque;
+use std::mem::take;
 use std::sync::Arc;
 
 use protocol::{
     Actions, AgentDone, AgentId, Contributions, Decisions, Deltas, Endpoint, Envelope, FactorBatch, Header,
-    LaneContribution, LaneDecision, Learn, Message, Observations, PhaseKind, PhaseStart, ProtocolError, WorldConfig,
-    MAX_AGENTS, NO_ACTION,
+    LaneContribution, LaneDecision, Learn, Message, Observations, Outbox, PhaseKind, PhaseStart, ProtocolError, Spare,
+    Spares, WorldConfig, MAX_AGENTS, NO_ACTION,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -165,6 +166,15 @@ fn store_once<T>(
     Ok(())
 }
 
+/// Empties every slot, handing what they held to `spares`.
+fn recycle_slots<T: Spare + protocol::outbox::HasCapacity>(slots: &mut [Option<T>], spares: &mut Spares) {
+    for slot in slots.iter_mut() {
+        if let Some(v) = slot.take() {
+            spares.give(v);
+        }
+    }
+}
+
 /// One predator's agent: holds only its own rules, one value table per run.
 pub struct Agent {
     me: AgentId,
@@ -210,6 +220,12 @@ pub struct Agent {
     got_on_the_way: Vec<Option<FactorBatch>>,
     own_delta_done: bool,
     scratch: ConditionScratch,
+    /// Per present lane: whether it acts (the eliminator's lanes).
+    acting: Vec<bool>,
+    /// The eliminator's held messages while learning is added to them.
+    held: Vec<Envelope>,
+    /// A contribution table being built.
+    table_scratch: Vec<f64>,
     steps_done: u64,
 }
 
@@ -291,6 +307,9 @@ impl Agent {
             got_on_the_way: Vec::new(),
             own_delta_done: false,
             scratch: ConditionScratch::default(),
+            acting: Vec::new(),
+            held: Vec::new(),
+            table_scratch: Vec::new(),
             steps_done: 0,
         })
     }
@@ -351,14 +370,16 @@ impl Agent {
         self.rules().map_or(0, |c| c.patterns())
     }
 
-    /// Handles one message; appends what it sends to `out`.
-    pub fn on_message(&mut self, msg: Message, out: &mut Vec<Envelope>) -> Result<(), AgentError> {
+    /// Handles one message; appends what it sends to `out`. Takes the arrays it keeps out of
+    /// `msg` (the caller recycles the rest into `out.spares`).
+    pub fn on_message(&mut self, msg: &mut Message, out: &mut Outbox) -> Result<(), AgentError> {
         msg.check(self.run_id)?;
         self.handle(msg, out)?;
         // Messages of a later step that arrived early, now that their step may have begun.
         while let Some(pos) = self.deferred.iter().position(|m| self.ready(m)) {
-            let Some(m) = self.deferred.remove(pos) else { break };
-            self.handle(m, out)?;
+            let Some(mut m) = self.deferred.remove(pos) else { break };
+            self.handle(&mut m, out)?;
+            m.recycle(&mut out.spares);
         }
         Ok(())
     }
@@ -373,10 +394,10 @@ impl Agent {
         }
     }
 
-    fn handle(&mut self, msg: Message, out: &mut Vec<Envelope>) -> Result<(), AgentError> {
+    fn handle(&mut self, msg: &mut Message, out: &mut Outbox) -> Result<(), AgentError> {
         let from = msg.from();
         let malformed = |what: String| AgentError::Protocol(ProtocolError::Malformed { from, what });
-        if let Message::PhaseStart(p) = &msg {
+        if let Message::PhaseStart(p) = msg {
             if self.stage != Stage::Idle {
                 return Err(malformed(format!("agent {} got a new phase during step {}", self.me, self.header.step)));
             }
@@ -385,8 +406,9 @@ impl Agent {
         let h = *msg.header();
         if Some(h.phase) != self.phase {
             if self.phase.is_none_or(|p| h.phase > p) {
-                // A peer is already in the next phase (its start reached it first): keep it.
-                self.deferred.push_back(msg);
+                // A peer is already in the next phase (its start reached it first): keep it
+                // (a copy: out of order is the rare case).
+                self.deferred.push_back(msg.clone());
                 return Ok(());
             }
             return Err(malformed(format!("phase {} is not the current phase {:?}", h.phase, self.phase)));
@@ -396,7 +418,7 @@ impl Agent {
             Message::Observations(m) => {
                 if self.stage != Stage::Idle {
                     if h.step > self.header.step {
-                        self.deferred.push_back(Message::Observations(m));
+                        self.deferred.push_back(Message::Observations(m.clone()));
                         return Ok(());
                     }
                     return Err(malformed(format!(
@@ -409,12 +431,12 @@ impl Agent {
             other if !current => {
                 if self.stage == Stage::Idle || h.step > self.header.step {
                     // Belongs to the next step (its sender is ahead of us): keep it for later.
-                    self.deferred.push_back(other);
+                    self.deferred.push_back(other.clone());
                     return Ok(());
                 }
                 return Err(malformed(format!("message for old step {} during step {}", h.step, self.header.step)));
             }
-            Message::Factors(mut m) => {
+            Message::Factors(m) => {
                 if self.on_the_way && m.round == protocol::FactorRound::Bundle {
                     if let Some(k) = self.owners.iter().position(|&o| o == m.from) {
                         let c = std::mem::take(&mut m.contributions);
@@ -443,28 +465,29 @@ impl Agent {
                     }
                 }
                 let elim = self.elim.as_mut().ok_or_else(|| malformed("assignment without a phase".into()))?;
-                elim.on_assignment(&m, out)?;
+                elim.on_assignment(m, out)?;
                 self.release_held(out)?;
                 self.advance(out)?;
             }
             Message::Decisions(m) => {
                 let n = self.lanes.len();
-                store_once(&mut self.got_decisions, &self.decision_from, m.from, m.lanes, n, "decisions")
+                store_once(&mut self.got_decisions, &self.decision_from, m.from, take(&mut m.lanes), n, "decisions")
                     .map_err(malformed)?;
                 self.advance(out)?;
             }
             Message::Contributions(m) => {
                 let n = self.lanes.len();
-                store_once(&mut self.got_contributions, &self.owners, m.from, m.lanes, n, "contributions")
+                store_once(&mut self.got_contributions, &self.owners, m.from, take(&mut m.lanes), n, "contributions")
                     .map_err(malformed)?;
                 self.advance(out)?;
             }
             Message::Deltas(m) => {
                 let n = self.lanes.len();
-                store_once(&mut self.got_deltas, &self.members, m.from, m.lanes, n, "deltas").map_err(malformed)?;
+                store_once(&mut self.got_deltas, &self.members, m.from, take(&mut m.lanes), n, "deltas")
+                    .map_err(malformed)?;
                 self.advance(out)?;
             }
-            other => return Err(malformed(format!("agents do not take {:?}", std::mem::discriminant(&other)))),
+            other => return Err(malformed(format!("agents do not take {}", other.kind()))),
         }
         Ok(())
     }
@@ -503,7 +526,7 @@ impl Agent {
         matches!(self.kind, PhaseKind::Train { .. })
     }
 
-    fn on_observations(&mut self, m: Observations, out: &mut Vec<Envelope>) -> Result<(), AgentError> {
+    fn on_observations(&mut self, m: &Observations, out: &mut Outbox) -> Result<(), AgentError> {
         let from = Endpoint::Env;
         let nlanes = self.lane_runs.len();
         if m.to != self.me
@@ -546,10 +569,13 @@ impl Agent {
         let np = self.npat();
         self.active_rules.clear();
         let mut local = match self.elim.as_mut() {
-            Some(e) => std::mem::take(e.local_mut()),
-            None => FactorBatch::default(),
+            Some(e) => e.take_local(),
+            None => {
+                let mut b: FactorBatch = out.spares.take();
+                b.clear();
+                b
+            }
         };
-        local.clear();
         for (l, lo) in m.lanes.iter().enumerate() {
             let id = m.lane_ids[l] as usize;
             if lo.act && (lo.obs.me != self.me || lo.obs.predators as usize != self.topology.agents()) {
@@ -598,19 +624,14 @@ impl Agent {
             }
             local.end_lane(0.0);
         }
-        if let Some(e) = self.elim.as_mut() {
-            *e.local_mut() = local;
+        match self.elim.as_mut() {
+            Some(e) => e.put_local(local),
+            None => out.spares.give(local),
         }
-        for d in self.got_decisions.iter_mut() {
-            *d = None;
-        }
-        for d in self.got_contributions.iter_mut() {
-            *d = None;
-        }
-        for d in self.got_deltas.iter_mut() {
-            *d = None;
-        }
-        self.got_on_the_way.clear();
+        recycle_slots(&mut self.got_decisions, &mut out.spares);
+        recycle_slots(&mut self.got_contributions, &mut out.spares);
+        recycle_slots(&mut self.got_deltas, &mut out.spares);
+        recycle_slots(&mut self.got_on_the_way, &mut out.spares);
         self.got_on_the_way.resize(self.owners.len(), None);
         self.own_delta_done = false;
         self.on_the_way = self.training()
@@ -628,10 +649,11 @@ impl Agent {
                 }
             }
             Behaviour::Rules(_) => {
-                let active: Vec<bool> = m.lanes.iter().map(|lo| lo.act).collect();
-                if active.iter().any(|&a| a) {
+                self.acting.clear();
+                self.acting.extend(m.lanes.iter().map(|lo| lo.act));
+                if self.acting.iter().any(|&a| a) {
                     if let Some(e) = self.elim.as_mut() {
-                        e.start(self.header, &active, out);
+                        e.start(self.header, &self.acting, out);
                     }
                     self.release_held(out)?;
                 } else if let Some(e) = self.elim.as_mut() {
@@ -643,7 +665,7 @@ impl Agent {
         self.advance(out)
     }
 
-    fn advance(&mut self, out: &mut Vec<Envelope>) -> Result<(), AgentError> {
+    fn advance(&mut self, out: &mut Outbox) -> Result<(), AgentError> {
         loop {
             match self.stage {
                 Stage::Idle => return Ok(()),
@@ -708,36 +730,39 @@ impl Agent {
     /// Adds learning to the eliminator's held messages and sends them: contributions to the
     /// forward pass (my share of the receiver's Q in (s, a), and in (s', a*) as a table over my
     /// scope with my best response filled in), my δ to the backward pass.
-    fn release_held(&mut self, out: &mut Vec<Envelope>) -> Result<(), AgentError> {
+    fn release_held(&mut self, out: &mut Outbox) -> Result<(), AgentError> {
         let Some(e) = self.elim.as_mut() else { return Ok(()) };
-        let held = e.take_held();
+        let mut held = std::mem::take(&mut self.held);
+        e.take_held_into(&mut held);
         let decided = e.state() == VeState::Decided;
         if self.on_the_way && decided && !self.own_delta_done {
             self.own_deltas_on_the_way()?;
             self.own_delta_done = true;
         }
-        for mut env in held {
+        for mut env in held.drain(..) {
             match &mut env.msg {
                 Message::Factors(f) if self.members.contains(&f.to) => {
-                    f.contributions = self.contributions_on_the_way(f.to);
+                    self.contributions_on_the_way(f.to, &mut f.contributions);
                 }
                 Message::Assignment(a) if self.owners.contains(&a.to) => {
-                    a.deltas = self.lanes.iter().map(|l| l.delta[self.me as usize]).collect();
+                    a.deltas.clear();
+                    a.deltas.extend(self.lanes.iter().map(|l| l.delta[self.me as usize]));
                 }
                 _ => {}
             }
             out.push(env);
         }
+        self.held = held;
         Ok(())
     }
 
-    fn contributions_on_the_way(&self, to: AgentId) -> FactorBatch {
-        let mut batch = FactorBatch::default();
+    /// Writes into `batch` my contributions to `to`'s Q (see [`Agent::release_held`]).
+    fn contributions_on_the_way(&mut self, to: AgentId, batch: &mut FactorBatch) {
         batch.clear();
-        let (Behaviour::Rules(rules), Some(e)) = (&self.behaviour, self.elim.as_ref()) else { return batch };
+        let (Behaviour::Rules(rules), Some(e)) = (&self.behaviour, self.elim.as_ref()) else { return };
         let np = rules.patterns();
         let actions = &self.topology.actions;
-        let mut table = Vec::new();
+        let table = &mut self.table_scratch;
         for (l, lane) in self.lanes.iter().enumerate() {
             table.clear();
             let (scope, best) = e.strategy(l);
@@ -761,13 +786,12 @@ impl Agent {
                     });
                     table.push(q);
                 }
-                batch.push(scope.as_slice(), &table);
+                batch.push(scope.as_slice(), table);
             } else {
                 batch.push(&[], &[0.0]);
             }
             batch.end_lane(lane.q_current[to as usize]);
         }
-        batch
     }
 
     /// δ_me per lane from my contributions and those that came with the forward pass, once my
@@ -821,12 +845,12 @@ impl Agent {
         Ok(())
     }
 
-    fn act(&mut self, out: &mut Vec<Envelope>) {
+    fn act(&mut self, out: &mut Outbox) {
         let training = self.training();
         let eps = self.learn.epsilon;
         let n = self.topology.agents();
         let my_actions = self.topology.actions[self.me as usize] as u32;
-        let mut actions = Vec::with_capacity(self.lanes.len());
+        let mut actions: Vec<u8> = out.spares.take();
         for lane in self.lanes.iter_mut() {
             if !lane.act {
                 actions.push(NO_ACTION);
@@ -857,10 +881,9 @@ impl Agent {
             actions.push(a);
         }
         if self.lanes.iter().any(|l| l.act) {
-            out.push(Envelope {
-                to: Endpoint::Env,
-                msg: Message::Actions(Actions { header: self.header, from: self.me, lanes: actions }),
-            });
+            out.send(Endpoint::Env, Message::Actions(Actions { header: self.header, from: self.me, lanes: actions }));
+        } else {
+            out.spares.give(actions);
         }
     }
 
@@ -883,25 +906,26 @@ impl Agent {
         v
     }
 
-    fn send_decisions(&mut self, out: &mut Vec<Envelope>) {
+    fn send_decisions(&mut self, out: &mut Outbox) {
         if self.decision_to.is_empty() {
             return;
         }
-        let lanes: Vec<LaneDecision> = (0..self.lanes.len())
-            .map(|l| LaneDecision {
-                greedy: self.lanes[l].greedy,
-                value: if self.learn.target == Target::MixedValues { self.own_next_value(l) } else { 0.0 },
-            })
-            .collect();
+        let mut lanes: Vec<LaneDecision> = out.spares.take();
+        lanes.extend((0..self.lanes.len()).map(|l| LaneDecision {
+            greedy: self.lanes[l].greedy,
+            value: if self.learn.target == Target::MixedValues { self.own_next_value(l) } else { 0.0 },
+        }));
         for &to in &self.decision_to {
-            out.push(Envelope {
-                to: Endpoint::Agent(to),
-                msg: Message::Decisions(Decisions { header: self.header, from: self.me, to, lanes: lanes.clone() }),
-            });
+            let lanes = out.spares.copy_of(&lanes);
+            out.send(
+                Endpoint::Agent(to),
+                Message::Decisions(Decisions { header: self.header, from: self.me, to, lanes }),
+            );
         }
+        out.spares.give(lanes);
     }
 
-    fn send_contributions(&mut self, out: &mut Vec<Envelope>) {
+    fn send_contributions(&mut self, out: &mut Outbox) {
         let Behaviour::Rules(rules) = &self.behaviour else { return };
         let np = rules.patterns();
         let sparse = self.learn.target == Target::Sparse;
@@ -932,23 +956,25 @@ impl Agent {
             self.lanes[l].q_next = q;
         }
         for &to in &self.members {
-            let lanes = self
-                .lanes
-                .iter()
-                .map(|lane| LaneContribution { current: lane.q_current[to as usize], next: lane.q_next[to as usize] })
-                .collect();
-            out.push(Envelope {
-                to: Endpoint::Agent(to),
-                msg: Message::Contributions(Contributions { header: self.header, from: self.me, to, lanes }),
-            });
+            let mut lanes: Vec<LaneContribution> = out.spares.take();
+            lanes.extend(
+                self.lanes.iter().map(|lane| LaneContribution {
+                    current: lane.q_current[to as usize],
+                    next: lane.q_next[to as usize],
+                }),
+            );
+            out.send(
+                Endpoint::Agent(to),
+                Message::Contributions(Contributions { header: self.header, from: self.me, to, lanes }),
+            );
         }
     }
 
-    fn send_deltas(&mut self, out: &mut Vec<Envelope>) {
+    fn send_deltas(&mut self, out: &mut Outbox) {
         let me = self.me as usize;
         let gamma = self.learn.gamma;
         let n = self.topology.agents() as f64;
-        let mut deltas = Vec::with_capacity(self.lanes.len());
+        let mut deltas: Vec<f64> = out.spares.take();
         for l in 0..self.lanes.len() {
             let lane = &self.lanes[l];
             let mut q = lane.q_current[me];
@@ -974,11 +1000,10 @@ impl Agent {
             deltas.push(delta);
         }
         for &to in &self.owners {
-            out.push(Envelope {
-                to: Endpoint::Agent(to),
-                msg: Message::Deltas(Deltas { header: self.header, from: self.me, to, lanes: deltas.clone() }),
-            });
+            let lanes = out.spares.copy_of(&deltas);
+            out.send(Endpoint::Agent(to), Message::Deltas(Deltas { header: self.header, from: self.me, to, lanes }));
         }
+        out.spares.give(deltas);
     }
 
     fn update(&mut self) {
@@ -1003,7 +1028,7 @@ impl Agent {
         }
     }
 
-    fn finish_step(&mut self, out: &mut Vec<Envelope>) {
+    fn finish_step(&mut self, out: &mut Outbox) {
         let np = self.npat();
         for (k, &l) in self.lane_ids.iter().enumerate() {
             let l = l as usize;
@@ -1013,10 +1038,7 @@ impl Agent {
         self.stage = Stage::Idle;
         if !self.lanes.iter().any(|l| l.act) {
             self.phase_over = true;
-            out.push(Envelope {
-                to: Endpoint::Coordinator,
-                msg: Message::AgentDone(AgentDone { header: self.header, from: self.me }),
-            });
+            out.send(Endpoint::Coordinator, Message::AgentDone(AgentDone { header: self.header, from: self.me }));
         }
     }
 }

@@ -64,11 +64,11 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
     };
     let mut agent: Agent = s.build(rules.clone(), topology).map_err(|e| e.to_string())?;
     info!(members = ?agent.rules().map(|r| r.members.clone()), "topology received");
-    let mut out = Vec::new();
+    let mut out = protocol::Outbox::new();
     let mut phases = 0u64;
     let mut pending = early.into_iter();
     loop {
-        let msg = match pending.next() {
+        let mut msg = match pending.next() {
             Some(m) => m,
             None if agent.in_phase() => {
                 let step = t.step_timeout();
@@ -79,7 +79,7 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
                 recv(&mut t, idle, "the next phase")?
             }
         };
-        match msg {
+        match &mut msg {
             Message::Control(c) => match c.control {
                 Control::Shutdown => {
                     info!(phases, agent_steps = agent.steps_done(), sent = t.sent, received = t.received, "shutdown");
@@ -93,11 +93,14 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
             },
             Message::PhaseStart(p) => {
                 info!(phase = p.header.phase, kind = ?p.kind, lanes = p.lanes.len(), "phase");
-                agent.on_message(Message::PhaseStart(p), &mut out).map_err(|e| format!("agent {}: {e}", s.me))?;
                 phases += 1;
+                agent.on_message(&mut msg, &mut out).map_err(|e| format!("agent {}: {e}", s.me))?;
             }
-            other => agent.on_message(other, &mut out).map_err(|e| format!("agent {}: {e}", s.me))?,
+            _ => {
+                agent.on_message(&mut msg, &mut out).map_err(|e| format!("agent {}: {e}", s.me))?;
+                msg.recycle(&mut out.spares);
+            }
         }
-        t.send_all(std::mem::take(&mut out)).map_err(|e| e.to_string())?;
+        t.send_all(&mut out).map_err(|e| e.to_string())?;
     }
 }

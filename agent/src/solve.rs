@@ -3,7 +3,7 @@
 
 use std::collections::VecDeque;
 
-use protocol::{AgentId, Endpoint, Envelope, Grid, Header, Message, FEATURE_SLOTS, MAX_AGENTS, NO_VALUE};
+use protocol::{AgentId, Endpoint, Envelope, Grid, Header, Message, Outbox, FEATURE_SLOTS, MAX_AGENTS, NO_VALUE};
 use serde::{Deserialize, Serialize};
 
 use crate::rules::{CompiledRules, ConditionScratch, RuleSet, ValueRule};
@@ -150,21 +150,21 @@ impl Problem {
             let batch = elim[k].local_mut();
             c.condition_into(&buckets, &c.initial, batch, &mut scratch);
             batch.end_lane(0.0);
-            let mut out = Vec::new();
+            let mut out = Outbox::new();
             elim[k].start(header, &[true], &mut out);
-            queue.extend(out);
+            queue.extend(out.drain());
         }
         while let Some(env) = queue.pop_front() {
             let Endpoint::Agent(to) = env.to else { return Err("message to a non-agent".into()) };
-            let mut out = Vec::new();
+            let mut out = Outbox::new();
             let e = &mut elim[to as usize];
             match env.msg {
-                Message::Factors(m) => e.on_factors(m, &mut out),
+                Message::Factors(mut m) => e.on_factors(&mut m, &mut out),
                 Message::Assignment(m) => e.on_assignment(&m, &mut out),
                 other => return Err(format!("unexpected message {other:?}")),
             }
             .map_err(|e| e.to_string())?;
-            queue.extend(out);
+            queue.extend(out.drain());
         }
         let actions: Vec<u8> = (0..n).map(|k| elim[k].greedy(0)).collect();
         if actions.contains(&protocol::NO_ACTION) {

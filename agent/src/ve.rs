@@ -19,9 +19,10 @@
 //! gets the same answer.
 
 use protocol::{
-    AgentId, Assignment, Endpoint, Envelope, FactorBatch, FactorRound, Factors, Header, Message, ProtocolError,
+    AgentId, Assignment, Endpoint, Envelope, FactorBatch, FactorRound, Factors, Header, Message, Outbox, ProtocolError,
     MAX_AGENTS, NO_ACTION,
 };
+use smallvec::SmallVec;
 
 use crate::rules::Scope;
 
@@ -183,38 +184,66 @@ pub fn eliminate(
             rest.len += 1;
         }
     }
-    // Per factor, the stride of every agent (0 if absent).
-    let mut strides = [[0usize; MAX_AGENTS]; 32];
-    let mut stride_vec;
-    let strides: &mut [[usize; MAX_AGENTS]] = if factors.len() <= 32 {
-        &mut strides[..factors.len()]
+    // Per factor: my stride, the strides of the remaining agents, and the offset of the
+    // current assignment of the remaining agents; on the stack for the usual few factors.
+    const INLINE: usize = 16;
+    if factors.len() <= INLINE {
+        let mut me_stride = [0usize; INLINE];
+        let mut rest_stride = [[0usize; MAX_AGENTS]; INLINE];
+        let mut base = [0usize; INLINE];
+        let n = factors.len();
+        eliminate_with(
+            me,
+            actions,
+            factors,
+            &rest,
+            (&mut me_stride[..n], &mut rest_stride[..n], &mut base[..n]),
+            values,
+            best,
+        );
     } else {
-        stride_vec = vec![[0usize; MAX_AGENTS]; factors.len()];
-        &mut stride_vec[..]
-    };
+        let n = factors.len();
+        let (mut me_stride, mut rest_stride, mut base) = (vec![0; n], vec![[0; MAX_AGENTS]; n], vec![0; n]);
+        eliminate_with(me, actions, factors, &rest, (&mut me_stride, &mut rest_stride, &mut base), values, best);
+    }
+    rest
+}
+
+/// The body of [`eliminate`], with per-factor scratch (zeroed, one entry per factor).
+fn eliminate_with(
+    me: AgentId,
+    actions: &[u8],
+    factors: &[(&[AgentId], &[f64])],
+    rest: &Scope,
+    (me_stride, rest_stride, base): (&mut [usize], &mut [[usize; MAX_AGENTS]], &mut [usize]),
+    values: &mut Vec<f64>,
+    best: &mut Vec<u8>,
+) {
+    let rest_agents = rest.as_slice();
     for (f, (scope, _)) in factors.iter().enumerate() {
         let mut s = 1usize;
         for &a in scope.iter().rev() {
-            strides[f][a as usize] = s;
+            if a == me {
+                me_stride[f] = s;
+            } else if let Some(k) = rest_agents.iter().position(|&u| u == a) {
+                rest_stride[f][k] = s;
+            }
             s *= actions[a as usize] as usize;
         }
     }
     let n_me = actions[me as usize] as usize;
-    let rest_agents = rest.as_slice();
     let mut x = [0u8; MAX_AGENTS];
     let total = rest.table_len(actions);
     for _ in 0..total {
+        for (f, b) in base.iter_mut().enumerate() {
+            *b = (0..rest_agents.len()).map(|k| x[k] as usize * rest_stride[f][k]).sum();
+        }
         let mut best_v = f64::NEG_INFINITY;
         let mut best_a = 0u8;
         for a in 0..n_me {
             let mut v = 0.0;
             for (f, (_, table)) in factors.iter().enumerate() {
-                let st = &strides[f];
-                let mut idx = a * st[me as usize];
-                for &u in rest_agents {
-                    idx += x[u as usize] as usize * st[u as usize];
-                }
-                v += table[idx];
+                v += table[base[f] + a * me_stride[f]];
             }
             if v > best_v {
                 best_v = v;
@@ -224,15 +253,14 @@ pub fn eliminate(
         values.push(best_v);
         best.push(best_a);
         // Advance the row-major counter over the remaining scope (last agent fastest).
-        for &u in rest_agents.iter().rev() {
-            x[u as usize] += 1;
-            if (x[u as usize] as usize) < actions[u as usize] as usize {
+        for k in (0..rest_agents.len()).rev() {
+            x[k] += 1;
+            if (x[k] as usize) < actions[rest_agents[k] as usize] as usize {
                 break;
             }
-            x[u as usize] = 0;
+            x[k] = 0;
         }
     }
-    rest
 }
 
 /// Where an [`Eliminator`] stands in the current step.
@@ -314,9 +342,10 @@ impl Eliminator {
         self.hold = hold;
     }
 
-    /// The held forward and backward messages (see [`Eliminator::set_hold`]).
-    pub fn take_held(&mut self) -> Vec<Envelope> {
-        std::mem::take(&mut self.held)
+    /// Moves the held forward and backward messages (see [`Eliminator::set_hold`]) to the
+    /// end of `into`.
+    pub fn take_held_into(&mut self, into: &mut Vec<Envelope>) {
+        into.append(&mut self.held);
     }
 
     /// Per lane, the scope of this agent's conditional strategy and its best action for every
@@ -342,9 +371,22 @@ impl Eliminator {
         &mut self.own
     }
 
+    /// Takes the batch of conditioned payoff functions out, cleared (its buffers kept), to be
+    /// filled and given back with [`Eliminator::put_local`] before [`Eliminator::start`].
+    pub fn take_local(&mut self) -> FactorBatch {
+        let mut b = std::mem::take(&mut self.own);
+        b.clear();
+        b
+    }
+
+    /// Gives back the batch taken with [`Eliminator::take_local`], filled.
+    pub fn put_local(&mut self, batch: FactorBatch) {
+        self.own = batch;
+    }
+
     /// Starts a step with the payoff functions written into [`Eliminator::local_mut`], one lane
     /// per entry of `active` (inactive lanes have no factors and get no action).
-    pub fn start(&mut self, header: Header, active: &[bool], out: &mut Vec<Envelope>) {
+    pub fn start(&mut self, header: Header, active: &[bool], out: &mut Outbox) {
         self.header = header;
         self.active.clear();
         self.active.extend_from_slice(active);
@@ -353,11 +395,10 @@ impl Eliminator {
         self.assignment.resize(lanes, [NO_ACTION; MAX_AGENTS]);
         self.payoff.clear();
         self.payoff.resize(lanes, 0.0);
-        for r in self.received_local.iter_mut() {
-            *r = None;
-        }
-        for r in self.received_bundle.iter_mut() {
-            *r = None;
+        for r in self.received_local.iter_mut().chain(self.received_bundle.iter_mut()) {
+            if let Some(b) = r.take() {
+                out.spares.give(b);
+            }
         }
         for r in self.received_actions.iter_mut() {
             *r = false;
@@ -365,13 +406,13 @@ impl Eliminator {
         // Pre-round: factors whose first member in the order comes before me go to that member.
         if !self.local_to.is_empty() {
             let local = std::mem::take(&mut self.own);
-            let mut keep = FactorBatch::default();
+            let mut keep: FactorBatch = out.spares.take();
             keep.clear();
-            let mut sends: Vec<FactorBatch> = self
+            let mut sends: SmallVec<[FactorBatch; 4]> = self
                 .local_to
                 .iter()
                 .map(|_| {
-                    let mut b = FactorBatch::default();
+                    let mut b: FactorBatch = out.spares.take();
                     b.clear();
                     b
                 })
@@ -393,18 +434,20 @@ impl Eliminator {
                 }
             }
             for (k, batch) in sends.into_iter().enumerate() {
-                out.push(Envelope {
-                    to: Endpoint::Agent(self.local_to[k]),
-                    msg: Message::Factors(Factors {
+                let contributions = out.spares.take();
+                out.send(
+                    Endpoint::Agent(self.local_to[k]),
+                    Message::Factors(Factors {
                         header,
                         from: self.me,
                         to: self.local_to[k],
                         round: FactorRound::Local,
                         batch,
-                        contributions: FactorBatch::default(),
+                        contributions,
                     }),
-                });
+                );
             }
+            out.spares.give(local);
             self.own = keep;
         }
         self.state = VeState::Collecting;
@@ -416,7 +459,7 @@ impl Eliminator {
     }
 
     /// Handles a [`Factors`] message of the current step.
-    pub fn on_factors(&mut self, m: Factors, out: &mut Vec<Envelope>) -> Result<(), ProtocolError> {
+    pub fn on_factors(&mut self, m: &mut Factors, out: &mut Outbox) -> Result<(), ProtocolError> {
         let from = Endpoint::Agent(m.from);
         let bad = |what: String| ProtocolError::Malformed { from, what };
         if self.state != VeState::Collecting {
@@ -430,7 +473,7 @@ impl Eliminator {
                     .iter()
                     .position(|&o| o == m.from)
                     .ok_or_else(|| bad(format!("agent {} expects no local payoffs from it", self.me)))?;
-                if self.received_local[k].replace(m.batch).is_some() {
+                if self.received_local[k].replace(std::mem::take(&mut m.batch)).is_some() {
                     return Err(bad("local payoffs sent twice in one step".into()));
                 }
             }
@@ -441,7 +484,7 @@ impl Eliminator {
                     .iter()
                     .position(|&o| o == m.from)
                     .ok_or_else(|| bad(format!("agent {} expects no conditional payoffs from it", self.me)))?;
-                if self.received_bundle[k].replace(m.batch).is_some() {
+                if self.received_bundle[k].replace(std::mem::take(&mut m.batch)).is_some() {
                     return Err(bad("conditional payoffs sent twice in one step".into()));
                 }
             }
@@ -450,7 +493,7 @@ impl Eliminator {
         Ok(())
     }
 
-    fn try_eliminate(&mut self, out: &mut Vec<Envelope>) {
+    fn try_eliminate(&mut self, out: &mut Outbox) {
         if self.state != VeState::Collecting
             || self.received_bundle.iter().any(Option::is_none)
             || self.received_local.iter().any(Option::is_none)
@@ -458,12 +501,11 @@ impl Eliminator {
             return;
         }
         let lanes = self.active.len();
-        let mut forward = FactorBatch::default();
+        let mut forward: FactorBatch = out.spares.take();
         forward.clear();
         self.strategy_scope.clear();
         self.strategy_offset.clear();
         self.best.clear();
-        let mut mine: Vec<(&[AgentId], &[f64])> = Vec::new();
         for l in 0..lanes {
             self.strategy_offset.push(self.best.len() as u32);
             if !self.active[l] {
@@ -473,7 +515,7 @@ impl Eliminator {
                 continue;
             }
             let mut constant = self.own.constants[l];
-            mine.clear();
+            let mut mine: SmallVec<[(&[AgentId], &[f64]); 16]> = SmallVec::new();
             let sources = std::iter::once(&self.own)
                 .chain(self.received_local.iter().flatten())
                 .chain(self.received_bundle.iter().flatten());
@@ -511,6 +553,7 @@ impl Eliminator {
         }
         self.state = VeState::Eliminated;
         if let Some(next) = self.plan.bundle_to {
+            let contributions = out.spares.take();
             let env = Envelope {
                 to: Endpoint::Agent(next),
                 msg: Message::Factors(Factors {
@@ -519,7 +562,7 @@ impl Eliminator {
                     to: next,
                     round: FactorRound::Bundle,
                     batch: forward,
-                    contributions: FactorBatch::default(),
+                    contributions,
                 }),
             };
             if self.hold {
@@ -527,17 +570,19 @@ impl Eliminator {
             } else {
                 out.push(env);
             }
+        } else {
+            out.spares.give(forward);
         }
         self.try_decide(out);
     }
 
-    fn try_decide(&mut self, out: &mut Vec<Envelope>) {
+    fn try_decide(&mut self, out: &mut Outbox) {
         if self.state == VeState::Eliminated && self.received_actions.iter().all(|&r| r) {
             self.decide(out);
         }
     }
 
-    fn decide(&mut self, out: &mut Vec<Envelope>) {
+    fn decide(&mut self, out: &mut Outbox) {
         for l in 0..self.active.len() {
             if self.active[l] {
                 let scope = &self.strategy_scope[l];
@@ -553,8 +598,8 @@ impl Eliminator {
                     header: self.header,
                     from: self.me,
                     to,
-                    lanes: self.assignment.clone(),
-                    deltas: Vec::new(),
+                    lanes: out.spares.copy_of(&self.assignment),
+                    deltas: out.spares.take(),
                 }),
             };
             if self.hold {
@@ -566,7 +611,7 @@ impl Eliminator {
     }
 
     /// Handles the backward pass: the action of an agent of my scope.
-    pub fn on_assignment(&mut self, m: &Assignment, out: &mut Vec<Envelope>) -> Result<(), ProtocolError> {
+    pub fn on_assignment(&mut self, m: &Assignment, out: &mut Outbox) -> Result<(), ProtocolError> {
         let from = Endpoint::Agent(m.from);
         let bad = |what: String| ProtocolError::Malformed { from, what };
         let k = self

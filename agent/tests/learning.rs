@@ -11,7 +11,7 @@ use agent::rules::{CompiledRules, RuleSet, ValueRule};
 use agent::ve::Topology;
 use protocol::{
     AgentId, Endpoint, Envelope, Feature, Grid, Header, LaneObservation, LaneSpec, Learn, Message, Observation,
-    Observations, Offset, PhaseKind, PhaseStart, Pos, WorldConfig, MAX_AGENTS, NO_ACTION,
+    Observations, Offset, Outbox, PhaseKind, PhaseStart, Pos, WorldConfig, MAX_AGENTS, NO_ACTION,
 };
 
 const RUN: u64 = 42;
@@ -58,8 +58,8 @@ impl Harness {
             lanes: vec![LaneSpec { run: 0, start: None, seed: 0 }],
         });
         for a in h.agents.iter_mut() {
-            let mut out = Vec::new();
-            a.on_message(start.clone(), &mut out).unwrap();
+            let mut out = Outbox::new();
+            a.on_message(&mut start.clone(), &mut out).unwrap();
             assert!(out.is_empty());
         }
         h
@@ -95,9 +95,10 @@ impl Harness {
         while let Some(e) = self.queue.pop_front() {
             match e.to {
                 Endpoint::Agent(k) => {
-                    let mut out = Vec::new();
-                    self.agents[k as usize].on_message(e.msg, &mut out).unwrap();
-                    self.queue.extend(out);
+                    let mut out = Outbox::new();
+                    let mut msg = e.msg;
+                    self.agents[k as usize].on_message(&mut msg, &mut out).unwrap();
+                    self.queue.extend(out.drain());
                 }
                 Endpoint::Env => {
                     if let Message::Actions(a) = e.msg {

@@ -41,6 +41,7 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
     };
     t.send(Endpoint::Coordinator, &Message::Hello(hello)).map_err(|e| e.to_string())?;
     let mut phases = 0u64;
+    let mut out = protocol::Outbox::new();
     let heartbeat = std::time::Duration::from_millis(cfg.wait.heartbeat_ms.max(1));
     let mut last_beat = std::time::Instant::now();
     loop {
@@ -52,7 +53,7 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
             last_beat = std::time::Instant::now();
         }
         let timeout = if in_phase { t.step_timeout() } else { t.idle_timeout() };
-        let msg = t
+        let mut msg = t
             .recv_valid(timeout, &|| format!("the agents' actions or the next phase ({:?})", env.current_step()))
             .map_err(|e| e.to_string())?;
         if let Message::Control(c) = &msg {
@@ -62,8 +63,9 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
             }
             continue;
         }
-        let out = env.on_message(&msg).map_err(|e| format!("env-server: {e}"))?;
-        for e in &out {
+        env.handle(&msg, &mut out).map_err(|e| format!("env-server: {e}"))?;
+        msg.recycle(&mut out.spares);
+        for e in out.envelopes() {
             if let Message::PhaseDone(d) = &e.msg {
                 phases += 1;
                 let episodes: u64 = d.lanes.iter().map(|l| l.episodes as u64).sum();
@@ -71,7 +73,7 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
                 info!(phase = d.header.phase, lanes = d.lanes.len(), episodes, steps, "phase done");
             }
         }
-        t.send_all(out).map_err(|e| e.to_string())?;
+        t.send_all(&mut out).map_err(|e| e.to_string())?;
     }
 }
 

@@ -20,8 +20,8 @@
 use std::collections::BTreeMap;
 
 use protocol::{
-    Action, Actions, Endpoint, Envelope, Header, LaneObservation, LaneOutcome, Learn, Message, Observations, PhaseDone,
-    PhaseKind, PhaseStart, ProtocolError, WorldConfig, MAX_AGENTS, NO_ACTION, NUM_ACTIONS,
+    Action, Actions, Endpoint, Envelope, Header, LaneObservation, LaneOutcome, Learn, Message, Observations, Outbox,
+    PhaseDone, PhaseKind, PhaseStart, ProtocolError, WorldConfig, MAX_AGENTS, NO_ACTION, NUM_ACTIONS,
 };
 
 use crate::world::{PredatorPrey, WorldError};
@@ -265,18 +265,27 @@ impl EnvServer {
 
     /// Handles one message and returns what to send: [`Observations`] to the agents in index
     /// order, then (at the end of a phase) a [`PhaseDone`] to the coordinator. On error nothing
-    /// changes.
+    /// changes. (Allocates the returned `Vec`; the data plane uses [`EnvServer::handle`].)
     pub fn on_message(&mut self, msg: &Message) -> Result<Vec<Envelope>, EnvError> {
+        let mut out = Outbox::new();
+        self.handle(msg, &mut out)?;
+        Ok(out.take())
+    }
+
+    /// Handles one message and writes what to send into `out`, its buffers taken from
+    /// `out.spares`: [`Observations`] to the agents in index order, then (at the end of a
+    /// phase) a [`PhaseDone`] to the coordinator. On error nothing changes and nothing is sent.
+    pub fn handle(&mut self, msg: &Message, out: &mut Outbox) -> Result<(), EnvError> {
         msg.check(self.run_id)?;
         match msg {
-            Message::PhaseStart(p) => self.start_phase(p),
-            Message::Actions(a) => self.on_actions(a),
+            Message::PhaseStart(p) => self.start_phase(p, out),
+            Message::Actions(a) => self.on_actions(a, out),
             other => Err(EnvError::Unexpected { kind: kind_name(other), from: other.from() }),
         }
     }
 
     /// Sets up the lanes of a phase and sends step 0's observations.
-    fn start_phase(&mut self, p: &PhaseStart) -> Result<Vec<Envelope>, EnvError> {
+    fn start_phase(&mut self, p: &PhaseStart, out: &mut Outbox) -> Result<(), EnvError> {
         let id = p.header.phase;
         if let Some(running) = &self.phase {
             return Err(EnvError::PhaseRunning { running: running.id, requested: id });
@@ -337,15 +346,17 @@ impl EnvServer {
         };
         tracing::debug!(phase = id, kind = ?p.kind, lanes = lanes.len(), "phase start");
 
-        let mut per_agent: Vec<Vec<LaneObservation>> =
-            (0..self.agents).map(|_| Vec::with_capacity(lanes.len())).collect();
-        let mut present = Vec::with_capacity(lanes.len());
+        let mut per_agent: [Vec<LaneObservation>; MAX_AGENTS] = Default::default();
+        for obs in per_agent[..self.agents as usize].iter_mut() {
+            *obs = out.spares.take();
+        }
+        let mut present: Vec<u32> = out.spares.take();
         for (l, lane) in lanes.iter().enumerate() {
             if !lane.acting {
                 continue;
             }
             present.push(l as u32);
-            for (i, obs) in per_agent.iter_mut().enumerate() {
+            for (i, obs) in per_agent[..self.agents as usize].iter_mut().enumerate() {
                 obs.push(LaneObservation { act: true, obs: lane.world.observe(i), ..LaneObservation::idle() });
             }
         }
@@ -359,14 +370,14 @@ impl EnvServer {
             received: [false; MAX_AGENTS],
             present,
         });
-        let mut out = self.send(per_agent);
+        self.send(&mut per_agent, out);
         // A phase without acting lanes (no lanes, or zero episodes) ends at once.
-        out.extend(self.finish_if_idle());
-        Ok(out)
+        self.finish_if_idle(out);
+        Ok(())
     }
 
     /// Stores one agent's actions; steps the lanes once every agent's are in.
-    fn on_actions(&mut self, a: &Actions) -> Result<Vec<Envelope>, EnvError> {
+    fn on_actions(&mut self, a: &Actions, out: &mut Outbox) -> Result<(), EnvError> {
         let agent = a.from;
         let Some(phase) = self.phase.as_mut() else {
             return Err(EnvError::NoPhase { agent, phase: a.header.phase, step: a.header.step });
@@ -406,21 +417,22 @@ impl EnvServer {
         }
         phase.received[agent as usize] = true;
         if phase.received[..self.agents as usize].iter().all(|&r| r) {
-            Ok(self.advance())
-        } else {
-            Ok(Vec::new())
+            self.advance(out);
         }
+        Ok(())
     }
 
     /// Executes the stored joint actions in every acting lane and builds the replies.
-    fn advance(&mut self) -> Vec<Envelope> {
+    fn advance(&mut self, out: &mut Outbox) {
         let agents = self.agents as usize;
         let Some(phase) = self.phase.as_mut() else {
-            return Vec::new();
+            return;
         };
-        let mut per_agent: Vec<Vec<LaneObservation>> =
-            (0..agents).map(|_| Vec::with_capacity(phase.present.len())).collect();
-        let mut present = Vec::with_capacity(phase.present.len());
+        let mut per_agent: [Vec<LaneObservation>; MAX_AGENTS] = Default::default();
+        for obs in per_agent[..agents].iter_mut() {
+            *obs = out.spares.take();
+        }
+        let mut present: Vec<u32> = out.spares.take();
         for &l in &phase.present {
             let (lane, joint) = (&mut phase.lanes[l as usize], &mut phase.joint[l as usize]);
             if !lane.acting {
@@ -432,13 +444,13 @@ impl EnvServer {
                 // Validated on receipt: `v < NUM_ACTIONS`.
                 *a = Action::ALL[v as usize];
             }
-            let out = lane.world.step(&actions[..agents]);
+            let stepped = lane.world.step(&actions[..agents]);
             lane.outcome.steps += 1;
             lane.episode_steps += 1;
 
             let learn = match phase.kind {
                 PhaseKind::Train { episodes } => {
-                    if out.done {
+                    if stepped.done {
                         lane.outcome.episodes += 1;
                         lane.acting = lane.outcome.episodes < episodes;
                         if lane.acting {
@@ -451,7 +463,7 @@ impl EnvServer {
                     }
                 }
                 PhaseKind::Test { max_steps } => {
-                    if out.done {
+                    if stepped.done {
                         lane.outcome.episodes += 1;
                         lane.acting = false;
                     } else if lane.episode_steps >= max_steps {
@@ -469,9 +481,9 @@ impl EnvServer {
                 continue;
             }
             present.push(l);
-            for (i, obs) in per_agent.iter_mut().enumerate() {
+            for (i, obs) in per_agent[..agents].iter_mut().enumerate() {
                 obs.push(LaneObservation {
-                    reward: out.rewards[i],
+                    reward: stepped.rewards[i],
                     learn,
                     act: lane.acting,
                     joint_action: executed,
@@ -481,35 +493,35 @@ impl EnvServer {
         }
         phase.step += 1;
         phase.received = [false; MAX_AGENTS];
-        phase.present = present;
+        out.spares.give(std::mem::replace(&mut phase.present, present));
 
-        let mut out = self.send(per_agent);
-        out.extend(self.finish_if_idle());
-        out
+        self.send(&mut per_agent, out);
+        self.finish_if_idle(out);
     }
 
     /// Wraps per-agent lane observations into messages for the current phase and step.
-    fn send(&self, per_agent: Vec<Vec<LaneObservation>>) -> Vec<Envelope> {
+    fn send(&self, per_agent: &mut [Vec<LaneObservation>; MAX_AGENTS], out: &mut Outbox) {
         let (phase, step) = self.current_step().unwrap_or_default();
         let header = Header::new(self.run_id, phase, step);
-        let lane_ids = self.phase.as_ref().map(|p| p.present.clone()).unwrap_or_default();
-        per_agent
-            .into_iter()
-            .enumerate()
-            .map(|(i, lanes)| Envelope {
-                to: Endpoint::Agent(i as u8),
-                msg: Message::Observations(Observations { header, to: i as u8, lane_ids: lane_ids.clone(), lanes }),
-            })
-            .collect()
+        let present = self.phase.as_ref().map_or(&[][..], |p| &p.present[..]);
+        for (i, lanes) in per_agent[..self.agents as usize].iter_mut().enumerate() {
+            let lanes = std::mem::take(lanes);
+            let lane_ids = out.spares.copy_of(present);
+            out.send(
+                Endpoint::Agent(i as u8),
+                Message::Observations(Observations { header, to: i as u8, lane_ids, lanes }),
+            );
+        }
     }
 
     /// Ends the phase if no lane acts any more: returns the training worlds to their runs and
     /// gives the [`PhaseDone`] for the coordinator.
-    fn finish_if_idle(&mut self) -> Option<Envelope> {
-        if self.phase.as_ref()?.lanes.iter().any(|l| l.acting) {
-            return None;
+    fn finish_if_idle(&mut self, out: &mut Outbox) {
+        let Some(running) = self.phase.as_ref() else { return };
+        if running.lanes.iter().any(|l| l.acting) {
+            return;
         }
-        let phase = self.phase.take()?;
+        let Some(phase) = self.phase.take() else { return };
         let header = Header::new(self.run_id, phase.id, phase.step);
         let train = matches!(phase.kind, PhaseKind::Train { .. });
         let mut outcomes = Vec::with_capacity(phase.lanes.len());
@@ -520,7 +532,7 @@ impl EnvServer {
             }
         }
         tracing::debug!(phase = phase.id, steps = phase.step, "phase done");
-        Some(Envelope { to: Endpoint::Coordinator, msg: Message::PhaseDone(PhaseDone { header, lanes: outcomes }) })
+        out.send(Endpoint::Coordinator, Message::PhaseDone(PhaseDone { header, lanes: outcomes }));
     }
 }
 

@@ -1,7 +1,6 @@
 //! Wiring: builds the env-server, the agents and the schedule from an experiment
 //! configuration and runs them in one process, delivering their messages through a queue.
 
-use std::collections::VecDeque;
 use std::path::Path;
 use std::sync::Arc;
 use std::time::Instant;
@@ -15,7 +14,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use coordinator::results::{RunResult, Summary};
 use coordinator::schedule::{Schedule, ScheduleConfig, ScheduleState};
 use env_server::EnvServer;
-use protocol::{AgentId, Endpoint, Envelope, Message, StartConfig};
+use protocol::{AgentId, Endpoint, Envelope, Message, Outbox, StartConfig};
 
 use crate::config::ExperimentConfig;
 use coordinator::policy::PolicyFile;
@@ -68,7 +67,10 @@ pub struct InProcess {
     pub schedule: Schedule,
     /// Compiled rules (for policy export).
     pub compiled: Vec<Arc<CompiledRules>>,
-    queue: VecDeque<Envelope>,
+    /// The generation of messages being delivered.
+    batch: Vec<Envelope>,
+    /// Where every node writes what it sends; its spare buffers circulate between the nodes.
+    outbox: Outbox,
     /// Messages delivered so far.
     pub messages: u64,
 }
@@ -102,7 +104,7 @@ impl InProcess {
             .collect::<Result<Vec<_>>>()?;
         let env = EnvServer::try_new(id, cfg.world.clone(), cfg.seed, cfg.world.predators)?.with_first_run(first_run);
         let schedule = Schedule::new_part(id, cfg.seed, cfg.world.predators as usize, schedule, starts, first_run);
-        Ok(InProcess { env, agents, schedule, compiled, queue: VecDeque::new(), messages: 0 })
+        Ok(InProcess { env, agents, schedule, compiled, batch: Vec::new(), outbox: Outbox::new(), messages: 0 })
     }
 
     /// Runs the next phase to completion; false when the schedule is finished.
@@ -119,38 +121,46 @@ impl InProcess {
             return Ok(None);
         };
         let kind = start.kind;
-        let msg = Message::PhaseStart(start);
-        let mut out = Vec::new();
-        for a in self.agents.iter_mut() {
-            a.on_message(msg.clone(), &mut out).map_err(|e| anyhow!("agent {}: {e}", a.id()))?;
+        let mut msg = Message::PhaseStart(start);
+        let InProcess { env, agents, schedule, outbox: out, batch, messages, .. } = self;
+        for a in agents.iter_mut() {
+            a.on_message(&mut msg, out).map_err(|e| anyhow!("agent {}: {e}", a.id()))?;
         }
-        self.queue.extend(out);
-        self.queue.extend(self.env.on_message(&msg)?);
-        while let Some(env) = self.queue.pop_front() {
-            self.messages += 1;
-            match env.to {
-                Endpoint::Env => {
-                    let out = self.env.on_message(&env.msg)?;
-                    self.queue.extend(out);
-                }
-                Endpoint::Agent(i) => {
-                    let agent =
-                        self.agents.get_mut(i as usize).ok_or_else(|| anyhow!("message to unknown agent {i}"))?;
-                    let mut out = Vec::new();
-                    agent.on_message(env.msg, &mut out).map_err(|e| anyhow!("agent {i}: {e}"))?;
-                    self.queue.extend(out);
-                }
-                Endpoint::Coordinator => {
-                    if self.schedule.on_message(&env.msg)? {
-                        if !self.queue.is_empty() {
-                            bail!("{} messages still in flight at the end of a phase", self.queue.len());
+        env.handle(&msg, out)?;
+        // Every node writes into the one outbox and hands the buffers of what it has read to
+        // its spares, so the buffers circulate and a step allocates nothing. The router
+        // delivers one generation of messages while their handlers queue the next (swapping
+        // the two buffers): first in, first out, and no message is moved on the way.
+        loop {
+            out.swap_queue(batch);
+            if batch.is_empty() {
+                bail!("the phase stalled: no message in flight and the phase is not done");
+            }
+            for k in 0..batch.len() {
+                *messages += 1;
+                let envelope = &mut batch[k];
+                match envelope.to {
+                    Endpoint::Env => env.handle(&envelope.msg, out)?,
+                    Endpoint::Agent(i) => {
+                        let agent =
+                            agents.get_mut(i as usize).ok_or_else(|| anyhow!("message to unknown agent {i}"))?;
+                        agent.on_message(&mut envelope.msg, out).map_err(|e| anyhow!("agent {i}: {e}"))?;
+                    }
+                    Endpoint::Coordinator => {
+                        if schedule.on_message(&envelope.msg)? {
+                            let in_flight = batch.len() - k - 1 + out.len();
+                            if in_flight > 0 {
+                                bail!("{in_flight} messages still in flight at the end of a phase");
+                            }
+                            batch.clear();
+                            return Ok(Some(kind));
                         }
-                        return Ok(Some(kind));
                     }
                 }
+                envelope.msg.recycle(&mut out.spares);
             }
+            batch.clear();
         }
-        bail!("the phase stalled: no message in flight and the phase is not done")
     }
 
     /// Runs every phase, calling `progress` after each.

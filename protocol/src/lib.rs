@@ -10,6 +10,7 @@ pub mod config;
 pub mod grid;
 pub mod message;
 pub mod observation;
+pub mod outbox;
 pub mod process;
 pub mod transport;
 pub mod wire;
@@ -18,6 +19,7 @@ pub use config::{CaptureSupport, ConfigError, PenaltyReplacement, WorldConfig};
 pub use grid::{Action, Grid, Offset, Pos, NUM_ACTIONS};
 pub use message::*;
 pub use observation::{Feature, FeatureVec, Observation, FEATURE_SLOTS, NO_VALUE};
+pub use outbox::{Outbox, Spare, Spares};
 
 /// Largest number of predators (agents) the protocol carries. Fixed so that per-lane records
 /// are plain fixed-size data that can later be sent without serialisation.

@@ -318,12 +318,10 @@ impl Transport {
         Ok(())
     }
 
-    /// Sends every envelope, in order.
-    pub fn send_all(&mut self, envelopes: Vec<crate::message::Envelope>) -> Result<(), TransportError> {
-        for e in envelopes {
-            self.send(e.to, &e.msg)?;
-        }
-        Ok(())
+    /// Sends every queued message of `out`, in order, and hands their buffers back to
+    /// `out.spares`.
+    pub fn send_all(&mut self, out: &mut crate::Outbox) -> Result<(), TransportError> {
+        out.flush(|e| self.send(e.to, &e.msg))
     }
 
     /// The bytes of the next waiting message, if any, handed to `f` (no decoding).

@@ -1,0 +1,221 @@
+//! Where handlers write what they send, and the spare buffers messages are built from.
+//!
+//! Every message of a step carries per-lane arrays. Building them from fresh `Vec`s cost about
+//! thirty heap allocations a training step; instead a receiver hands the arrays of a message
+//! it has consumed back to the [`Spares`] of its [`Outbox`] ([`Message::recycle`]), and a
+//! sender takes its arrays from there. In one process the router owns one outbox for every
+//! node, so the arrays circulate and a step in steady state allocates nothing; a process
+//! keeps its own.
+
+use crate::message::{Envelope, FactorBatch, LaneContribution, LaneDecision, LaneObservation, Message, Observations};
+use crate::{Endpoint, MAX_AGENTS};
+
+/// Spare buffers kept per element type: at most this many each (enough for a step's
+/// messages; more would only hold memory).
+const KEEP: usize = 64;
+
+/// A buffer type [`Spares`] keeps.
+pub trait Spare: Default {
+    /// Where spares of this type are kept.
+    fn stack(spares: &mut Spares) -> &mut Vec<Self>;
+    /// Empties the buffer, keeping its capacity.
+    fn clean(&mut self);
+}
+
+/// Spare buffers, emptied, with their capacity.
+#[derive(Debug, Default)]
+pub struct Spares {
+    u8s: Vec<Vec<u8>>,
+    u32s: Vec<Vec<u32>>,
+    f64s: Vec<Vec<f64>>,
+    joints: Vec<Vec<[u8; MAX_AGENTS]>>,
+    observations: Vec<Vec<LaneObservation>>,
+    decisions: Vec<Vec<LaneDecision>>,
+    contributions: Vec<Vec<LaneContribution>>,
+    batches: Vec<FactorBatch>,
+}
+
+macro_rules! spare_vec {
+    ($t:ty, $field:ident) => {
+        impl Spare for Vec<$t> {
+            fn stack(spares: &mut Spares) -> &mut Vec<Self> {
+                &mut spares.$field
+            }
+            fn clean(&mut self) {
+                self.clear();
+            }
+        }
+    };
+}
+
+spare_vec!(u8, u8s);
+spare_vec!(u32, u32s);
+spare_vec!(f64, f64s);
+spare_vec!([u8; MAX_AGENTS], joints);
+spare_vec!(LaneObservation, observations);
+spare_vec!(LaneDecision, decisions);
+spare_vec!(LaneContribution, contributions);
+
+impl Spare for FactorBatch {
+    fn stack(spares: &mut Spares) -> &mut Vec<Self> {
+        &mut spares.batches
+    }
+    fn clean(&mut self) {
+        self.clear();
+    }
+}
+
+impl Spares {
+    /// An empty buffer, a spare one if there is one.
+    pub fn take<T: Spare>(&mut self) -> T {
+        T::stack(self).pop().unwrap_or_default()
+    }
+
+    /// A buffer holding a copy of `items`.
+    pub fn copy_of<T: Copy>(&mut self, items: &[T]) -> Vec<T>
+    where
+        Vec<T>: Spare,
+    {
+        let mut v: Vec<T> = self.take();
+        v.extend_from_slice(items);
+        v
+    }
+
+    /// Keeps `buffer` for a later [`Spares::take`] (dropped if enough are kept, or if it never
+    /// allocated).
+    pub fn give<T: Spare + HasCapacity>(&mut self, mut buffer: T) {
+        if !buffer.has_capacity() {
+            return;
+        }
+        let stack = T::stack(self);
+        if stack.len() < KEEP {
+            buffer.clean();
+            stack.push(buffer);
+        }
+    }
+}
+
+/// Whether a buffer holds memory worth keeping.
+pub trait HasCapacity {
+    /// True if it has allocated.
+    fn has_capacity(&self) -> bool;
+}
+
+impl<T> HasCapacity for Vec<T> {
+    fn has_capacity(&self) -> bool {
+        self.capacity() > 0
+    }
+}
+
+impl HasCapacity for FactorBatch {
+    fn has_capacity(&self) -> bool {
+        self.values.capacity() > 0
+            || self.factors.capacity() > 0
+            || self.lane_start.capacity() > 0
+            || self.constants.capacity() > 0
+    }
+}
+
+impl Message {
+    /// Hands this message's buffers to `spares` (what a receiver does once it has read it),
+    /// leaving it with empty arrays.
+    pub fn recycle(&mut self, spares: &mut Spares) {
+        use std::mem::take;
+        match self {
+            Message::Observations(m) => m.recycle(spares),
+            Message::Actions(m) => spares.give(take(&mut m.lanes)),
+            Message::Factors(m) => {
+                spares.give(take(&mut m.batch));
+                spares.give(take(&mut m.contributions));
+            }
+            Message::Assignment(m) => {
+                spares.give(take(&mut m.lanes));
+                spares.give(take(&mut m.deltas));
+            }
+            Message::Decisions(m) => spares.give(take(&mut m.lanes)),
+            Message::Contributions(m) => spares.give(take(&mut m.lanes)),
+            Message::Deltas(m) => spares.give(take(&mut m.lanes)),
+            // Control messages: once a phase or a run, not worth keeping.
+            _ => {}
+        }
+    }
+}
+
+impl Observations {
+    /// Hands this message's buffers to `spares`, leaving it with empty arrays.
+    pub fn recycle(&mut self, spares: &mut Spares) {
+        spares.give(std::mem::take(&mut self.lane_ids));
+        spares.give(std::mem::take(&mut self.lanes));
+    }
+}
+
+/// What a handler sends, in order, and the spare buffers to build it from.
+#[derive(Debug, Default)]
+pub struct Outbox {
+    envelopes: Vec<Envelope>,
+    /// Buffers to build messages from, and to hand consumed messages' buffers to.
+    pub spares: Spares,
+}
+
+impl Outbox {
+    /// An empty outbox.
+    pub fn new() -> Outbox {
+        Outbox::default()
+    }
+
+    /// Queues `msg` for `to`.
+    pub fn send(&mut self, to: Endpoint, msg: Message) {
+        self.envelopes.push(Envelope { to, msg });
+    }
+
+    /// Queues an envelope.
+    pub fn push(&mut self, envelope: Envelope) {
+        self.envelopes.push(envelope);
+    }
+
+    /// Messages queued.
+    pub fn len(&self) -> usize {
+        self.envelopes.len()
+    }
+
+    /// Whether nothing is queued.
+    pub fn is_empty(&self) -> bool {
+        self.envelopes.is_empty()
+    }
+
+    /// The queued messages, in order.
+    pub fn envelopes(&self) -> &[Envelope] {
+        &self.envelopes
+    }
+
+    /// Takes the queued messages out, in order (the outbox keeps its capacity).
+    pub fn drain(&mut self) -> std::vec::Drain<'_, Envelope> {
+        self.envelopes.drain(..)
+    }
+
+    /// Hands every queued message, in order, to `deliver`, then its buffers to the spares;
+    /// stops at the first error (the rest are dropped).
+    pub fn flush<E>(&mut self, mut deliver: impl FnMut(&Envelope) -> Result<(), E>) -> Result<(), E> {
+        let mut result = Ok(());
+        for mut e in self.envelopes.drain(..) {
+            if result.is_ok() {
+                result = deliver(&e);
+            }
+            e.msg.recycle(&mut self.spares);
+        }
+        result
+    }
+
+    /// Swaps the queued messages with `batch` (which must be empty): how a router takes one
+    /// generation of messages out for delivery while their handlers queue the next, keeping
+    /// both buffers. Delivering generation after generation is first-in first-out.
+    pub fn swap_queue(&mut self, batch: &mut Vec<Envelope>) {
+        debug_assert!(batch.is_empty());
+        std::mem::swap(&mut self.envelopes, batch);
+    }
+
+    /// Takes the queued messages out as a `Vec` (allocates; for tests and control paths).
+    pub fn take(&mut self) -> Vec<Envelope> {
+        std::mem::take(&mut self.envelopes)
+    }
+}
