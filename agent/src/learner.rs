@@ -167,7 +167,7 @@ fn store_once<T>(
 }
 
 /// Empties every slot, handing what they held to `spares`.
-fn recycle_slots<T: Spare + protocol::outbox::HasCapacity>(slots: &mut [Option<T>], spares: &mut Spares) {
+fn recycle_slots<T: Spare>(slots: &mut [Option<T>], spares: &mut Spares) {
     for slot in slots.iter_mut() {
         if let Some(v) = slot.take() {
             spares.give(v);

@@ -4,8 +4,9 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
+use protocol::alloc_count::SteadyCount;
 use protocol::transport::{Transport, WaitConfig};
-use protocol::{Control, Endpoint, Header, Hello, Message, Tables};
+use protocol::{Control, Endpoint, Header, Hello, Message, Spares, Tables};
 use serde::{Deserialize, Serialize};
 use tracing::info;
 
@@ -34,8 +35,8 @@ impl protocol::process::HasProcessCommon for AgentProcessConfig {
     }
 }
 
-fn recv(t: &mut Transport, timeout: std::time::Duration, what: &str) -> Result<Message, String> {
-    t.recv_valid(timeout, &|| what.to_string()).map_err(|e| e.to_string())
+fn recv(t: &mut Transport, timeout: std::time::Duration, what: &str, spares: &mut Spares) -> Result<Message, String> {
+    t.recv_valid_into(timeout, &|| what.to_string(), spares).map_err(|e| e.to_string())
 }
 
 /// Runs one agent until the coordinator says shut down.
@@ -57,7 +58,7 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
     let mut early = Vec::new();
     let topology = loop {
         let idle = t.idle_timeout();
-        match recv(&mut t, idle, "the topology from the coordinator")? {
+        match recv(&mut t, idle, "the topology from the coordinator", &mut Spares::default())? {
             Message::Topology(info) => break Topology { actions: info.actions, scopes: info.scopes },
             other => early.push(other),
         }
@@ -65,6 +66,7 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
     let mut agent: Agent = s.build(rules.clone(), topology).map_err(|e| e.to_string())?;
     info!(members = ?agent.rules().map(|r| r.members.clone()), "topology received");
     let mut out = protocol::Outbox::new();
+    let mut steady = SteadyCount::default();
     let mut phases = 0u64;
     let mut pending = early.into_iter();
     loop {
@@ -72,17 +74,27 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
             Some(m) => m,
             None if agent.in_phase() => {
                 let step = t.step_timeout();
-                recv(&mut t, step, "the next message of the step")?
+                recv(&mut t, step, "the next message of the step", &mut out.spares)?
             }
             None => {
                 let idle = t.idle_timeout();
-                recv(&mut t, idle, "the next phase")?
+                recv(&mut t, idle, "the next phase", &mut out.spares)?
             }
         };
         match &mut msg {
             Message::Control(c) => match c.control {
                 Control::Shutdown => {
-                    info!(phases, agent_steps = agent.steps_done(), sent = t.sent, received = t.received, "shutdown");
+                    steady.close(agent.steps_done());
+                    info!(
+                        phases,
+                        agent_steps = agent.steps_done(),
+                        sent = t.sent,
+                        received = t.received,
+                        steady_steps = steady.steps,
+                        steady_allocations = steady.allocations,
+                        "shutdown; allocations per training step in steady state: {}",
+                        steady.per_step().map_or("not measured".into(), |a| format!("{a:.4}"))
+                    );
                     return Ok(());
                 }
                 Control::Export => {
@@ -93,6 +105,7 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
             },
             Message::PhaseStart(p) => {
                 info!(phase = p.header.phase, kind = ?p.kind, lanes = p.lanes.len(), "phase");
+                steady.phase_start(matches!(p.kind, protocol::PhaseKind::Train { .. }), agent.steps_done());
                 phases += 1;
                 agent.on_message(&mut msg, &mut out).map_err(|e| format!("agent {}: {e}", s.me))?;
             }

@@ -54,7 +54,11 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
         }
         let timeout = if in_phase { t.step_timeout() } else { t.idle_timeout() };
         let mut msg = t
-            .recv_valid(timeout, &|| format!("the agents' actions or the next phase ({:?})", env.current_step()))
+            .recv_valid_into(
+                timeout,
+                &|| format!("the agents' actions or the next phase ({:?})", env.current_step()),
+                &mut out.spares,
+            )
             .map_err(|e| e.to_string())?;
         if let Message::Control(c) = &msg {
             if c.control == Control::Shutdown {

@@ -131,6 +131,128 @@ pub fn table_baseline(joint: bool, episodes: u64, seed: u64) -> Throughput {
     Throughput { name: name.into(), lanes: 1, steps, seconds, steps_per_second: steps as f64 / seconds }
 }
 
+/// A hand-written SCQ loop for 2 predators: the same world, the same compiled rules and the
+/// same update (Eq. 9 and Eq. 10, one greedy joint action a step serving both the update and
+/// the next action) written directly, without messages, lanes or state machines. The greedy
+/// joint action comes from summing both agents' conditioned payoff functions into one table
+/// over the joint actions. What the engine's SCQ costs above this is the engine.
+pub fn scq_baseline(episodes: u64, seed: u64) -> Result<Throughput> {
+    use agent::rules::{ConditionScratch, NO_BUCKET};
+    use protocol::{FactorBatch, MAX_AGENTS};
+    let cfg = ExperimentConfig { method: "scq".into(), ..ExperimentConfig::default() };
+    let compiled = crate::experiment::compile_all(&cfg)?;
+    if compiled.len() != 2 {
+        return Err(anyhow!("the hand-written SCQ loop is written for 2 predators"));
+    }
+    let grid = cfg.world.grid();
+    let radius = cfg.rules.coordination_radius;
+    let (alpha, gamma, eps) = (cfg.learning.alpha, cfg.learning.gamma, cfg.learning.epsilon);
+    let mut values: Vec<Vec<f64>> = compiled.iter().map(|c| c.initial.clone()).collect();
+    let np: Vec<usize> = compiled.iter().map(|c| c.patterns()).collect();
+    let mut buckets: Vec<Vec<u32>> = np.iter().map(|&p| vec![NO_BUCKET; p]).collect();
+    let mut next_buckets = buckets.clone();
+    let mut batch = FactorBatch::default();
+    let mut scratch = ConditionScratch::default();
+    let mut w = PredatorPrey::new(&cfg.world, seed);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0x5C0);
+    let na = NUM_ACTIONS;
+    let observe = |w: &PredatorPrey, b: &mut [Vec<u32>]| {
+        for (i, c) in compiled.iter().enumerate() {
+            c.matching(&w.observe(i).features(grid, radius), &mut b[i]);
+        }
+    };
+    // The greedy joint action in the state of `b`: the conditioned payoffs summed over a 5×5 table.
+    let mut greedy = |b: &[Vec<u32>], values: &[Vec<f64>]| -> [u8; MAX_AGENTS] {
+        let mut q = [0.0f64; NUM_ACTIONS * NUM_ACTIONS];
+        for (i, c) in compiled.iter().enumerate() {
+            batch.clear();
+            c.condition_into(&b[i], &values[i], &mut batch, &mut scratch);
+            for h in &batch.factors {
+                let t = &batch.values[h.offset as usize..];
+                match h.agents() {
+                    [] => q.iter_mut().for_each(|x| *x += t[0]),
+                    [a] => {
+                        for (k, x) in q.iter_mut().enumerate() {
+                            *x += t[if *a == 0 { k / na } else { k % na }];
+                        }
+                    }
+                    _ => q.iter_mut().zip(t).for_each(|(x, v)| *x += v),
+                }
+            }
+        }
+        let mut best = 0;
+        for k in 1..q.len() {
+            if q[k] > q[best] {
+                best = k;
+            }
+        }
+        let mut joint = [0u8; MAX_AGENTS];
+        joint[0] = (best / na) as u8;
+        joint[1] = (best % na) as u8;
+        joint
+    };
+    // Eq. 9: every agent's Q_i in the state of `b` and joint action `joint`.
+    let q_of = |b: &[Vec<u32>], values: &[Vec<f64>], joint: &[u8]| -> [f64; 2] {
+        let mut q = [0.0; 2];
+        for (i, c) in compiled.iter().enumerate() {
+            c.for_each_active(&b[i], joint, |r, scope| {
+                let share = values[i][r] / scope.len as f64;
+                for &m in scope.as_slice() {
+                    q[m as usize] += share;
+                }
+            });
+        }
+        q
+    };
+    let t = Instant::now();
+    let mut steps = 0u64;
+    for _ in 0..episodes {
+        w.reset_random();
+        observe(&w, &mut buckets);
+        let mut a_star = greedy(&buckets, &values);
+        loop {
+            let mut joint = a_star;
+            for a in joint[..2].iter_mut() {
+                if rng.random_bool(eps) {
+                    *a = rng.random_range(0..na) as u8;
+                }
+            }
+            let out = w.step(&[Action::ALL[joint[0] as usize], Action::ALL[joint[1] as usize]]);
+            steps += 1;
+            let q = q_of(&buckets, &values, &joint);
+            let mut delta = [out.rewards[0] - q[0], out.rewards[1] - q[1]];
+            if !out.done {
+                observe(&w, &mut next_buckets);
+                a_star = greedy(&next_buckets, &values);
+                let q_next = q_of(&next_buckets, &values, &a_star);
+                for i in 0..2 {
+                    delta[i] += gamma * q_next[i];
+                }
+            }
+            // Eq. 10 on the rules active in (s, a).
+            for (i, c) in compiled.iter().enumerate() {
+                let v = &mut values[i];
+                c.for_each_active(&buckets[i], &joint, |r, scope| {
+                    let sum: f64 = scope.as_slice().iter().map(|&m| delta[m as usize]).sum();
+                    v[r] += alpha * sum;
+                });
+            }
+            if out.done {
+                break;
+            }
+            std::mem::swap(&mut buckets, &mut next_buckets);
+        }
+    }
+    let seconds = t.elapsed().as_secs_f64();
+    Ok(Throughput {
+        name: "scq (hand-written)".into(),
+        lanes: 1,
+        steps,
+        seconds,
+        steps_per_second: steps as f64 / seconds,
+    })
+}
+
 /// `scq bench`.
 pub fn bench(methods: &[String], episodes: u64, runs: u16, full: bool) -> Result<()> {
     let mut rows = Vec::new();
@@ -141,6 +263,7 @@ pub fn bench(methods: &[String], episodes: u64, runs: u16, full: bool) -> Result
             rows.push(engine_throughput(m, per_lane, lanes)?);
         }
     }
+    rows.push(scq_baseline(episodes, 7)?);
     rows.push(table_baseline(true, episodes, 7));
     rows.push(table_baseline(false, episodes, 7));
     println!("{:<28} {:>6} {:>12} {:>9} {:>14}", "method", "lanes", "steps", "seconds", "M steps/s");

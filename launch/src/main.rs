@@ -181,6 +181,10 @@ fn print_summary(s: &coordinator::results::Summary, extra: &str, place: &str) {
     );
 }
 
+/// Counts heap allocations, so that processes can report what their steps cost.
+#[global_allocator]
+static ALLOCATOR: protocol::alloc_count::CountingAllocator = protocol::alloc_count::CountingAllocator;
+
 fn main() {
     if let Err(e) = run() {
         eprintln!("error: {e:#}");

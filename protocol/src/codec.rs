@@ -41,6 +41,14 @@ pub fn encode<T: Serialize>(value: &T, what: &'static str) -> Result<Vec<u8>, Co
     bincode::serde::encode_to_vec(value, config()).map_err(|source| CodecError::Encode { what, source })
 }
 
+/// Encodes a value into `out` (cleared first; its capacity is reused).
+pub fn encode_into<T: Serialize>(value: &T, out: &mut Vec<u8>, what: &'static str) -> Result<(), CodecError> {
+    out.clear();
+    bincode::serde::encode_into_std_write(value, out, config())
+        .map_err(|source| CodecError::Encode { what, source })?;
+    Ok(())
+}
+
 /// Decodes a value that must fill `bytes` exactly.
 pub fn decode<T: DeserializeOwned>(bytes: &[u8], what: &'static str) -> Result<T, CodecError> {
     let (v, used) =

@@ -5,6 +5,7 @@
 //! it is turned into rule features, the messages of the variable-elimination and learning
 //! protocol (each carrying many *lanes*), and the one codec module.
 
+pub mod alloc_count;
 pub mod codec;
 pub mod config;
 pub mod grid;

@@ -7,7 +7,9 @@
 //! node, so the arrays circulate and a step in steady state allocates nothing; a process
 //! keeps its own.
 
-use crate::message::{Envelope, FactorBatch, LaneContribution, LaneDecision, LaneObservation, Message, Observations};
+use crate::message::{
+    Envelope, FactorBatch, FactorHeader, LaneContribution, LaneDecision, LaneObservation, Message, Observations,
+};
 use crate::{Endpoint, MAX_AGENTS};
 
 /// Spare buffers kept per element type: at most this many each (enough for a step's
@@ -16,10 +18,11 @@ const KEEP: usize = 64;
 
 /// A buffer type [`Spares`] keeps.
 pub trait Spare: Default {
-    /// Where spares of this type are kept.
-    fn stack(spares: &mut Spares) -> &mut Vec<Self>;
-    /// Empties the buffer, keeping its capacity.
-    fn clean(&mut self);
+    /// An empty buffer, a spare one if there is one.
+    fn take_from(spares: &mut Spares) -> Self;
+    /// Keeps the buffer's memory for a later [`Spare::take_from`] (dropped if enough are kept,
+    /// or if it never allocated).
+    fn give_to(self, spares: &mut Spares);
 }
 
 /// Spare buffers, emptied, with their capacity.
@@ -29,20 +32,23 @@ pub struct Spares {
     u32s: Vec<Vec<u32>>,
     f64s: Vec<Vec<f64>>,
     joints: Vec<Vec<[u8; MAX_AGENTS]>>,
+    headers: Vec<Vec<FactorHeader>>,
     observations: Vec<Vec<LaneObservation>>,
     decisions: Vec<Vec<LaneDecision>>,
     contributions: Vec<Vec<LaneContribution>>,
-    batches: Vec<FactorBatch>,
 }
 
 macro_rules! spare_vec {
     ($t:ty, $field:ident) => {
         impl Spare for Vec<$t> {
-            fn stack(spares: &mut Spares) -> &mut Vec<Self> {
-                &mut spares.$field
+            fn take_from(spares: &mut Spares) -> Self {
+                spares.$field.pop().unwrap_or_default()
             }
-            fn clean(&mut self) {
-                self.clear();
+            fn give_to(mut self, spares: &mut Spares) {
+                if self.capacity() > 0 && spares.$field.len() < KEEP {
+                    self.clear();
+                    spares.$field.push(self);
+                }
             }
         }
     };
@@ -52,23 +58,34 @@ spare_vec!(u8, u8s);
 spare_vec!(u32, u32s);
 spare_vec!(f64, f64s);
 spare_vec!([u8; MAX_AGENTS], joints);
+spare_vec!(FactorHeader, headers);
 spare_vec!(LaneObservation, observations);
 spare_vec!(LaneDecision, decisions);
 spare_vec!(LaneContribution, contributions);
 
+/// A batch is kept as its four arrays, so that a batch decoded from bytes (array by array) and
+/// one built here draw on the same buffers.
 impl Spare for FactorBatch {
-    fn stack(spares: &mut Spares) -> &mut Vec<Self> {
-        &mut spares.batches
+    fn take_from(spares: &mut Spares) -> Self {
+        FactorBatch {
+            lane_start: spares.take(),
+            factors: spares.take(),
+            values: spares.take(),
+            constants: spares.take(),
+        }
     }
-    fn clean(&mut self) {
-        self.clear();
+    fn give_to(self, spares: &mut Spares) {
+        spares.give(self.lane_start);
+        spares.give(self.factors);
+        spares.give(self.values);
+        spares.give(self.constants);
     }
 }
 
 impl Spares {
     /// An empty buffer, a spare one if there is one.
     pub fn take<T: Spare>(&mut self) -> T {
-        T::stack(self).pop().unwrap_or_default()
+        T::take_from(self)
     }
 
     /// A buffer holding a copy of `items`.
@@ -81,38 +98,9 @@ impl Spares {
         v
     }
 
-    /// Keeps `buffer` for a later [`Spares::take`] (dropped if enough are kept, or if it never
-    /// allocated).
-    pub fn give<T: Spare + HasCapacity>(&mut self, mut buffer: T) {
-        if !buffer.has_capacity() {
-            return;
-        }
-        let stack = T::stack(self);
-        if stack.len() < KEEP {
-            buffer.clean();
-            stack.push(buffer);
-        }
-    }
-}
-
-/// Whether a buffer holds memory worth keeping.
-pub trait HasCapacity {
-    /// True if it has allocated.
-    fn has_capacity(&self) -> bool;
-}
-
-impl<T> HasCapacity for Vec<T> {
-    fn has_capacity(&self) -> bool {
-        self.capacity() > 0
-    }
-}
-
-impl HasCapacity for FactorBatch {
-    fn has_capacity(&self) -> bool {
-        self.values.capacity() > 0
-            || self.factors.capacity() > 0
-            || self.lane_start.capacity() > 0
-            || self.constants.capacity() > 0
+    /// Keeps `buffer` for a later [`Spares::take`].
+    pub fn give<T: Spare>(&mut self, buffer: T) {
+        buffer.give_to(self);
     }
 }
 

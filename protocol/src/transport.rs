@@ -172,6 +172,8 @@ pub struct Transport {
     pub sent: u64,
     /// Messages received.
     pub received: u64,
+    /// The encoding of the message being sent (kept between sends).
+    encoded: Vec<u8>,
 }
 
 const BUFFER: usize = 16;
@@ -210,6 +212,7 @@ impl Transport {
             last_liveness: Instant::now(),
             sent: 0,
             received: 0,
+            encoded: Vec::new(),
         })
     }
 
@@ -276,13 +279,13 @@ impl Transport {
     pub fn send(&mut self, to: Endpoint, msg: &Message) -> Result<(), TransportError> {
         let me = self.me;
         let kind = msg.kind();
-        let bytes = codec::encode(msg, "message").map_err(|e| TransportError::Send {
-            who: me,
-            to,
-            kind,
-            what: e.to_string(),
-        })?;
-        self.send_bytes(to, &bytes, kind)
+        // Encoded into one buffer kept for the purpose: sending allocates nothing.
+        let mut bytes = std::mem::take(&mut self.encoded);
+        let result = codec::encode_into(msg, &mut bytes, "message")
+            .map_err(|e| TransportError::Send { who: me, to, kind, what: e.to_string() })
+            .and_then(|()| self.send_bytes(to, &bytes, kind));
+        self.encoded = bytes;
+        result
     }
 
     /// Sends an already encoded message (also the raw floor measured by `scq bench --ipc`).
@@ -333,8 +336,15 @@ impl Transport {
 
     /// A message if one is waiting.
     pub fn try_recv(&mut self) -> Result<Option<Message>, TransportError> {
+        self.try_recv_into(&mut crate::Spares::default())
+    }
+
+    /// A message if one is waiting, its lane arrays taken from `spares` (the buffers of
+    /// messages already consumed) so that receiving allocates nothing.
+    pub fn try_recv_into(&mut self, spares: &mut crate::Spares) -> Result<Option<Message>, TransportError> {
         let me = self.me;
-        let decoded = self.try_recv_bytes(|b| codec::decode::<Message>(b, "message"))?;
+        let decoded =
+            self.try_recv_bytes(|b| crate::wire::with_spares(spares, || codec::decode::<Message>(b, "message")))?;
         let Some(decoded) = decoded else { return Ok(None) };
         let msg = decoded.map_err(|source| TransportError::Codec { who: me, source })?;
         msg.check(self.run_id).map_err(|source| TransportError::Rejected { who: me, source })?;
@@ -360,7 +370,17 @@ impl Transport {
     /// Waits up to `timeout` for the next message (bounded spin, then yield, then blocking
     /// slices with liveness checks); `waiting_for` names what is awaited, for the stall error.
     pub fn recv(&mut self, timeout: Duration, waiting_for: &dyn Fn() -> String) -> Result<Message, TransportError> {
-        self.wait_for(timeout, waiting_for, |t| t.try_recv())
+        self.recv_into(timeout, waiting_for, &mut crate::Spares::default())
+    }
+
+    /// Like [`Transport::recv`], decoding into buffers taken from `spares`.
+    pub fn recv_into(
+        &mut self,
+        timeout: Duration,
+        waiting_for: &dyn Fn() -> String,
+        spares: &mut crate::Spares,
+    ) -> Result<Message, TransportError> {
+        self.wait_for(timeout, waiting_for, |t| t.try_recv_into(spares))
     }
 
     /// Like [`Transport::recv`], but a message of another run or protocol version is logged as
@@ -370,8 +390,18 @@ impl Transport {
         timeout: Duration,
         waiting_for: &dyn Fn() -> String,
     ) -> Result<Message, TransportError> {
+        self.recv_valid_into(timeout, waiting_for, &mut crate::Spares::default())
+    }
+
+    /// Like [`Transport::recv_valid`], decoding into buffers taken from `spares`.
+    pub fn recv_valid_into(
+        &mut self,
+        timeout: Duration,
+        waiting_for: &dyn Fn() -> String,
+        spares: &mut crate::Spares,
+    ) -> Result<Message, TransportError> {
         loop {
-            match self.recv(timeout, waiting_for) {
+            match self.recv_into(timeout, waiting_for, spares) {
                 Err(TransportError::Rejected { source, .. }) => tracing::error!("rejected a message: {source}"),
                 other => return other,
             }

@@ -153,23 +153,55 @@ impl Wire for FactorHeader {
     }
 }
 
+thread_local! {
+    /// The spare buffers decoding takes its arrays from (see [`with_spares`]).
+    static DECODE_SPARES: std::cell::RefCell<crate::Spares> = std::cell::RefCell::new(crate::Spares::default());
+    /// The byte block an array is written to before the serializer copies it.
+    static ENCODE_SCRATCH: std::cell::RefCell<Vec<u8>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Runs `f` (a decode) with its lane arrays taken from `spares` instead of fresh allocations:
+/// how a process decodes a step's message into the buffers of the messages it has consumed.
+pub fn with_spares<R>(spares: &mut crate::Spares, f: impl FnOnce() -> R) -> R {
+    DECODE_SPARES.with(|d| std::mem::swap(&mut *d.borrow_mut(), spares));
+    let r = f();
+    DECODE_SPARES.with(|d| std::mem::swap(&mut *d.borrow_mut(), spares));
+    r
+}
+
 /// `#[serde(with = "crate::wire::lanes")]` for a `Vec<T: Wire>`.
 pub mod lanes {
     use super::*;
+    use crate::Spare;
 
     /// Writes the array as one byte block.
     pub fn serialize<T: Wire, S: Serializer>(v: &[T], s: S) -> Result<S::Ok, S::Error> {
-        let mut buf = Vec::with_capacity(v.len() * T::SIZE);
-        for x in v {
-            x.put(&mut buf);
-        }
-        s.serialize_bytes(&buf)
+        ENCODE_SCRATCH.with(|scratch| {
+            // A nested use (a serializer calling back into here) gets a fresh buffer.
+            let mut own = Vec::new();
+            let mut guard = scratch.try_borrow_mut();
+            let buf = match guard.as_mut() {
+                Ok(b) => &mut **b,
+                Err(_) => &mut own,
+            };
+            buf.clear();
+            for x in v {
+                x.put(buf);
+            }
+            s.serialize_bytes(buf)
+        })
     }
 
     /// Reads an array written by [`serialize`].
-    pub fn deserialize<'de, T: Wire, D: Deserializer<'de>>(d: D) -> Result<Vec<T>, D::Error> {
+    pub fn deserialize<'de, T: Wire, D: Deserializer<'de>>(d: D) -> Result<Vec<T>, D::Error>
+    where
+        Vec<T>: Spare,
+    {
         struct V<T>(std::marker::PhantomData<T>);
-        impl<'de, T: Wire> Visitor<'de> for V<T> {
+        impl<'de, T: Wire> Visitor<'de> for V<T>
+        where
+            Vec<T>: Spare,
+        {
             type Value = Vec<T>;
             fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
                 write!(f, "a byte block of {}-byte lane records", T::SIZE)
@@ -178,7 +210,13 @@ pub mod lanes {
                 if !b.len().is_multiple_of(T::SIZE) {
                     return Err(E::custom(format!("{} bytes are not whole {}-byte lane records", b.len(), T::SIZE)));
                 }
-                b.chunks_exact(T::SIZE).map(|c| T::get(c).map_err(E::custom)).collect()
+                let mut v: Vec<T> =
+                    DECODE_SPARES.with(|d| d.try_borrow_mut().map(|mut s| s.take()).unwrap_or_default());
+                v.reserve(b.len() / T::SIZE);
+                for c in b.chunks_exact(T::SIZE) {
+                    v.push(T::get(c).map_err(E::custom)?);
+                }
+                Ok(v)
             }
             fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Vec<T>, A::Error> {
                 let mut b = Vec::new();

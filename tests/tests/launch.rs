@@ -212,3 +212,41 @@ fn two_launches_at_once_do_not_cross() {
         }
     }
 }
+
+#[test]
+fn agent_processes_allocate_nothing_per_training_step() {
+    for method in ["scq", "mdp", "il"] {
+        let dir = scratch(&format!("alloc-{method}"));
+        run_ok(&[
+            "launch",
+            "--method",
+            method,
+            "--runs",
+            "2",
+            "--episodes",
+            "600",
+            "--quiet",
+            "--set",
+            "schedule.test_interval=100",
+            "--set",
+            "schedule.test_repeats=1",
+            "--set",
+            "starts.count=2",
+            "--out",
+            dir.to_str().unwrap(),
+        ]);
+        for agent in ["agent-0", "agent-1"] {
+            let log = dir.join("logs").join(format!("{agent}.log"));
+            let field = |name: &str| -> u64 {
+                log_field(&log, name).and_then(|v| v.parse().ok()).unwrap_or_else(|| panic!("{agent}.log lacks {name}"))
+            };
+            let (steps, allocations) = (field("steady_steps="), field("steady_allocations="));
+            assert!(steps > 1_000, "{method} {agent}: only {steps} steps counted");
+            // A phase's own bookkeeping allocates a little; none may come per step.
+            assert!(
+                (allocations as f64) < 0.01 * steps as f64,
+                "{method} {agent}: {allocations} heap allocations in {steps} training steps"
+            );
+        }
+    }
+}
