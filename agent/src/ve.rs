@@ -435,17 +435,15 @@ impl Eliminator {
             }
             for (k, batch) in sends.into_iter().enumerate() {
                 let contributions = out.spares.take();
-                out.send(
-                    Endpoint::Agent(self.local_to[k]),
-                    Message::Factors(Factors {
-                        header,
-                        from: self.me,
-                        to: self.local_to[k],
-                        round: FactorRound::Local,
-                        batch,
-                        contributions,
-                    }),
-                );
+                let msg = Message::Factors(out.spares.factors(Factors {
+                    header,
+                    from: self.me,
+                    to: self.local_to[k],
+                    round: FactorRound::Local,
+                    batch,
+                    contributions,
+                }));
+                out.send(Endpoint::Agent(self.local_to[k]), msg);
             }
             out.spares.give(local);
             self.own = keep;
@@ -556,14 +554,14 @@ impl Eliminator {
             let contributions = out.spares.take();
             let env = Envelope {
                 to: Endpoint::Agent(next),
-                msg: Message::Factors(Factors {
+                msg: Message::Factors(out.spares.factors(Factors {
                     header: self.header,
                     from: self.me,
                     to: next,
                     round: FactorRound::Bundle,
                     batch: forward,
                     contributions,
-                }),
+                })),
             };
             if self.hold {
                 self.held.push(env);

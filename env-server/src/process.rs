@@ -53,7 +53,7 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
             last_beat = std::time::Instant::now();
         }
         let timeout = if in_phase { t.step_timeout() } else { t.idle_timeout() };
-        let mut msg = t
+        let msg = t
             .recv_valid_into(
                 timeout,
                 &|| format!("the agents' actions or the next phase ({:?})", env.current_step()),

@@ -27,25 +27,50 @@ pub struct Throughput {
     pub seconds: f64,
     /// Steps per second.
     pub steps_per_second: f64,
+    /// Heap allocations per training step after the first training phase (`None` where not
+    /// measured, or when the counting allocator is not installed).
+    pub allocations_per_step: Option<f64>,
 }
 
 /// Training throughput of `method` through the agent state machines (in-process driver).
 pub fn engine_throughput(method: &str, episodes: u64, runs: u16) -> Result<Throughput> {
     let cfg = ExperimentConfig { method: method.into(), ..ExperimentConfig::default() };
-    let schedule =
-        ScheduleConfig { runs, episodes, test_interval: episodes, test_repeats: 1, ..ScheduleConfig::default() };
+    let schedule = ScheduleConfig {
+        runs,
+        episodes,
+        // A few training phases, so that allocations are counted after the first.
+        test_interval: (episodes / 4).max(1),
+        test_repeats: 1,
+        ..ScheduleConfig::default()
+    };
     let starts = env_server::random_starts(&cfg.world, 1, 1);
     let mut ip = InProcess::new(&cfg, schedule, starts)?;
     let mut seconds = 0.0;
+    let (mut allocations, mut counted_steps, mut phases) = (0u64, 0u64, 0u32);
     loop {
+        let (a0, s0) = (protocol::alloc_count::allocations(), ip.training_steps());
         let t = Instant::now();
         let Some(kind) = ip.run_next_phase()? else { break };
         if matches!(kind, PhaseKind::Train { .. }) {
             seconds += t.elapsed().as_secs_f64();
+            phases += 1;
+            // The first training phase sizes the buffers.
+            if phases > 1 {
+                allocations += protocol::alloc_count::allocations() - a0;
+                counted_steps += ip.training_steps() - s0;
+            }
         }
     }
     let steps = ip.training_steps();
-    Ok(Throughput { name: method.into(), lanes: runs, steps, seconds, steps_per_second: steps as f64 / seconds })
+    let counting = protocol::alloc_count::allocations() > 0;
+    Ok(Throughput {
+        name: method.into(),
+        lanes: runs,
+        steps,
+        seconds,
+        steps_per_second: steps as f64 / seconds,
+        allocations_per_step: (counting && counted_steps > 0).then(|| allocations as f64 / counted_steps as f64),
+    })
 }
 
 /// Hand-written tabular Q-learning on the same world, without rules, messages or lanes:
@@ -128,7 +153,14 @@ pub fn table_baseline(joint: bool, episodes: u64, seed: u64) -> Throughput {
     }
     let seconds = t.elapsed().as_secs_f64();
     let name = if joint { "table-mdp (hand-written)" } else { "table-il (hand-written)" };
-    Throughput { name: name.into(), lanes: 1, steps, seconds, steps_per_second: steps as f64 / seconds }
+    Throughput {
+        name: name.into(),
+        lanes: 1,
+        steps,
+        seconds,
+        steps_per_second: steps as f64 / seconds,
+        allocations_per_step: None,
+    }
 }
 
 /// A hand-written SCQ loop for 2 predators: the same world, the same compiled rules and the
@@ -250,6 +282,7 @@ pub fn scq_baseline(episodes: u64, seed: u64) -> Result<Throughput> {
         steps,
         seconds,
         steps_per_second: steps as f64 / seconds,
+        allocations_per_step: None,
     })
 }
 
@@ -266,9 +299,35 @@ pub fn bench(methods: &[String], episodes: u64, runs: u16, full: bool) -> Result
     rows.push(scq_baseline(episodes, 7)?);
     rows.push(table_baseline(true, episodes, 7));
     rows.push(table_baseline(false, episodes, 7));
-    println!("{:<28} {:>6} {:>12} {:>9} {:>14}", "method", "lanes", "steps", "seconds", "M steps/s");
+    // Each method at 1 lane against its hand-written counterpart, measured in this same run.
+    let baseline = |name: &str| -> Option<f64> {
+        let key = match name {
+            "scq" => "scq (hand-written)",
+            "mdp" => "table-mdp (hand-written)",
+            "il" => "table-il (hand-written)",
+            _ => return None,
+        };
+        rows.iter().find(|r| r.name == key).map(|r| r.steps_per_second)
+    };
+    println!(
+        "{:<28} {:>6} {:>12} {:>9} {:>11} {:>15} {:>13}",
+        "method", "lanes", "steps", "seconds", "M steps/s", "× hand-written", "allocs/step"
+    );
     for r in &rows {
-        println!("{:<28} {:>6} {:>12} {:>9.3} {:>14.2}", r.name, r.lanes, r.steps, r.seconds, r.steps_per_second / 1e6);
+        let ratio = baseline(&r.name)
+            .filter(|_| r.lanes == 1)
+            .map_or(String::new(), |b| format!("{:.2}", r.steps_per_second / b));
+        let allocs = r.allocations_per_step.map_or(String::new(), |a| format!("{a:.3}"));
+        println!(
+            "{:<28} {:>6} {:>12} {:>9.3} {:>11.2} {:>15} {:>13}",
+            r.name,
+            r.lanes,
+            r.steps,
+            r.seconds,
+            r.steps_per_second / 1e6,
+            ratio,
+            allocs
+        );
     }
     if full {
         let cfg = ExperimentConfig {

@@ -157,9 +157,10 @@ impl InProcess {
                         }
                     }
                 }
+            }
+            for envelope in batch.drain(..) {
                 envelope.msg.recycle(&mut out.spares);
             }
-            batch.clear();
         }
     }
 

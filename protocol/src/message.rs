@@ -551,8 +551,10 @@ pub enum Message {
     Observations(Observations),
     /// agent → env.
     Actions(Actions),
-    /// agent → agent.
-    Factors(Factors),
+    /// agent → agent. Boxed: the largest message by far, which would make every message as
+    /// large; the boxes are recycled like the lane arrays (see [`crate::Spares`]).
+    #[serde(deserialize_with = "crate::wire::boxed_factors")]
+    Factors(Box<Factors>),
     /// agent → agent.
     Assignment(Assignment),
     /// agent → agent.

@@ -10,7 +10,7 @@
 use crate::message::{
     Envelope, FactorBatch, FactorHeader, LaneContribution, LaneDecision, LaneObservation, Message, Observations,
 };
-use crate::{Endpoint, MAX_AGENTS};
+use crate::{Endpoint, Factors, MAX_AGENTS};
 
 /// Spare buffers kept per element type: at most this many each (enough for a step's
 /// messages; more would only hold memory).
@@ -36,6 +36,7 @@ pub struct Spares {
     observations: Vec<Vec<LaneObservation>>,
     decisions: Vec<Vec<LaneDecision>>,
     contributions: Vec<Vec<LaneContribution>>,
+    factors: Vec<Box<Factors>>,
 }
 
 macro_rules! spare_vec {
@@ -83,6 +84,31 @@ impl Spare for FactorBatch {
 }
 
 impl Spares {
+    /// A boxed [`Factors`] message with the given fields, in a spare box if there is one.
+    pub fn factors(&mut self, fields: Factors) -> Box<Factors> {
+        match self.factors.pop() {
+            Some(mut b) => {
+                *b = fields;
+                b
+            }
+            None => Box::new(fields),
+        }
+    }
+
+    /// A spare box to decode a [`Factors`] message into (its contents are to be overwritten).
+    pub(crate) fn factors_box(&mut self) -> Option<Box<Factors>> {
+        self.factors.pop()
+    }
+
+    /// Keeps a [`Factors`] message's box and arrays.
+    pub fn give_factors(&mut self, mut f: Box<Factors>) {
+        self.give(std::mem::take(&mut f.batch));
+        self.give(std::mem::take(&mut f.contributions));
+        if self.factors.len() < KEEP {
+            self.factors.push(f);
+        }
+    }
+
     /// An empty buffer, a spare one if there is one.
     pub fn take<T: Spare>(&mut self) -> T {
         T::take_from(self)
@@ -105,24 +131,19 @@ impl Spares {
 }
 
 impl Message {
-    /// Hands this message's buffers to `spares` (what a receiver does once it has read it),
-    /// leaving it with empty arrays.
-    pub fn recycle(&mut self, spares: &mut Spares) {
-        use std::mem::take;
+    /// Hands this message's buffers to `spares` (what a receiver does once it has read it).
+    pub fn recycle(self, spares: &mut Spares) {
         match self {
-            Message::Observations(m) => m.recycle(spares),
-            Message::Actions(m) => spares.give(take(&mut m.lanes)),
-            Message::Factors(m) => {
-                spares.give(take(&mut m.batch));
-                spares.give(take(&mut m.contributions));
-            }
+            Message::Observations(mut m) => m.recycle(spares),
+            Message::Actions(m) => spares.give(m.lanes),
+            Message::Factors(m) => spares.give_factors(m),
             Message::Assignment(m) => {
-                spares.give(take(&mut m.lanes));
-                spares.give(take(&mut m.deltas));
+                spares.give(m.lanes);
+                spares.give(m.deltas);
             }
-            Message::Decisions(m) => spares.give(take(&mut m.lanes)),
-            Message::Contributions(m) => spares.give(take(&mut m.lanes)),
-            Message::Deltas(m) => spares.give(take(&mut m.lanes)),
+            Message::Decisions(m) => spares.give(m.lanes),
+            Message::Contributions(m) => spares.give(m.lanes),
+            Message::Deltas(m) => spares.give(m.lanes),
             // Control messages: once a phase or a run, not worth keeping.
             _ => {}
         }
@@ -185,7 +206,7 @@ impl Outbox {
     /// stops at the first error (the rest are dropped).
     pub fn flush<E>(&mut self, mut deliver: impl FnMut(&Envelope) -> Result<(), E>) -> Result<(), E> {
         let mut result = Ok(());
-        for mut e in self.envelopes.drain(..) {
+        for e in self.envelopes.drain(..) {
             if result.is_ok() {
                 result = deliver(&e);
             }

@@ -169,6 +169,19 @@ pub fn with_spares<R>(spares: &mut crate::Spares, f: impl FnOnce() -> R) -> R {
     r
 }
 
+/// Decodes a boxed [`Factors`](crate::Factors) message into a spare box (see [`with_spares`]).
+pub fn boxed_factors<'de, D: Deserializer<'de>>(d: D) -> Result<Box<crate::Factors>, D::Error> {
+    let fields = <crate::Factors as serde::Deserialize>::deserialize(d)?;
+    let spare = DECODE_SPARES.with(|s| s.try_borrow_mut().ok().and_then(|mut s| s.factors_box()));
+    Ok(match spare {
+        Some(mut b) => {
+            *b = fields;
+            b
+        }
+        None => Box::new(fields),
+    })
+}
+
 /// `#[serde(with = "crate::wire::lanes")]` for a `Vec<T: Wire>`.
 pub mod lanes {
     use super::*;
