@@ -90,6 +90,8 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
                         agent_steps = agent.steps_done(),
                         sent = t.sent,
                         received = t.received,
+                        wake_ups = t.wake_ups.0,
+                        wake_ups_skipped = t.wake_ups.1,
                         steady_steps = steady.steps,
                         steady_allocations = steady.allocations,
                         "shutdown; allocations per training step in steady state: {}",

@@ -186,7 +186,7 @@ pub fn eliminate(
     }
     // Per factor: my stride, the strides of the remaining agents, and the offset of the
     // current assignment of the remaining agents; on the stack for the usual few factors.
-    const INLINE: usize = 16;
+    const INLINE: usize = 8;
     if factors.len() <= INLINE {
         let mut me_stride = [0usize; INLINE];
         let mut rest_stride = [[0usize; MAX_AGENTS]; INLINE];
@@ -235,8 +235,19 @@ fn eliminate_with(
     let mut x = [0u8; MAX_AGENTS];
     let total = rest.table_len(actions);
     for _ in 0..total {
-        for (f, b) in base.iter_mut().enumerate() {
-            *b = (0..rest_agents.len()).map(|k| x[k] as usize * rest_stride[f][k]).sum();
+        match rest_agents.len() {
+            // The usual case (one neighbour, or none): one multiply per factor.
+            0 => {}
+            1 => {
+                for (f, b) in base.iter_mut().enumerate() {
+                    *b = x[0] as usize * rest_stride[f][0];
+                }
+            }
+            _ => {
+                for (f, b) in base.iter_mut().enumerate() {
+                    *b = (0..rest_agents.len()).map(|k| x[k] as usize * rest_stride[f][k]).sum();
+                }
+            }
         }
         let mut best_v = f64::NEG_INFINITY;
         let mut best_a = 0u8;

@@ -13,6 +13,7 @@ pub mod message;
 pub mod observation;
 pub mod outbox;
 pub mod process;
+pub mod sleep_flag;
 pub mod transport;
 pub mod wire;
 

@@ -36,6 +36,8 @@ pub struct Spares {
     observations: Vec<Vec<LaneObservation>>,
     decisions: Vec<Vec<LaneDecision>>,
     contributions: Vec<Vec<LaneContribution>>,
+    /// The boxes themselves are what is kept (a message holds a box).
+    #[allow(clippy::vec_box)]
     factors: Vec<Box<Factors>>,
 }
 

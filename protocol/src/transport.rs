@@ -24,6 +24,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::codec;
 use crate::message::{Endpoint, Message, ProtocolError};
+use crate::sleep_flag::SleepFlag;
 
 type S = ipc::Service;
 
@@ -155,6 +156,13 @@ struct Peer {
     publisher: Publisher<S, [u8], ()>,
     notifier: Notifier<S>,
     connected: bool,
+    /// The peer's sleeping flag, once it exists (until then every send wakes it).
+    asleep: Option<SleepFlag>,
+}
+
+/// The shared-memory name of an endpoint's sleeping flag (under the run's prefix).
+fn sleep_flag_name(run_id: u64, e: Endpoint) -> String {
+    format!("/{}sleep_{}", run_prefix(run_id), node_name(e))
 }
 
 /// One process's connection to the others of its run.
@@ -174,6 +182,10 @@ pub struct Transport {
     pub received: u64,
     /// The encoding of the message being sent (kept between sends).
     encoded: Vec<u8>,
+    /// My inbox's sleeping flag: raised only while blocked (see [`SleepFlag`]).
+    asleep: SleepFlag,
+    /// Wake-ups sent, and skipped because the receiver was still polling (for logs).
+    pub wake_ups: (u64, u64),
 }
 
 const BUFFER: usize = 16;
@@ -200,6 +212,8 @@ impl Transport {
             .map_err(|e| setup(format!("subscriber: {e:?}")))?;
         let wake = Self::wake(&node, me, endpoints).map_err(setup)?;
         let listener = wake.listener_builder().create().map_err(|e| setup(format!("listener: {e:?}")))?;
+        let asleep = SleepFlag::create(&sleep_flag_name(run_id, me)).map_err(setup)?;
+        asleep.set_sleeping(false);
         Ok(Transport {
             me,
             run_id,
@@ -213,6 +227,8 @@ impl Transport {
             sent: 0,
             received: 0,
             encoded: Vec::new(),
+            asleep,
+            wake_ups: (0, 0),
         })
     }
 
@@ -270,7 +286,7 @@ impl Transport {
             .map_err(|e| setup(format!("publisher to {to}: {e:?}")))?;
         let wake = Self::wake(&self.node, to, self.endpoints).map_err(setup)?;
         let notifier = wake.notifier_builder().create().map_err(|e| setup(format!("notifier to {to}: {e:?}")))?;
-        self.peers.push(Peer { to, publisher, notifier, connected: false });
+        self.peers.push(Peer { to, publisher, notifier, connected: false, asleep: None });
         Ok(self.peers.len() - 1)
     }
 
@@ -314,9 +330,19 @@ impl Transport {
             self.check_liveness(true)?;
             std::thread::sleep(Duration::from_micros(200));
         }
+        let run_id = self.run_id;
         let peer = &mut self.peers[p];
         peer.connected = true;
-        peer.notifier.notify().map_err(|e| err(format!("notify: {e:?}")))?;
+        if peer.asleep.is_none() {
+            peer.asleep = SleepFlag::open(&sleep_flag_name(run_id, to)).ok();
+        }
+        // Wake the peer only if it is blocked or about to block (see [`SleepFlag`]).
+        if peer.asleep.as_ref().is_none_or(SleepFlag::needs_wake_up) {
+            peer.notifier.notify().map_err(|e| err(format!("notify: {e:?}")))?;
+            self.wake_ups.0 += 1;
+        } else {
+            self.wake_ups.1 += 1;
+        }
         self.sent += 1;
         Ok(())
     }
@@ -438,6 +464,22 @@ impl Transport {
             std::thread::yield_now();
         }
         let slice = Duration::from_millis(self.wait.block_slice_ms.max(1)).min(timeout.max(Duration::from_millis(1)));
+        // Raise the sleeping flag, look once more, then block: a sender that published before
+        // seeing the flag is found by the look, one that published after wakes us.
+        self.asleep.set_sleeping(true);
+        let got = self.block(timeout, slice, started, waiting_for, &mut attempt);
+        self.asleep.set_sleeping(false);
+        got
+    }
+
+    fn block<R>(
+        &mut self,
+        timeout: Duration,
+        slice: Duration,
+        started: Instant,
+        waiting_for: &dyn Fn() -> String,
+        attempt: &mut impl FnMut(&mut Self) -> Result<Option<R>, TransportError>,
+    ) -> Result<R, TransportError> {
         loop {
             if let Some(m) = attempt(self)? {
                 return Ok(m);
