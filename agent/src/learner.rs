@@ -175,6 +175,13 @@ fn recycle_slots<T: Spare>(slots: &mut [Option<T>], spares: &mut Spares) {
     }
 }
 
+impl protocol::Node for Agent {
+    type Error = AgentError;
+    fn on(&mut self, msg: &mut Message, out: &mut Outbox) -> Result<(), AgentError> {
+        self.on_message(msg, out)
+    }
+}
+
 /// One predator's agent: holds only its own rules, one value table per run.
 pub struct Agent {
     me: AgentId,

@@ -1,9 +1,7 @@
 //! Coordination problems without state context: the input of `scq solve`, solved by the
 //! distributed [`Eliminator`]s with an in-process message queue, and by brute force (for tests).
 
-use std::collections::VecDeque;
-
-use protocol::{AgentId, Endpoint, Envelope, Grid, Header, Message, Outbox, FEATURE_SLOTS, MAX_AGENTS, NO_VALUE};
+use protocol::{AgentId, Endpoint, Grid, Header, Message, Router, FEATURE_SLOTS, MAX_AGENTS, NO_VALUE};
 use serde::{Deserialize, Serialize};
 
 use crate::rules::{CompiledRules, ConditionScratch, RuleSet, ValueRule};
@@ -141,7 +139,7 @@ impl Problem {
         let mut elim: Vec<Eliminator> =
             (0..n).map(|k| Eliminator::new(k as AgentId, &topology, &order)).collect::<Result<_, _>>()?;
         let header = Header::new(0, 0, 0);
-        let mut queue: VecDeque<Envelope> = VecDeque::new();
+        let mut router = Router::new();
         let features = [NO_VALUE; FEATURE_SLOTS];
         let mut scratch = ConditionScratch::default();
         for (k, c) in compiled.iter().enumerate() {
@@ -150,22 +148,18 @@ impl Problem {
             let batch = elim[k].local_mut();
             c.condition_into(&buckets, &c.initial, batch, &mut scratch);
             batch.end_lane(0.0);
-            let mut out = Outbox::new();
-            elim[k].start(header, &[true], &mut out);
-            queue.extend(out.drain());
+            elim[k].start(header, &[true], &mut router.outbox);
         }
-        while let Some(env) = queue.pop_front() {
-            let Endpoint::Agent(to) = env.to else { return Err("message to a non-agent".into()) };
-            let mut out = Outbox::new();
-            let e = &mut elim[to as usize];
-            match env.msg {
-                Message::Factors(mut m) => e.on_factors(&mut m, &mut out),
-                Message::Assignment(m) => e.on_assignment(&m, &mut out),
+        router.run_until_quiet(|env, out| {
+            let Endpoint::Agent(to) = env.to else { return Err("message to a non-agent".to_string()) };
+            let e = elim.get_mut(to as usize).ok_or_else(|| format!("message to unknown agent {to}"))?;
+            match &mut env.msg {
+                Message::Factors(m) => e.on_factors(m, out),
+                Message::Assignment(m) => e.on_assignment(m, out),
                 other => return Err(format!("unexpected message {other:?}")),
             }
-            .map_err(|e| e.to_string())?;
-            queue.extend(out.drain());
-        }
+            .map_err(|e| e.to_string())
+        })?;
         let actions: Vec<u8> = (0..n).map(|k| elim[k].greedy(0)).collect();
         if actions.contains(&protocol::NO_ACTION) {
             return Err("variable elimination did not finish".into());

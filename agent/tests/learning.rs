@@ -1,8 +1,7 @@
 //! The learner against the paper: the worked example of Fig. 3, and Eq. 10 on the IL, MDP and
 //! §4 rule sets giving the textbook updates (Eq. 2, Eq. 4, Eq. 5). The agents are driven only
-//! through their messages, by a small in-test message queue standing in for the env.
+//! through their messages, by the in-process router, with the test standing in for the env.
 
-use std::collections::VecDeque;
 use std::sync::Arc;
 
 use agent::generators::{paper_rules, Method, RuleConfig};
@@ -10,8 +9,8 @@ use agent::learner::{Agent, Behaviour, LearnConfig};
 use agent::rules::{CompiledRules, RuleSet, ValueRule};
 use agent::ve::Topology;
 use protocol::{
-    AgentId, Endpoint, Envelope, Feature, Grid, Header, LaneObservation, LaneSpec, Learn, Message, Observation,
-    Observations, Offset, Outbox, PhaseKind, PhaseStart, Pos, WorldConfig, MAX_AGENTS, NO_ACTION,
+    AgentId, Endpoint, Feature, Grid, Header, LaneObservation, LaneSpec, Learn, Message, Node, Observation,
+    Observations, Offset, Outbox, PhaseKind, PhaseStart, Pos, Router, WorldConfig, MAX_AGENTS, NO_ACTION,
 };
 
 const RUN: u64 = 42;
@@ -19,7 +18,7 @@ const RUN: u64 = 42;
 struct Harness {
     agents: Vec<Agent>,
     compiled: Vec<Arc<CompiledRules>>,
-    queue: VecDeque<Envelope>,
+    router: Router,
     actions: Vec<Vec<u8>>,
 }
 
@@ -50,7 +49,7 @@ impl Harness {
                 .unwrap()
             })
             .collect();
-        let mut h = Harness { agents, compiled, queue: VecDeque::new(), actions: vec![vec![]; n] };
+        let mut h = Harness { agents, compiled, router: Router::new(), actions: vec![vec![]; n] };
         let start = Message::PhaseStart(PhaseStart {
             header: Header::new(RUN, 0, 0),
             kind: PhaseKind::Train { episodes: 1 },
@@ -82,32 +81,27 @@ impl Harness {
             let mut ja = [NO_ACTION; MAX_AGENTS];
             ja[..joint.len()].copy_from_slice(joint);
             let lane = LaneObservation { reward: rewards[k], learn, act: true, joint_action: ja, obs: *o };
-            self.queue.push_back(Envelope {
-                to: Endpoint::Agent(k as AgentId),
-                msg: Message::Observations(Observations {
+            self.router.outbox.send(
+                Endpoint::Agent(k as AgentId),
+                Message::Observations(Observations {
                     header: Header::new(RUN, 0, step),
                     to: k as AgentId,
                     lane_ids: vec![0],
                     lanes: vec![lane],
                 }),
-            });
+            );
         }
-        while let Some(e) = self.queue.pop_front() {
-            match e.to {
-                Endpoint::Agent(k) => {
-                    let mut out = Outbox::new();
-                    let mut msg = e.msg;
-                    self.agents[k as usize].on_message(&mut msg, &mut out).unwrap();
-                    self.queue.extend(out.drain());
+        let (agents, actions) = (&mut self.agents, &mut self.actions);
+        self.router
+            .run_until_quiet(|e, out| {
+                match (e.to, &mut e.msg) {
+                    (Endpoint::Agent(k), msg) => agents[k as usize].on(msg, out)?,
+                    (Endpoint::Env, Message::Actions(a)) => actions[a.from as usize] = a.lanes.clone(),
+                    _ => {}
                 }
-                Endpoint::Env => {
-                    if let Message::Actions(a) = e.msg {
-                        self.actions[a.from as usize] = a.lanes;
-                    }
-                }
-                Endpoint::Coordinator => {}
-            }
-        }
+                Ok::<(), agent::learner::AgentError>(())
+            })
+            .unwrap();
     }
 }
 

@@ -218,6 +218,13 @@ pub struct EnvServer {
     phase: Option<Phase>,
 }
 
+impl protocol::Node for EnvServer {
+    type Error = EnvError;
+    fn on(&mut self, msg: &mut Message, out: &mut Outbox) -> Result<(), EnvError> {
+        self.handle(msg, out)
+    }
+}
+
 impl EnvServer {
     /// A server for run `run_id`, worlds of `cfg`, seed `seed` (mixed per run for the training
     /// worlds) and `agents` agents (one per predator).

@@ -426,7 +426,23 @@ pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
     drop(t);
     remove_run_files(run_id);
 
-    println!("\n{:<8} {:>14} {:>14} {:>8}", "lanes", "train steps/s", "launch steps/s", "ratio");
+    // Hops on a step's critical path: observations out, the elimination chain forward and
+    // back, actions in.
+    let cfg = ExperimentConfig::default();
+    let compiled = crate::experiment::compile_all(&cfg)?;
+    let order: Vec<u8> = (0..cfg.world.predators).collect();
+    let plans = crate::experiment::topology(&compiled).plan(&order).map_err(|e| anyhow!(e))?;
+    let chain = plans.iter().filter(|p| p.bundle_to.is_some()).count();
+    let hops = 2 + 2 * chain;
+    let one_way = floor / 2.0;
+    println!(
+        "hops on the critical path of an SCQ step with {} predators: {hops} (one-way floor {one_way:.2} µs)",
+        cfg.world.predators
+    );
+    println!(
+        "\n{:<8} {:>14} {:>14} {:>8} {:>16} {:>22}",
+        "lanes", "train steps/s", "launch steps/s", "ratio", "µs/step round", "× (hops × one-way)"
+    );
     for lanes in [1u16, 10, 100] {
         let per_lane = (episodes / lanes as u64).max(20);
         let mut cfg = ExperimentConfig {
@@ -444,7 +460,16 @@ pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
         let train = crate::experiment::train(&cfg, &dir.join("train"), false, Some(1))?;
         let launch = crate::multiprocess::launch(&cfg, &dir.join("launch"), false)?;
         let (a, b) = (train.summary.training_steps_per_second, launch.summary.training_steps_per_second);
-        println!("{lanes:<8} {:>14.0} {:>14.0} {:>8.2}", a, b, a / b);
+        // Every lane advances once a round: rounds per second are steps per second over lanes.
+        let round = 1e6 * lanes as f64 / b;
+        println!(
+            "{lanes:<8} {:>14.0} {:>14.0} {:>8.2} {:>16.2} {:>22.2}",
+            a,
+            b,
+            a / b,
+            round,
+            round / (hops as f64 * one_way)
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
     Ok(())

@@ -1,5 +1,6 @@
 //! Wiring: builds the env-server, the agents and the schedule from an experiment
-//! configuration and runs them in one process, delivering their messages through a queue.
+//! configuration and runs them in one process, delivering their messages through the one
+//! in-process [`Router`].
 
 use std::path::Path;
 use std::sync::Arc;
@@ -14,7 +15,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use coordinator::results::{RunResult, Summary};
 use coordinator::schedule::{Schedule, ScheduleConfig, ScheduleState};
 use env_server::EnvServer;
-use protocol::{AgentId, Endpoint, Envelope, Message, Outbox, StartConfig};
+use protocol::{AgentId, Endpoint, Flow, Message, Node, RouteError, Router, StartConfig};
 
 use crate::config::ExperimentConfig;
 use coordinator::policy::PolicyFile;
@@ -67,12 +68,8 @@ pub struct InProcess {
     pub schedule: Schedule,
     /// Compiled rules (for policy export).
     pub compiled: Vec<Arc<CompiledRules>>,
-    /// The generation of messages being delivered.
-    batch: Vec<Envelope>,
-    /// Where every node writes what it sends; its spare buffers circulate between the nodes.
-    outbox: Outbox,
-    /// Messages delivered so far.
-    pub messages: u64,
+    /// Delivers the nodes' messages; its outbox's spare buffers circulate between them.
+    router: Router,
 }
 
 impl InProcess {
@@ -104,7 +101,7 @@ impl InProcess {
             .collect::<Result<Vec<_>>>()?;
         let env = EnvServer::try_new(id, cfg.world.clone(), cfg.seed, cfg.world.predators)?.with_first_run(first_run);
         let schedule = Schedule::new_part(id, cfg.seed, cfg.world.predators as usize, schedule, starts, first_run);
-        Ok(InProcess { env, agents, schedule, compiled, batch: Vec::new(), outbox: Outbox::new(), messages: 0 })
+        Ok(InProcess { env, agents, schedule, compiled, router: Router::new() })
     }
 
     /// Runs the next phase to completion; false when the schedule is finished.
@@ -122,46 +119,34 @@ impl InProcess {
         };
         let kind = start.kind;
         let mut msg = Message::PhaseStart(start);
-        let InProcess { env, agents, schedule, outbox: out, batch, messages, .. } = self;
+        let InProcess { env, agents, schedule, router, .. } = self;
         for a in agents.iter_mut() {
-            a.on_message(&mut msg, out).map_err(|e| anyhow!("agent {}: {e}", a.id()))?;
+            a.on(&mut msg, &mut router.outbox).map_err(|e| anyhow!("agent {}: {e}", a.id()))?;
         }
-        env.handle(&msg, out)?;
-        // Every node writes into the one outbox and hands the buffers of what it has read to
-        // its spares, so the buffers circulate and a step allocates nothing. The router
-        // delivers one generation of messages while their handlers queue the next (swapping
-        // the two buffers): first in, first out, and no message is moved on the way.
-        loop {
-            out.swap_queue(batch);
-            if batch.is_empty() {
-                bail!("the phase stalled: no message in flight and the phase is not done");
-            }
-            for k in 0..batch.len() {
-                *messages += 1;
-                let envelope = &mut batch[k];
+        env.on(&mut msg, &mut router.outbox)?;
+        router
+            .run(|envelope, out| -> Result<Flow> {
                 match envelope.to {
-                    Endpoint::Env => env.handle(&envelope.msg, out)?,
+                    Endpoint::Env => env.on(&mut envelope.msg, out)?,
                     Endpoint::Agent(i) => {
                         let agent =
                             agents.get_mut(i as usize).ok_or_else(|| anyhow!("message to unknown agent {i}"))?;
-                        agent.on_message(&mut envelope.msg, out).map_err(|e| anyhow!("agent {i}: {e}"))?;
+                        agent.on(&mut envelope.msg, out).map_err(|e| anyhow!("agent {i}: {e}"))?;
                     }
                     Endpoint::Coordinator => {
                         if schedule.on_message(&envelope.msg)? {
-                            let in_flight = batch.len() - k - 1 + out.len();
-                            if in_flight > 0 {
-                                bail!("{in_flight} messages still in flight at the end of a phase");
-                            }
-                            batch.clear();
-                            return Ok(Some(kind));
+                            return Ok(Flow::Done);
                         }
                     }
                 }
-            }
-            for envelope in batch.drain(..) {
-                envelope.msg.recycle(&mut out.spares);
-            }
-        }
+                Ok(Flow::Continue)
+            })
+            .map_err(|e| match e {
+                RouteError::Node(e) => e,
+                RouteError::Stalled => anyhow!("the phase stalled: no message in flight and the phase is not done"),
+                RouteError::InFlight(n) => anyhow!("{n} messages still in flight at the end of a phase"),
+            })?;
+        Ok(Some(kind))
     }
 
     /// Runs every phase, calling `progress` after each.

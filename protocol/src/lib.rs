@@ -13,6 +13,7 @@ pub mod message;
 pub mod observation;
 pub mod outbox;
 pub mod process;
+pub mod router;
 pub mod sleep_flag;
 pub mod transport;
 pub mod wire;
@@ -22,6 +23,7 @@ pub use grid::{Action, Grid, Offset, Pos, NUM_ACTIONS};
 pub use message::*;
 pub use observation::{Feature, FeatureVec, Observation, FEATURE_SLOTS, NO_VALUE};
 pub use outbox::{Outbox, Spare, Spares};
+pub use router::{Flow, Node, RouteError, Router};
 
 /// Largest number of predators (agents) the protocol carries. Fixed so that per-lane records
 /// are plain fixed-size data that can later be sent without serialisation.
