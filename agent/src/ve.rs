@@ -232,22 +232,33 @@ fn eliminate_with(
         }
     }
     let n_me = actions[me as usize] as usize;
+    if rest_agents.len() <= 1 {
+        // The usual case, one neighbour or none: no counter, one multiply per factor (the
+        // same sums in the same order as below).
+        let n_rest = rest_agents.first().map_or(1, |&u| actions[u as usize] as usize);
+        for x in 0..n_rest {
+            let mut best_v = f64::NEG_INFINITY;
+            let mut best_a = 0u8;
+            for a in 0..n_me {
+                let mut v = 0.0;
+                for ((_, table), (&st_me, st_rest)) in factors.iter().zip(me_stride.iter().zip(rest_stride.iter())) {
+                    v += table[x * st_rest[0] + a * st_me];
+                }
+                if v > best_v {
+                    best_v = v;
+                    best_a = a as u8;
+                }
+            }
+            values.push(best_v);
+            best.push(best_a);
+        }
+        return;
+    }
     let mut x = [0u8; MAX_AGENTS];
     let total = rest.table_len(actions);
     for _ in 0..total {
-        match rest_agents.len() {
-            // The usual case (one neighbour, or none): one multiply per factor.
-            0 => {}
-            1 => {
-                for (f, b) in base.iter_mut().enumerate() {
-                    *b = x[0] as usize * rest_stride[f][0];
-                }
-            }
-            _ => {
-                for (f, b) in base.iter_mut().enumerate() {
-                    *b = (0..rest_agents.len()).map(|k| x[k] as usize * rest_stride[f][k]).sum();
-                }
-            }
+        for (f, b) in base.iter_mut().enumerate() {
+            *b = (0..rest_agents.len()).map(|k| x[k] as usize * rest_stride[f][k]).sum();
         }
         let mut best_v = f64::NEG_INFINITY;
         let mut best_a = 0u8;
