@@ -84,7 +84,7 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
         match &mut msg {
             Message::Control(c) => match c.control {
                 Control::Shutdown => {
-                    steady.close(agent.steps_done());
+                    steady.close(agent.steps_done(), t.library_allocations);
                     info!(
                         phases,
                         agent_steps = agent.steps_done(),
@@ -94,7 +94,9 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
                         wake_ups_skipped = t.wake_ups.1,
                         steady_steps = steady.steps,
                         steady_allocations = steady.allocations,
-                        "shutdown; allocations per training step in steady state: {}",
+                        steady_iceoryx2_allocations = steady.excluded,
+                        allocations = protocol::alloc_count::allocations(),
+                        "shutdown; own allocations per training step in steady state: {} (iceoryx2's sample loans and node listings apart)",
                         steady.per_step().map_or("not measured".into(), |a| format!("{a:.4}"))
                     );
                     return Ok(());
@@ -107,7 +109,11 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
             },
             Message::PhaseStart(p) => {
                 info!(phase = p.header.phase, kind = ?p.kind, lanes = p.lanes.len(), "phase");
-                steady.phase_start(matches!(p.kind, protocol::PhaseKind::Train { .. }), agent.steps_done());
+                steady.phase_start(
+                    matches!(p.kind, protocol::PhaseKind::Train { .. }),
+                    agent.steps_done(),
+                    t.library_allocations,
+                );
                 phases += 1;
                 agent.on_message(&mut msg, &mut out).map_err(|e| format!("agent {}: {e}", s.me))?;
             }

@@ -39,13 +39,16 @@ pub fn allocations() -> u64 {
 }
 
 /// Counts the allocations of a process's steps in steady state: phases after the first few
-/// training phases, which size the buffers.
+/// training phases, which size the buffers. Allocations that a caller attributes elsewhere
+/// (`excluded`, a running count, e.g. those inside iceoryx2's sample loans) are counted apart.
 #[derive(Debug, Default)]
 pub struct SteadyCount {
     training_phases: u32,
-    open: Option<(u64, u64)>,
-    /// Allocations counted.
+    open: Option<(u64, u64, u64)>,
+    /// The process's own allocations counted.
     pub allocations: u64,
+    /// Excluded allocations in the same phases.
+    pub excluded: u64,
     /// Steps counted.
     pub steps: u64,
 }
@@ -54,26 +57,29 @@ impl SteadyCount {
     /// Training phases skipped as warm-up.
     pub const WARM_UP: u32 = 3;
 
-    /// A phase begins; `training` says whether it trains, `steps` is the process's step count.
-    pub fn phase_start(&mut self, training: bool, steps: u64) {
-        self.close(steps);
+    /// A phase begins; `training` says whether it trains, `steps` is the process's step count,
+    /// `excluded` the running count of allocations to keep apart.
+    pub fn phase_start(&mut self, training: bool, steps: u64, excluded: u64) {
+        self.close(steps, excluded);
         if training {
             self.training_phases += 1;
             if self.training_phases > Self::WARM_UP {
-                self.open = Some((allocations(), steps));
+                self.open = Some((allocations(), steps, excluded));
             }
         }
     }
 
     /// Ends the counted phase, if any (at the next phase start or at shutdown).
-    pub fn close(&mut self, steps: u64) {
-        if let Some((a, s)) = self.open.take() {
-            self.allocations += allocations() - a;
+    pub fn close(&mut self, steps: u64, excluded: u64) {
+        if let Some((a, s, x)) = self.open.take() {
+            let (all, apart) = (allocations() - a, excluded - x);
+            self.allocations += all.saturating_sub(apart);
+            self.excluded += apart;
             self.steps += steps - s;
         }
     }
 
-    /// Allocations per step counted (`None` before any counted step).
+    /// The process's own allocations per step counted (`None` before any counted step).
     pub fn per_step(&self) -> Option<f64> {
         (self.steps > 0).then(|| self.allocations as f64 / self.steps as f64)
     }

@@ -1,7 +1,7 @@
 //! The one codec: every byte encoding of scq (messages sent as bytes, policy files) goes
 //! through here, so that replacing bincode is a one-file change.
 
-use serde::{de::DeserializeOwned, Serialize};
+use serde::{Deserialize, Serialize};
 
 /// An encoding or decoding failure.
 #[derive(Debug, thiserror::Error)]
@@ -49,10 +49,11 @@ pub fn encode_into<T: Serialize>(value: &T, out: &mut Vec<u8>, what: &'static st
     Ok(())
 }
 
-/// Decodes a value that must fill `bytes` exactly.
-pub fn decode<T: DeserializeOwned>(bytes: &[u8], what: &'static str) -> Result<T, CodecError> {
-    let (v, used) =
-        bincode::serde::decode_from_slice(bytes, config()).map_err(|source| CodecError::Decode { what, source })?;
+/// Decodes a value that must fill `bytes` exactly. Byte blocks are read in place (the owned
+/// decoder would copy each into a fresh `Vec` first).
+pub fn decode<'de, T: Deserialize<'de>>(bytes: &'de [u8], what: &'static str) -> Result<T, CodecError> {
+    let (v, used) = bincode::serde::borrow_decode_from_slice(bytes, config())
+        .map_err(|source| CodecError::Decode { what, source })?;
     if used != bytes.len() {
         return Err(CodecError::Trailing { what, extra: bytes.len() - used });
     }

@@ -186,6 +186,9 @@ pub struct Transport {
     asleep: SleepFlag,
     /// Wake-ups sent, and skipped because the receiver was still polling (for logs).
     pub wake_ups: (u64, u64),
+    /// Heap allocations made inside iceoryx2: sample loans (one per message sent) and the
+    /// liveness check's listing of the run's nodes (every 200 ms).
+    pub library_allocations: u64,
 }
 
 const BUFFER: usize = 16;
@@ -229,6 +232,7 @@ impl Transport {
             encoded: Vec::new(),
             asleep,
             wake_ups: (0, 0),
+            library_allocations: 0,
         })
     }
 
@@ -312,8 +316,13 @@ impl Transport {
         let started = Instant::now();
         loop {
             let peer = &self.peers[p];
+            // iceoryx2 0.10 allocates the shared state of every loaned sample
+            // (`ChunkMutSharedState::new`): counted apart, so that a process's own
+            // allocations per step can be told from the library's.
+            let before = crate::alloc_count::allocations();
             let sample = peer.publisher.loan_slice_uninit(bytes.len()).map_err(|e| err(format!("loan: {e:?}")))?;
             let reached = sample.write_from_slice(bytes).send().map_err(|e| err(format!("{e:?}")))?;
+            self.library_allocations += crate::alloc_count::allocations() - before;
             if reached > 0 {
                 break;
             }
@@ -510,6 +519,13 @@ impl Transport {
             return Ok(());
         }
         self.last_liveness = Instant::now();
+        let before = crate::alloc_count::allocations();
+        let found = self.find_dead();
+        self.library_allocations += crate::alloc_count::allocations() - before;
+        found
+    }
+
+    fn find_dead(&self) -> Result<(), TransportError> {
         let mut dead = Vec::new();
         let me = self.me;
         Node::<S>::list(self.node.config(), |state| {

@@ -242,7 +242,12 @@ fn agent_processes_allocate_nothing_per_training_step() {
             };
             let (steps, allocations) = (field("steady_steps="), field("steady_allocations="));
             assert!(steps > 1_000, "{method} {agent}: only {steps} steps counted");
-            // A phase's own bookkeeping allocates a little; none may come per step.
+            // The count is live: starting up (rules, topology, logs) allocates.
+            assert!(field(" allocations=") > 1_000, "{method} {agent}: the allocation counter is not installed");
+            // A phase's own bookkeeping allocates a little; none may come per step. (iceoryx2
+            // 0.10 allocates once per loaned sample and when listing nodes for the liveness
+            // check; the agent counts those apart and logs them.)
+            assert!(field("steady_iceoryx2_allocations=") > 0, "{method} {agent}: iceoryx2's allocations not counted");
             assert!(
                 (allocations as f64) < 0.01 * steps as f64,
                 "{method} {agent}: {allocations} heap allocations in {steps} training steps"

@@ -1,5 +1,9 @@
 //! `scq-coordinator --config FILE`: the coordinator process (started by `scq launch`).
 
+/// Counts heap allocations, so that the process can report what its steps cost.
+#[global_allocator]
+static ALLOCATOR: protocol::alloc_count::CountingAllocator = protocol::alloc_count::CountingAllocator;
+
 fn main() -> std::process::ExitCode {
     protocol::process::main_with_config(coordinator::process::run)
 }
