@@ -413,9 +413,8 @@ impl Agent {
         let h = *msg.header();
         if Some(h.phase) != self.phase {
             if self.phase.is_none_or(|p| h.phase > p) {
-                // A peer is already in the next phase (its start reached it first): keep it
-                // (a copy: out of order is the rare case).
-                self.deferred.push_back(msg.clone());
+                // A peer is already in the next phase (its start reached it first): keep it.
+                self.deferred.push_back(msg.take());
                 return Ok(());
             }
             return Err(malformed(format!("phase {} is not the current phase {:?}", h.phase, self.phase)));
@@ -425,7 +424,7 @@ impl Agent {
             Message::Observations(m) => {
                 if self.stage != Stage::Idle {
                     if h.step > self.header.step {
-                        self.deferred.push_back(Message::Observations(m.clone()));
+                        self.deferred.push_back(msg.take());
                         return Ok(());
                     }
                     return Err(malformed(format!(
@@ -438,7 +437,9 @@ impl Agent {
             other if !current => {
                 if self.stage == Stage::Idle || h.step > self.header.step {
                     // Belongs to the next step (its sender is ahead of us): keep it for later.
-                    self.deferred.push_back(other.clone());
+                    // Over iceoryx2 this is common (messages of different senders are not
+                    // ordered): kept without a copy.
+                    self.deferred.push_back(other.take());
                     return Ok(());
                 }
                 return Err(malformed(format!("message for old step {} during step {}", h.step, self.header.step)));

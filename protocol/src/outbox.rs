@@ -152,6 +152,16 @@ impl Message {
     }
 }
 
+impl Message {
+    /// Moves the message out, leaving an empty one in its place (an empty [`Deltas`] with the
+    /// same header, which nothing acts on): how a receiver keeps a message that arrived early
+    /// without copying it.
+    pub fn take(&mut self) -> Message {
+        let header = *self.header();
+        std::mem::replace(self, Message::Deltas(crate::Deltas { header, from: 0, to: 0, lanes: Vec::new() }))
+    }
+}
+
 impl Observations {
     /// Hands this message's buffers to `spares`, leaving it with empty arrays.
     pub fn recycle(&mut self, spares: &mut Spares) {

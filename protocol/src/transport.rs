@@ -186,8 +186,8 @@ pub struct Transport {
     asleep: SleepFlag,
     /// Wake-ups sent, and skipped because the receiver was still polling (for logs).
     pub wake_ups: (u64, u64),
-    /// Heap allocations made inside iceoryx2: sample loans (one per message sent) and the
-    /// liveness check's listing of the run's nodes (every 200 ms).
+    /// Heap allocations made inside iceoryx2: sample loans (one per message sent), wake-ups,
+    /// blocking waits and the liveness check's listing of the run's nodes (every 200 ms).
     pub library_allocations: u64,
 }
 
@@ -347,7 +347,10 @@ impl Transport {
         }
         // Wake the peer only if it is blocked or about to block (see [`SleepFlag`]).
         if peer.asleep.as_ref().is_none_or(SleepFlag::needs_wake_up) {
-            peer.notifier.notify().map_err(|e| err(format!("notify: {e:?}")))?;
+            let before = crate::alloc_count::allocations();
+            let notified = peer.notifier.notify();
+            self.library_allocations += crate::alloc_count::allocations() - before;
+            notified.map_err(|e| err(format!("notify: {e:?}")))?;
             self.wake_ups.0 += 1;
         } else {
             self.wake_ups.1 += 1;
@@ -494,9 +497,10 @@ impl Transport {
                 return Ok(m);
             }
             let me = self.me;
-            self.listener
-                .timed_wait(|_| {}, slice)
-                .map_err(|e| TransportError::Receive { who: me, what: format!("wait: {e:?}") })?;
+            let before = crate::alloc_count::allocations();
+            let waited = self.listener.timed_wait(|_| {}, slice);
+            self.library_allocations += crate::alloc_count::allocations() - before;
+            waited.map_err(|e| TransportError::Receive { who: me, what: format!("wait: {e:?}") })?;
             if let Some(m) = attempt(self)? {
                 return Ok(m);
             }
