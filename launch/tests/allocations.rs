@@ -1,34 +1,14 @@
 //! The in-process data plane allocates nothing per training step once warmed up: a counting
 //! global allocator measures the heap allocations of training phases after the first ones.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicU64, Ordering};
-
 use coordinator::schedule::ScheduleConfig;
 use launch::config::ExperimentConfig;
 use launch::experiment::InProcess;
+use protocol::alloc_count::{self, CountingAllocator};
 use protocol::PhaseKind;
 
-struct Counting;
-
-static ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        unsafe { System.realloc(ptr, layout, new_size) }
-    }
-}
-
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 /// Heap allocations per training step of `method` in steady state (training phases after the
 /// first few, which size the buffers), and the number of steps measured.
@@ -48,9 +28,9 @@ fn allocations_per_step(method: &str, runs: u16) -> (f64, u64) {
     let (mut allocations, mut steps, mut phases) = (0, 0, 0);
     loop {
         let before_steps = ip.training_steps();
-        let before = ALLOCATIONS.load(Ordering::Relaxed);
+        let before = alloc_count::allocations();
         let Some(kind) = ip.run_next_phase().expect("phase") else { break };
-        let spent = ALLOCATIONS.load(Ordering::Relaxed) - before;
+        let spent = alloc_count::allocations() - before;
         if matches!(kind, PhaseKind::Train { .. }) {
             phases += 1;
             // The first training phases warm the buffers up; results are stored at phase ends.
