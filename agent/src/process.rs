@@ -5,10 +5,10 @@ use std::path::PathBuf;
 use std::sync::Arc;
 
 use protocol::alloc_count::SteadyCount;
-use protocol::transport::{Transport, WaitConfig};
 use protocol::{Control, Endpoint, Header, Hello, Message, Spares, Tables};
 use serde::{Deserialize, Serialize};
 use tracing::info;
+use transport::{Transport, WaitConfig};
 
 use crate::learner::Agent;
 use crate::setup::AgentSetup;
@@ -26,7 +26,7 @@ pub struct AgentProcessConfig {
     pub log: PathBuf,
 }
 
-impl protocol::process::HasProcessCommon for AgentProcessConfig {
+impl transport::process::HasProcessCommon for AgentProcessConfig {
     fn log(&self) -> &std::path::Path {
         &self.log
     }

@@ -5,10 +5,10 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use protocol::transport::{Transport, WaitConfig};
 use protocol::{AgentId, Control, ControlMsg, Endpoint, Header, Message, StartConfig, TopologyInfo, NUM_ACTIONS};
 use serde::{Deserialize, Serialize};
 use tracing::{error, info};
+use transport::{Transport, WaitConfig};
 
 use crate::outputs::{write_outputs, Outputs};
 use crate::schedule::{Schedule, ScheduleConfig};
@@ -42,7 +42,7 @@ pub struct CoordinatorProcessConfig {
     pub log: PathBuf,
 }
 
-impl protocol::process::HasProcessCommon for CoordinatorProcessConfig {
+impl transport::process::HasProcessCommon for CoordinatorProcessConfig {
     fn log(&self) -> &std::path::Path {
         &self.log
     }

@@ -2,10 +2,10 @@
 
 use std::path::PathBuf;
 
-use protocol::transport::{Transport, WaitConfig};
 use protocol::{Control, Endpoint, Header, Heartbeat, Hello, Message, WorldConfig};
 use serde::{Deserialize, Serialize};
 use tracing::info;
+use transport::{Transport, WaitConfig};
 
 use crate::EnvServer;
 
@@ -81,7 +81,7 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
     }
 }
 
-impl protocol::process::HasProcessCommon for EnvProcessConfig {
+impl transport::process::HasProcessCommon for EnvProcessConfig {
     fn log(&self) -> &std::path::Path {
         &self.log
     }

@@ -348,8 +348,8 @@ pub fn bench(methods: &[String], episodes: u64, runs: u16, full: bool) -> Result
 
 /// The echo side of `scq bench --ipc` (a hidden subcommand): answers every message in kind.
 pub fn ipc_echo(run_id: u64) -> Result<()> {
-    use protocol::transport::{Transport, WaitConfig};
     use protocol::Endpoint;
+    use transport::{Transport, WaitConfig};
     let mut t = Transport::open(Endpoint::Env, run_id, 1, WaitConfig::default())?;
     let long = Duration::from_secs(30);
     loop {
@@ -379,8 +379,8 @@ fn median(v: &mut [f64]) -> f64 {
 /// the round trip of real step messages of 1, 10 and 100 lanes, and multi-process against
 /// in-process training throughput for 1, 10 and 100 lanes.
 pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
-    use protocol::transport::{remove_run_files, Transport, WaitConfig};
     use protocol::{Endpoint, Header, LaneObservation, Message, Observations};
+    use transport::{remove_run_files, Transport, WaitConfig};
     let run_id = protocol::derive_seed(std::process::id() as u64, 0xBE_4C, 1);
     let mut t = Transport::open(Endpoint::Coordinator, run_id, 1, WaitConfig::default())?;
     let exe = std::env::current_exe()?;

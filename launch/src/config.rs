@@ -9,9 +9,9 @@ use std::path::{Path, PathBuf};
 use agent::generators::{Method, RuleConfig};
 use agent::learner::LearnConfig;
 use coordinator::schedule::ScheduleConfig;
-use protocol::transport::WaitConfig;
 use protocol::WorldConfig;
 use serde::{Deserialize, Serialize};
+use transport::WaitConfig;
 
 /// Where the test protocol's starting configurations come from.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

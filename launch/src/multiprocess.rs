@@ -16,7 +16,7 @@ use coordinator::results::Summary;
 use env_server::process::EnvProcessConfig;
 use nix::sys::signal::{kill, Signal};
 use nix::unistd::Pid;
-use protocol::transport::remove_run_files;
+use transport::remove_run_files;
 
 use crate::config::ExperimentConfig;
 use crate::experiment::{agent_setup, starts};

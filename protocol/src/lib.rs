@@ -12,10 +12,7 @@ pub mod grid;
 pub mod message;
 pub mod observation;
 pub mod outbox;
-pub mod process;
 pub mod router;
-pub mod sleep_flag;
-pub mod transport;
 pub mod wire;
 
 pub use config::{CaptureSupport, ConfigError, PenaltyReplacement, WorldConfig};

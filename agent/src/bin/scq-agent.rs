@@ -5,5 +5,5 @@
 static ALLOCATOR: protocol::alloc_count::CountingAllocator = protocol::alloc_count::CountingAllocator;
 
 fn main() -> std::process::ExitCode {
-    protocol::process::main_with_config(agent::process::run)
+    transport::process::main_with_config(agent::process::run)
 }

@@ -2,7 +2,7 @@
 //!
 //! Every endpoint (coordinator, env-server, agent i) has one **inbox**: a publish-subscribe
 //! service of byte slices that every other process publishes into, and a **wake-up** event
-//! service. A message is encoded by the [`codec`](crate::codec), written into a loaned shared
+//! service. A message is encoded by the [`codec`](protocol::codec), written into a loaned shared
 //! memory slice, sent, and the receiver's listener is notified. Each run has its own iceoryx2
 //! prefix, so two runs never see each other's services.
 //!
@@ -11,6 +11,9 @@
 //! listener in short slices. Between slices it checks that the processes of its run are alive
 //! (iceoryx2 marks the nodes of dead processes) and gives up after a stall timeout, so no
 //! process ever waits forever.
+
+pub mod process;
+pub mod sleep_flag;
 
 use std::time::{Duration, Instant};
 
@@ -22,9 +25,9 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::codec;
-use crate::message::{Endpoint, Message, ProtocolError};
 use crate::sleep_flag::SleepFlag;
+use protocol::codec;
+use protocol::{Endpoint, Message, ProtocolError};
 
 type S = ipc::Service;
 
@@ -319,10 +322,10 @@ impl Transport {
             // iceoryx2 0.10 allocates the shared state of every loaned sample
             // (`ChunkMutSharedState::new`): counted apart, so that a process's own
             // allocations per step can be told from the library's.
-            let before = crate::alloc_count::allocations();
+            let before = protocol::alloc_count::allocations();
             let sample = peer.publisher.loan_slice_uninit(bytes.len()).map_err(|e| err(format!("loan: {e:?}")))?;
             let reached = sample.write_from_slice(bytes).send().map_err(|e| err(format!("{e:?}")))?;
-            self.library_allocations += crate::alloc_count::allocations() - before;
+            self.library_allocations += protocol::alloc_count::allocations() - before;
             if reached > 0 {
                 break;
             }
@@ -347,9 +350,9 @@ impl Transport {
         }
         // Wake the peer only if it is blocked or about to block (see [`SleepFlag`]).
         if peer.asleep.as_ref().is_none_or(SleepFlag::needs_wake_up) {
-            let before = crate::alloc_count::allocations();
+            let before = protocol::alloc_count::allocations();
             let notified = peer.notifier.notify();
-            self.library_allocations += crate::alloc_count::allocations() - before;
+            self.library_allocations += protocol::alloc_count::allocations() - before;
             notified.map_err(|e| err(format!("notify: {e:?}")))?;
             self.wake_ups.0 += 1;
         } else {
@@ -361,7 +364,7 @@ impl Transport {
 
     /// Sends every queued message of `out`, in order, and hands their buffers back to
     /// `out.spares`.
-    pub fn send_all(&mut self, out: &mut crate::Outbox) -> Result<(), TransportError> {
+    pub fn send_all(&mut self, out: &mut protocol::Outbox) -> Result<(), TransportError> {
         out.flush(|e| self.send(e.to, &e.msg))
     }
 
@@ -374,15 +377,15 @@ impl Transport {
 
     /// A message if one is waiting.
     pub fn try_recv(&mut self) -> Result<Option<Message>, TransportError> {
-        self.try_recv_into(&mut crate::Spares::default())
+        self.try_recv_into(&mut protocol::Spares::default())
     }
 
     /// A message if one is waiting, its lane arrays taken from `spares` (the buffers of
     /// messages already consumed) so that receiving allocates nothing.
-    pub fn try_recv_into(&mut self, spares: &mut crate::Spares) -> Result<Option<Message>, TransportError> {
+    pub fn try_recv_into(&mut self, spares: &mut protocol::Spares) -> Result<Option<Message>, TransportError> {
         let me = self.me;
         let decoded =
-            self.try_recv_bytes(|b| crate::wire::with_spares(spares, || codec::decode::<Message>(b, "message")))?;
+            self.try_recv_bytes(|b| protocol::wire::with_spares(spares, || codec::decode::<Message>(b, "message")))?;
         let Some(decoded) = decoded else { return Ok(None) };
         let msg = decoded.map_err(|source| TransportError::Codec { who: me, source })?;
         msg.check(self.run_id).map_err(|source| TransportError::Rejected { who: me, source })?;
@@ -408,7 +411,7 @@ impl Transport {
     /// Waits up to `timeout` for the next message (bounded spin, then yield, then blocking
     /// slices with liveness checks); `waiting_for` names what is awaited, for the stall error.
     pub fn recv(&mut self, timeout: Duration, waiting_for: &dyn Fn() -> String) -> Result<Message, TransportError> {
-        self.recv_into(timeout, waiting_for, &mut crate::Spares::default())
+        self.recv_into(timeout, waiting_for, &mut protocol::Spares::default())
     }
 
     /// Like [`Transport::recv`], decoding into buffers taken from `spares`.
@@ -416,7 +419,7 @@ impl Transport {
         &mut self,
         timeout: Duration,
         waiting_for: &dyn Fn() -> String,
-        spares: &mut crate::Spares,
+        spares: &mut protocol::Spares,
     ) -> Result<Message, TransportError> {
         self.wait_for(timeout, waiting_for, |t| t.try_recv_into(spares))
     }
@@ -428,7 +431,7 @@ impl Transport {
         timeout: Duration,
         waiting_for: &dyn Fn() -> String,
     ) -> Result<Message, TransportError> {
-        self.recv_valid_into(timeout, waiting_for, &mut crate::Spares::default())
+        self.recv_valid_into(timeout, waiting_for, &mut protocol::Spares::default())
     }
 
     /// Like [`Transport::recv_valid`], decoding into buffers taken from `spares`.
@@ -436,7 +439,7 @@ impl Transport {
         &mut self,
         timeout: Duration,
         waiting_for: &dyn Fn() -> String,
-        spares: &mut crate::Spares,
+        spares: &mut protocol::Spares,
     ) -> Result<Message, TransportError> {
         loop {
             match self.recv_into(timeout, waiting_for, spares) {
@@ -497,9 +500,9 @@ impl Transport {
                 return Ok(m);
             }
             let me = self.me;
-            let before = crate::alloc_count::allocations();
+            let before = protocol::alloc_count::allocations();
             let waited = self.listener.timed_wait(|_| {}, slice);
-            self.library_allocations += crate::alloc_count::allocations() - before;
+            self.library_allocations += protocol::alloc_count::allocations() - before;
             waited.map_err(|e| TransportError::Receive { who: me, what: format!("wait: {e:?}") })?;
             if let Some(m) = attempt(self)? {
                 return Ok(m);
@@ -523,9 +526,9 @@ impl Transport {
             return Ok(());
         }
         self.last_liveness = Instant::now();
-        let before = crate::alloc_count::allocations();
+        let before = protocol::alloc_count::allocations();
         let found = self.find_dead();
-        self.library_allocations += crate::alloc_count::allocations() - before;
+        self.library_allocations += protocol::alloc_count::allocations() - before;
         found
     }
 

@@ -20,7 +20,7 @@ use nix::sys::stat::Mode;
 const LEN: usize = 64;
 
 /// One inbox's flag, mapped from a shared-memory object named after the run and endpoint
-/// (removed with the run's other files by [`crate::transport::remove_run_files`]).
+/// (removed with the run's other files by [`crate::remove_run_files`]).
 pub struct SleepFlag {
     ptr: NonNull<AtomicU32>,
 }

@@ -69,7 +69,7 @@ where
         return std::process::ExitCode::FAILURE;
     }
     if let Some(cpu) = cfg.wait().pin_cpu {
-        match crate::transport::pin_to_cpu(cpu) {
+        match crate::pin_to_cpu(cpu) {
             Ok(()) => tracing::info!(cpu, "pinned"),
             Err(e) => tracing::warn!("cannot pin to a cpu: {e}"),
         }
@@ -88,5 +88,5 @@ pub trait HasProcessCommon {
     /// The log file.
     fn log(&self) -> &Path;
     /// How to wait (and where to pin).
-    fn wait(&self) -> &crate::transport::WaitConfig;
+    fn wait(&self) -> &crate::WaitConfig;
 }
