@@ -36,7 +36,7 @@ impl transport::process::HasProcessCommon for AgentProcessConfig {
 }
 
 fn recv(t: &mut Transport, timeout: std::time::Duration, what: &str, spares: &mut Spares) -> Result<Message, String> {
-    t.recv_valid_into(timeout, &|| what.to_string(), spares).map_err(|e| e.to_string())
+    t.recv_valid(timeout, &|| what.to_string(), spares).map_err(|e| e.to_string())
 }
 
 /// Runs one agent until the coordinator says shut down.

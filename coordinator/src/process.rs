@@ -53,7 +53,8 @@ impl transport::process::HasProcessCommon for CoordinatorProcessConfig {
 
 fn recv(t: &mut Transport, timeout: std::time::Duration, what: &dyn Fn() -> String) -> Result<Message, String> {
     loop {
-        match t.recv_valid(timeout, what) {
+        // Coordinator messages carry no lane arrays worth recycling.
+        match t.recv_valid(timeout, what, &mut protocol::Spares::default()) {
             Ok(Message::Heartbeat(_)) => continue,
             other => return other.map_err(|e| e.to_string()),
         }

@@ -54,7 +54,7 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
         }
         let timeout = if in_phase { t.step_timeout() } else { t.idle_timeout() };
         let msg = t
-            .recv_valid_into(
+            .recv_valid(
                 timeout,
                 &|| format!("the agents' actions or the next phase ({:?})", env.current_step()),
                 &mut out.spares,

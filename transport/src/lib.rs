@@ -375,14 +375,9 @@ impl Transport {
         Ok(sample.map(|s| f(s.payload())))
     }
 
-    /// A message if one is waiting.
-    pub fn try_recv(&mut self) -> Result<Option<Message>, TransportError> {
-        self.try_recv_into(&mut protocol::Spares::default())
-    }
-
     /// A message if one is waiting, its lane arrays taken from `spares` (the buffers of
     /// messages already consumed) so that receiving allocates nothing.
-    pub fn try_recv_into(&mut self, spares: &mut protocol::Spares) -> Result<Option<Message>, TransportError> {
+    pub fn try_recv(&mut self, spares: &mut protocol::Spares) -> Result<Option<Message>, TransportError> {
         let me = self.me;
         let decoded =
             self.try_recv_bytes(|b| protocol::wire::with_spares(spares, || codec::decode::<Message>(b, "message")))?;
@@ -410,18 +405,14 @@ impl Transport {
 
     /// Waits up to `timeout` for the next message (bounded spin, then yield, then blocking
     /// slices with liveness checks); `waiting_for` names what is awaited, for the stall error.
-    pub fn recv(&mut self, timeout: Duration, waiting_for: &dyn Fn() -> String) -> Result<Message, TransportError> {
-        self.recv_into(timeout, waiting_for, &mut protocol::Spares::default())
-    }
-
-    /// Like [`Transport::recv`], decoding into buffers taken from `spares`.
-    pub fn recv_into(
+    /// Lane arrays are decoded into buffers taken from `spares`.
+    pub fn recv(
         &mut self,
         timeout: Duration,
         waiting_for: &dyn Fn() -> String,
         spares: &mut protocol::Spares,
     ) -> Result<Message, TransportError> {
-        self.wait_for(timeout, waiting_for, |t| t.try_recv_into(spares))
+        self.wait_for(timeout, waiting_for, |t| t.try_recv(spares))
     }
 
     /// Like [`Transport::recv`], but a message of another run or protocol version is logged as
@@ -430,19 +421,10 @@ impl Transport {
         &mut self,
         timeout: Duration,
         waiting_for: &dyn Fn() -> String,
-    ) -> Result<Message, TransportError> {
-        self.recv_valid_into(timeout, waiting_for, &mut protocol::Spares::default())
-    }
-
-    /// Like [`Transport::recv_valid`], decoding into buffers taken from `spares`.
-    pub fn recv_valid_into(
-        &mut self,
-        timeout: Duration,
-        waiting_for: &dyn Fn() -> String,
         spares: &mut protocol::Spares,
     ) -> Result<Message, TransportError> {
         loop {
-            match self.recv_into(timeout, waiting_for, spares) {
+            match self.recv(timeout, waiting_for, spares) {
                 Err(TransportError::Rejected { source, .. }) => tracing::error!("rejected a message: {source}"),
                 other => return other,
             }

@@ -96,10 +96,10 @@ mod tests {
     use super::*;
 
     #[test]
-    fn a_flag_is_shared_between_its_views() {
+    fn a_flag_is_shared_between_its_views() -> Result<(), String> {
         let name = format!("/scqtest{}_sleep", std::process::id());
-        let own = SleepFlag::create(&name).unwrap();
-        let peer = SleepFlag::open(&name).unwrap();
+        let own = SleepFlag::create(&name)?;
+        let peer = SleepFlag::open(&name)?;
         assert!(!peer.needs_wake_up());
         own.set_sleeping(true);
         assert!(peer.needs_wake_up());
@@ -107,5 +107,6 @@ mod tests {
         assert!(!peer.needs_wake_up());
         let _ = nix::sys::mman::shm_unlink(name.as_str());
         assert!(SleepFlag::open("/scq-no-such-flag").is_err());
+        Ok(())
     }
 }
