@@ -1,6 +1,8 @@
 //! The bits do not change: for fixed seeds and configurations, `scq train` writes exactly the
 //! curve, policy files and capture times that the engine wrote before the data-plane rewrite
-//! (recorded in `tests/golden/bits.txt` from the main of 2026-12-13).
+//! (recorded in `tests/golden/bits.txt` from the main of 2026-12-13). Policy files are compared by
+//! what they hold (run, configuration, every value's bits), so that their container format (magic,
+//! checksum) may change while the learned values may not.
 //!
 //! A deliberate change of results (a documented bug fix) regenerates the file with
 //! `SCQ_BLESS=1 cargo test --release -p scq-tests --test bits` and says why in its commit.
@@ -35,6 +37,21 @@ const CASES: &[(&str, &str, &str, &[&str])] = &[
 /// FNV-1a, 64 bit: enough to tell two files apart, no dependency.
 fn fnv(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
+}
+
+/// What a policy file holds, byte for byte, independent of its container format: the run, the
+/// configuration and every table's values as IEEE bits.
+fn policy_bits(path: &std::path::Path) -> Vec<u8> {
+    let p = coordinator::policy::PolicyFile::load(path).unwrap();
+    let mut bytes = p.run.to_le_bytes().to_vec();
+    bytes.extend_from_slice(p.config_json.as_bytes());
+    for t in &p.tables {
+        bytes.extend_from_slice(&(t.len() as u64).to_le_bytes());
+        for v in t {
+            bytes.extend_from_slice(&v.to_bits().to_le_bytes());
+        }
+    }
+    bytes
 }
 
 /// One line per output file of a case: `case file hash`, plus the capture times as written.
@@ -75,7 +92,7 @@ fn record(case: &str, runs: &str, episodes: &str, flags: &[&str], threads: Optio
         .collect();
     names.sort();
     for n in &names {
-        let bytes = std::fs::read(dir.join(n)).unwrap();
+        let bytes = if n.ends_with(".bin") { policy_bits(&dir.join(n)) } else { std::fs::read(dir.join(n)).unwrap() };
         writeln!(lines, "{case} {n} {:016x}", fnv(&bytes)).unwrap();
     }
     let s = json(&dir.join("summary.json"));
