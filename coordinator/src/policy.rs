@@ -1,22 +1,26 @@
 //! Policy files: the learned rule values of one run, with the configuration that generated
 //! the rules, so that `scq eval` can rebuild and run the greedy policy.
+//!
+//! A policy file is a sealed file ([`protocol::codec::seal`]): magic `SCQPOLCY`, format
+//! version, the CRC-32 of the embedded configuration, the payload's length and checksum. It is
+//! refused — never half-loaded — if any of these do not match, if a value is not finite, or
+//! (in [`PolicyFile::check_fits`]) if its tables do not match the rule set rebuilt from its
+//! configuration.
 
+use std::io::Write as _;
 use std::path::Path;
 
+use protocol::codec::{self, FileKind};
 use serde::{Deserialize, Serialize};
 
 use crate::results::ResultsError;
 
-const MAGIC: &str = "scq-policy";
-const VERSION: u32 = 1;
+/// The policy file format.
+pub const POLICY_FILE: FileKind = FileKind { magic: *b"SCQPOLCY", version: 2, name: "policy file" };
 
 /// One run's learned policy.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct PolicyFile {
-    /// Always `scq-policy`.
-    pub magic: String,
-    /// Format version.
-    pub version: u32,
     /// The experiment configuration, as JSON (rules are regenerated from it).
     pub config_json: String,
     /// Which run of the experiment.
@@ -25,34 +29,152 @@ pub struct PolicyFile {
     pub tables: Vec<Vec<f64>>,
 }
 
+/// The payload as written.
+#[derive(Serialize)]
+struct PayloadOut<'a> {
+    config_json: &'a str,
+    run: u32,
+    tables: &'a [Vec<f64>],
+}
+
+/// The payload as read: the configuration is borrowed from the file's bytes, so no length in
+/// the file decides an allocation (sequences grow only as their elements are actually read).
+#[derive(Deserialize)]
+struct PayloadIn<'a> {
+    #[serde(borrow)]
+    config_json: &'a str,
+    run: u32,
+    tables: Vec<Vec<f64>>,
+}
+
+/// Writes `bytes` to `path` so that a reader sees the old file or the new one, never a part:
+/// a temporary file beside it, fsync, rename, fsync of the folder.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ResultsError> {
+    let mut tmp_name = path.file_name().unwrap_or_default().to_os_string();
+    tmp_name.push(".tmp");
+    let tmp = path.with_file_name(tmp_name);
+    let mut f = std::fs::File::create(&tmp).map_err(|e| ResultsError::io(&tmp, e))?;
+    f.write_all(bytes).and_then(|()| f.sync_all()).map_err(|e| ResultsError::io(&tmp, e))?;
+    drop(f);
+    std::fs::rename(&tmp, path).map_err(|e| ResultsError::io(path, e))?;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        // Makes the rename itself durable; a folder that cannot be opened for this is no error.
+        if let Ok(d) = std::fs::File::open(dir) {
+            let _ = d.sync_all();
+        }
+    }
+    Ok(())
+}
+
 impl PolicyFile {
     /// A policy of `run` of the experiment configured by `config_json`.
     pub fn new(config_json: String, run: u32, tables: Vec<Vec<f64>>) -> PolicyFile {
-        PolicyFile { magic: MAGIC.into(), version: VERSION, config_json, run, tables }
+        PolicyFile { config_json, run, tables }
     }
 
-    /// Writes the file (atomically: a temporary file, then a rename).
+    /// The file's bytes.
+    pub fn to_bytes(&self) -> Result<Vec<u8>, codec::CodecError> {
+        let payload = codec::encode(
+            &PayloadOut { config_json: &self.config_json, run: self.run, tables: &self.tables },
+            "policy file",
+        )?;
+        Ok(codec::seal(&POLICY_FILE, codec::config_crc(&self.config_json), &payload))
+    }
+
+    /// Reads a policy from a file's bytes; every check but [`PolicyFile::check_fits`].
+    pub fn from_bytes(bytes: &[u8]) -> Result<PolicyFile, String> {
+        let sealed = codec::open(&POLICY_FILE, bytes).map_err(|e| e.to_string())?;
+        let p: PayloadIn = codec::decode(sealed.payload, "policy file")
+            .map_err(|e| format!("the payload does not decode although its checksum matches ({e})"))?;
+        if codec::config_crc(p.config_json) != sealed.config_crc {
+            return Err("the embedded configuration does not match the header's configuration checksum".into());
+        }
+        for (agent, table) in p.tables.iter().enumerate() {
+            if let Some(i) = table.iter().position(|v| !v.is_finite()) {
+                return Err(format!("agent {agent}'s value {i} is {}, not a finite number", table[i]));
+            }
+        }
+        Ok(PolicyFile { config_json: p.config_json.to_owned(), run: p.run, tables: p.tables })
+    }
+
+    /// Writes the file (atomically).
     pub fn save(&self, path: &Path) -> Result<(), ResultsError> {
-        let bytes = protocol::codec::encode(self, "policy file")
-            .map_err(|e| ResultsError::Inconsistent { path: path.into(), message: e.to_string() })?;
-        let tmp = path.with_extension("bin.tmp");
-        std::fs::write(&tmp, &bytes).map_err(|e| ResultsError::io(&tmp, e))?;
-        std::fs::rename(&tmp, path).map_err(|e| ResultsError::io(path, e))?;
-        Ok(())
+        let bytes =
+            self.to_bytes().map_err(|e| ResultsError::Inconsistent { path: path.into(), message: e.to_string() })?;
+        write_atomic(path, &bytes)
     }
 
     /// Reads and checks a policy file.
     pub fn load(path: &Path) -> Result<PolicyFile, ResultsError> {
         let bytes = std::fs::read(path).map_err(|e| ResultsError::io(path, e))?;
-        let bad = |message: String| ResultsError::Inconsistent { path: path.into(), message };
-        let p: PolicyFile = protocol::codec::decode(&bytes, "policy file")
-            .map_err(|e| bad(format!("not a complete scq policy file ({e})")))?;
-        if p.magic != MAGIC {
-            return Err(bad("not an scq policy file".into()));
+        PolicyFile::from_bytes(&bytes).map_err(|message| ResultsError::Refused { path: path.into(), message })
+    }
+
+    /// Checks that the tables fit a rule set with `rules[i]` rules at agent `i`: one table per
+    /// agent, each exactly as long as its rules (or empty, for an agent without rules).
+    pub fn check_fits(&self, rules: &[usize]) -> Result<(), String> {
+        if self.tables.len() != rules.len() {
+            return Err(format!(
+                "it holds tables for {} agents, its configuration has {} predators",
+                self.tables.len(),
+                rules.len()
+            ));
         }
-        if p.version != VERSION {
-            return Err(bad(format!("policy format version {} is not supported (this is {VERSION})", p.version)));
+        for (agent, (table, &want)) in self.tables.iter().zip(rules).enumerate() {
+            if table.len() != want {
+                return Err(format!(
+                    "agent {agent}'s table has {} values, the rules rebuilt from its configuration number {want}",
+                    table.len()
+                ));
+            }
         }
-        Ok(p)
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn policy() -> PolicyFile {
+        PolicyFile::new(r#"{"method":"scq"}"#.into(), 3, vec![vec![1.5, -2.0, 0.25], vec![], vec![7.0]])
+    }
+
+    #[test]
+    fn round_trip() {
+        let p = policy();
+        assert_eq!(PolicyFile::from_bytes(&p.to_bytes().unwrap()).unwrap(), p);
+        assert!(p.check_fits(&[3, 0, 1]).is_ok());
+        assert!(p.check_fits(&[3, 0]).unwrap_err().contains("3 agents"));
+        assert!(p.check_fits(&[4, 0, 1]).unwrap_err().contains("agent 0's table has 3 values"));
+    }
+
+    #[test]
+    fn any_damage_is_refused_without_a_panic() {
+        let bytes = policy().to_bytes().unwrap();
+        for n in 0..bytes.len() {
+            assert!(PolicyFile::from_bytes(&bytes[..n]).is_err(), "truncated to {n} bytes");
+        }
+        for i in 0..bytes.len() {
+            let mut bad = bytes.clone();
+            bad[i] ^= 0x40;
+            assert!(PolicyFile::from_bytes(&bad).is_err(), "byte {i} flipped");
+        }
+        let nan = PolicyFile::new("{}".into(), 0, vec![vec![f64::NAN]]);
+        assert!(PolicyFile::from_bytes(&nan.to_bytes().unwrap()).unwrap_err().contains("not a finite number"));
+        let e = PolicyFile::from_bytes(br#"{"method": "scq", "final_capture_time_mean": 13.2}"#).unwrap_err();
+        assert!(e.contains("not an scq policy file"), "{e}");
+    }
+
+    #[test]
+    fn a_forged_length_inside_a_valid_checksum_allocates_nothing_big() {
+        // A payload whose table claims 2^60 values, sealed with a correct checksum.
+        let mut payload = codec::encode(&PayloadOut { config_json: "{}", run: 0, tables: &[] }, "t").unwrap();
+        let n = payload.len();
+        payload[n - 8..].copy_from_slice(&1u64.to_le_bytes()); // one table …
+        payload.extend_from_slice(&(1u64 << 60).to_le_bytes()); // … of 2^60 values
+        payload.extend_from_slice(&1.0f64.to_le_bytes());
+        let file = codec::seal(&POLICY_FILE, codec::config_crc("{}"), &payload);
+        assert!(PolicyFile::from_bytes(&file).is_err());
     }
 }

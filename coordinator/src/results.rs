@@ -56,6 +56,15 @@ pub enum ResultsError {
         /// What is wrong with the data.
         message: String,
     },
+    /// A file being read is refused as a whole (of another kind, truncated, corrupt, or not
+    /// fitting what it is loaded into).
+    #[error("{}: {message}", path.display())]
+    Refused {
+        /// The file concerned.
+        path: PathBuf,
+        /// Why.
+        message: String,
+    },
     /// A file being read is malformed.
     #[error("malformed file {} (line {line}): {message}", path.display())]
     Parse {

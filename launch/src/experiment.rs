@@ -317,6 +317,8 @@ pub fn eval(
     };
     schedule.validate("", cfg.world.predators as usize)?;
     let mut ip = InProcess::new(&cfg, schedule, starts)?;
+    let rules: Vec<usize> = (0..ip.agents.len()).map(|i| ip.compiled.get(i).map_or(0, |c| c.len())).collect();
+    policy.check_fits(&rules).map_err(|e| anyhow!("the policy does not fit the rules of its configuration: {e}"))?;
     for (i, (agent, table)) in ip.agents.iter_mut().zip(&policy.tables).enumerate() {
         if table.is_empty() {
             continue;
