@@ -187,9 +187,17 @@ pub fn paper_rules(method: Method, world: &WorldConfig, rc: &RuleConfig, me: Age
     let v = rc.initial_value;
     let cells = grid.cells() as f64;
     let states_full = (1..n as u32).fold(cells - 1.0, |acc, k| acc * (cells - 1.0 - k as f64));
+    // Counted before anything is built, so that a size that would not fit is refused at once.
+    let scq_pairs = match method {
+        Method::Scq => coordinated_pairs(grid, rc.coordination_radius).len() as f64,
+        _ => 0.0,
+    };
     let estimate = match method {
         Method::Il | Method::Dvf | Method::Hybrid => states_full * NUM_ACTIONS as f64,
         Method::Mdp if me == 0 => states_full * (NUM_ACTIONS as f64).powi(n as i32),
+        Method::Scq => {
+            (cells - 1.0) * NUM_ACTIONS as f64 + (n - 1 - me) as f64 * scq_pairs * (NUM_ACTIONS * NUM_ACTIONS) as f64
+        }
         _ => 0.0,
     };
     if estimate > rc.max_rules_per_agent as f64 {
@@ -303,5 +311,10 @@ mod tests {
         let n: Vec<usize> = (0..3).map(|i| paper_rules(Method::Scq, &w, &rc, i).unwrap().len()).collect();
         assert_eq!(n, vec![495 + 2 * 31_200, 495 + 31_200, 495]);
         assert!(paper_rules(Method::Mdp, &w, &RuleConfig { max_rules_per_agent: 1_000_000, ..rc }, 0).is_err());
+        // The bound applies to sparse cooperative rules too, before they are built.
+        let small = RuleConfig { max_rules_per_agent: 31_694, ..RuleConfig::default() };
+        let e = paper_rules(Method::Scq, &WorldConfig::default(), &small, 0).unwrap_err();
+        assert!(e.contains("rules.max_rules_per_agent"), "{e}");
+        assert!(paper_rules(Method::Scq, &WorldConfig::default(), &small, 1).is_ok());
     }
 }

@@ -52,7 +52,7 @@ impl Harness {
         let mut h = Harness { agents, compiled, router: Router::new(), actions: vec![vec![]; n] };
         let start = Message::PhaseStart(PhaseStart {
             header: Header::new(RUN, 0, 0),
-            kind: PhaseKind::Train { episodes: 1 },
+            kind: PhaseKind::Train { episodes: 1, max_steps: 0 },
             order: (0..n as AgentId).collect(),
             lanes: vec![LaneSpec { run: 0, start: None, seed: 0 }],
         });

@@ -118,6 +118,9 @@ pub struct RunResult {
     pub points: Vec<TestPoint>,
     /// Total environment steps taken during training in this run.
     pub training_steps: u64,
+    /// Training episodes of this run that hit the training step cap.
+    #[serde(default)]
+    pub capped_training_episodes: u64,
 }
 
 /// Summary of one method's experiment (all runs), written as `summary.json`.
@@ -156,6 +159,10 @@ pub struct Summary {
     pub wall_seconds: f64,
     /// Total training steps over all runs.
     pub training_steps: u64,
+    /// Training episodes that hit the training step cap (`schedule.train_max_steps`), over all
+    /// runs.
+    #[serde(default)]
+    pub capped_training_episodes: u64,
     /// `training_steps / wall_seconds` (0 if `wall_seconds` is not positive).
     pub training_steps_per_second: f64,
     /// The full configuration the experiment was run with.
@@ -233,6 +240,7 @@ pub fn summarize(
         })
         .unwrap_or(0);
     let training_steps: u64 = runs.iter().map(|r| r.training_steps).sum();
+    let capped_training_episodes: u64 = runs.iter().map(|r| r.capped_training_episodes).sum();
     let training_steps_per_second = if wall_seconds > 0.0 { training_steps as f64 / wall_seconds } else { 0.0 };
     Summary {
         method: method.to_string(),
@@ -248,6 +256,7 @@ pub fn summarize(
         q_values,
         wall_seconds,
         training_steps,
+        capped_training_episodes,
         training_steps_per_second,
         config,
     }
@@ -529,6 +538,7 @@ mod tests {
                 })
                 .collect(),
             training_steps: 1000,
+            capped_training_episodes: 0,
         }
     }
 

@@ -29,6 +29,12 @@ pub struct ScheduleConfig {
     pub test_repeats: u32,
     /// Step cap of a test episode (1,000); a capped episode counts as its cap.
     pub test_max_steps: u32,
+    /// Step cap of a training episode (0: none, the default). A capped training episode ends
+    /// without a terminal transition (its last transition bootstraps from the state it reached)
+    /// and is counted in the summary's `capped_training_episodes`. The paper sets no cap, and
+    /// any cap changes its protocol's results: independent learners have training episodes of
+    /// more than 100,000 steps, and a cap of 1,000 moves their capture time from 62 to 139.
+    pub train_max_steps: u32,
     /// Number of last test points averaged for the final number (10).
     pub final_window: usize,
     /// Elimination order (default: 0, 1, …, n−1, so owners of joint rules come first).
@@ -43,6 +49,7 @@ impl Default for ScheduleConfig {
             test_interval: 500,
             test_repeats: 5,
             test_max_steps: 1_000,
+            train_max_steps: 0,
             final_window: 10,
             elimination_order: None,
         }
@@ -56,8 +63,8 @@ impl ScheduleConfig {
         if self.runs == 0 || self.runs > 1000 {
             return err("runs", format!("{} is not in 1..=1000", self.runs));
         }
-        if self.test_interval == 0 {
-            return err("test_interval", "must be at least 1".into());
+        if self.test_interval == 0 || self.test_interval > u32::MAX as u64 {
+            return err("test_interval", format!("{} is not in 1..={}", self.test_interval, u32::MAX));
         }
         if self.test_repeats == 0 {
             return err("test_repeats", "must be at least 1".into());
@@ -74,6 +81,31 @@ impl ScheduleConfig {
             if sorted != (0..agents as AgentId).collect::<Vec<_>>() {
                 return err("elimination_order", format!("{order:?} is not a permutation of 0..{agents}"));
             }
+        }
+        Ok(())
+    }
+}
+
+/// The most lanes a test phase may have (runs × starting configurations × repeats): each is
+/// a world and a record per agent in every message of the phase. The paper's protocol has
+/// 10 × 100 × 5 = 5,000.
+pub const MAX_TEST_LANES: u64 = 1_000_000;
+
+impl ScheduleConfig {
+    /// Checks that a test phase over `starts` starting configurations stays within
+    /// [`MAX_TEST_LANES`]; the error names the keys (prefixed by `prefix`).
+    pub fn check_test_lanes(&self, prefix: &str, starts: usize) -> Result<(), protocol::ConfigError> {
+        let lanes = self.runs as u64 * starts as u64 * self.test_repeats as u64;
+        if lanes > MAX_TEST_LANES {
+            return Err(protocol::ConfigError::new(
+                format!("{prefix}test_repeats"),
+                format!(
+                    "{} runs × {starts} starting configurations × {} repeats = {lanes} test lanes, more \
+                     than the {MAX_TEST_LANES} a test phase may hold; use fewer starts, repeats or runs \
+                     (several experiments with other seeds give the same statistics)",
+                    self.runs, self.test_repeats
+                ),
+            ));
         }
         Ok(())
     }
@@ -135,6 +167,7 @@ impl Schedule {
                 seed: derive_seed(seed, 0x5EED, (first_run + r) as u64),
                 points: vec![],
                 training_steps: 0,
+                capped_training_episodes: 0,
             })
             .collect();
         Schedule {
@@ -211,7 +244,7 @@ impl Schedule {
             lanes = l;
         } else if self.trained < self.cfg.episodes {
             let episodes = (self.cfg.episodes - self.trained).min(self.cfg.test_interval) as u32;
-            kind = PhaseKind::Train { episodes };
+            kind = PhaseKind::Train { episodes, max_steps: self.cfg.train_max_steps };
             lanes = (0..self.cfg.runs).map(|run| LaneSpec { run, start: None, seed: 0 }).collect();
         } else {
             self.state = ScheduleState::Finished;
@@ -292,7 +325,7 @@ impl Schedule {
                     return Ok(());
                 }
             }
-            Some(PhaseKind::Train { episodes }) => {
+            Some(PhaseKind::Train { episodes, .. }) => {
                 if done.lanes.len() != self.cfg.runs as usize {
                     return Err(format!(
                         "training phase reported {} lanes, expected {}",
@@ -305,6 +338,7 @@ impl Schedule {
                         return Err(format!("run {run} trained {} episodes, expected {episodes}", o.episodes));
                     }
                     self.results[run].training_steps += o.steps;
+                    self.results[run].capped_training_episodes += u64::from(o.capped);
                 }
                 self.trained += episodes as u64;
             }

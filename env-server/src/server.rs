@@ -181,6 +181,9 @@ struct Lane {
     acting: bool,
     /// Steps of the current episode.
     episode_steps: u32,
+    /// The current training episode hit its step cap: the agents have its last state (to
+    /// bootstrap from); the next step resets the world instead of moving in it.
+    truncated: bool,
     /// What the lane has done so far.
     outcome: LaneOutcome,
 }
@@ -324,7 +327,7 @@ impl EnvServer {
         }
 
         let lanes: Vec<Lane> = match p.kind {
-            PhaseKind::Train { episodes } => p
+            PhaseKind::Train { episodes, .. } => p
                 .lanes
                 .iter()
                 .map(|spec| {
@@ -335,7 +338,14 @@ impl EnvServer {
                     if acting {
                         world.reset_random();
                     }
-                    Lane { run: spec.run, world, acting, episode_steps: 0, outcome: LaneOutcome::default() }
+                    Lane {
+                        run: spec.run,
+                        world,
+                        acting,
+                        episode_steps: 0,
+                        truncated: false,
+                        outcome: LaneOutcome::default(),
+                    }
                 })
                 .collect(),
             PhaseKind::Test { .. } => p
@@ -347,6 +357,7 @@ impl EnvServer {
                     world,
                     acting: true,
                     episode_steps: 0,
+                    truncated: false,
                     outcome: LaneOutcome::default(),
                 })
                 .collect(),
@@ -446,6 +457,31 @@ impl EnvServer {
                 // It only had a transition to learn; it has left the step.
                 continue;
             }
+            if lane.truncated {
+                // The capped episode's last transition has been learnt; the actions chosen in
+                // its last state are not executed. The next episode starts without a
+                // transition to learn.
+                lane.truncated = false;
+                *joint = [NO_ACTION; MAX_AGENTS];
+                let PhaseKind::Train { episodes, .. } = phase.kind else { continue };
+                lane.acting = lane.outcome.episodes < episodes;
+                if !lane.acting {
+                    continue;
+                }
+                lane.world.reset_random();
+                lane.episode_steps = 0;
+                present.push(l);
+                for (i, obs) in per_agent[..agents].iter_mut().enumerate() {
+                    obs.push(LaneObservation {
+                        reward: 0.0,
+                        learn: Learn::Nothing,
+                        act: true,
+                        joint_action: [NO_ACTION; MAX_AGENTS],
+                        obs: lane.world.observe(i),
+                    });
+                }
+                continue;
+            }
             let mut actions = [Action::None; MAX_AGENTS];
             for (a, &v) in actions.iter_mut().zip(&joint[..agents]) {
                 // Validated on receipt: `v < NUM_ACTIONS`.
@@ -456,7 +492,7 @@ impl EnvServer {
             lane.episode_steps += 1;
 
             let learn = match phase.kind {
-                PhaseKind::Train { episodes } => {
+                PhaseKind::Train { episodes, max_steps } => {
                     if stepped.done {
                         lane.outcome.episodes += 1;
                         lane.acting = lane.outcome.episodes < episodes;
@@ -466,6 +502,12 @@ impl EnvServer {
                         }
                         Learn::Terminal
                     } else {
+                        if max_steps > 0 && lane.episode_steps >= max_steps {
+                            // Time is up, the state is not terminal: bootstrap from it.
+                            lane.outcome.episodes += 1;
+                            lane.outcome.capped += 1;
+                            lane.truncated = true;
+                        }
                         Learn::Bootstrap
                     }
                 }
@@ -568,7 +610,7 @@ mod tests {
 
     fn train(phase: u32, episodes: u32, runs: impl IntoIterator<Item = u16>) -> Message {
         let lanes = runs.into_iter().map(|run| LaneSpec { run, start: None, seed: 0 }).collect();
-        phase_start(phase, PhaseKind::Train { episodes }, lanes)
+        phase_start(phase, PhaseKind::Train { episodes, max_steps: 0 }, lanes)
     }
 
     fn test(phase: u32, max_steps: u32, starts: &[StartConfig], seeds: &[u64]) -> Message {
@@ -723,7 +765,7 @@ mod tests {
         match prev {
             None => {
                 let all: Vec<u32> = match p.kind {
-                    PhaseKind::Train { episodes: 0 } => Vec::new(),
+                    PhaseKind::Train { episodes: 0, .. } => Vec::new(),
                     _ => (0..p.lanes.len() as u32).collect(),
                 };
                 assert_eq!(*ids, all, "step 0 has every acting lane");
@@ -738,8 +780,15 @@ mod tests {
                 let acted: Vec<u32> =
                     prev[0].lane_ids.iter().zip(&prev[0].lanes).filter(|(_, r)| r.act).map(|(&l, _)| l).collect();
                 if train {
-                    // Present while acting and once more with the terminal transition.
-                    assert_eq!(*ids, acted, "train lanes present at step {}", obs[0].header.step);
+                    // Present while acting and once more with the terminal transition; a lane
+                    // whose last episode hit the step cap leaves after its last bootstrapped
+                    // transition.
+                    let capped_out: Vec<u32> = acted.iter().copied().filter(|l| !ids.contains(l)).collect();
+                    assert!(ids.iter().all(|l| acted.contains(l)), "train lanes {ids:?} did not act before");
+                    for l in capped_out {
+                        let pk = prev[0].lane_ids.iter().position(|&id| id == l).expect("present before");
+                        assert_eq!(prev[0].lanes[pk].learn, Learn::Bootstrap, "lane {l} left without its transition");
+                    }
                 } else {
                     // Present only while acting.
                     assert!(ids.iter().all(|l| acted.contains(l)), "test lanes {ids:?} did not act before");
@@ -748,6 +797,11 @@ mod tests {
                     let pk = prev[0].lane_ids.iter().position(|&id| id == l).expect("present before");
                     for o in obs {
                         let joint = &o.lanes[k].joint_action;
+                        if train && o.lanes[k].learn == Learn::Nothing {
+                            // A restart after a capped episode: nothing was executed.
+                            assert_eq!(*joint, [NO_ACTION; MAX_AGENTS], "lane {l}: a restart executes nothing");
+                            continue;
+                        }
                         assert!((0..agents).all(|i| joint[i] == sent[i][pk]), "lane {l}: executed what was sent");
                         assert!(joint[agents..].iter().all(|&a| a == NO_ACTION));
                     }
@@ -853,6 +907,32 @@ mod tests {
                 assert!(x.reward != -0.5 || y.reward != -0.5, "a capture or a penalty ends the episode");
             }
         }
+    }
+
+    #[test]
+    fn capped_training_episodes_bootstrap_then_restart() {
+        // Predators that stay never capture: every episode runs into the cap of 5 steps.
+        let c = cfg(10);
+        let mut s = server(&c, 2);
+        let lanes = vec![LaneSpec { run: 0, start: None, seed: 0 }, LaneSpec { run: 1, start: None, seed: 0 }];
+        let start = phase_start(0, PhaseKind::Train { episodes: 3, max_steps: 5 }, lanes);
+        let t = drive(&mut s, &start, Policy::Stay);
+        for l in 0..2 {
+            assert_eq!(t.done.lanes[l], LaneOutcome { episodes: 3, steps: 15, capped: 3 });
+            let lane = t.lane(0, l);
+            // Per episode: a start without a transition, then 5 bootstrapped transitions; the
+            // actions chosen in the capped state are not executed. Absent after the last one.
+            assert_eq!(lane.len(), 18);
+            for (k, o) in lane.iter().enumerate() {
+                assert!(o.act, "step {k}");
+                let want = if k % 6 == 0 { Learn::Nothing } else { Learn::Bootstrap };
+                assert_eq!(o.learn, want, "step {k}");
+            }
+            // A restart shows a fresh world, not one step on from the capped state.
+            assert_ne!(lane[6].obs, lane[5].obs);
+        }
+        assert_eq!(t.steps.len(), 19);
+        assert!(t.steps[18].iter().all(|o| o.lane_ids.is_empty()));
     }
 
     #[test]

@@ -113,10 +113,26 @@ impl ExperimentConfig {
 
     /// Checks every range.
     pub fn validate(&self) -> Result<(), protocol::ConfigError> {
-        self.method()?;
+        let method = self.method()?;
         self.world.validate("world.")?;
         self.learning.validate("learning.")?;
         self.schedule.validate("schedule.", self.world.predators as usize)?;
+        if method != Method::Manual
+            && self.learning.alpha == 0.0
+            && self.learning.epsilon == 0.0
+            && self.schedule.train_max_steps == 0
+        {
+            return Err(protocol::ConfigError::new(
+                "learning.epsilon",
+                "0 together with learning.alpha = 0: nothing learns and nothing explores, so the greedy \
+                 policy never changes and a training episode it does not capture never ends; set \
+                 learning.epsilon or learning.alpha above 0, or cap training episodes with \
+                 schedule.train_max_steps",
+            ));
+        }
+        if self.starts.file.is_none() {
+            self.schedule.check_test_lanes("schedule.", self.starts.count)?;
+        }
         if !self.rules.initial_value.is_finite() {
             return Err(protocol::ConfigError::new("rules.initial_value", "must be a finite number"));
         }

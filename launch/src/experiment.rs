@@ -47,7 +47,11 @@ pub fn topology(compiled: &[Arc<CompiledRules>]) -> Topology {
 /// The starting configurations of the test protocol.
 pub fn starts(cfg: &ExperimentConfig) -> Result<Vec<StartConfig>> {
     match &cfg.starts.file {
-        Some(f) => Ok(env_server::load_starts(f, &cfg.world)?),
+        Some(f) => {
+            let starts = env_server::load_starts(f, &cfg.world)?;
+            cfg.schedule.check_test_lanes("schedule.", starts.len()).with_context(|| format!("{}", f.display()))?;
+            Ok(starts)
+        }
         None => Ok(env_server::random_starts(&cfg.world, cfg.starts.count, cfg.starts.seed)),
     }
 }
@@ -316,6 +320,7 @@ pub fn eval(
         ..ScheduleConfig::default()
     };
     schedule.validate("", cfg.world.predators as usize)?;
+    schedule.check_test_lanes("--repeats: ", starts.len())?;
     let mut ip = InProcess::new(&cfg, schedule, starts)?;
     let rules: Vec<usize> = (0..ip.agents.len()).map(|i| ip.compiled.get(i).map_or(0, |c| c.len())).collect();
     policy.check_fits(&rules).map_err(|e| anyhow!("the policy does not fit the rules of its configuration: {e}"))?;

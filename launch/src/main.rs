@@ -187,7 +187,7 @@ static ALLOCATOR: protocol::alloc_count::CountingAllocator = protocol::alloc_cou
 
 fn main() {
     if let Err(e) = run() {
-        eprintln!("error: {e:#}");
+        eprintln!("error: {}", launch::error_report(&e));
         std::process::exit(1);
     }
 }

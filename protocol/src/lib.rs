@@ -27,7 +27,7 @@ pub use router::{Flow, Node, RouteError, Router};
 pub const MAX_AGENTS: usize = 8;
 
 /// Version of the message protocol; a message of another version is rejected.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
 
 /// Index of an agent (predator), `0..predators`.
 pub type AgentId = u8;

@@ -404,6 +404,10 @@ pub enum PhaseKind {
     Train {
         /// Episodes per lane.
         episodes: u32,
+        /// Step cap of a training episode (0: none). A capped episode ends without a terminal
+        /// transition: its last transition bootstraps from the state it reached, then the
+        /// world is reset.
+        max_steps: u32,
     },
     /// Testing: greedy, no learning; each lane runs one episode from its start, capped.
     Test {

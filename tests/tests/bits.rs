@@ -1,8 +1,8 @@
 //! The bits do not change: for fixed seeds and configurations, `scq train` writes exactly the
 //! curve, policy files and capture times that the engine wrote before the data-plane rewrite
 //! (recorded in `tests/golden/bits.txt` from the main of 2026-12-13). Policy files are compared by
-//! what they hold (run, configuration, every value's bits), so that their container format (magic,
-//! checksum) may change while the learned values may not.
+//! the values they hold (every value's bits), so that their container format (magic, checksum)
+//! and the configuration they embed may grow while the learned values may not.
 //!
 //! A deliberate change of results (a documented bug fix) regenerates the file with
 //! `SCQ_BLESS=1 cargo test --release -p scq-tests --test bits` and says why in its commit.
@@ -13,7 +13,9 @@ use scq_tests::{json, run_ok, scratch, workspace};
 
 /// The configurations under regression: every method, 3 and 4 predators, joint exploration, an
 /// elimination order that needs the pre-round and the separate learning rounds, and `--threads`.
-/// (case, runs, training episodes, flags)
+/// (case, runs, training episodes, flags). The cases before the training step cap existed run
+/// without it (`schedule.train_max_steps = 0`), so their bits are still those of 2026-12-13; the
+/// `-capped` cases run with the default cap.
 const CASES: &[(&str, &str, &str, &[&str])] = &[
     ("scq", "3", "600", &["--method", "scq"]),
     ("scq-everywhere", "3", "600", &["--method", "scq", "--set", "rules.individual_rules=\"everywhere\""]),
@@ -32,6 +34,8 @@ const CASES: &[(&str, &str, &str, &[&str])] = &[
         "400",
         &["--method", "scq", "--predators", "3", "--set", "schedule.elimination_order=[2,0,1]"],
     ),
+    ("scq-capped", "3", "600", &["--method", "scq", "--set", "schedule.train_max_steps=1000"]),
+    ("il-capped", "3", "600", &["--method", "il", "--set", "schedule.train_max_steps=1000"]),
 ];
 
 /// FNV-1a, 64 bit: enough to tell two files apart, no dependency.
@@ -39,12 +43,11 @@ fn fnv(bytes: &[u8]) -> u64 {
     bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, &b| (h ^ b as u64).wrapping_mul(0x0100_0000_01b3))
 }
 
-/// What a policy file holds, byte for byte, independent of its container format: the run, the
-/// configuration and every table's values as IEEE bits.
+/// What a policy file holds, independent of its container format and of configuration keys
+/// added later: the run and every table's values as IEEE bits.
 fn policy_bits(path: &std::path::Path) -> Vec<u8> {
     let p = coordinator::policy::PolicyFile::load(path).unwrap();
     let mut bytes = p.run.to_le_bytes().to_vec();
-    bytes.extend_from_slice(p.config_json.as_bytes());
     for t in &p.tables {
         bytes.extend_from_slice(&(t.len() as u64).to_le_bytes());
         for v in t {
@@ -77,6 +80,8 @@ fn record(case: &str, runs: &str, episodes: &str, flags: &[&str], threads: Optio
         "schedule.test_repeats=2",
         "--set",
         "schedule.final_window=2",
+        "--set",
+        "schedule.train_max_steps=0",
     ];
     args.extend_from_slice(flags);
     if let Some(t) = threads {
