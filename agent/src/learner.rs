@@ -592,6 +592,17 @@ impl Agent {
                     what: format!("lane {l}: observation of agent {} among {} predators", lo.obs.me, lo.obs.predators),
                 }));
             }
+            if lo.act {
+                lo.obs.validate(grid).map_err(|e| {
+                    AgentError::Protocol(ProtocolError::Malformed { from, what: format!("lane {l}: {e}") })
+                })?;
+            }
+            if !lo.reward.is_finite() {
+                return Err(AgentError::Protocol(ProtocolError::Malformed {
+                    from,
+                    what: format!("lane {l}: reward {} is not a finite number", lo.reward),
+                }));
+            }
             let lane = &mut self.lanes[l];
             lane.learn = if training { lo.learn } else { Learn::Nothing };
             lane.act = lo.act;

@@ -90,6 +90,7 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
                         agent_steps = agent.steps_done(),
                         sent = t.sent,
                         received = t.received,
+                        dropped = t.dropped,
                         wake_ups = t.wake_ups.0,
                         wake_ups_skipped = t.wake_ups.1,
                         steady_steps = steady.steps,

@@ -183,6 +183,12 @@ pub fn run(cfg: &CoordinatorProcessConfig) -> Result<(), String> {
     for i in 0..n as AgentId {
         t.send(Endpoint::Agent(i), &bye).map_err(|e| e.to_string())?;
     }
-    info!(sent = t.sent, received = t.received, seconds = started.elapsed().as_secs_f64(), "shutdown");
+    info!(
+        sent = t.sent,
+        received = t.received,
+        dropped = t.dropped,
+        seconds = started.elapsed().as_secs_f64(),
+        "shutdown"
+    );
     Ok(())
 }

@@ -62,7 +62,7 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
             .map_err(|e| e.to_string())?;
         if let Message::Control(c) = &msg {
             if c.control == Control::Shutdown {
-                info!(phases, sent = t.sent, received = t.received, "shutdown");
+                info!(phases, sent = t.sent, received = t.received, dropped = t.dropped, "shutdown");
                 return Ok(());
             }
             continue;

@@ -115,6 +115,16 @@ impl InProcess {
 
     /// Runs the next phase to completion and says what it was; `None` when finished.
     pub fn run_next_phase(&mut self) -> Result<Option<protocol::PhaseKind>> {
+        self.run_next_phase_with(|_| true)
+    }
+
+    /// Like [`InProcess::run_next_phase`], with every message passed to `pass` before it is
+    /// delivered: `pass` may change it, or drop it by returning false. For fault injection
+    /// (what a process does with a corrupted or lost message); `|_| true` is the plain run.
+    pub fn run_next_phase_with(
+        &mut self,
+        mut pass: impl FnMut(&mut protocol::Envelope) -> bool,
+    ) -> Result<Option<protocol::PhaseKind>> {
         let Some(start) = self.schedule.next_phase() else {
             if self.schedule.state() != ScheduleState::Finished {
                 bail!("the schedule has no next phase but is not finished");
@@ -130,6 +140,9 @@ impl InProcess {
         env.on(&mut msg, &mut router.outbox)?;
         router
             .run(|envelope, out| -> Result<Flow> {
+                if !pass(envelope) {
+                    return Ok(Flow::Continue);
+                }
                 match envelope.to {
                     Endpoint::Env => env.on(&mut envelope.msg, out)?,
                     Endpoint::Agent(i) => {

@@ -131,6 +131,15 @@ impl Grid {
         Pos { x: wrap(p.x as i32 + dx, self.width as i32) as u16, y: wrap(p.y as i32 + dy, self.height as i32) as u16 }
     }
 
+    /// Whether `off` is a centred offset of this grid (what [`Grid::offset`] can give).
+    pub fn is_offset(self, off: Offset) -> bool {
+        let ok = |d: i16, n: u16| {
+            let (d, n) = (d as i32, n as i32);
+            -(n / 2) <= d && d < n - n / 2
+        };
+        ok(off.dx, self.width) && ok(off.dy, self.height)
+    }
+
     /// Centred offset of `to` as seen from `from`.
     #[inline]
     pub fn offset(self, from: Pos, to: Pos) -> Offset {

@@ -201,7 +201,8 @@ pub struct FactorHeader {
 impl FactorHeader {
     /// The scope's agents.
     pub fn agents(&self) -> &[AgentId] {
-        &self.scope[..self.len as usize]
+        // A header from the wire is checked on decoding; never index past the array anyway.
+        &self.scope[..(self.len as usize).min(MAX_AGENTS)]
     }
 }
 
@@ -270,8 +271,11 @@ impl FactorBatch {
             return Err("factor batch lane offsets are inconsistent".into());
         }
         for h in &self.factors {
+            if h.len as usize > MAX_AGENTS {
+                return Err(format!("factor scope of {} agents, at most {MAX_AGENTS} exist", h.len));
+            }
             let scope = h.agents();
-            if h.len as usize > MAX_AGENTS || scope.windows(2).any(|w| w[0] >= w[1]) {
+            if scope.windows(2).any(|w| w[0] >= w[1]) {
                 return Err("factor scope is not ascending".into());
             }
             let mut len = 1usize;

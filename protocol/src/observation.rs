@@ -84,6 +84,20 @@ pub struct Observation {
 }
 
 impl Observation {
+    /// Checks an observation that came in a message: the observer and the predator count are
+    /// in range and every offset is one of the grid's.
+    pub fn validate(&self, grid: Grid) -> Result<(), String> {
+        let n = self.predators as usize;
+        if n == 0 || n > MAX_AGENTS || self.me as usize >= n {
+            return Err(format!("observer {} among {} predators", self.me, self.predators));
+        }
+        let all = std::iter::once(&self.prey).chain(&self.others[..n]);
+        if let Some(off) = all.into_iter().find(|o| !grid.is_offset(**o)) {
+            return Err(format!("offset ({}, {}) is not on the {}×{} grid", off.dx, off.dy, grid.width, grid.height));
+        }
+        Ok(())
+    }
+
     /// Whether predators `i` and `j` (both seen from this observer) are in a coordinated
     /// state: distance ≤ r between them, or both within r of the prey.
     pub fn pair_coordinated(&self, grid: Grid, i: AgentId, j: AgentId, radius: u32) -> bool {

@@ -145,11 +145,11 @@ impl Wire for FactorHeader {
         self.offset.put(out);
     }
     fn get(b: &[u8]) -> Result<Self, String> {
-        Ok(FactorHeader {
-            scope: <[u8; MAX_AGENTS]>::get(b)?,
-            len: b[MAX_AGENTS],
-            offset: u32::get(&b[MAX_AGENTS + 1..])?,
-        })
+        let len = b[MAX_AGENTS];
+        if len as usize > MAX_AGENTS {
+            return Err(format!("factor scope of {len} agents, at most {MAX_AGENTS} exist"));
+        }
+        Ok(FactorHeader { scope: <[u8; MAX_AGENTS]>::get(b)?, len, offset: u32::get(&b[MAX_AGENTS + 1..])? })
     }
 }
 

@@ -183,6 +183,9 @@ pub struct Transport {
     pub sent: u64,
     /// Messages received.
     pub received: u64,
+    /// Messages dropped by [`Transport::recv_valid`]: undecodable, or of another run or
+    /// protocol version.
+    pub dropped: u64,
     /// The encoding of the message being sent (kept between sends).
     encoded: Vec<u8>,
     /// My inbox's sleeping flag: raised only while blocked (see [`SleepFlag`]).
@@ -232,6 +235,7 @@ impl Transport {
             last_liveness: Instant::now(),
             sent: 0,
             received: 0,
+            dropped: 0,
             encoded: Vec::new(),
             asleep,
             wake_ups: (0, 0),
@@ -415,8 +419,10 @@ impl Transport {
         self.wait_for(timeout, waiting_for, |t| t.try_recv(spares))
     }
 
-    /// Like [`Transport::recv`], but a message of another run or protocol version is logged as
-    /// an error and dropped (never acted on), and the wait goes on.
+    /// Like [`Transport::recv`], but a message that does not decode, or of another run or
+    /// protocol version, is logged as an error, counted in [`Transport::dropped`] and dropped
+    /// (never acted on), and the wait goes on: one bad write does not stop a run. (Should the
+    /// dropped message have been one the run needs, the wait ends in the stall error.)
     pub fn recv_valid(
         &mut self,
         timeout: Duration,
@@ -425,7 +431,10 @@ impl Transport {
     ) -> Result<Message, TransportError> {
         loop {
             match self.recv(timeout, waiting_for, spares) {
-                Err(TransportError::Rejected { source, .. }) => tracing::error!("rejected a message: {source}"),
+                Err(e @ (TransportError::Rejected { .. } | TransportError::Codec { .. })) => {
+                    self.dropped += 1;
+                    tracing::error!(dropped = self.dropped, "dropped a message: {e}");
+                }
                 other => return other,
             }
         }
