@@ -238,7 +238,8 @@ pub fn q_values(compiled: &[Arc<CompiledRules>], method: Method) -> u64 {
 /// runs are split into `threads` parts (default: one per core) that train side by side; the
 /// results are the same for any thread count.
 pub fn train(cfg: &ExperimentConfig, out: &Path, progress: bool, threads: Option<usize>) -> Result<TrainOutput> {
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create output folder {}", out.display()))?;
+    // Before any work: the folder is writable and no other run writes into it.
+    let _lock = coordinator::outputs::lock_out_dir(out)?;
     let method = cfg.method()?;
     let starts = starts(cfg)?;
     let t0 = Instant::now();

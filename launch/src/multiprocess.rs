@@ -60,7 +60,8 @@ fn unique_run_id(cfg: &ExperimentConfig) -> u64 {
 
 fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
     let text = serde_json::to_string_pretty(value)?;
-    std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
+    // The run's id (and so its iceoryx2 prefix) is in here: for this user only.
+    transport::write_private(path, text.as_bytes()).with_context(|| format!("cannot write {}", path.display()))
 }
 
 fn spawn(name: &str, bin: &str, config: &Path, log: &Path) -> Result<Process> {
@@ -113,6 +114,16 @@ fn stop_all(procs: &mut [Process], grace: Duration) {
 pub fn launch(cfg: &ExperimentConfig, out: &Path, progress: bool) -> Result<LaunchOutput> {
     let method = cfg.method()?;
     let n = cfg.world.predators;
+    // Before any work: the folder is writable and no other run writes into it.
+    let _lock = coordinator::outputs::lock_out_dir(out)?;
+    let stale = transport::remove_stale_runs();
+    if stale.removed_runs > 0 {
+        tracing::warn!(
+            runs = stale.removed_runs,
+            files = stale.removed_files,
+            "removed the shared-memory files of earlier runs whose processes are all dead"
+        );
+    }
     let logs = out.join("logs");
     let run_dir = out.join("run");
     std::fs::create_dir_all(&logs).with_context(|| format!("cannot create {}", logs.display()))?;
@@ -121,6 +132,7 @@ pub fn launch(cfg: &ExperimentConfig, out: &Path, progress: bool) -> Result<Laun
         let _ = std::fs::remove_file(out.join(stale));
     }
     let run_id = unique_run_id(cfg);
+    transport::write_run_owners(run_id, &[std::process::id()]).context("cannot record the run's owner in /dev/shm")?;
     let wait = cfg.ipc.clone();
     let progress_file = out.join("progress.json");
 
@@ -191,6 +203,11 @@ pub fn launch(cfg: &ExperimentConfig, out: &Path, progress: bool) -> Result<Laun
         return Err(e);
     }
     let listing: Vec<(String, u32)> = procs.iter().map(|p| (p.name.clone(), p.child.id())).collect();
+    let mut owners = vec![std::process::id()];
+    owners.extend(listing.iter().map(|(_, pid)| *pid));
+    if let Err(e) = transport::write_run_owners(run_id, &owners) {
+        tracing::warn!("cannot record the run's processes in /dev/shm: {e}");
+    }
     if progress {
         for (name, pid) in &listing {
             eprintln!("started {name:<12} pid {pid:<8} log {}", logs.join(format!("{name}.log")).display());

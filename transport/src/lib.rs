@@ -551,23 +551,135 @@ pub fn pin_to_cpu(cpu: usize) -> Result<(), String> {
 /// Removes what iceoryx2 leaves of a run (its prefix's files in `/dev/shm` and
 /// `/tmp/iceoryx2`); call only when no process of the run is left.
 pub fn remove_run_files(run_id: u64) -> usize {
-    let prefix = run_prefix(run_id);
+    remove_prefix_files(&run_prefix(run_id))
+}
+
+/// Where the owner record of a run lives: a small file in `/dev/shm` under the run's prefix
+/// (so that [`remove_run_files`] removes it with the rest).
+fn owner_path(prefix: &str) -> std::path::PathBuf {
+    std::path::PathBuf::from(format!("/dev/shm/{prefix}owner"))
+}
+
+/// A live process's start time in clock ticks since boot (field 22 of `/proc/PID/stat`): with
+/// the pid, it names the process even after its pid is reused. `None` if there is no such
+/// process or it has ended (a zombie that nobody reaped, as in containers whose init does not).
+fn start_time(pid: u32) -> Option<u64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // The command name (field 2) is in parentheses and may contain spaces.
+    let mut rest = stat[stat.rfind(')')? + 2..].split(' ');
+    let state = rest.next()?;
+    if state == "Z" || state == "X" {
+        return None;
+    }
+    rest.nth(18)?.parse().ok()
+}
+
+/// Records which processes own run `run_id` (the launcher and its children), so that a later
+/// launch can tell whether its files are stale (see [`remove_stale_runs`]). Written again as
+/// children are added.
+pub fn write_run_owners(run_id: u64, pids: &[u32]) -> std::io::Result<()> {
+    let text: String = pids.iter().map(|&p| format!("{p} {}\n", start_time(p).unwrap_or(0))).collect();
+    let path = owner_path(&run_prefix(run_id));
+    let tmp = path.with_extension("tmp");
+    write_private(&tmp, text.as_bytes())?;
+    std::fs::rename(&tmp, &path)
+}
+
+/// Writes a file readable and writable by this user only (like iceoryx2's own files): what a
+/// run's processes share is nobody else's business.
+pub fn write_private(path: &std::path::Path, bytes: &[u8]) -> std::io::Result<()> {
+    use std::io::Write as _;
+    use std::os::unix::fs::OpenOptionsExt as _;
+    use std::os::unix::fs::PermissionsExt as _;
+    let mut f = std::fs::OpenOptions::new().write(true).create(true).truncate(true).mode(0o600).open(path)?;
+    // An existing file keeps its mode on open: set it.
+    f.set_permissions(std::fs::Permissions::from_mode(0o600))?;
+    f.write_all(bytes)
+}
+
+/// Whether a run whose owner record reads `text` has no live process left.
+fn owners_dead(text: &str) -> bool {
+    text.lines().filter_map(|l| l.split_once(' ')).all(|(pid, start)| {
+        let (Ok(pid), Ok(start)) = (pid.parse::<u32>(), start.parse::<u64>()) else { return true };
+        start_time(pid).is_none_or(|now| start != 0 && now != start)
+    })
+}
+
+/// What [`remove_stale_runs`] found.
+#[derive(Clone, Debug, Default, PartialEq, Eq)]
+pub struct StaleRuns {
+    /// Runs whose processes were all dead and whose files were removed.
+    pub removed_runs: usize,
+    /// Files and folders removed.
+    pub removed_files: usize,
+    /// Prefixes of scq files without an owner record (of a version before the records, or a
+    /// launch killed before it wrote one): left alone, since nothing tells whether they are
+    /// in use.
+    pub unowned: Vec<String>,
+}
+
+/// Removes the iceoryx2 files of every scq run of this user whose processes are all dead (a
+/// launcher that was SIGKILLed cannot clean up after itself; its children die with it).
+pub fn remove_stale_runs() -> StaleRuns {
+    let mut found = StaleRuns::default();
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else { return found };
+    let mut prefixes: Vec<String> = Vec::new();
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if let Some(prefix) = scq_prefix(&name) {
+            if !prefixes.iter().any(|p| p == prefix) {
+                prefixes.push(prefix.to_string());
+            }
+        }
+    }
+    for prefix in prefixes {
+        match std::fs::read_to_string(owner_path(&prefix)) {
+            Ok(text) if owners_dead(&text) => {
+                found.removed_runs += 1;
+                found.removed_files += remove_prefix_files(&prefix);
+            }
+            Ok(_) => {}
+            Err(_) => found.unowned.push(prefix),
+        }
+    }
+    found
+}
+
+/// The run prefix a file name starts with, if it is one of ours (`scq` + 12 hex digits + `_`).
+fn scq_prefix(name: &str) -> Option<&str> {
+    let p = name.get(..16)?;
+    (p.starts_with("scq") && p.ends_with('_') && p[3..15].bytes().all(|b| b.is_ascii_hexdigit())).then_some(p)
+}
+
+fn remove_prefix_files(prefix: &str) -> usize {
     let mut removed = 0;
     let mut stack = vec![std::path::PathBuf::from("/dev/shm"), std::path::PathBuf::from("/tmp/iceoryx2")];
+    let roots = [std::path::Path::new("/dev/shm"), std::path::Path::new("/tmp/iceoryx2")];
+    let mut emptied = Vec::new();
     while let Some(dir) = stack.pop() {
         let Ok(entries) = std::fs::read_dir(&dir) else { continue };
+        let mut ours = false;
         for e in entries.flatten() {
             let path = e.path();
             let name = e.file_name().to_string_lossy().into_owned();
             let is_dir = e.file_type().is_ok_and(|t| t.is_dir());
-            if name.starts_with(&prefix) {
+            if name.starts_with(prefix) {
                 let ok =
                     if is_dir { std::fs::remove_dir_all(&path).is_ok() } else { std::fs::remove_file(&path).is_ok() };
                 removed += ok as usize;
-            } else if is_dir && dir != std::path::Path::new("/dev/shm") {
+                ours = true;
+            } else if is_dir && dir != roots[0] {
                 stack.push(path);
             }
         }
+        if ours && !roots.contains(&dir.as_path()) {
+            emptied.push(dir);
+        }
+    }
+    // iceoryx2 keeps one folder per node (named by the node's id, not the prefix); once our
+    // files are gone it is empty. `remove_dir` leaves any folder that still holds something.
+    for dir in emptied {
+        removed += std::fs::remove_dir(&dir).is_ok() as usize;
     }
     removed
 }
