@@ -115,6 +115,7 @@ impl ExperimentConfig {
     pub fn validate(&self) -> Result<(), protocol::ConfigError> {
         let method = self.method()?;
         self.world.validate("world.")?;
+        self.ipc.validate("ipc.")?;
         self.learning.validate("learning.")?;
         self.schedule.validate("schedule.", self.world.predators as usize)?;
         if method != Method::Manual

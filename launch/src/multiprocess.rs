@@ -81,6 +81,113 @@ fn spawn(name: &str, bin: &str, config: &Path, log: &Path) -> Result<Process> {
     Ok(Process { name: name.into(), child, log: log.into(), status: None })
 }
 
+/// The last error a process wrote into its log (its own last words on stderr, or its last
+/// `ERROR` line), so that `launch` can show why it failed without sending the user to the log.
+pub fn last_error(log: &Path) -> Option<String> {
+    use std::io::{Read as _, Seek as _, SeekFrom};
+    let mut f = std::fs::File::open(log).ok()?;
+    let len = f.metadata().ok()?.len();
+    f.seek(SeekFrom::Start(len.saturating_sub(64 * 1024))).ok()?;
+    let mut tail = Vec::new();
+    f.read_to_end(&mut tail).ok()?;
+    let tail = String::from_utf8_lossy(&tail);
+    let strip = |line: &str| -> String {
+        // Drop terminal colour codes.
+        let mut out = String::with_capacity(line.len());
+        let mut chars = line.chars();
+        while let Some(c) = chars.next() {
+            if c == '\u{1b}' {
+                for d in chars.by_ref() {
+                    if d.is_ascii_alphabetic() {
+                        break;
+                    }
+                }
+            } else {
+                out.push(c);
+            }
+        }
+        out
+    };
+    let line = tail.lines().rev().map(strip).find(|l| l.contains(" ERROR ") || l.starts_with("scq-"))?;
+    let line = match line.split_once(" ERROR ") {
+        Some((_, rest)) => rest.trim().to_string(),
+        None => line.trim().to_string(),
+    };
+    Some(crate::cut_middle(&line, 400))
+}
+
+/// A child's scheduler state and CPU time (user + system, clock ticks) from `/proc/PID/stat`.
+fn proc_state(pid: u32) -> Option<(char, u64)> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let mut fields = stat[stat.rfind(')')? + 2..].split(' ');
+    let state = fields.next()?.chars().next()?;
+    // Fields 14 and 15 of the file; 3 is the state, just read.
+    let utime: u64 = fields.nth(10)?.parse().ok()?;
+    let stime: u64 = fields.next()?.parse().ok()?;
+    Some((state, utime + stime))
+}
+
+/// How long a child may stay stopped (SIGSTOP, a debugger) before the run is given up: it
+/// cannot answer, and naming it beats waiting for a peer's timeout that blames the wrong one.
+const STOPPED_LIMIT: Duration = Duration::from_millis(400);
+
+/// Watches the children between polls: which one is stopped, and which burn CPU.
+#[derive(Default)]
+struct Watch {
+    /// Per child: since when it is stopped.
+    stopped_since: Vec<Option<Instant>>,
+    /// Per child: CPU ticks a second ago and now.
+    cpu: Vec<(u64, u64)>,
+    last_sample: Option<Instant>,
+}
+
+impl Watch {
+    /// Looks at every running child; names one stopped for longer than [`STOPPED_LIMIT`].
+    fn check(&mut self, procs: &[Process]) -> Option<String> {
+        self.stopped_since.resize(procs.len(), None);
+        self.cpu.resize(procs.len(), (0, 0));
+        let sample = self.last_sample.is_none_or(|t| t.elapsed() >= Duration::from_secs(1));
+        if sample {
+            self.last_sample = Some(Instant::now());
+        }
+        for (k, p) in procs.iter().enumerate() {
+            if p.status.is_some() {
+                continue;
+            }
+            let Some((state, cpu)) = proc_state(p.child.id()) else { continue };
+            if sample {
+                self.cpu[k] = (self.cpu[k].1, cpu);
+            }
+            if state == 'T' || state == 't' {
+                let since = *self.stopped_since[k].get_or_insert_with(Instant::now);
+                if since.elapsed() >= STOPPED_LIMIT {
+                    return Some(format!(
+                        "process {} (pid {}) is stopped (SIGSTOP or a debugger) and cannot answer its peers",
+                        p.name,
+                        p.child.id()
+                    ));
+                }
+            } else {
+                self.stopped_since[k] = None;
+            }
+        }
+        None
+    }
+
+    /// The running children that used most of a core over the last second while a peer waited
+    /// for them in vain: the likely culprits of a stall.
+    fn busy(&self, procs: &[Process]) -> Vec<String> {
+        // USER_HZ: 100 on every Linux ABI we build for.
+        let ticks = 100u64;
+        procs
+            .iter()
+            .zip(&self.cpu)
+            .filter(|(p, (before, now))| p.status.is_none() && *before > 0 && now.saturating_sub(*before) * 2 > ticks)
+            .map(|(p, _)| format!("{} (pid {})", p.name, p.child.id()))
+            .collect()
+    }
+}
+
 fn describe(status: ExitStatus) -> String {
     use std::os::unix::process::ExitStatusExt;
     match (status.code(), status.signal()) {
@@ -93,7 +200,10 @@ fn describe(status: ExitStatus) -> String {
 /// Stops every process still running: SIGTERM, then SIGKILL after a grace period; reaps all.
 fn stop_all(procs: &mut [Process], grace: Duration) {
     for p in procs.iter_mut().filter(|p| p.status.is_none()) {
-        let _ = kill(Pid::from_raw(p.child.id() as i32), Signal::SIGTERM);
+        let pid = Pid::from_raw(p.child.id() as i32);
+        let _ = kill(pid, Signal::SIGTERM);
+        // A stopped process handles its SIGTERM only once it runs again.
+        let _ = kill(pid, Signal::SIGCONT);
     }
     let deadline = Instant::now() + grace;
     while Instant::now() < deadline && procs.iter().any(|p| p.status.is_none()) {
@@ -130,6 +240,11 @@ pub fn launch(cfg: &ExperimentConfig, out: &Path, progress: bool) -> Result<Laun
     std::fs::create_dir_all(&run_dir)?;
     for stale in ["summary.json", "progress.json"] {
         let _ = std::fs::remove_file(out.join(stale));
+    }
+    // What would stop a child at start-up is reported here, before any process starts: a rule
+    // file is read and checked (and dropped: each agent builds only its own rules).
+    if let Some(f) = &cfg.rule_file {
+        agent::rule_file::load_rule_file(f, &cfg.world).map_err(|e| anyhow!(e))?;
     }
     let run_id = unique_run_id(cfg);
     transport::write_run_owners(run_id, &[std::process::id()]).context("cannot record the run's owner in /dev/shm")?;
@@ -217,18 +332,26 @@ pub fn launch(cfg: &ExperimentConfig, out: &Path, progress: bool) -> Result<Laun
     let mut total = 0;
     let bar = crate::progress::bar(0, &format!("{} launch", method.key()), progress);
     let mut coordinator_done: Option<Instant> = None;
+    let mut watch = Watch::default();
     let result = loop {
         if stop.load(Ordering::Relaxed) {
             break Err(anyhow!("interrupted: stopped every process of the run"));
         }
-        let mut failure = None;
+        let mut failure = watch.check(&procs);
+        let busy = watch.busy(&procs);
         for p in procs.iter_mut().filter(|p| p.status.is_none()) {
             match p.child.try_wait() {
                 Ok(Some(s)) => {
                     p.status = Some(s);
-                    if !s.success() {
+                    if !s.success() && failure.is_none() {
+                        let why = last_error(&p.log).map_or(String::new(), |e| format!(": {e}"));
+                        let why = if why.contains("no message for") && !busy.is_empty() {
+                            format!("{why} (busy without answering: {})", busy.join(", "))
+                        } else {
+                            why
+                        };
                         failure = Some(format!(
-                            "process {} (pid {}) {}; see {}",
+                            "process {} (pid {}) {}{why}; see {}",
                             p.name,
                             p.child.id(),
                             describe(s),

@@ -69,6 +69,46 @@ impl Default for WaitConfig {
     }
 }
 
+impl WaitConfig {
+    /// Checks the settings before any process starts; the error names the key (prefixed by
+    /// `prefix`).
+    pub fn validate(&self, prefix: &str) -> Result<(), protocol::ConfigError> {
+        let err = |k: &str, m: String| Err(protocol::ConfigError::new(format!("{prefix}{k}"), m));
+        if self.block_slice_ms == 0 || self.block_slice_ms > 10_000 {
+            return err("block_slice_ms", format!("{} is not in 1..=10000", self.block_slice_ms));
+        }
+        if self.step_timeout_ms < 10 {
+            return err(
+                "step_timeout_ms",
+                format!("{} ms is too short to wait for a peer (at least 10)", self.step_timeout_ms),
+            );
+        }
+        if self.idle_timeout_s == 0 {
+            return err("idle_timeout_s", "must be at least 1".into());
+        }
+        if self.heartbeat_ms == 0 || self.heartbeat_ms >= self.step_timeout_ms {
+            return err(
+                "heartbeat_ms",
+                format!(
+                    "{} is not in 1..{}: the coordinator takes a phase without a heartbeat for step_timeout_ms as a \
+                     stopped env-server",
+                    self.heartbeat_ms, self.step_timeout_ms
+                ),
+            );
+        }
+        if self.yield_micros > 1_000_000 {
+            return err("yield_micros", format!("{} is more than a second", self.yield_micros));
+        }
+        if let Some(cpu) = self.pin_cpu {
+            let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+            if cpu >= cpus {
+                return err("pin_cpu", format!("cpu {cpu} does not exist here ({cpus} cpus: 0..{cpus})"));
+            }
+        }
+        Ok(())
+    }
+}
+
 /// What went wrong between processes.
 #[derive(Debug, thiserror::Error)]
 pub enum TransportError {
