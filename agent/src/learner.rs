@@ -36,6 +36,15 @@ use crate::rules::{CompiledRules, ConditionScratch, NO_BUCKET};
 use crate::ve::{Eliminator, Topology, VeState};
 use protocol::derive_seed;
 
+/// What one run of an agent carries from phase to phase: saved in checkpoints.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AgentRunSnapshot {
+    /// The rule values, in compiled order.
+    pub values: Vec<f64>,
+    /// The exploration stream.
+    pub explore: ChaCha8Rng,
+}
+
 /// How ε-greedy exploration is drawn.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -343,6 +352,35 @@ impl Agent {
             )));
         }
         self.tables[run] = values;
+        Ok(())
+    }
+
+    /// What run `run` of this agent has learned and drawn so far (its values in compiled
+    /// order and its exploration stream), for a checkpoint; only between phases.
+    pub fn run_snapshot(&self, run: usize) -> Result<AgentRunSnapshot, AgentError> {
+        if self.in_phase() || self.stage != Stage::Idle {
+            return Err(AgentError::Config(format!("agent {}: a snapshot is taken between phases only", self.me)));
+        }
+        let (Some(table), Some(explore)) = (self.tables.get(run), self.explore.get(run)) else {
+            return Err(AgentError::Config(format!("agent {} has no run {run}", self.me)));
+        };
+        Ok(AgentRunSnapshot { values: table.clone(), explore: explore.clone() })
+    }
+
+    /// Restores run `run` from a checkpoint: the values must fit this agent's rules and be
+    /// finite; only between phases.
+    pub fn restore_run(&mut self, run: usize, snapshot: AgentRunSnapshot) -> Result<(), AgentError> {
+        if self.in_phase() || self.stage != Stage::Idle {
+            return Err(AgentError::Config(format!("agent {}: a checkpoint is restored between phases only", self.me)));
+        }
+        if run >= self.tables.len() {
+            return Err(AgentError::Config(format!("agent {} has no run {run}", self.me)));
+        }
+        if let Some(i) = snapshot.values.iter().position(|v| !v.is_finite()) {
+            return Err(AgentError::Config(format!("agent {}: value {i} of run {run} is not finite", self.me)));
+        }
+        self.set_table(run, snapshot.values)?;
+        self.explore[run] = snapshot.explore;
         Ok(())
     }
 

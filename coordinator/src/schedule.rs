@@ -111,6 +111,19 @@ impl ScheduleConfig {
     }
 }
 
+/// Where a schedule stands between two phases.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ScheduleProgress {
+    /// The next phase's id.
+    pub phase: u32,
+    /// Training episodes done per run.
+    pub trained: u64,
+    /// Test points done.
+    pub point: u64,
+    /// Whether the next phase is a test point.
+    pub test_due: bool,
+}
+
 /// What the schedule is waiting for.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ScheduleState {
@@ -188,6 +201,42 @@ impl Schedule {
             state: ScheduleState::Ready,
             results,
         }
+    }
+
+    /// Where the schedule stands between phases, for a checkpoint.
+    pub fn progress(&self) -> ScheduleProgress {
+        ScheduleProgress { phase: self.phase, trained: self.trained, point: self.point, test_due: self.test_due }
+    }
+
+    /// Continues from a checkpoint: its position and the results its runs had then (one per
+    /// run of this schedule, in order). Only before the first phase.
+    pub fn restore(&mut self, progress: ScheduleProgress, results: Vec<RunResult>) -> Result<(), String> {
+        if self.phase != 0 || self.current.is_some() {
+            return Err("a schedule is restored before it starts".into());
+        }
+        if results.len() != self.results.len()
+            || results.iter().zip(&self.results).any(|(a, b)| a.run != b.run || a.seed != b.seed)
+        {
+            return Err(format!(
+                "the checkpoint's runs {:?} are not this schedule's {:?}",
+                results.iter().map(|r| r.run).collect::<Vec<_>>(),
+                self.results.iter().map(|r| r.run).collect::<Vec<_>>()
+            ));
+        }
+        if progress.trained > self.cfg.episodes || results.iter().any(|r| r.points.len() as u64 != progress.point) {
+            return Err("the checkpoint's position does not fit its results or this schedule".into());
+        }
+        self.phase = progress.phase;
+        self.trained = progress.trained;
+        self.point = progress.point;
+        self.test_due = progress.test_due;
+        self.results = results;
+        self.state = if !self.test_due && self.trained >= self.cfg.episodes && self.point > 0 {
+            ScheduleState::Finished
+        } else {
+            ScheduleState::Ready
+        };
+        Ok(())
     }
 
     /// The state.

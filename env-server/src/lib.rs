@@ -19,4 +19,4 @@ pub mod world;
 
 pub use server::{EnvError, EnvServer};
 pub use starts::*;
-pub use world::{PredatorPrey, StepOutcome, WorldError};
+pub use world::{PredatorPrey, StepOutcome, WorldError, WorldSnapshot};

@@ -133,6 +133,9 @@ pub enum EnvError {
         /// The lane.
         lane: usize,
     },
+    /// A checkpoint that cannot be restored.
+    #[error("checkpoint: {0}")]
+    Checkpoint(String),
     /// A test lane whose start configuration is invalid.
     #[error("test lane {lane}: {source}")]
     BadStart {
@@ -256,6 +259,23 @@ impl EnvServer {
     pub fn with_first_run(mut self, first_run: u16) -> Self {
         self.first_run = first_run;
         self
+    }
+
+    /// The training world of lane run `run` between phases (`None` before its first training
+    /// phase: it is then built from the run's seed), for a checkpoint.
+    pub fn run_world(&self, run: u16) -> Option<crate::world::WorldSnapshot> {
+        self.run_worlds.get(&run).map(PredatorPrey::snapshot)
+    }
+
+    /// Restores the training world of lane run `run` from a checkpoint; only between phases.
+    pub fn restore_run_world(&mut self, run: u16, snapshot: crate::world::WorldSnapshot) -> Result<(), EnvError> {
+        if let Some(p) = &self.phase {
+            return Err(EnvError::Checkpoint(format!("cannot restore a world during phase {}", p.id)));
+        }
+        let world = PredatorPrey::from_snapshot(&self.cfg, snapshot)
+            .map_err(|e| EnvError::Checkpoint(format!("run {}: {e}", self.first_run + run)))?;
+        self.run_worlds.insert(run, world);
+        Ok(())
     }
 
     /// The run id.

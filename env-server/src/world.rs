@@ -70,6 +70,9 @@ pub enum WorldError {
     /// The world configuration is invalid.
     #[error(transparent)]
     Config(#[from] ConfigError),
+    /// A checkpoint's world does not fit this world.
+    #[error("world snapshot: {0}")]
+    Snapshot(String),
     /// A piece of a start configuration lies outside the grid.
     #[error("{piece} at ({}, {}) is outside the {width}x{height} grid", pos.x, pos.y)]
     OutOfGrid {
@@ -126,6 +129,17 @@ pub fn validate_start(grid: Grid, predators: usize, start: &StartConfig) -> Resu
     Ok(())
 }
 
+/// What changes in a [`PredatorPrey`] as it runs: saved in checkpoints.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct WorldSnapshot {
+    /// The prey's cell.
+    pub prey: Pos,
+    /// The predators' cells.
+    pub predators: Vec<Pos>,
+    /// The world's random stream (prey moves, resets).
+    pub rng: ChaCha8Rng,
+}
+
 /// One predator-prey world: the grid, the prey, the predators and the world's random stream.
 #[derive(Clone, Debug, PartialEq)]
 pub struct PredatorPrey {
@@ -170,6 +184,38 @@ impl PredatorPrey {
     /// The configuration.
     pub fn config(&self) -> &WorldConfig {
         &self.cfg
+    }
+
+    /// Everything that changes as the world runs (positions and the random stream), for a
+    /// checkpoint.
+    pub fn snapshot(&self) -> WorldSnapshot {
+        WorldSnapshot { prey: self.prey, predators: self.predators[..self.n].to_vec(), rng: self.rng.clone() }
+    }
+
+    /// The world of `cfg` in the state of `snapshot`; refused if the snapshot does not fit `cfg`.
+    pub fn from_snapshot(cfg: &WorldConfig, snapshot: WorldSnapshot) -> Result<Self, WorldError> {
+        let mut w = Self::try_new(cfg, 0)?;
+        if snapshot.predators.len() != w.n {
+            return Err(WorldError::Snapshot(format!(
+                "{} predators in the snapshot, {} in the world",
+                snapshot.predators.len(),
+                w.n
+            )));
+        }
+        let mut start = StartConfig { prey: snapshot.prey, predators: [Pos::default(); MAX_AGENTS] };
+        start.predators[..w.n].copy_from_slice(&snapshot.predators);
+        // Positions between episodes may be those of a capture (predator on the prey's cell):
+        // only check that they are on the grid.
+        if std::iter::once(&start.prey)
+            .chain(&start.predators[..w.n])
+            .any(|p| p.x >= w.grid.width || p.y >= w.grid.height)
+        {
+            return Err(WorldError::Snapshot("a position off the grid".into()));
+        }
+        w.prey = start.prey;
+        w.predators = start.predators;
+        w.rng = snapshot.rng;
+        Ok(w)
     }
 
     /// The grid.

@@ -457,7 +457,11 @@ pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
         };
         cfg.starts.count = 1;
         let dir = std::env::temp_dir().join(format!("scq-bench-ipc-{}-{lanes}", std::process::id()));
-        let train = crate::experiment::train(&cfg, &dir.join("train"), false, Some(1))?;
+        let train = crate::experiment::train(
+            &cfg,
+            &dir.join("train"),
+            &crate::experiment::TrainOptions { threads: Some(1), checkpoint_every: 0, ..Default::default() },
+        )?;
         let launch = crate::multiprocess::launch(&cfg, &dir.join("launch"), false)?;
         let (a, b) = (train.summary.training_steps_per_second, launch.summary.training_steps_per_second);
         // Every lane advances once a round: rounds per second are steps per second over lanes.

@@ -234,19 +234,65 @@ pub fn q_values(compiled: &[Arc<CompiledRules>], method: Method) -> u64 {
     }
 }
 
+/// How `scq train` runs (beside the experiment's configuration, which decides its results).
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    /// Show a progress bar.
+    pub progress: bool,
+    /// Worker threads (default: one per core).
+    pub threads: Option<usize>,
+    /// Training episodes between checkpoints (0: none); see [`crate::checkpoint`].
+    pub checkpoint_every: u64,
+    /// Continue from the newest complete checkpoint in the output folder.
+    pub resume: bool,
+}
+
+impl Default for TrainOptions {
+    fn default() -> Self {
+        TrainOptions {
+            progress: false,
+            threads: None,
+            checkpoint_every: crate::checkpoint::DEFAULT_EVERY,
+            resume: false,
+        }
+    }
+}
+
 /// `scq train`: runs the experiment in this process and writes every output into `out`. The
 /// runs are split into `threads` parts (default: one per core) that train side by side; the
-/// results are the same for any thread count.
-pub fn train(cfg: &ExperimentConfig, out: &Path, progress: bool, threads: Option<usize>) -> Result<TrainOutput> {
+/// results are the same for any thread count. Checkpoints are written into `out` as it goes
+/// and removed once the outputs are written; with `resume`, the run continues from the newest
+/// complete one (same bits as a run never interrupted).
+pub fn train(cfg: &ExperimentConfig, out: &Path, opts: &TrainOptions) -> Result<TrainOutput> {
     // Before any work: the folder is writable and no other run writes into it.
     let _lock = coordinator::outputs::lock_out_dir(out)?;
     let method = cfg.method()?;
     let starts = starts(cfg)?;
     let t0 = Instant::now();
+    let config_json = cfg.to_json().to_string();
+    let total_runs = cfg.schedule.runs;
+    let resumed = if opts.resume {
+        let found = crate::checkpoint::load_newest(out, &config_json, total_runs)?;
+        if found.is_none() {
+            let finished = if out.join("summary.json").exists() {
+                " (the run there finished: its outputs are complete)"
+            } else {
+                ""
+            };
+            bail!("no complete checkpoint in {} to resume from{finished}", crate::checkpoint::folder(out).display());
+        }
+        found
+    } else {
+        let _ = std::fs::remove_dir_all(crate::checkpoint::folder(out));
+        None
+    };
+    let wall_before = resumed.as_ref().map_or(0.0, |r| r.2);
     let compiled = compile_all(cfg)?;
-    let parts = split_runs(cfg.schedule.runs, thread_count(threads));
+    let parts = split_runs(cfg.schedule.runs, thread_count(opts.threads));
     let total_points = cfg.schedule.episodes.div_ceil(cfg.schedule.test_interval) + 1;
-    let bar = crate::progress::bar(total_points, &format!("{} training", method.key()), progress);
+    let bar = crate::progress::bar(total_points, &format!("{} training", method.key()), opts.progress);
+    let checkpoint_lock = std::sync::Mutex::new(());
+    let every = opts.checkpoint_every;
     let results: Vec<Result<InProcess>> = std::thread::scope(|scope| {
         let handles: Vec<_> = parts
             .iter()
@@ -254,14 +300,30 @@ pub fn train(cfg: &ExperimentConfig, out: &Path, progress: bool, threads: Option
             .map(|(k, &(first_run, runs))| {
                 let schedule = ScheduleConfig { runs, ..cfg.schedule.clone() };
                 let (starts, compiled, bar) = (starts.clone(), compiled.clone(), &bar);
+                let (resumed, config_json, checkpoint_lock) = (&resumed, &config_json, &checkpoint_lock);
                 scope.spawn(move || -> Result<InProcess> {
                     let mut ip = InProcess::part(cfg, schedule, starts, compiled, first_run)?;
-                    ip.run(|s| {
+                    if let Some((progress, runs, _)) = resumed {
+                        crate::checkpoint::restore_part(&mut ip, *progress, runs, first_run)?;
+                    }
+                    loop {
+                        let before = ip.schedule.trained();
+                        if !ip.run_phase()? {
+                            break;
+                        }
                         // The first part speaks for all: the parts advance alike.
                         if k == 0 {
-                            show_progress(bar, s);
+                            show_progress(bar, &ip.schedule);
                         }
-                    })?;
+                        let trained = ip.schedule.trained();
+                        // Every part reaches the same boundaries: all write the same checkpoint.
+                        if every > 0 && trained != before && trained % every == 0 && trained < cfg.schedule.episodes {
+                            let wall = wall_before + t0.elapsed().as_secs_f64();
+                            let part = crate::checkpoint::PartCheckpoint::of(&ip, config_json, wall)?;
+                            let _held = checkpoint_lock.lock().unwrap_or_else(|e| e.into_inner());
+                            crate::checkpoint::write_part(out, &part, total_runs)?;
+                        }
+                    }
                     Ok(ip)
                 })
             })
@@ -270,7 +332,7 @@ pub fn train(cfg: &ExperimentConfig, out: &Path, progress: bool, threads: Option
     });
     bar.finish_and_clear();
     let parts = results.into_iter().collect::<Result<Vec<InProcess>>>()?;
-    let wall = t0.elapsed().as_secs_f64();
+    let wall = wall_before + t0.elapsed().as_secs_f64();
     let runs: Vec<RunResult> = parts.iter().flat_map(|ip| ip.schedule.results().to_vec()).collect();
     let tables: Vec<Vec<Vec<f64>>> = parts.iter().flat_map(|ip| ip.tables()).collect();
     let summary = coordinator::outputs::write_outputs(
@@ -285,6 +347,8 @@ pub fn train(cfg: &ExperimentConfig, out: &Path, progress: bool, threads: Option
             final_window: cfg.schedule.final_window,
         },
     )?;
+    // The outputs are complete: the checkpoints are of no further use.
+    let _ = std::fs::remove_dir_all(crate::checkpoint::folder(out));
     Ok(TrainOutput { summary, runs })
 }
 

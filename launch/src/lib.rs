@@ -2,6 +2,7 @@
 //! coordinator, policy files, reproduction tables and benchmarks.
 
 pub mod bench;
+pub mod checkpoint;
 pub mod config;
 pub mod experiment;
 pub mod multiprocess;

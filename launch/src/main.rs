@@ -112,8 +112,34 @@ struct TrainArgs {
     /// Output folder [default: results/train or results/launch].
     #[arg(long)]
     out: Option<PathBuf>,
+    /// Continue the interrupted run in DIR from its newest complete checkpoint; give the
+    /// interrupted run's options again (a checkpoint of another configuration is refused).
+    #[arg(long, value_name = "DIR")]
+    resume: Option<PathBuf>,
+    /// Training episodes between checkpoints (0: none). Checkpoints are removed once the
+    /// outputs are written.
+    #[arg(long, value_name = "EPISODES", default_value_t = launch::checkpoint::DEFAULT_EVERY)]
+    checkpoint_every: u64,
     #[command(flatten)]
     exp: ExperimentArgs,
+}
+
+impl TrainArgs {
+    /// The output folder: `--resume DIR`, or `--out`, or `default`.
+    fn out(&self, default: &str) -> Result<PathBuf> {
+        match (&self.resume, &self.out) {
+            (Some(r), Some(o)) if r != o => {
+                anyhow::bail!(
+                    "--resume {} and --out {} name two folders; --resume is the output folder",
+                    r.display(),
+                    o.display()
+                )
+            }
+            (Some(r), _) => Ok(r.clone()),
+            (None, Some(o)) => Ok(o.clone()),
+            (None, None) => Ok(PathBuf::from(default)),
+        }
+    }
 }
 
 #[derive(Args)]
@@ -204,8 +230,14 @@ fn run() -> Result<()> {
     match cli.command {
         Command::Train(a) => {
             let cfg = a.exp.load(a.method.as_deref())?;
-            let dir = a.out.clone().unwrap_or_else(|| PathBuf::from("results/train"));
-            let out = experiment::train(&cfg, &dir, !a.exp.quiet, a.exp.threads)?;
+            let dir = a.out("results/train")?;
+            let opts = experiment::TrainOptions {
+                progress: !a.exp.quiet,
+                threads: a.exp.threads,
+                checkpoint_every: a.checkpoint_every,
+                resume: a.resume.is_some(),
+            };
+            let out = experiment::train(&cfg, &dir, &opts)?;
             let s = &out.summary;
             let speed = format!("{:.2} M training steps/s", s.training_steps_per_second / 1e6);
             print_summary(s, &speed, &format!("outputs in {}", dir.display()));
@@ -215,7 +247,10 @@ fn run() -> Result<()> {
                 anyhow::bail!("--threads is for train and reproduce; launch runs one process per agent");
             }
             let cfg = a.exp.load(a.method.as_deref())?;
-            let dir = a.out.clone().unwrap_or_else(|| PathBuf::from("results/launch"));
+            if a.resume.is_some() {
+                anyhow::bail!("--resume is for train; a launch is resumed with scq train --resume (same bits)");
+            }
+            let dir = a.out("results/launch")?;
             let out = launch::multiprocess::launch(&cfg, &dir, !a.exp.quiet)?;
             let place = format!("outputs in {}, logs in {}", dir.display(), dir.join("logs").display());
             print_summary(&out.summary, &format!("{} processes", out.processes.len()), &place);

@@ -52,7 +52,8 @@ pub fn reproduce(
         let summary = if processes {
             crate::multiprocess::launch(&cfg, &dir, progress)?.summary
         } else {
-            experiment::train(&cfg, &dir, progress, threads)?.summary
+            experiment::train(&cfg, &dir, &experiment::TrainOptions { progress, threads, ..Default::default() })?
+                .summary
         };
         let s = &summary;
         println!(
