@@ -24,6 +24,22 @@ pub struct AgentProcessConfig {
     pub wait: WaitConfig,
     /// Log file.
     pub log: PathBuf,
+    /// Where checkpoints go and where to resume from.
+    #[serde(default)]
+    pub checkpoint: transport::checkpoint::CheckpointPlan,
+}
+
+/// The agent's checkpoint file: per run, its values and exploration stream.
+pub const AGENT_CHECKPOINT: protocol::codec::FileKind =
+    protocol::codec::FileKind { magic: *b"SCQCKAGT", version: 1, name: "agent checkpoint" };
+
+/// What an agent's checkpoint holds.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct AgentCheckpoint {
+    /// The agent.
+    pub me: u8,
+    /// Per run of the experiment.
+    pub runs: Vec<crate::learner::AgentRunSnapshot>,
 }
 
 impl transport::process::HasProcessCommon for AgentProcessConfig {
@@ -65,6 +81,24 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
     };
     let mut agent: Agent = s.build(rules.clone(), topology).map_err(|e| e.to_string())?;
     info!(members = ?agent.rules().map(|r| r.members.clone()), "topology received");
+    let name = format!("agent-{}", s.me);
+    if let Some(path) = cfg.checkpoint.resume_path(&name) {
+        let c: AgentCheckpoint = transport::checkpoint::read(&path, &AGENT_CHECKPOINT, cfg.checkpoint.config_crc)?;
+        if c.me != s.me || c.runs.len() != s.runs {
+            return Err(format!(
+                "{}: agent {} with {} runs, this is agent {} with {}",
+                path.display(),
+                c.me,
+                c.runs.len(),
+                s.me,
+                s.runs
+            ));
+        }
+        for (r, snapshot) in c.runs.into_iter().enumerate() {
+            agent.restore_run(r, snapshot).map_err(|e| format!("{}: {e}", path.display()))?;
+        }
+        info!(from = %path.display(), "resumed from a checkpoint");
+    }
     let mut out = protocol::Outbox::new();
     let mut steady = SteadyCount::default();
     let mut phases = 0u64;
@@ -101,6 +135,20 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
                         steady.per_step().map_or("not measured".into(), |a| format!("{a:.4}"))
                     );
                     return Ok(());
+                }
+                Control::Checkpoint { trained } => {
+                    let runs = (0..s.runs)
+                        .map(|r| agent.run_snapshot(r))
+                        .collect::<Result<Vec<_>, _>>()
+                        .map_err(|e| e.to_string())?;
+                    let path = cfg.checkpoint.path(trained, &name);
+                    transport::checkpoint::write(
+                        &path,
+                        &AGENT_CHECKPOINT,
+                        cfg.checkpoint.config_crc,
+                        &AgentCheckpoint { me: s.me, runs },
+                    )?;
+                    info!(trained, "checkpoint written");
                 }
                 Control::Export => {
                     let tables = Tables { header: c.header, from: s.me, tables: agent.export_tables() };

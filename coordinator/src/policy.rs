@@ -7,7 +7,6 @@
 //! (in [`PolicyFile::check_fits`]) if its tables do not match the rule set rebuilt from its
 //! configuration.
 
-use std::io::Write as _;
 use std::path::Path;
 
 use protocol::codec::{self, FileKind};
@@ -47,23 +46,9 @@ struct PayloadIn<'a> {
     tables: Vec<Vec<f64>>,
 }
 
-/// Writes `bytes` to `path` so that a reader sees the old file or the new one, never a part:
-/// a temporary file beside it, fsync, rename, fsync of the folder.
+/// Writes `bytes` to `path` atomically (see [`transport::checkpoint::write_atomic`]).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ResultsError> {
-    let mut tmp_name = path.file_name().unwrap_or_default().to_os_string();
-    tmp_name.push(".tmp");
-    let tmp = path.with_file_name(tmp_name);
-    let mut f = std::fs::File::create(&tmp).map_err(|e| ResultsError::io(&tmp, e))?;
-    f.write_all(bytes).and_then(|()| f.sync_all()).map_err(|e| ResultsError::io(&tmp, e))?;
-    drop(f);
-    std::fs::rename(&tmp, path).map_err(|e| ResultsError::io(path, e))?;
-    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-        // Makes the rename itself durable; a folder that cannot be opened for this is no error.
-        if let Ok(d) = std::fs::File::open(dir) {
-            let _ = d.sync_all();
-        }
-    }
-    Ok(())
+    transport::checkpoint::write_atomic(path, bytes).map_err(|e| ResultsError::io(path, e))
 }
 
 impl PolicyFile {

@@ -40,6 +40,24 @@ pub struct CoordinatorProcessConfig {
     pub wait: WaitConfig,
     /// Log file.
     pub log: PathBuf,
+    /// When to checkpoint, where, and where to resume from.
+    #[serde(default)]
+    pub checkpoint: transport::checkpoint::CheckpointPlan,
+}
+
+/// The coordinator's checkpoint file: the schedule's position and the results so far.
+pub const COORDINATOR_CHECKPOINT: protocol::codec::FileKind =
+    protocol::codec::FileKind { magic: *b"SCQCKCRD", version: 1, name: "coordinator checkpoint" };
+
+/// What the coordinator's checkpoint holds.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CoordinatorCheckpoint {
+    /// Where the schedule stands.
+    pub progress: crate::schedule::ScheduleProgress,
+    /// Every run's results so far.
+    pub results: Vec<crate::results::RunResult>,
+    /// Wall time of the experiment so far.
+    pub wall_seconds: f64,
 }
 
 impl transport::process::HasProcessCommon for CoordinatorProcessConfig {
@@ -117,8 +135,18 @@ pub fn run(cfg: &CoordinatorProcessConfig) -> Result<(), String> {
         t.send(Endpoint::Agent(i), &Message::Topology(topology.clone())).map_err(|e| e.to_string())?;
     }
     let mut schedule = Schedule::new(cfg.run_id, cfg.seed, n, cfg.schedule.clone(), cfg.starts.clone());
+    let mut wall_before = 0.0;
+    if let Some(path) = cfg.checkpoint.resume_path("coordinator") {
+        let c: CoordinatorCheckpoint =
+            transport::checkpoint::read(&path, &COORDINATOR_CHECKPOINT, cfg.checkpoint.config_crc)?;
+        schedule.restore(c.progress, c.results).map_err(|e| format!("{}: {e}", path.display()))?;
+        wall_before = c.wall_seconds;
+        info!(from = %path.display(), episode = schedule.trained(), "resumed from a checkpoint");
+    }
     write_progress(cfg, &schedule);
+    let every = cfg.checkpoint.every;
     while let Some(phase) = schedule.next_phase() {
+        let trained_before = schedule.trained();
         let (p, kind, lanes) = (phase.header.phase, phase.kind, phase.lanes.len());
         let msg = Message::PhaseStart(phase);
         for i in 0..n as AgentId {
@@ -143,6 +171,24 @@ pub fn run(cfg: &CoordinatorProcessConfig) -> Result<(), String> {
                 info!(episode = point.episode, capture_time = format!("{mean:.3}"), "test point");
                 write_progress(cfg, &schedule);
             }
+        }
+        // The same boundaries as `scq train`'s checkpoints. Every process saves its own state
+        // before it takes the next phase (messages from here to each process stay in order).
+        let trained = schedule.trained();
+        if every > 0 && trained != trained_before && trained % every == 0 && trained < cfg.schedule.episodes {
+            let m = Message::Control(ControlMsg { header, control: Control::Checkpoint { trained } });
+            t.send(Endpoint::Env, &m).map_err(|e| e.to_string())?;
+            for i in 0..n as AgentId {
+                t.send(Endpoint::Agent(i), &m).map_err(|e| e.to_string())?;
+            }
+            let own = CoordinatorCheckpoint {
+                progress: schedule.progress(),
+                results: schedule.results().to_vec(),
+                wall_seconds: wall_before + started.elapsed().as_secs_f64(),
+            };
+            let path = cfg.checkpoint.path(trained, "coordinator");
+            transport::checkpoint::write(&path, &COORDINATOR_CHECKPOINT, cfg.checkpoint.config_crc, &own)?;
+            info!(trained, "checkpoint requested and written");
         }
     }
     // The end: collect the learned tables, write the outputs, send everyone home.
@@ -172,7 +218,7 @@ pub fn run(cfg: &CoordinatorProcessConfig) -> Result<(), String> {
             runs: schedule.results(),
             tables: &tables,
             q_values,
-            wall_seconds: started.elapsed().as_secs_f64(),
+            wall_seconds: wall_before + started.elapsed().as_secs_f64(),
             final_window: cfg.schedule.final_window,
         },
     )

@@ -23,7 +23,17 @@ pub struct EnvProcessConfig {
     pub wait: WaitConfig,
     /// Log file.
     pub log: PathBuf,
+    /// Number of runs (lanes of a training phase).
+    #[serde(default)]
+    pub runs: u16,
+    /// Where checkpoints go and where to resume from.
+    #[serde(default)]
+    pub checkpoint: transport::checkpoint::CheckpointPlan,
 }
+
+/// The env-server's checkpoint file: per run, its training world.
+pub const ENV_CHECKPOINT: protocol::codec::FileKind =
+    protocol::codec::FileKind { magic: *b"SCQCKENV", version: 1, name: "env-server checkpoint" };
 
 /// Runs the env-server until the coordinator says shut down.
 pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
@@ -32,6 +42,19 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
         EnvServer::try_new(cfg.run_id, cfg.world.clone(), cfg.seed, cfg.world.predators).map_err(|e| e.to_string())?;
     let mut t = Transport::open(Endpoint::Env, cfg.run_id, agents, cfg.wait.clone()).map_err(|e| e.to_string())?;
     info!(run_id = format!("{:#x}", cfg.run_id), agents, "env-server started");
+    if let Some(path) = cfg.checkpoint.resume_path("env-server") {
+        let worlds: Vec<Option<crate::WorldSnapshot>> =
+            transport::checkpoint::read(&path, &ENV_CHECKPOINT, cfg.checkpoint.config_crc)?;
+        if worlds.len() != cfg.runs as usize {
+            return Err(format!("{}: {} runs, this run has {}", path.display(), worlds.len(), cfg.runs));
+        }
+        for (r, w) in worlds.into_iter().enumerate() {
+            if let Some(w) = w {
+                env.restore_run_world(r as u16, w).map_err(|e| format!("{}: {e}", path.display()))?;
+            }
+        }
+        info!(from = %path.display(), "resumed from a checkpoint");
+    }
     let hello = Hello {
         header: Header::new(cfg.run_id, 0, 0),
         from: Endpoint::Env,
@@ -61,9 +84,18 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
             )
             .map_err(|e| e.to_string())?;
         if let Message::Control(c) = &msg {
-            if c.control == Control::Shutdown {
-                info!(phases, sent = t.sent, received = t.received, dropped = t.dropped, "shutdown");
-                return Ok(());
+            match c.control {
+                Control::Shutdown => {
+                    info!(phases, sent = t.sent, received = t.received, dropped = t.dropped, "shutdown");
+                    return Ok(());
+                }
+                Control::Checkpoint { trained } => {
+                    let worlds: Vec<Option<crate::WorldSnapshot>> = (0..cfg.runs).map(|r| env.run_world(r)).collect();
+                    let path = cfg.checkpoint.path(trained, "env-server");
+                    transport::checkpoint::write(&path, &ENV_CHECKPOINT, cfg.checkpoint.config_crc, &worlds)?;
+                    info!(trained, "checkpoint written");
+                }
+                Control::Export => {}
             }
             continue;
         }

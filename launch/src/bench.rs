@@ -462,7 +462,11 @@ pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
             &dir.join("train"),
             &crate::experiment::TrainOptions { threads: Some(1), checkpoint_every: 0, ..Default::default() },
         )?;
-        let launch = crate::multiprocess::launch(&cfg, &dir.join("launch"), false)?;
+        let launch = crate::multiprocess::launch(
+            &cfg,
+            &dir.join("launch"),
+            &crate::multiprocess::LaunchOptions { checkpoint_every: 0, ..Default::default() },
+        )?;
         let (a, b) = (train.summary.training_steps_per_second, launch.summary.training_steps_per_second);
         // Every lane advances once a round: rounds per second are steps per second over lanes.
         let round = 1e6 * lanes as f64 / b;

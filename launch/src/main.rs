@@ -120,6 +120,9 @@ struct TrainArgs {
     /// outputs are written.
     #[arg(long, value_name = "EPISODES", default_value_t = launch::checkpoint::DEFAULT_EVERY)]
     checkpoint_every: u64,
+    /// launch: after a process crashes, resume from the newest checkpoint up to N times.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    restart_on_crash: u32,
     #[command(flatten)]
     exp: ExperimentArgs,
 }
@@ -229,6 +232,9 @@ fn run() -> Result<()> {
     let cli = Cli::parse();
     match cli.command {
         Command::Train(a) => {
+            if a.restart_on_crash > 0 {
+                anyhow::bail!("--restart-on-crash is for launch; resume a train with --resume");
+            }
             let cfg = a.exp.load(a.method.as_deref())?;
             let dir = a.out("results/train")?;
             let opts = experiment::TrainOptions {
@@ -247,11 +253,14 @@ fn run() -> Result<()> {
                 anyhow::bail!("--threads is for train and reproduce; launch runs one process per agent");
             }
             let cfg = a.exp.load(a.method.as_deref())?;
-            if a.resume.is_some() {
-                anyhow::bail!("--resume is for train; a launch is resumed with scq train --resume (same bits)");
-            }
             let dir = a.out("results/launch")?;
-            let out = launch::multiprocess::launch(&cfg, &dir, !a.exp.quiet)?;
+            let opts = launch::multiprocess::LaunchOptions {
+                progress: !a.exp.quiet,
+                checkpoint_every: a.checkpoint_every,
+                resume: a.resume.is_some(),
+                restart_on_crash: a.restart_on_crash,
+            };
+            let out = launch::multiprocess::launch(&cfg, &dir, &opts)?;
             let place = format!("outputs in {}, logs in {}", dir.display(), dir.join("logs").display());
             print_summary(&out.summary, &format!("{} processes", out.processes.len()), &place);
         }

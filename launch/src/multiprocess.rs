@@ -220,8 +220,145 @@ fn stop_all(procs: &mut [Process], grace: Duration) {
     }
 }
 
+/// How `scq launch` runs (beside the experiment's configuration).
+#[derive(Clone, Debug)]
+pub struct LaunchOptions {
+    /// Show a progress bar and the processes.
+    pub progress: bool,
+    /// Training episodes between checkpoints (0: none).
+    pub checkpoint_every: u64,
+    /// Continue from the newest complete checkpoint in the output folder.
+    pub resume: bool,
+    /// After a crash, resume from the newest complete checkpoint up to this many times.
+    pub restart_on_crash: u32,
+}
+
+impl Default for LaunchOptions {
+    fn default() -> Self {
+        LaunchOptions {
+            progress: false,
+            checkpoint_every: crate::checkpoint::DEFAULT_EVERY,
+            resume: false,
+            restart_on_crash: 0,
+        }
+    }
+}
+
+/// The process names of a run with `n` agents, as their checkpoint files are named.
+fn process_names(n: u8) -> Vec<String> {
+    let mut v = vec!["coordinator".to_string(), "env-server".to_string()];
+    v.extend((0..n).map(|i| format!("agent-{i}")));
+    v
+}
+
+/// Launch checkpoint folders of `out`, newest first, with whether each is complete (every
+/// process's file is there).
+fn launch_checkpoints(out: &Path, n: u8) -> Vec<(PathBuf, bool)> {
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(crate::checkpoint::folder(out))
+        .into_iter()
+        .flatten()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            p.is_dir() && p.file_name().is_some_and(|n| n.to_string_lossy().bytes().all(|b| b.is_ascii_digit()))
+        })
+        .collect();
+    dirs.sort();
+    dirs.reverse();
+    let names = process_names(n);
+    dirs.into_iter()
+        .map(|d| {
+            let complete = names.iter().all(|name| d.join(format!("{name}.ckpt")).is_file());
+            (d, complete)
+        })
+        .collect()
+}
+
+/// Keeps the newest two complete checkpoints (and any newer incomplete one being written).
+fn prune_checkpoints(out: &Path, n: u8) {
+    let mut complete = 0;
+    for (dir, is_complete) in launch_checkpoints(out, n) {
+        if complete >= 2 || (complete > 0 && !is_complete) {
+            let _ = std::fs::remove_dir_all(&dir);
+        } else if is_complete {
+            complete += 1;
+        }
+    }
+}
+
+/// The newest complete checkpoint whose every file is sealed intact and of this
+/// configuration; damaged ones are reported and skipped.
+fn newest_launch_checkpoint(out: &Path, n: u8, config_crc: u32) -> Result<PathBuf> {
+    let kinds = [
+        ("coordinator".to_string(), coordinator::process::COORDINATOR_CHECKPOINT),
+        ("env-server".to_string(), env_server::process::ENV_CHECKPOINT),
+    ];
+    let agents = (0..n).map(|i| (format!("agent-{i}"), agent::process::AGENT_CHECKPOINT));
+    let all: Vec<(String, protocol::codec::FileKind)> = kinds.into_iter().chain(agents).collect();
+    let mut refusals = Vec::new();
+    for (dir, complete) in launch_checkpoints(out, n) {
+        if !complete {
+            continue;
+        }
+        let check = || -> Result<(), String> {
+            for (name, kind) in &all {
+                let path = dir.join(format!("{name}.ckpt"));
+                let bytes = std::fs::read(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+                let sealed = protocol::codec::open(kind, &bytes).map_err(|e| format!("{}: {e}", path.display()))?;
+                if sealed.config_crc != config_crc {
+                    return Err(format!(
+                        "{}: written by a run of another configuration (resume with the options of the interrupted run)",
+                        path.display()
+                    ));
+                }
+            }
+            Ok(())
+        };
+        match check() {
+            Ok(()) => return Ok(dir),
+            Err(e) => {
+                eprintln!("warning: checkpoint {e}; trying an older one");
+                refusals.push(e);
+            }
+        }
+    }
+    if refusals.is_empty() {
+        let finished =
+            if out.join("summary.json").exists() { " (the run there finished: its outputs are complete)" } else { "" };
+        bail!("no complete checkpoint in {} to resume from{finished}", crate::checkpoint::folder(out).display())
+    }
+    bail!("no usable checkpoint in {}: {}", crate::checkpoint::folder(out).display(), refusals.join("; "))
+}
+
+/// `scq launch`: [`launch_once`], resumed from its newest checkpoint after a crash up to
+/// `opts.restart_on_crash` times.
+pub fn launch(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> Result<LaunchOutput> {
+    let mut opts = opts.clone();
+    let mut restarts = 0;
+    loop {
+        match launch_once(cfg, out, &opts) {
+            Ok(o) => return Ok(o),
+            Err(e) if restarts < opts.restart_on_crash && !e.to_string().starts_with("interrupted") => {
+                let crc = protocol::codec::config_crc(&cfg.to_json().to_string());
+                if newest_launch_checkpoint(out, cfg.world.predators, crc).is_err() {
+                    return Err(e.context("no checkpoint to restart from"));
+                }
+                restarts += 1;
+                eprintln!(
+                    "error: {}\nrestarting from the newest checkpoint ({restarts} of {})",
+                    crate::error_report(&e),
+                    opts.restart_on_crash
+                );
+                opts.resume = true;
+            }
+            Err(e) => return Err(e),
+        }
+    }
+}
+
 /// Runs the experiment as processes and waits for it; outputs and `logs/` go into `out`.
-pub fn launch(cfg: &ExperimentConfig, out: &Path, progress: bool) -> Result<LaunchOutput> {
+pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> Result<LaunchOutput> {
+    let progress = opts.progress;
     let method = cfg.method()?;
     let n = cfg.world.predators;
     // Before any work: the folder is writable and no other run writes into it.
@@ -246,6 +383,19 @@ pub fn launch(cfg: &ExperimentConfig, out: &Path, progress: bool) -> Result<Laun
     if let Some(f) = &cfg.rule_file {
         agent::rule_file::load_rule_file(f, &cfg.world).map_err(|e| anyhow!(e))?;
     }
+    let config_crc = protocol::codec::config_crc(&cfg.to_json().to_string());
+    let resume_from = if opts.resume {
+        Some(newest_launch_checkpoint(out, n, config_crc)?)
+    } else {
+        let _ = std::fs::remove_dir_all(crate::checkpoint::folder(out));
+        None
+    };
+    let plan = transport::checkpoint::CheckpointPlan {
+        root: crate::checkpoint::folder(out),
+        config_crc,
+        every: opts.checkpoint_every,
+        resume_from: resume_from.clone(),
+    };
     let run_id = unique_run_id(cfg);
     transport::write_run_owners(run_id, &[std::process::id()]).context("cannot record the run's owner in /dev/shm")?;
     let wait = cfg.ipc.clone();
@@ -264,6 +414,7 @@ pub fn launch(cfg: &ExperimentConfig, out: &Path, progress: bool) -> Result<Laun
         progress: progress_file.clone(),
         wait: wait.clone(),
         log: logs.join("coordinator.log"),
+        checkpoint: plan.clone(),
     };
     write_json(&run_dir.join("coordinator.json"), &coord)?;
     let env = EnvProcessConfig {
@@ -272,6 +423,8 @@ pub fn launch(cfg: &ExperimentConfig, out: &Path, progress: bool) -> Result<Laun
         world: cfg.world.clone(),
         wait: wait.clone(),
         log: logs.join("env-server.log"),
+        runs: cfg.schedule.runs,
+        checkpoint: plan.clone(),
     };
     write_json(&run_dir.join("env-server.json"), &env)?;
     for i in 0..n {
@@ -279,6 +432,7 @@ pub fn launch(cfg: &ExperimentConfig, out: &Path, progress: bool) -> Result<Laun
             setup: agent_setup(cfg, i, run_id, cfg.schedule.runs as usize),
             wait: wait.clone(),
             log: logs.join(format!("agent-{i}.log")),
+            checkpoint: plan.clone(),
         };
         write_json(&run_dir.join(format!("agent-{i}.json")), &a)?;
     }
@@ -318,6 +472,11 @@ pub fn launch(cfg: &ExperimentConfig, out: &Path, progress: bool) -> Result<Laun
         return Err(e);
     }
     let listing: Vec<(String, u32)> = procs.iter().map(|p| (p.name.clone(), p.child.id())).collect();
+    if let Some(from) = &resume_from {
+        if progress {
+            eprintln!("resuming from {}", from.display());
+        }
+    }
     let mut owners = vec![std::process::id()];
     owners.extend(listing.iter().map(|(_, pid)| *pid));
     if let Err(e) = transport::write_run_owners(run_id, &owners) {
@@ -333,6 +492,7 @@ pub fn launch(cfg: &ExperimentConfig, out: &Path, progress: bool) -> Result<Laun
     let bar = crate::progress::bar(0, &format!("{} launch", method.key()), progress);
     let mut coordinator_done: Option<Instant> = None;
     let mut watch = Watch::default();
+    let mut last_prune = Instant::now();
     let result = loop {
         if stop.load(Ordering::Relaxed) {
             break Err(anyhow!("interrupted: stopped every process of the run"));
@@ -392,12 +552,29 @@ pub fn launch(cfg: &ExperimentConfig, out: &Path, progress: bool) -> Result<Laun
                 ));
             }
         }
+        if last_prune.elapsed() >= Duration::from_secs(1) {
+            prune_checkpoints(out, n);
+            last_prune = Instant::now();
+        }
         std::thread::sleep(Duration::from_millis(20));
     };
     bar.finish_and_clear();
     stop_all(&mut procs, Duration::from_secs(1));
     remove_run_files(run_id);
-    result?;
+    if let Err(e) = result {
+        prune_checkpoints(out, n);
+        let resume = match newest_launch_checkpoint(out, n, config_crc) {
+            Ok(dir) => format!(
+                "; the newest checkpoint is {}: continue with the same command and --resume {}",
+                dir.display(),
+                out.display()
+            ),
+            Err(_) => String::new(),
+        };
+        return Err(anyhow!("{}{resume}", crate::error_report(&e)));
+    }
+    // The outputs are complete: the checkpoints are of no further use.
+    let _ = std::fs::remove_dir_all(crate::checkpoint::folder(out));
     let summary = coordinator::results::read_summary_json(out.join("summary.json"))?;
     Ok(LaunchOutput { summary, processes: listing })
 }

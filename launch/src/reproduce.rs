@@ -50,7 +50,12 @@ pub fn reproduce(
         let (cfg, label) = configure(base, spec)?;
         let dir = out.join(spec);
         let summary = if processes {
-            crate::multiprocess::launch(&cfg, &dir, progress)?.summary
+            crate::multiprocess::launch(
+                &cfg,
+                &dir,
+                &crate::multiprocess::LaunchOptions { progress, ..Default::default() },
+            )?
+            .summary
         } else {
             experiment::train(&cfg, &dir, &experiment::TrainOptions { progress, threads, ..Default::default() })?
                 .summary

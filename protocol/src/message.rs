@@ -526,6 +526,12 @@ pub struct Tables {
 pub enum Control {
     /// Agents: send your [`Tables`].
     Export,
+    /// Env-server and agents: write your checkpoint of the state after this many training
+    /// episodes (between phases).
+    Checkpoint {
+        /// Training episodes done per run.
+        trained: u64,
+    },
     /// Everyone: the run is over, exit.
     Shutdown,
 }

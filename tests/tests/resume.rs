@@ -195,3 +195,107 @@ fn damaged_or_foreign_checkpoints_are_refused_or_skipped() {
     assert!(!r.status.success());
     assert!(stderr.contains("schedule.episodes = 4000 there, 5000 here"), "{stderr}");
 }
+
+fn launch_args<'a>(seed: &'a str, out: &'a str) -> Vec<&'a str> {
+    let mut a = args(seed, out);
+    a[0] = "launch";
+    // Two runs: policy-2.bin is not written.
+    a[4] = "2";
+    a[6] = "1200";
+    a
+}
+
+/// Whether some checkpoint folder of `dir` is complete for a launch of two agents.
+fn launch_checkpoint_written(dir: &Path) -> bool {
+    std::fs::read_dir(dir.join("checkpoints")).is_ok_and(|d| {
+        d.flatten().any(|e| {
+            ["coordinator", "env-server", "agent-0", "agent-1"]
+                .iter()
+                .all(|n| e.path().join(format!("{n}.ckpt")).is_file())
+        })
+    })
+}
+
+#[test]
+fn a_launch_with_any_process_killed_resumes_to_the_same_bits() {
+    let dir = scratch("resume-launch");
+    let mut cycles = 0;
+    for (k, (seed, victim)) in
+        [("1", "agent-1"), ("2", "env-server"), ("3", "coordinator"), ("1", "agent-0")].iter().enumerate()
+    {
+        let whole = dir.join(format!("whole-{k}"));
+        let mut w = launch_args(seed, whole.to_str().unwrap());
+        w[0] = "train";
+        run_ok(&w);
+        let cut = dir.join(format!("cut-{k}"));
+        let out = cut.to_str().unwrap().to_string();
+        let mut child = Command::new(scq())
+            .args(launch_args(seed, &out))
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let started = Instant::now();
+        while !launch_checkpoint_written(&cut) {
+            assert!(started.elapsed() < Duration::from_secs(60), "no checkpoint");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        // A moment after the first checkpoint, different per case.
+        std::thread::sleep(Duration::from_millis(40 + 170 * k as u64));
+        let pgrep = Command::new("pgrep").args(["-f", &format!("{out}/run/{victim}.json")]).output().unwrap();
+        let pid = String::from_utf8_lossy(&pgrep.stdout).split_whitespace().next().map(str::to_string);
+        let Some(pid) = pid else {
+            // The run finished first.
+            assert!(child.wait().unwrap().success());
+            continue;
+        };
+        Command::new("kill").args(["-9", &pid]).status().unwrap();
+        let failed = child.wait_with_output().unwrap();
+        if failed.status.success() {
+            continue;
+        }
+        let stderr = String::from_utf8_lossy(&failed.stderr);
+        assert!(stderr.contains(&format!("--resume {out}")), "the resume command is not shown: {stderr}");
+        let a = launch_args(seed, &out);
+        run_ok(&[&a[..a.len() - 2], &["--resume", &out]].concat());
+        same_launch_outputs(&whole, &cut, &format!("{victim} killed (case {k})"));
+        cycles += 1;
+    }
+    eprintln!("{cycles} launch kill/resume cycles gave the uninterrupted bits");
+    assert!(cycles >= 3, "only {cycles} of 4 kills could be resumed");
+}
+
+fn same_launch_outputs(a: &Path, b: &Path, what: &str) {
+    for f in ["curve.csv", "policy-0.bin", "policy-1.bin"] {
+        assert_eq!(std::fs::read(a.join(f)).unwrap(), std::fs::read(b.join(f)).unwrap(), "{what}: {f}");
+    }
+    let (x, y) = (json(&a.join("summary.json")), json(&b.join("summary.json")));
+    for k in ["final_capture_time_mean", "final_per_run", "capped_test_episodes", "training_steps"] {
+        assert_eq!(x[k], y[k], "{what}: {k}");
+    }
+}
+
+#[test]
+fn a_launch_restarts_itself_after_a_crash() {
+    let dir = scratch("restart-on-crash");
+    let whole = dir.join("whole");
+    let mut w = launch_args("6", whole.to_str().unwrap());
+    w[0] = "train";
+    run_ok(&w);
+    let cut = dir.join("cut");
+    let out = cut.to_str().unwrap().to_string();
+    let mut a = launch_args("6", &out);
+    a.extend_from_slice(&["--restart-on-crash", "2"]);
+    let child = Command::new(scq()).args(&a).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let started = Instant::now();
+    while !launch_checkpoint_written(&cut) {
+        assert!(started.elapsed() < Duration::from_secs(60), "no checkpoint");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    Command::new("pkill").args(["-9", "-f", &format!("{out}/run/agent-0.json")]).status().unwrap();
+    let done = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&done.stderr);
+    assert!(done.status.success(), "{stderr}");
+    assert!(stderr.contains("restarting from the newest checkpoint (1 of 2)"), "{stderr}");
+    same_launch_outputs(&whole, &cut, "restarted");
+}

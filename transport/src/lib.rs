@@ -12,6 +12,7 @@
 //! (iceoryx2 marks the nodes of dead processes) and gives up after a stall timeout, so no
 //! process ever waits forever.
 
+pub mod checkpoint;
 pub mod process;
 pub mod sleep_flag;
 
