@@ -175,7 +175,7 @@ pub fn run(cfg: &CoordinatorProcessConfig) -> Result<(), String> {
         // The same boundaries as `scq train`'s checkpoints. Every process saves its own state
         // before it takes the next phase (messages from here to each process stay in order).
         let trained = schedule.trained();
-        if every > 0 && trained != trained_before && trained % every == 0 && trained < cfg.schedule.episodes {
+        if schedule.checkpoint_due(every, trained_before) {
             let m = Message::Control(ControlMsg { header, control: Control::Checkpoint { trained } });
             t.send(Endpoint::Env, &m).map_err(|e| e.to_string())?;
             for i in 0..n as AgentId {

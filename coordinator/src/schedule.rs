@@ -203,6 +203,17 @@ impl Schedule {
         }
     }
 
+    /// Whether a checkpoint is due now, after a phase that began with `trained_before` training
+    /// episodes done, when checkpointing every `every` episodes (0: never): after a training
+    /// phase that reaches a multiple of `every`, unless training is over. `scq train` and the
+    /// coordinator of `scq launch` checkpoint at these same boundaries.
+    pub fn checkpoint_due(&self, every: u64, trained_before: u64) -> bool {
+        every > 0
+            && self.trained != trained_before
+            && self.trained.is_multiple_of(every)
+            && self.trained < self.cfg.episodes
+    }
+
     /// Where the schedule stands between phases, for a checkpoint.
     pub fn progress(&self) -> ScheduleProgress {
         ScheduleProgress { phase: self.phase, trained: self.trained, point: self.point, test_due: self.test_due }

@@ -315,9 +315,8 @@ pub fn train(cfg: &ExperimentConfig, out: &Path, opts: &TrainOptions) -> Result<
                         if k == 0 {
                             show_progress(bar, &ip.schedule);
                         }
-                        let trained = ip.schedule.trained();
                         // Every part reaches the same boundaries: all write the same checkpoint.
-                        if every > 0 && trained != before && trained % every == 0 && trained < cfg.schedule.episodes {
+                        if ip.schedule.checkpoint_due(every, before) {
                             let wall = wall_before + t0.elapsed().as_secs_f64();
                             let part = crate::checkpoint::PartCheckpoint::of(&ip, config_json, wall)?;
                             let _held = checkpoint_lock.lock().unwrap_or_else(|e| e.into_inner());
