@@ -7,6 +7,9 @@ use serde::{Deserialize, Serialize};
 use crate::rules::{CompiledRules, ConditionScratch, RuleSet, ValueRule};
 use crate::ve::{Eliminator, Topology};
 
+/// The largest table variable elimination may build for `scq solve` (8 bytes an entry: 1 GB).
+pub const MAX_TABLE_ENTRIES: u64 = 1 << 27;
+
 /// One agent of a problem file.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -68,6 +71,37 @@ impl Problem {
             .collect()
     }
 
+    /// The most entries any table of variable elimination over `order` holds (a rule's table
+    /// over its agents, or a conditional payoff while an agent is eliminated), computed from
+    /// the rules' scopes alone, before anything is allocated.
+    pub fn largest_table(&self, counts: &[u8], order: &[AgentId]) -> f64 {
+        let size = |agents: &[usize]| agents.iter().map(|&a| counts[a] as f64).product::<f64>();
+        let mut scopes: Vec<Vec<usize>> = self
+            .rules
+            .iter()
+            .map(|r| {
+                let mut s: Vec<usize> = r.actions.iter().map(|a| a.0).filter(|&a| a < counts.len()).collect();
+                s.sort_unstable();
+                s.dedup();
+                s
+            })
+            .collect();
+        let mut largest = scopes.iter().map(|s| size(s)).fold(1.0, f64::max);
+        for &a in order {
+            let a = a as usize;
+            let (with, without): (Vec<Vec<usize>>, Vec<Vec<usize>>) = scopes.into_iter().partition(|s| s.contains(&a));
+            let mut joined: Vec<usize> = with.into_iter().flatten().collect();
+            joined.sort_unstable();
+            joined.dedup();
+            // Eliminating `a` maximises over a table of its joined scope.
+            largest = largest.max(size(&joined));
+            joined.retain(|&b| b != a);
+            scopes = without;
+            scopes.push(joined);
+        }
+        largest
+    }
+
     /// The payoff of a joint action: the sum of the values of the rules that hold.
     pub fn payoff(&self, joint: &[u8]) -> f64 {
         self.rules
@@ -108,9 +142,27 @@ impl Problem {
         let counts = self.action_counts()?;
         let n = counts.len();
         let order: Vec<AgentId> = match &self.order {
-            Some(o) => o.iter().map(|&a| a as AgentId).collect(),
+            Some(o) => {
+                let mut sorted = o.clone();
+                sorted.sort_unstable();
+                if sorted != (0..n).collect::<Vec<_>>() {
+                    return Err(format!("order {o:?} is not a permutation of the {n} agents 0..{n}"));
+                }
+                o.iter().map(|&a| a as AgentId).collect()
+            }
             None => (0..n as AgentId).collect(),
         };
+        let largest = self.largest_table(&counts, &order);
+        if largest > MAX_TABLE_ENTRIES as f64 {
+            return Err(format!(
+                "variable elimination in the order {order:?} needs a table of {largest:.3e} entries ({:.1} GB), more \
+                 than the {MAX_TABLE_ENTRIES} entries ({} GB) allowed; an elimination order that removes \
+                 weakly connected agents first may need far less, and for densely connected problems an \
+                 approximate method such as max-plus is the way",
+                largest * 8.0 / 1e9,
+                MAX_TABLE_ENTRIES * 8 / 1_000_000_000
+            ));
+        }
         let mut sets = vec![RuleSet::default(); n];
         for (r, rule) in self.rules.iter().enumerate() {
             let mut actions = Vec::with_capacity(rule.actions.len());
@@ -194,6 +246,34 @@ mod tests {
         let s = p.solve().unwrap();
         assert_eq!(s, Solution { actions: vec![1, 0, 0], payoff: 11.0 });
         assert_eq!(p.brute_force().unwrap().payoff, 11.0);
+    }
+
+    #[test]
+    fn tables_too_large_are_refused_before_anything_is_built() {
+        // One rule over 8 agents with 255 actions each: a table of 1.8e19 entries.
+        let agents = vec![ProblemAgent { actions: 255 }; 8];
+        let rule = ProblemRule { actions: (0..8).map(|a| (a, 254)).collect(), value: 1.0, owner: None };
+        let p = Problem { agents, rules: vec![rule], order: None };
+        let e = p.solve().unwrap_err();
+        assert!(e.contains("entries") && e.contains("max-plus"), "{e}");
+        // A chain of pairs is cheap in its natural order, a full pairwise graph is not.
+        let chain = |all_pairs: bool| {
+            let mut rules = vec![];
+            for i in 0..8 {
+                for j in i + 1..8 {
+                    if all_pairs || j == i + 1 {
+                        rules.push(ProblemRule { actions: vec![(i, 1), (j, 1)], value: 1.0, owner: None });
+                    }
+                }
+            }
+            Problem { agents: vec![ProblemAgent { actions: 40 }; 8], rules, order: None }
+        };
+        assert_eq!(chain(false).largest_table(&[40; 8], &[0, 1, 2, 3, 4, 5, 6, 7]), 1600.0);
+        assert!(chain(false).solve().is_ok());
+        assert_eq!(chain(true).largest_table(&[40; 8], &[0, 1, 2, 3, 4, 5, 6, 7]), 40f64.powi(8));
+        assert!(chain(true).solve().unwrap_err().contains("entries"));
+        let bad_order = Problem { order: Some(vec![0, 0]), ..chain(false) };
+        assert!(bad_order.solve().unwrap_err().contains("not a permutation"));
     }
 
     fn problem() -> impl Strategy<Value = Problem> {

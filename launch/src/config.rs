@@ -149,18 +149,24 @@ impl ExperimentConfig {
     /// Loads `file` (if any), applies `key=value` overrides, and validates. Relative paths in the
     /// file are taken relative to the file's folder.
     pub fn load(file: Option<&Path>, overrides: &[(String, String)]) -> Result<ExperimentConfig, ConfigFileError> {
-        let origin = file.map_or("(defaults)".to_string(), |p| p.display().to_string());
-        let mut table: toml::Table = match file {
-            Some(p) => {
-                let text =
-                    std::fs::read_to_string(p).map_err(|source| ConfigFileError::Read { path: p.into(), source })?;
-                text.parse().map_err(|e: toml::de::Error| ConfigFileError::Parse {
-                    origin: origin.clone(),
-                    message: e.to_string(),
-                })?
-            }
-            None => toml::Table::new(),
+        let text = match file {
+            Some(p) => std::fs::read_to_string(p).map_err(|source| ConfigFileError::Read { path: p.into(), source })?,
+            None => String::new(),
         };
+        Self::from_toml(&text, file, overrides)
+    }
+
+    /// Like [`ExperimentConfig::load`], from the text of an experiment file (`file` names it
+    /// in errors and is where relative paths start).
+    pub fn from_toml(
+        text: &str,
+        file: Option<&Path>,
+        overrides: &[(String, String)],
+    ) -> Result<ExperimentConfig, ConfigFileError> {
+        let origin = file.map_or("(defaults)".to_string(), |p| p.display().to_string());
+        let mut table: toml::Table = text
+            .parse()
+            .map_err(|e: toml::de::Error| ConfigFileError::Parse { origin: origin.clone(), message: e.to_string() })?;
         for (key, value) in overrides {
             set_key(&mut table, key, value)
                 .map_err(|message| ConfigFileError::Parse { origin: format!("override {key}={value}"), message })?;

@@ -317,10 +317,17 @@ pub fn train(cfg: &ExperimentConfig, out: &Path, opts: &TrainOptions) -> Result<
                         }
                         // Every part reaches the same boundaries: all write the same checkpoint.
                         if ip.schedule.checkpoint_due(every, before) {
+                            let took = Instant::now();
                             let wall = wall_before + t0.elapsed().as_secs_f64();
                             let part = crate::checkpoint::PartCheckpoint::of(&ip, config_json, wall)?;
                             let _held = checkpoint_lock.lock().unwrap_or_else(|e| e.into_inner());
                             crate::checkpoint::write_part(out, &part, total_runs)?;
+                            tracing::debug!(
+                                trained = ip.schedule.trained(),
+                                first_run,
+                                seconds = took.elapsed().as_secs_f64(),
+                                "checkpoint written"
+                            );
                         }
                     }
                     Ok(ip)
