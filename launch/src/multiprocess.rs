@@ -64,7 +64,7 @@ fn write_json(path: &Path, value: &impl serde::Serialize) -> Result<()> {
     transport::write_private(path, text.as_bytes()).with_context(|| format!("cannot write {}", path.display()))
 }
 
-fn spawn(name: &str, bin: &str, config: &Path, log: &Path) -> Result<Process> {
+fn spawn(name: &str, bin: &str, config: &Path, log: &Path, session: u64) -> Result<Process> {
     let file = std::fs::OpenOptions::new()
         .create(true)
         .append(true)
@@ -73,6 +73,8 @@ fn spawn(name: &str, bin: &str, config: &Path, log: &Path) -> Result<Process> {
     let child = Command::new(binary(bin)?)
         .arg("--config")
         .arg(config)
+        // In the environment, not in the configuration file: never on disk.
+        .env(transport::SESSION_ENV, format!("{session:016x}"))
         .stdin(Stdio::null())
         .stdout(file.try_clone()?)
         .stderr(file)
@@ -441,6 +443,7 @@ pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> 
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(sig, stop.clone()).context("cannot install signal handlers")?;
     }
+    let session = transport::new_session_token().context("cannot draw the run's session token")?;
     let mut procs: Vec<Process> = Vec::new();
     let mut spawn_all = || -> Result<()> {
         procs.push(spawn(
@@ -448,12 +451,14 @@ pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> 
             "scq-coordinator",
             &run_dir.join("coordinator.json"),
             &logs.join("coordinator.log"),
+            session,
         )?);
         procs.push(spawn(
             "env-server",
             "scq-env-server",
             &run_dir.join("env-server.json"),
             &logs.join("env-server.log"),
+            session,
         )?);
         for i in 0..n {
             let name = format!("agent-{i}");
@@ -462,6 +467,7 @@ pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> 
                 "scq-agent",
                 &run_dir.join(format!("{name}.json")),
                 &logs.join(format!("{name}.log")),
+                session,
             )?);
         }
         Ok(())

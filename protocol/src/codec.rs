@@ -49,6 +49,13 @@ pub fn encode_into<T: Serialize>(value: &T, out: &mut Vec<u8>, what: &'static st
     Ok(())
 }
 
+/// Encodes a value after what `out` already holds (a frame header, say).
+pub fn encode_append<T: Serialize>(value: &T, out: &mut Vec<u8>, what: &'static str) -> Result<(), CodecError> {
+    bincode::serde::encode_into_std_write(value, out, config())
+        .map_err(|source| CodecError::Encode { what, source })?;
+    Ok(())
+}
+
 /// Decodes a value that must fill `bytes` exactly. Byte blocks are read in place (the owned
 /// decoder would copy each into a fresh `Vec` first).
 pub fn decode<'de, T: Deserialize<'de>>(bytes: &'de [u8], what: &'static str) -> Result<T, CodecError> {

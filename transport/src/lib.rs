@@ -149,6 +149,12 @@ pub enum TransportError {
         /// Cause.
         source: codec::CodecError,
     },
+    /// A message without this run's session token (never decoded).
+    #[error("{who} received a message without the run's session token")]
+    Foreign {
+        /// This endpoint.
+        who: Endpoint,
+    },
     /// A message of another run or protocol version (never acted on).
     #[error("{who} rejected a message: {source}")]
     Rejected {
@@ -190,6 +196,23 @@ fn wake_service(e: Endpoint) -> String {
     format!("scq/wake/{e}")
 }
 
+/// The environment variable through which `scq launch` hands its children the run's session
+/// token (never written to disk).
+pub const SESSION_ENV: &str = "SCQ_SESSION_TOKEN";
+
+/// This process's session token: from [`SESSION_ENV`] (hexadecimal), 0 without it.
+fn session_token() -> u64 {
+    std::env::var(SESSION_ENV).ok().and_then(|v| u64::from_str_radix(v.trim(), 16).ok()).unwrap_or(0)
+}
+
+/// A fresh random session token for a run (from the kernel's random source).
+pub fn new_session_token() -> std::io::Result<u64> {
+    use std::io::Read as _;
+    let mut b = [0u8; 8];
+    std::fs::File::open("/dev/urandom")?.read_exact(&mut b)?;
+    Ok(u64::from_le_bytes(b))
+}
+
 /// The iceoryx2 prefix of a run (short: it ends up in Unix socket paths).
 pub fn run_prefix(run_id: u64) -> String {
     format!("scq{:012x}_", run_id & 0xFFFF_FFFF_FFFF)
@@ -213,6 +236,8 @@ fn sleep_flag_name(run_id: u64, e: Endpoint) -> String {
 pub struct Transport {
     me: Endpoint,
     run_id: u64,
+    /// The run's session token: the first 8 bytes of every message frame.
+    session: u64,
     endpoints: usize,
     node: Node<S>,
     inbox: Subscriber<S, [u8], ()>,
@@ -267,6 +292,7 @@ impl Transport {
         Ok(Transport {
             me,
             run_id,
+            session: session_token(),
             endpoints,
             node,
             inbox,
@@ -342,14 +368,24 @@ impl Transport {
         Ok(self.peers.len() - 1)
     }
 
+    /// Uses `token` as the session token instead of the one from [`SESSION_ENV`] (for tools
+    /// and tests that open several endpoints in one process).
+    pub fn with_session(mut self, token: u64) -> Transport {
+        self.session = token;
+        self
+    }
+
     /// Sends `msg` to `to`. The first message to a peer waits (bounded) until the peer's inbox
     /// exists; later, a full inbox is retried until the peer drains it or is found dead.
     pub fn send(&mut self, to: Endpoint, msg: &Message) -> Result<(), TransportError> {
         let me = self.me;
         let kind = msg.kind();
-        // Encoded into one buffer kept for the purpose: sending allocates nothing.
+        // Encoded into one buffer kept for the purpose, after the session token: sending
+        // allocates nothing.
         let mut bytes = std::mem::take(&mut self.encoded);
-        let result = codec::encode_into(msg, &mut bytes, "message")
+        bytes.clear();
+        bytes.extend_from_slice(&self.session.to_le_bytes());
+        let result = codec::encode_append(msg, &mut bytes, "message")
             .map_err(|e| TransportError::Send { who: me, to, kind, what: e.to_string() })
             .and_then(|()| self.send_bytes(to, &bytes, kind));
         self.encoded = bytes;
@@ -424,9 +460,15 @@ impl Transport {
     /// messages already consumed) so that receiving allocates nothing.
     pub fn try_recv(&mut self, spares: &mut protocol::Spares) -> Result<Option<Message>, TransportError> {
         let me = self.me;
-        let decoded =
-            self.try_recv_bytes(|b| protocol::wire::with_spares(spares, || codec::decode::<Message>(b, "message")))?;
+        let session = self.session.to_le_bytes();
+        let decoded = self.try_recv_bytes(|b| match b.split_at_checked(8) {
+            Some((token, msg)) if token == session => {
+                Some(protocol::wire::with_spares(spares, || codec::decode::<Message>(msg, "message")))
+            }
+            _ => None,
+        })?;
         let Some(decoded) = decoded else { return Ok(None) };
+        let Some(decoded) = decoded else { return Err(TransportError::Foreign { who: me }) };
         let msg = decoded.map_err(|source| TransportError::Codec { who: me, source })?;
         msg.check(self.run_id).map_err(|source| TransportError::Rejected { who: me, source })?;
         self.received += 1;
@@ -472,7 +514,11 @@ impl Transport {
     ) -> Result<Message, TransportError> {
         loop {
             match self.recv(timeout, waiting_for, spares) {
-                Err(e @ (TransportError::Rejected { .. } | TransportError::Codec { .. })) => {
+                Err(
+                    e @ (TransportError::Rejected { .. }
+                    | TransportError::Codec { .. }
+                    | TransportError::Foreign { .. }),
+                ) => {
                     self.dropped += 1;
                     tracing::error!(dropped = self.dropped, "dropped a message: {e}");
                 }
