@@ -8,6 +8,7 @@
 pub mod generators;
 pub mod learner;
 pub mod manual;
+pub mod maxplus;
 pub mod process;
 pub mod rule_file;
 pub mod rules;

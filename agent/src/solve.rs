@@ -102,6 +102,94 @@ impl Problem {
         largest
     }
 
+    /// Each agent's rules of the problem, compiled (validated against the action counts).
+    fn compile(&self, counts: &[u8]) -> Result<Vec<CompiledRules>, String> {
+        let n = counts.len();
+        let mut sets = vec![RuleSet::default(); n];
+        for (r, rule) in self.rules.iter().enumerate() {
+            let mut actions = Vec::with_capacity(rule.actions.len());
+            for &(a, act) in &rule.actions {
+                if a >= n {
+                    return Err(format!("rules[{r}]: agent {a} does not exist ({n} agents)"));
+                }
+                if act >= counts[a] as usize {
+                    return Err(format!("rules[{r}]: agent {a} has no action {act} (it has {})", counts[a]));
+                }
+                actions.push((a as AgentId, act as u8));
+            }
+            let owner = rule.owner.unwrap_or_else(|| rule.actions.iter().map(|a| a.0).min().unwrap_or(0));
+            if owner >= n {
+                return Err(format!("rules[{r}]: owner {owner} does not exist ({n} agents)"));
+            }
+            sets[owner].rules.push(ValueRule { state: vec![], actions, value: rule.value });
+        }
+        let grid = Grid { width: 3, height: 3 };
+        sets.iter()
+            .enumerate()
+            .map(|(k, s)| CompiledRules::compile(k as AgentId, s, counts, grid).map_err(|e| format!("agent {k}: {e}")))
+            .collect()
+    }
+
+    /// Each agent's functions of the problem: its rules summed into one table per member set.
+    fn factors(compiled: &[CompiledRules]) -> Vec<Vec<crate::maxplus::Factor>> {
+        let features = [NO_VALUE; FEATURE_SLOTS];
+        let mut scratch = ConditionScratch::default();
+        compiled
+            .iter()
+            .map(|c| {
+                let mut buckets = vec![0u32; c.patterns()];
+                c.matching(&features, &mut buckets);
+                let mut batch = protocol::FactorBatch::default();
+                batch.clear();
+                c.condition_into(&buckets, &c.initial, &mut batch, &mut scratch);
+                batch.end_lane(0.0);
+                batch
+                    .lane(0)
+                    .iter()
+                    .map(|h| {
+                        let scope = h.agents().to_vec();
+                        let len: usize = scope.iter().map(|&a| c.actions[a as usize] as usize).product();
+                        crate::maxplus::Factor { scope, table: batch.table(h, len).to_vec() }
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// Approximately maximises the payoff by max-plus with `iterations` iterations, run as
+    /// messages between the agents (see [`crate::maxplus`]); rules over at most two agents.
+    pub fn solve_max_plus(&self, iterations: u32) -> Result<Solution, String> {
+        let counts = self.action_counts()?;
+        let compiled = self.compile(&counts)?;
+        let scopes: Vec<Vec<Vec<AgentId>>> = compiled.iter().map(|c| c.member_sets()).collect();
+        let header = Header::new(0, 0, 0);
+        let mut agents: Vec<crate::maxplus::MaxPlusAgent> = Self::factors(&compiled)
+            .into_iter()
+            .enumerate()
+            .map(|(k, f)| crate::maxplus::MaxPlusAgent::new(k as AgentId, &counts, f, &scopes, iterations, header))
+            .collect::<Result<_, _>>()?;
+        let mut router = Router::new();
+        for a in agents.iter_mut() {
+            a.start(&mut router.outbox);
+        }
+        router.run_until_quiet(|env, out| {
+            let Endpoint::Agent(to) = env.to else { return Err("message to a non-agent".to_string()) };
+            let a = agents.get_mut(to as usize).ok_or_else(|| format!("message to unknown agent {to}"))?;
+            match &env.msg {
+                Message::MaxPlus(m) => a.on_message(m, out),
+                other => Err(format!("unexpected message {}", other.kind())),
+            }
+        })?;
+        let actions: Vec<u8> =
+            agents.iter().map(|a| a.decision()).collect::<Option<_>>().ok_or("max-plus did not finish")?;
+        let payoff = self.payoff(&actions);
+        let summed = agents[0].best_payoff().unwrap_or(f64::NAN);
+        if (summed - payoff).abs() > 1e-9 * (1.0 + payoff.abs()) {
+            return Err(format!("internal error: the agents' summed payoff {summed} differs from {payoff}"));
+        }
+        Ok(Solution { actions, payoff })
+    }
+
     /// The payoff of a joint action: the sum of the values of the rules that hold.
     pub fn payoff(&self, joint: &[u8]) -> f64 {
         self.rules
@@ -163,30 +251,7 @@ impl Problem {
                 MAX_TABLE_ENTRIES * 8 / 1_000_000_000
             ));
         }
-        let mut sets = vec![RuleSet::default(); n];
-        for (r, rule) in self.rules.iter().enumerate() {
-            let mut actions = Vec::with_capacity(rule.actions.len());
-            for &(a, act) in &rule.actions {
-                if a >= n {
-                    return Err(format!("rules[{r}]: agent {a} does not exist ({n} agents)"));
-                }
-                if act >= counts[a] as usize {
-                    return Err(format!("rules[{r}]: agent {a} has no action {act} (it has {})", counts[a]));
-                }
-                actions.push((a as AgentId, act as u8));
-            }
-            let owner = rule.owner.unwrap_or_else(|| rule.actions.iter().map(|a| a.0).min().unwrap_or(0));
-            if owner >= n {
-                return Err(format!("rules[{r}]: owner {owner} does not exist ({n} agents)"));
-            }
-            sets[owner].rules.push(ValueRule { state: vec![], actions, value: rule.value });
-        }
-        let grid = Grid { width: 3, height: 3 };
-        let compiled: Vec<CompiledRules> = sets
-            .iter()
-            .enumerate()
-            .map(|(k, s)| CompiledRules::compile(k as AgentId, s, &counts, grid).map_err(|e| format!("agent {k}: {e}")))
-            .collect::<Result<_, _>>()?;
+        let compiled = self.compile(&counts)?;
         let topology = Topology { actions: counts.clone(), scopes: compiled.iter().map(|c| c.member_sets()).collect() };
         let mut elim: Vec<Eliminator> =
             (0..n).map(|k| Eliminator::new(k as AgentId, &topology, &order)).collect::<Result<_, _>>()?;
@@ -245,7 +310,93 @@ mod tests {
         .unwrap();
         let s = p.solve().unwrap();
         assert_eq!(s, Solution { actions: vec![1, 0, 0], payoff: 11.0 });
+        // Max-plus finds it too, on this graph with a cycle.
+        assert_eq!(p.solve_max_plus(10).unwrap(), s);
         assert_eq!(p.brute_force().unwrap().payoff, 11.0);
+    }
+
+    /// A random pairwise problem: `n` agents with 2 to 5 actions, a unary rule per agent and
+    /// action, and one rule per joint action of each edge, owned by either end.
+    fn pairwise(n: usize, edges: &[(usize, usize)], rng: &mut rand_chacha::ChaCha8Rng) -> Problem {
+        use rand::RngExt;
+        let counts: Vec<u8> = (0..n).map(|_| rng.random_range(2..=5u8)).collect();
+        let mut rules = vec![];
+        for (i, &c) in counts.iter().enumerate() {
+            for a in 0..c as usize {
+                rules.push(ProblemRule { actions: vec![(i, a)], value: rng.random_range(-5.0..5.0), owner: None });
+            }
+        }
+        for &(i, j) in edges {
+            let owner = if rng.random_bool(0.5) { i } else { j };
+            for a in 0..counts[i] as usize {
+                for b in 0..counts[j] as usize {
+                    let value = rng.random_range(-10.0..10.0);
+                    rules.push(ProblemRule { actions: vec![(i, a), (j, b)], value, owner: Some(owner) });
+                }
+            }
+        }
+        Problem { agents: counts.iter().map(|&actions| ProblemAgent { actions }).collect(), rules, order: None }
+    }
+
+    #[test]
+    fn max_plus_is_exact_on_trees() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(31);
+        for case in 0..200 {
+            let n = rng.random_range(1..=8usize);
+            // A random tree: each agent after the first hangs on an earlier one.
+            let edges: Vec<(usize, usize)> = (1..n).map(|j| (rng.random_range(0..j), j)).collect();
+            let p = pairwise(n, &edges, &mut rng);
+            let exact = p.brute_force().unwrap().payoff;
+            let mp = p.solve_max_plus(n as u32 + 1).unwrap();
+            assert!((mp.payoff - exact).abs() < 1e-9, "case {case}: max-plus {} against {exact} on a tree", mp.payoff);
+            assert!((p.payoff(&mp.actions) - mp.payoff).abs() < 1e-12);
+        }
+    }
+
+    /// Held-out random graphs with cycles (8 agents — the most a problem has until the agent
+    /// bound is raised — each pair an edge with probability 0.3 plus a spanning chain): max-plus
+    /// never claims more than the optimum, and its median relative gap to the exact payoff is
+    /// below 1%.
+    #[test]
+    fn max_plus_on_graphs_with_cycles_is_close_to_exact() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(77);
+        let mut gaps = vec![];
+        for _ in 0..60 {
+            let n = 8;
+            let mut edges: Vec<(usize, usize)> = (1..n).map(|j| (j - 1, j)).collect();
+            for i in 0..n {
+                for j in i + 2..n {
+                    if rng.random_bool(0.3) {
+                        edges.push((i, j));
+                    }
+                }
+            }
+            let p = pairwise(n, &edges, &mut rng);
+            let exact = p.brute_force().unwrap().payoff;
+            let mp = p.solve_max_plus(30).unwrap();
+            assert!(mp.payoff <= exact + 1e-9);
+            gaps.push((exact - mp.payoff) / exact.abs().max(1e-9));
+        }
+        gaps.sort_by(f64::total_cmp);
+        let median = gaps[gaps.len() / 2];
+        eprintln!(
+            "max-plus on cyclic graphs: median gap {:.4}%, worst {:.4}%",
+            100.0 * median,
+            100.0 * gaps[gaps.len() - 1]
+        );
+        assert!(median < 0.01, "median gap {median}");
+    }
+
+    #[test]
+    fn max_plus_refuses_functions_over_three_agents() {
+        let p = Problem {
+            agents: vec![ProblemAgent { actions: 2 }; 3],
+            rules: vec![ProblemRule { actions: vec![(0, 1), (1, 1), (2, 1)], value: 1.0, owner: None }],
+            order: None,
+        };
+        assert!(p.solve_max_plus(10).unwrap_err().contains("pairwise"));
     }
 
     #[test]

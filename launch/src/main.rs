@@ -34,11 +34,17 @@ enum Command {
     Reproduce(ReproduceArgs),
     /// Run a learned policy greedily on starting configurations and print JSON.
     Eval(EvalArgs),
-    /// Solve a coordination problem (rules without state) by variable elimination; prints
-    /// {"actions": [...], "payoff": p}.
+    /// Solve a coordination problem (rules without state) by variable elimination (exact) or
+    /// max-plus (approximate, pairwise rules); prints {"actions": [...], "payoff": p}.
     Solve {
         /// Problem file: {"agents": [{"actions": 5}, ...], "rules": [{"actions": [[agent, action], ...], "value": v}]}.
         file: PathBuf,
+        /// ve (exact variable elimination) | max-plus (payoff propagation, anytime).
+        #[arg(long, default_value = "ve")]
+        maximizer: String,
+        /// Max-plus iterations.
+        #[arg(long, default_value_t = 50)]
+        iterations: u32,
     },
     /// Measure single-thread training throughput per method (steps per second); with --ipc,
     /// the cost of the processes' messages.
@@ -275,11 +281,16 @@ fn run() -> Result<()> {
             let r = experiment::eval(&policy, starts, a.repeats, a.seed, a.max_steps)?;
             println!("{}", serde_json::to_string_pretty(&r)?);
         }
-        Command::Solve { file } => {
+        Command::Solve { file, maximizer, iterations } => {
             let text = std::fs::read_to_string(&file).with_context(|| format!("cannot read {}", file.display()))?;
             let problem: agent::solve::Problem =
                 serde_json::from_str(&text).with_context(|| format!("{} is not a valid problem", file.display()))?;
-            let s = problem.solve().map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
+            let s = match maximizer.as_str() {
+                "ve" => problem.solve(),
+                "max-plus" => problem.solve_max_plus(iterations),
+                other => anyhow::bail!("--maximizer {other}: not one of ve, max-plus"),
+            }
+            .map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
             println!("{}", serde_json::to_string(&s)?);
         }
         Command::Bench(a) if a.ipc => launch::bench::bench_ipc(a.round_trips, a.episodes)?,

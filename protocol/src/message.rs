@@ -556,6 +556,55 @@ pub struct Heartbeat {
     pub from: Endpoint,
 }
 
+/// agent → agent: one message of max-plus (payoff propagation, Kok & Vlassis 2006) on a
+/// pairwise coordination graph.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MaxPlusMsg {
+    /// Header.
+    pub header: Header,
+    /// Sender.
+    pub from: AgentId,
+    /// Receiver.
+    pub to: AgentId,
+    /// What it carries.
+    pub body: MaxPlusBody,
+}
+
+/// The parts of a max-plus decision.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub enum MaxPlusBody {
+    /// The owner of a payoff function that the receiver is in shares it, conditioned on the
+    /// state (a table, not the rules).
+    Share {
+        /// Its agents, ascending (the receiver among them; at most two).
+        scope: Vec<AgentId>,
+        /// Row-major over `scope` (first agent slowest).
+        table: Vec<f64>,
+    },
+    /// μ_from→to of one iteration, over the receiver's actions.
+    Mu {
+        /// 1-based iteration.
+        iteration: u32,
+        /// One value per action of the receiver.
+        values: Vec<f64>,
+    },
+    /// The sender's action after every iteration (for the anytime choice).
+    History {
+        /// One action per iteration.
+        actions: Vec<u8>,
+    },
+    /// The payoff of the sender's own functions at the joint action of every iteration.
+    Payoffs {
+        /// One value per iteration.
+        values: Vec<f64>,
+    },
+    /// The iteration whose joint action is best: everyone plays its action of it.
+    Best {
+        /// 1-based iteration.
+        iteration: u32,
+    },
+}
+
 /// Any message, with its destination.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum Message {
@@ -591,6 +640,8 @@ pub enum Message {
     Control(ControlMsg),
     /// env-server → coordinator.
     Heartbeat(Heartbeat),
+    /// agent → agent.
+    MaxPlus(MaxPlusMsg),
 }
 
 impl Message {
@@ -612,6 +663,7 @@ impl Message {
             Message::Tables(m) => &m.header,
             Message::Control(m) => &m.header,
             Message::Heartbeat(m) => &m.header,
+            Message::MaxPlus(m) => &m.header,
         }
     }
 
@@ -630,6 +682,7 @@ impl Message {
             Message::Contributions(m) => Endpoint::Agent(m.from),
             Message::Deltas(m) => Endpoint::Agent(m.from),
             Message::AgentDone(m) => Endpoint::Agent(m.from),
+            Message::MaxPlus(m) => Endpoint::Agent(m.from),
         }
     }
 
@@ -651,6 +704,7 @@ impl Message {
             Message::Tables(_) => "tables",
             Message::Control(_) => "control",
             Message::Heartbeat(_) => "heartbeat",
+            Message::MaxPlus(_) => "max-plus",
         }
     }
 
