@@ -551,6 +551,7 @@ impl Agent {
         if matches!(self.behaviour, Behaviour::Rules(_)) {
             let mut e = Eliminator::new(self.me, &self.topology, &p.order)
                 .map_err(|what| AgentError::Protocol(ProtocolError::Malformed { from, what }))?;
+            e.check_size(p.lanes.len()).map_err(AgentError::Config)?;
             let training = matches!(p.kind, PhaseKind::Train { .. });
             e.set_hold(training && e.plan().learning_on_the_way && self.learn.target == Target::Sparse);
             self.elim = Some(e);

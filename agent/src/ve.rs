@@ -159,6 +159,22 @@ pub struct AgentPlan {
     pub learning_on_the_way: bool,
 }
 
+/// The most table entries (payoff values of all lanes together) one agent's elimination may
+/// build in a phase: 2^27, 1 GB of values. Beyond it a phase is refused before it starts.
+pub const MAX_ELIMINATION_ENTRIES: u64 = 1 << 27;
+
+impl AgentPlan {
+    /// Entries of the table agent `me` maximises over when it eliminates itself, per lane: its
+    /// possible scope and itself.
+    pub fn table_entries(&self, me: AgentId, actions: &[u8]) -> u64 {
+        self.scope
+            .iter()
+            .chain(std::iter::once(&me))
+            .map(|&a| actions[a as usize] as u64)
+            .fold(1u64, u64::saturating_mul)
+    }
+}
+
 /// Computes `max_{a_me}` of the sum of `factors` (each a scope and a row-major table) and the
 /// conditional strategy. Returns the remaining scope; writes its table to `values` and the best
 /// action per entry to `best` (both appended). Ties go to the lowest action.
@@ -351,6 +367,28 @@ impl Eliminator {
             hold: false,
             held: Vec::new(),
         })
+    }
+
+    /// Refuses a phase of `lanes` lanes whose elimination tables would exceed
+    /// [`MAX_ELIMINATION_ENTRIES`], saying what it would need (instead of running out of
+    /// memory mid-phase).
+    pub fn check_size(&self, lanes: usize) -> Result<(), String> {
+        let per_lane = self.plan.table_entries(self.me, &self.actions);
+        let total = per_lane.saturating_mul(lanes as u64);
+        if total > MAX_ELIMINATION_ENTRIES {
+            return Err(format!(
+                "agent {} would eliminate itself over a table of {per_lane} joint actions (its scope {:?} and \
+                 itself) in each of {lanes} lanes: {:.1} GB, more than the {} GB allowed. The coordination graph \
+                 is too dense for exact variable elimination: use fewer predators, a smaller \
+                 rules.coordination_radius, fewer runs or test episodes per phase, or max-plus (which \
+                 scq solve offers as --maximizer max-plus; training does not yet)",
+                self.me,
+                self.plan.scope,
+                total as f64 * 9.0 / 1e9,
+                MAX_ELIMINATION_ENTRIES * 9 / 1_000_000_000
+            ));
+        }
+        Ok(())
     }
 
     /// This agent's part of the message plan.
@@ -683,5 +721,27 @@ impl Eliminator {
     /// Marks the step as finished (the caller has read the results).
     pub fn finish(&mut self) {
         self.state = VeState::Idle;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_phase_too_large_for_exact_elimination_is_refused() {
+        // SCQ with 8 predators and a pairwise rule set per agent over every later agent.
+        let n = 8u8;
+        let scopes: Vec<Vec<Vec<AgentId>>> =
+            (0..n).map(|i| (i + 1..n).map(|j| vec![i, j]).chain(std::iter::once(vec![i])).collect()).collect();
+        let t = Topology { actions: vec![5; n as usize], scopes };
+        let order: Vec<AgentId> = (0..n).collect();
+        let e = Eliminator::new(0, &t, &order).unwrap();
+        assert_eq!(e.plan().table_entries(0, &t.actions), 5u64.pow(8));
+        assert!(e.check_size(1).is_ok());
+        let err = e.check_size(500).unwrap_err();
+        assert!(err.contains("390625") && err.contains("max-plus"), "{err}");
+        // The last agent to be eliminated has nobody left: a table over itself only.
+        assert!(Eliminator::new(7, &t, &order).unwrap().check_size(1_000_000).is_ok());
     }
 }
