@@ -34,6 +34,9 @@ enum Command {
     Reproduce(ReproduceArgs),
     /// Run a learned policy greedily on starting configurations and print JSON.
     Eval(EvalArgs),
+    /// Build every agent's rules for the experiment (without training) and print how many each
+    /// holds, over how many member sets, and in all.
+    Rules(TrainArgs),
     /// Solve a coordination problem (rules without state) by variable elimination (exact) or
     /// max-plus (approximate, pairwise rules); prints {"actions": [...], "payoff": p}.
     Solve {
@@ -273,6 +276,22 @@ fn run() -> Result<()> {
         Command::Reproduce(a) => {
             let base = a.exp.load(None)?;
             launch::reproduce::reproduce(&base, &a.methods, &a.out, a.launch, !a.exp.quiet, a.exp.threads)?;
+        }
+        Command::Rules(a) => {
+            let cfg = a.exp.load(a.method.as_deref())?;
+            let compiled = experiment::compile_all(&cfg)?;
+            println!("{:<8} {:>12} {:>12}  neighbours", "agent", "rules", "member sets");
+            for (i, c) in compiled.iter().enumerate() {
+                println!(
+                    "{:<8} {:>12} {:>12}  {:?}",
+                    i,
+                    c.len(),
+                    c.member_sets().len(),
+                    c.members.iter().filter(|&&m| m as usize != i).collect::<Vec<_>>()
+                );
+            }
+            let total: usize = compiled.iter().map(|c| c.len()).sum();
+            println!("{:<8} {:>12}", "all", total);
         }
         Command::Eval(a) => {
             let policy = PolicyFile::load(&a.policy)?;

@@ -211,3 +211,14 @@ fn every_class_of_bad_input_gets_a_clear_error() {
     eprintln!("{tried} bad inputs, each refused with a clear error");
     assert!(tried >= 50, "{tried}");
 }
+
+#[test]
+fn scq_rules_prints_the_counts_without_training() {
+    let out = run_ok(&["rules", "--method", "scq", "--predators", "3"]);
+    // 99 prey offsets × 5 actions each, and 1,248 coordinated states × 25 joint actions per pair.
+    let rows: Vec<Vec<&str>> = out.lines().skip(1).map(|l| l.split_whitespace().collect()).collect();
+    assert_eq!(rows[0][..2], ["0", "62895"], "{out}");
+    assert_eq!(rows[1][..2], ["1", "31695"], "{out}");
+    assert_eq!(rows[2][..2], ["2", "495"], "{out}");
+    assert_eq!(rows[3][..2], ["all", "95085"], "{out}");
+}
