@@ -886,7 +886,7 @@ mod tests {
 
     #[test]
     fn invalid_config_is_an_error() {
-        let c = WorldConfig { predators: 9, ..WorldConfig::default() };
+        let c = WorldConfig { predators: protocol::MAX_AGENTS as u8 + 1, ..WorldConfig::default() };
         assert!(matches!(PredatorPrey::try_new(&c, 0), Err(WorldError::Config(_))));
     }
 
