@@ -1,0 +1,65 @@
+//! Learning parameters: α, γ, ε, how exploration is drawn and what the update bootstraps from.
+
+use serde::{Deserialize, Serialize};
+
+/// How ε-greedy exploration is drawn.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Exploration {
+    /// Each agent explores on its own: with probability ε it takes a uniformly random action.
+    /// Default.
+    #[default]
+    PerAgent,
+    /// With probability ε the whole joint action is random; every agent draws from an identical
+    /// stream seeded alike (the paper's "same random number generator" for MDP learners).
+    Joint,
+}
+
+/// What the bootstrap term of the update is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Target {
+    /// Eq. 10: `γ Q_i(s', a*)`. Default.
+    #[default]
+    Sparse,
+    /// Distributed value functions (Schneider et al. 1999, as in §8): `γ Σ_j f(i,j) Q_j(s', a*)`
+    /// with f averaging evenly over all agents. Needs rules without shared members.
+    MixedValues,
+}
+
+/// Learning parameters.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnConfig {
+    /// Learning rate α (0.3).
+    pub alpha: f64,
+    /// Discount γ (0.9).
+    pub gamma: f64,
+    /// Exploration probability ε (0.2).
+    pub epsilon: f64,
+    /// Exploration mode (`per_agent`).
+    pub exploration: Exploration,
+    /// Update target: Eq. 10, or mixed values for `dvf` (set by the method, not by the file).
+    #[serde(skip)]
+    pub target: Target,
+}
+
+impl Default for LearnConfig {
+    fn default() -> Self {
+        LearnConfig { alpha: 0.3, gamma: 0.9, epsilon: 0.2, exploration: Exploration::PerAgent, target: Target::Sparse }
+    }
+}
+
+impl LearnConfig {
+    /// Checks ranges; the error names the key (prefixed by `prefix`).
+    pub fn validate(&self, prefix: &str) -> Result<(), protocol::ConfigError> {
+        for (k, v, lo, hi) in
+            [("alpha", self.alpha, 0.0, 1.0), ("gamma", self.gamma, 0.0, 1.0), ("epsilon", self.epsilon, 0.0, 1.0)]
+        {
+            if !(lo..=hi).contains(&v) {
+                return Err(protocol::ConfigError::new(format!("{prefix}{k}"), format!("{v} is not in [{lo}, {hi}]")));
+            }
+        }
+        Ok(())
+    }
+}

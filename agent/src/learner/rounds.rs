@@ -1,0 +1,156 @@
+//! The separate learning rounds, when learning cannot ride on the elimination messages (and
+//! for the mixed-values target of distributed value functions): decisions a*_i to the owners,
+//! contributions to Q_i(s', a*) back to the members, δ_i to the owners.
+
+use super::*;
+
+/// Keeps one learning message's lanes in the slot of its sender, which must be one of
+/// `senders`, send once per step, and carry `lanes` lanes.
+pub(super) fn store_once<T>(
+    slots: &mut [Option<Vec<T>>],
+    senders: &[AgentId],
+    from: AgentId,
+    data: Vec<T>,
+    lanes: usize,
+    what: &str,
+) -> Result<(), String> {
+    let k =
+        senders.iter().position(|&a| a == from).ok_or_else(|| format!("no {what} are expected from agent {from}"))?;
+    if data.len() != lanes {
+        return Err(format!("{what} for {} lanes, the step has {lanes}", data.len()));
+    }
+    if slots[k].replace(data).is_some() {
+        return Err(format!("{what} sent twice in one step"));
+    }
+    Ok(())
+}
+
+/// Empties every slot, handing what they held to `spares`.
+pub(super) fn recycle_slots<T: Spare>(slots: &mut [Option<T>], spares: &mut Spares) {
+    for slot in slots.iter_mut() {
+        if let Some(v) = slot.take() {
+            spares.give(v);
+        }
+    }
+}
+
+impl Agent {
+    /// The own rules' part of Q_me(s', a*) — used by the mixed-values target, where the own rules
+    /// are all of Q_me.
+    pub(super) fn own_next_value(&self, l: usize) -> f64 {
+        let Behaviour::Rules(rules) = &self.behaviour else { return 0.0 };
+        let lane = &self.lanes[l];
+        if lane.learn != Learn::Bootstrap || lane.greedy == NO_ACTION {
+            return 0.0;
+        }
+        let np = rules.patterns();
+        let mut joint = [0u8; MAX_AGENTS];
+        joint[self.me as usize] = lane.greedy;
+        let table = &self.tables[lane.run as usize];
+        let mut v = 0.0;
+        rules.for_each_active(&self.cur_buckets[l * np..(l + 1) * np], &joint, |r, scope| {
+            v += table[r] / scope.len as f64;
+        });
+        v
+    }
+
+    pub(super) fn send_decisions(&mut self, out: &mut Outbox) {
+        if self.decision_to.is_empty() {
+            return;
+        }
+        let mut lanes: Vec<LaneDecision> = out.spares.take();
+        lanes.extend((0..self.lanes.len()).map(|l| LaneDecision {
+            greedy: self.lanes[l].greedy,
+            value: if self.learn.target == Target::MixedValues { self.own_next_value(l) } else { 0.0 },
+        }));
+        for &to in &self.decision_to {
+            let lanes = out.spares.copy_of(&lanes);
+            out.send(
+                Endpoint::Agent(to),
+                Message::Decisions(Decisions { header: self.header, from: self.me, to, lanes }),
+            );
+        }
+        out.spares.give(lanes);
+    }
+
+    pub(super) fn send_contributions(&mut self, out: &mut Outbox) {
+        let Behaviour::Rules(rules) = &self.behaviour else { return };
+        let np = rules.patterns();
+        let sparse = self.learn.target == Target::Sparse;
+        for l in 0..self.lanes.len() {
+            let lane = &self.lanes[l];
+            if lane.learn != Learn::Bootstrap || !sparse {
+                continue;
+            }
+            // a* restricted to my rules' members: mine and the decisions I received.
+            let mut joint = [0u8; MAX_AGENTS];
+            joint[self.me as usize] = lane.greedy;
+            for (k, &j) in self.decision_from.iter().enumerate() {
+                if let Some(d) = &self.got_decisions[k] {
+                    joint[j as usize] = d[l].greedy;
+                }
+            }
+            if self.members.iter().chain(std::iter::once(&self.me)).any(|&j| joint[j as usize] == NO_ACTION) {
+                continue;
+            }
+            let table = &self.tables[lane.run as usize];
+            let mut q = [0.0; MAX_AGENTS];
+            rules.for_each_active(&self.cur_buckets[l * np..(l + 1) * np], &joint, |r, scope| {
+                let share = table[r] / scope.len as f64;
+                for &i in scope.as_slice() {
+                    q[i as usize] += share;
+                }
+            });
+            self.lanes[l].q_next = q;
+        }
+        for &to in &self.members {
+            let mut lanes: Vec<LaneContribution> = out.spares.take();
+            lanes.extend(
+                self.lanes.iter().map(|lane| LaneContribution {
+                    current: lane.q_current[to as usize],
+                    next: lane.q_next[to as usize],
+                }),
+            );
+            out.send(
+                Endpoint::Agent(to),
+                Message::Contributions(Contributions { header: self.header, from: self.me, to, lanes }),
+            );
+        }
+    }
+
+    pub(super) fn send_deltas(&mut self, out: &mut Outbox) {
+        let me = self.me as usize;
+        let gamma = self.learn.gamma;
+        let n = self.topology.agents() as f64;
+        let mut deltas: Vec<f64> = out.spares.take();
+        for l in 0..self.lanes.len() {
+            let lane = &self.lanes[l];
+            let mut q = lane.q_current[me];
+            let mut q_next = lane.q_next[me];
+            for c in self.got_contributions.iter().flatten() {
+                q += c[l].current;
+                q_next += c[l].next;
+            }
+            if self.learn.target == Target::MixedValues {
+                // f(i, j) = 1/n for every agent j, including i.
+                let mut sum = self.own_next_value(l);
+                for d in self.got_decisions.iter().flatten() {
+                    sum += d[l].value;
+                }
+                q_next = sum / n;
+            }
+            let delta = match lane.learn {
+                Learn::Nothing => 0.0,
+                Learn::Bootstrap => lane.reward + gamma * q_next - q,
+                Learn::Terminal => lane.reward - q,
+            };
+            self.lanes[l].delta[me] = delta;
+            deltas.push(delta);
+        }
+        for &to in &self.owners {
+            let lanes = out.spares.copy_of(&deltas);
+            out.send(Endpoint::Agent(to), Message::Deltas(Deltas { header: self.header, from: self.me, to, lanes }));
+        }
+        out.spares.give(deltas);
+    }
+}
