@@ -68,6 +68,12 @@ impl PolicyFile {
 
     /// Reads a policy from a file's bytes; every check but [`PolicyFile::check_fits`].
     pub fn from_bytes(bytes: &[u8]) -> Result<PolicyFile, String> {
+        // Format 1 (unsealed) began with the length-prefixed string "scq-policy".
+        if bytes.len() > 18 && bytes[..8] == 10u64.to_le_bytes() && &bytes[8..18] == b"scq-policy" {
+            return Err("a policy file of format version 1, which this build no longer reads (it had no \
+                        checksum): train again to write version 2"
+                .into());
+        }
         let sealed = codec::open(&POLICY_FILE, bytes).map_err(|e| e.to_string())?;
         let p: PayloadIn = codec::decode(sealed.payload, "policy file")
             .map_err(|e| format!("the payload does not decode although its checksum matches ({e})"))?;
@@ -147,6 +153,9 @@ mod tests {
         }
         let nan = PolicyFile::new("{}".into(), 0, vec![vec![f64::NAN]]);
         assert!(PolicyFile::from_bytes(&nan.to_bytes().unwrap()).unwrap_err().contains("not a finite number"));
+        let mut v1 = 10u64.to_le_bytes().to_vec();
+        v1.extend_from_slice(b"scq-policy\x01\x00\x00\x00");
+        assert!(PolicyFile::from_bytes(&v1).unwrap_err().contains("format version 1"));
         let e = PolicyFile::from_bytes(br#"{"method": "scq", "final_capture_time_mean": 13.2}"#).unwrap_err();
         assert!(e.contains("not an scq policy file"), "{e}");
     }
