@@ -176,8 +176,8 @@ fn parts_of(dir: &Path, runs: u16) -> (Vec<PathBuf>, bool) {
     (files, ok && covered.iter().all(|&c| c == 1))
 }
 
-/// Checkpoint folders of `out`, newest first.
-fn checkpoints(out: &Path) -> Vec<PathBuf> {
+/// Checkpoint folders of `out` (of `train` or of `launch`), newest first.
+pub fn checkpoints(out: &Path) -> Vec<PathBuf> {
     let mut dirs: Vec<PathBuf> = std::fs::read_dir(folder(out))
         .into_iter()
         .flatten()

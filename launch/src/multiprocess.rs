@@ -256,17 +256,7 @@ fn process_names(n: u8) -> Vec<String> {
 /// Launch checkpoint folders of `out`, newest first, with whether each is complete (every
 /// process's file is there).
 fn launch_checkpoints(out: &Path, n: u8) -> Vec<(PathBuf, bool)> {
-    let mut dirs: Vec<PathBuf> = std::fs::read_dir(crate::checkpoint::folder(out))
-        .into_iter()
-        .flatten()
-        .flatten()
-        .map(|e| e.path())
-        .filter(|p| {
-            p.is_dir() && p.file_name().is_some_and(|n| n.to_string_lossy().bytes().all(|b| b.is_ascii_digit()))
-        })
-        .collect();
-    dirs.sort();
-    dirs.reverse();
+    let dirs = crate::checkpoint::checkpoints(out);
     let names = process_names(n);
     dirs.into_iter()
         .map(|d| {

@@ -6,18 +6,12 @@
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use scq_tests::{scq, scratch};
+use scq_tests::{alive, scq, scratch};
 
 /// The pid of the process of the run in `dir` that was started with its `name.json`.
 fn pid_of(dir: &std::path::Path, name: &str) -> Option<u32> {
     let out = Command::new("pgrep").args(["-f", &format!("{}/run/{name}.json", dir.display())]).output().ok()?;
     String::from_utf8_lossy(&out.stdout).split_whitespace().next()?.parse().ok()
-}
-
-fn alive(pid: u32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .map(|s| !s.rsplit(')').next().unwrap_or("").trim_start().starts_with('Z'))
-        .unwrap_or(false)
 }
 
 #[test]

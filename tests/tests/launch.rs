@@ -5,7 +5,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use scq_tests::{run_ok, scq, scratch};
+use scq_tests::{alive, run_ok, scq, scratch};
 
 /// Runs `train` and `launch` with the same flags and compares the policy files and the curve
 /// byte for byte.
@@ -96,12 +96,6 @@ fn every_process_logs_what_it_did() {
             assert!(log.contains(w), "{name}.log lacks `{w}`:\n{log}");
         }
     }
-}
-
-fn alive(pid: u32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .map(|s| !s.rsplit(')').next().unwrap_or("").trim_start().starts_with('Z'))
-        .unwrap_or(false)
 }
 
 #[test]

@@ -5,7 +5,7 @@
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use scq_tests::{run, run_ok, scq, scratch};
+use scq_tests::{alive, run, run_ok, scq, scratch};
 
 /// Every file or folder under `/dev/shm` and `/tmp/iceoryx2` whose name starts with `prefix`.
 fn files_with_prefix(prefix: &str) -> Vec<String> {
@@ -38,12 +38,6 @@ fn run_of(pid: u32) -> Option<(String, Vec<u32>)> {
         }
     }
     None
-}
-
-fn alive(pid: u32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .map(|s| !s.rsplit(')').next().unwrap_or("").trim_start().starts_with('Z'))
-        .unwrap_or(false)
 }
 
 #[test]
