@@ -41,7 +41,7 @@ pub struct RunCheckpoint {
 }
 
 /// One part's checkpoint file.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize)]
 pub struct PartCheckpoint {
     /// The experiment configuration (as in `summary.json`).
     pub config_json: String,
@@ -53,7 +53,30 @@ pub struct PartCheckpoint {
     pub wall_seconds: f64,
 }
 
+/// [`PartCheckpoint`] as read: the configuration is borrowed from the file's bytes, so no
+/// length in the file decides an allocation (an owned string would be allocated at the length
+/// the file claims before a byte of it is read).
+#[derive(Deserialize)]
+struct PartCheckpointIn<'a> {
+    #[serde(borrow)]
+    config_json: &'a str,
+    progress: ScheduleProgress,
+    runs: Vec<RunCheckpoint>,
+    wall_seconds: f64,
+}
+
 impl PartCheckpoint {
+    /// Decodes a checkpoint's payload (what follows the seal).
+    pub fn from_payload(payload: &[u8]) -> Result<PartCheckpoint> {
+        let p: PartCheckpointIn = codec::decode(payload, "checkpoint")?;
+        Ok(PartCheckpoint {
+            config_json: p.config_json.to_owned(),
+            progress: p.progress,
+            runs: p.runs,
+            wall_seconds: p.wall_seconds,
+        })
+    }
+
     /// Everything `ip` (between phases) carries.
     pub fn of(ip: &InProcess, config_json: &str, wall_seconds: f64) -> Result<PartCheckpoint> {
         let runs = ip.schedule.results().len();
@@ -87,7 +110,7 @@ impl PartCheckpoint {
         if sealed.config_crc != codec::config_crc(config_json) {
             bail!("it was written by a run of another configuration{}", config_difference(bytes, config_json));
         }
-        let p: PartCheckpoint = codec::decode(sealed.payload, "checkpoint")?;
+        let p = PartCheckpoint::from_payload(sealed.payload)?;
         if p.config_json != config_json {
             bail!("it was written by a run of another configuration");
         }
@@ -99,7 +122,7 @@ impl PartCheckpoint {
 /// read (for the refusal's message).
 fn config_difference(bytes: &[u8], config_json: &str) -> String {
     let Ok(sealed) = codec::open(&CHECKPOINT_FILE, bytes) else { return String::new() };
-    let Ok(p) = codec::decode::<PartCheckpoint>(sealed.payload, "checkpoint") else { return String::new() };
+    let Ok(p) = PartCheckpoint::from_payload(sealed.payload) else { return String::new() };
     let (Ok(theirs), Ok(ours)) = (
         serde_json::from_str::<serde_json::Value>(&p.config_json),
         serde_json::from_str::<serde_json::Value>(config_json),

@@ -5,8 +5,8 @@
 //! needs a nightly toolchain these machines do not have).
 //!
 //! CI runs `PROPTEST_CASES` cases per decoder (256 by default); `scripts/fuzz` runs many more.
-//! A failing case is saved by proptest under `proptest-regressions/` and replayed first from
-//! then on: commit it with the fix.
+//! A failing case is saved by proptest under `launch/tests/proptest-regressions/` and replayed
+//! first from then on, in CI too: commit it with the fix.
 
 use agent::rule_file::{rule_sets, RuleFile};
 use agent::solve::Problem;
@@ -87,7 +87,6 @@ fn real_files() -> (Vec<u8>, Vec<u8>, String) {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { failure_persistence: None, ..ProptestConfig::default() })]
 
     #[test]
     fn experiment_files(how in damages()) {
@@ -129,9 +128,10 @@ fn policy_files_and_checkpoints() {
     let (policy, ckpt, json) = real_files();
     assert!(PolicyFile::from_bytes(&policy).is_ok() && PartCheckpoint::from_bytes(&ckpt, &json).is_ok());
     let cases = std::env::var("PROPTEST_CASES").ok().and_then(|c| c.parse().ok()).unwrap_or(256u32);
+    // Failures are saved beside this file (proptest-regressions/) and replayed first.
     let mut runner = proptest::test_runner::TestRunner::new(ProptestConfig {
         cases,
-        failure_persistence: None,
+        source_file: Some(file!()),
         ..ProptestConfig::default()
     });
     runner
@@ -142,7 +142,7 @@ fn policy_files_and_checkpoints() {
             let _ = PartCheckpoint::from_bytes(&damage(ckpt.clone(), &how), &json);
             // The payloads decode without their seal too (a forged checksum): no panic either.
             let raw = damage(codec::open(&launch::checkpoint::CHECKPOINT_FILE, &ckpt).unwrap().payload.to_vec(), &how);
-            let _ = codec::decode::<PartCheckpoint>(&raw, "checkpoint");
+            let _ = PartCheckpoint::from_payload(&raw);
             let _ = codec::decode::<agent::process::AgentCheckpoint>(&raw, "agent checkpoint");
             let _ = codec::decode::<coordinator::process::CoordinatorCheckpoint>(&raw, "coordinator checkpoint");
             let _ = codec::decode::<Vec<Option<env_server::WorldSnapshot>>>(&raw, "env checkpoint");
