@@ -278,6 +278,9 @@ fn run() -> Result<()> {
             launch::reproduce::reproduce(&base, &a.methods, &a.out, a.launch, !a.exp.quiet, a.exp.threads)?;
         }
         Command::Rules(a) => {
+            if a.resume.is_some() || a.restart_on_crash > 0 || a.out.is_some() {
+                anyhow::bail!("scq rules trains nothing: --out, --resume and --restart-on-crash do not apply");
+            }
             let cfg = a.exp.load(a.method.as_deref())?;
             let compiled = experiment::compile_all(&cfg)?;
             println!("{:<8} {:>12} {:>12}  neighbours", "agent", "rules", "member sets");
