@@ -64,3 +64,8 @@ pub fn alive(pid: u32) -> bool {
         .map(|s| !s.rsplit(')').next().unwrap_or("").trim_start().starts_with('Z'))
         .unwrap_or(false)
 }
+
+/// The short test protocol the end-to-end comparisons share: 10 starting configurations, a
+/// test point every 100 episodes, 2 repeats each.
+pub const SHORT_PROTOCOL: [&str; 6] =
+    ["--set", "starts.count=10", "--set", "schedule.test_interval=100", "--set", "schedule.test_repeats=2"];

@@ -5,35 +5,21 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use scq_tests::{alive, run_ok, scq, scratch};
+use scq_tests::{alive, run_ok, scq, scratch, SHORT_PROTOCOL};
 
 /// Runs `train` and `launch` with the same flags and compares the policy files and the curve
 /// byte for byte.
 fn same_as_train(name: &str, method: &str, predators: &str, episodes: &str, runs: usize) {
     let dir = scratch(name);
-    let flags = [
-        "--method",
-        method,
-        "--predators",
-        predators,
-        "--episodes",
-        episodes,
-        "--seed",
-        "11",
-        "--quiet",
-        "--set",
-        "starts.count=10",
-        "--set",
-        "schedule.test_interval=100",
-        "--set",
-        "schedule.test_repeats=2",
-    ];
+    let mut flags =
+        vec!["--method", method, "--predators", predators, "--episodes", episodes, "--seed", "11", "--quiet"];
+    flags.extend(SHORT_PROTOCOL);
     let runs = runs.to_string();
     let mut results = Vec::new();
     for command in ["train", "launch"] {
         let out = dir.join(command);
         let mut args = vec![command, "--runs", &runs, "--out", out.to_str().unwrap()];
-        args.extend(flags);
+        args.extend(&flags);
         run_ok(&args);
         let mut files = vec![std::fs::read(out.join("curve.csv")).unwrap()];
         for r in 0..runs.parse().unwrap() {

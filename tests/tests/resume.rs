@@ -8,35 +8,15 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use scq_tests::{json, run, run_ok, scq, scratch};
+use scq_tests::{json, run, run_ok, scq, scratch, SHORT_PROTOCOL};
 
 const OUTPUTS: [&str; 4] = ["curve.csv", "policy-0.bin", "policy-1.bin", "policy-2.bin"];
 
 fn args<'a>(seed: &'a str, out: &'a str) -> Vec<&'a str> {
-    vec![
-        "train",
-        "--method",
-        "scq",
-        "--runs",
-        "3",
-        "--episodes",
-        "4000",
-        "--seed",
-        seed,
-        "--quiet",
-        "--set",
-        "starts.count=10",
-        "--set",
-        "schedule.test_interval=100",
-        "--set",
-        "schedule.test_repeats=2",
-        "--set",
-        "schedule.final_window=3",
-        "--checkpoint-every",
-        "300",
-        "--out",
-        out,
-    ]
+    let mut a = vec!["train", "--method", "scq", "--runs", "3", "--episodes", "4000", "--seed", seed, "--quiet"];
+    a.extend(SHORT_PROTOCOL);
+    a.extend(["--set", "schedule.final_window=3", "--checkpoint-every", "300", "--out", out]);
+    a
 }
 
 fn same_outputs(a: &Path, b: &Path, what: &str) {
