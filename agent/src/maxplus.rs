@@ -1,6 +1,8 @@
 //! Max-plus (payoff propagation; Kok & Vlassis, JMLR 2006) as a message-driven state machine
 //! per agent, on a pairwise coordination graph: an approximate maximiser whose messages are one
-//! value per action of the receiver, however densely the agents coordinate.
+//! value per action of the receiver and lane, however densely the agents coordinate. It serves
+//! `scq solve --maximizer max-plus` (one lane) and training with `learning.maximizer =
+//! max-plus` (every lane of a step at once), in one process and across processes alike.
 //!
 //! For agent `i` with local payoff `f_i` and pairwise payoffs `f_ij` towards its neighbours
 //! `Γ(i)`, one iteration sends every neighbour `j`
@@ -9,19 +11,35 @@
 //!
 //! with `c_ij` the mean of the message (normalisation, so values stay bounded on cycles), all
 //! agents in lockstep on the previous iteration's messages (deterministic). After iteration `t`,
-//! `a_i^t = argmax g_i` with `g_i(a_i) = f_i(a_i) + Σ_j μ_ji(a_i)` (ties to the lowest action).
+//! `a_i^t = argmax g_i` with `g_i(a_i) = f_i(a_i) + Σ_j μ_ji(a_i)` (ties as VE breaks them).
 //! On a tree the joint action is optimal once the messages have crossed it.
 //!
-//! **Anytime** without a global payoff per iteration: after the last iteration every agent
-//! sends its actions of all iterations to the owners of the payoff functions it is in; each
-//! agent evaluates the functions it owns at every iteration's joint action and sends those
-//! payoffs to agent 0, which sums them, picks the best iteration (the earliest of equals) and
-//! tells everyone, who then play their action of that iteration.
+//! The graph is the static one of the rules' member sets (the [`Topology`]); in a lane where no
+//! rule of a pair holds, its table is zero and its messages carry nothing (a normalised
+//! constant), so the coordination is context-specific in effect.
 //!
-//! Each agent holds only its own functions (conditioned tables: the owner of a function over
-//! two agents shares its table with the other one, never its rules).
+//! **Decoding.** Independent argmaxes can mismatch where the optimum is tied (common when
+//! learning starts: every rule holds the same value), so after the last iteration the agents
+//! also decode one joint action along a BFS spanning tree of the graph: a root takes its best
+//! action on its messages, every other agent its best action given its parent's (the pairwise
+//! table at the parent's action, instead of the parent's message) and sends it on to its
+//! children. On a tree whose messages have converged this is an optimum, ties or not.
+//!
+//! **Anytime** without a global payoff per iteration: after the last iteration every agent
+//! sends its actions of all iterations and its decoded action to the owners of the payoff functions it is in; each
+//! agent evaluates the functions it owns at every iteration's joint action and sends those
+//! payoffs to agent 0, which sums them, picks per lane the best iteration (the earliest of
+//! equals) and tells everyone, who then play their action of that iteration.
+//!
+//! Each agent holds only its own rules: the owner of a function over two agents shares its
+//! conditioned table with the other one, never its rules.
 
-use protocol::{AgentId, Endpoint, Header, MaxPlusBody, MaxPlusMsg, Message, Outbox};
+use protocol::{
+    AgentId, Endpoint, FactorBatch, Header, MaxPlusBody, MaxPlusMsg, Message, Outbox, ProtocolError, NO_ACTION,
+};
+use rand_chacha::ChaCha8Rng;
+
+use crate::ve::{LowestAction, TieBreak, Topology};
 
 /// The most iterations of one decision (each agent keeps its action of every iteration).
 pub const MAX_ITERATIONS: u32 = 100_000;
@@ -36,83 +54,114 @@ pub struct Factor {
     pub table: Vec<f64>,
 }
 
-/// Where an agent stands.
+/// Where an agent stands in the current step.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Stage {
+    /// No step in progress.
+    Idle,
     /// Waiting for the tables shared with it.
     Shares,
     /// Waiting for the messages of this iteration.
     Iterate(u32),
+    /// Waiting for the parent's decoded action.
+    Decode,
     /// Waiting for the action histories of the members of its functions.
     Histories,
     /// Agent 0: waiting for every agent's payoffs.
     Payoffs,
-    /// Waiting for the best iteration.
+    /// Waiting for the best iterations.
     Best,
     /// Decided.
     Done,
 }
 
-/// One agent's part of max-plus (one decision).
-pub struct MaxPlusAgent {
+/// One agent's part of max-plus, for all lanes of a step.
+#[derive(Clone, Debug)]
+pub struct MaxPlus {
     me: AgentId,
-    header: Header,
+    agents: usize,
     actions: Vec<u8>,
     iterations: u32,
-    /// The functions it owns (evaluated for the anytime choice).
-    owned: Vec<Factor>,
-    /// f_me, summed over every function over {me} (own and shared).
-    unary: Vec<f64>,
-    /// Neighbours, ascending, and per neighbour the sum of the functions over {me, j} as a
-    /// table [a_me][a_j].
+    /// The member sets of my functions (shared with their other members every step).
+    my_scopes: Vec<Vec<AgentId>>,
+    /// Every agent's member sets (to check what is shared with me).
+    scopes: Vec<Vec<Vec<AgentId>>>,
+    /// Neighbours (agents I share a function over two agents with), ascending.
     neighbours: Vec<AgentId>,
-    pair: Vec<Vec<f64>>,
-    /// Shares still expected.
+    /// Shares expected each step.
     shares_due: usize,
-    /// Per neighbour: the messages of the current and of the next iteration.
-    mu_now: Vec<Option<Vec<f64>>>,
-    mu_next: Vec<Option<Vec<f64>>>,
-    /// My action after every iteration so far.
-    history: Vec<u8>,
-    /// Per agent whose actions my functions need: its history.
-    histories: Vec<Option<Vec<u8>>>,
-    histories_due: Vec<AgentId>,
-    /// Agent 0: per agent, its payoffs per iteration.
-    payoffs: Vec<Option<Vec<f64>>>,
-    /// Agents that must hear my history (owners of functions I am in).
+    /// Agents that must hear my history (owners, other than me, of functions I am in).
     history_to: Vec<AgentId>,
+    /// Agents whose histories my functions need.
+    histories_due: Vec<AgentId>,
+    /// My parent in the BFS spanning forest of the graph (an index into `neighbours`), and my
+    /// children there (agents).
+    parent: Option<usize>,
+    children: Vec<AgentId>,
+    // The step.
+    header: Header,
     stage: Stage,
-    decision: Option<u8>,
-    best_payoff: Option<f64>,
+    active: Vec<bool>,
+    /// My conditioned functions, one lane per environment instance.
+    own: FactorBatch,
+    /// Per lane, f_me over my actions.
+    unary: Vec<f64>,
+    /// Per neighbour, per lane, the pairwise table as [a_me][a_j].
+    pair: Vec<Vec<f64>>,
+    shares_got: usize,
+    /// Per neighbour, the messages of the current and of the next iteration (per lane over my
+    /// actions) and whether they came.
+    mu_now: Vec<Vec<f64>>,
+    mu_next: Vec<Vec<f64>>,
+    got_now: Vec<bool>,
+    got_next: Vec<bool>,
+    /// Per lane, my action after every iteration, then my decoded action.
+    history: Vec<u8>,
+    /// Per lane, the parent's decoded action, once it came.
+    parent_action: Vec<u8>,
+    got_parent: bool,
+    /// Per agent of `histories_due`, its history.
+    histories: Vec<Vec<u8>>,
+    got_histories: Vec<bool>,
+    /// Agent 0: per agent, the payoffs of its functions per lane and iteration.
+    payoffs: Vec<Vec<f64>>,
+    got_payoffs: Vec<bool>,
+    /// Per lane, the action decided.
+    decision: Vec<u8>,
+    /// Agent 0, per lane: the payoff of the chosen joint action.
+    best_payoff: Vec<f64>,
+    belief: Vec<f64>,
+    /// Per lane of the phase, the stream that breaks ties (empty: ties go to the lowest action).
+    tie_streams: Vec<ChaCha8Rng>,
+    /// The phase lane of each lane of the current step (empty: the same index).
+    step_lanes: Vec<u32>,
 }
 
-impl MaxPlusAgent {
-    /// Agent `me` among agents with `actions` actions each, owning `owned`; `scopes[k]` are the
-    /// scopes of agent k's functions (what every agent knows of the others). Functions over
-    /// more than two agents are refused: max-plus here runs on pairwise graphs.
-    pub fn new(
-        me: AgentId,
-        actions: &[u8],
-        owned: Vec<Factor>,
-        scopes: &[Vec<Vec<AgentId>>],
-        iterations: u32,
-        header: Header,
-    ) -> Result<MaxPlusAgent, String> {
-        let n = actions.len();
+impl MaxPlus {
+    /// Agent `me`'s part of max-plus with `iterations` iterations per decision on the graph of
+    /// `topology`. Functions over more than two agents are refused: max-plus here runs on
+    /// pairwise graphs.
+    pub fn new(me: AgentId, topology: &Topology, iterations: u32) -> Result<MaxPlus, String> {
+        let n = topology.agents();
         if iterations == 0 || iterations > MAX_ITERATIONS {
             return Err(format!("max-plus needs 1..={MAX_ITERATIONS} iterations, not {iterations}"));
         }
-        for (k, s) in scopes.iter().enumerate() {
+        if me as usize >= n {
+            return Err(format!("agent {me} does not exist ({n} agents)"));
+        }
+        for (k, s) in topology.scopes.iter().enumerate() {
             if let Some(big) = s.iter().find(|s| s.len() > 2) {
                 return Err(format!(
-                    "agent {k} has a payoff function over {} agents {big:?}: max-plus here runs on pairwise \
-                     coordination graphs (functions over at most two agents); use variable elimination",
+                    "agent {k} has rules over {} agents' actions {big:?}: max-plus here runs on pairwise \
+                     coordination graphs (rules over at most two agents); use variable elimination \
+                     (learning.maximizer = ve)",
                     big.len()
                 ));
             }
         }
         let me_u = me as usize;
-        let mut neighbours: Vec<AgentId> = scopes
+        let mut neighbours: Vec<AgentId> = topology
+            .scopes
             .iter()
             .flatten()
             .filter(|s| s.len() == 2 && s.contains(&me))
@@ -120,74 +169,150 @@ impl MaxPlusAgent {
             .collect();
         neighbours.sort_unstable();
         neighbours.dedup();
-        let shares_due = scopes
+        let shares_due = topology
+            .scopes
             .iter()
             .enumerate()
             .filter(|&(k, _)| k != me_u)
             .map(|(_, s)| s.iter().filter(|s| s.contains(&me)).count())
             .sum();
-        // Who must hear my history: owners (other than me) of functions with me and another.
-        let mut history_to: Vec<AgentId> = scopes
+        let mut history_to: Vec<AgentId> = topology
+            .scopes
             .iter()
             .enumerate()
             .filter(|&(k, s)| k != me_u && s.iter().any(|s| s.contains(&me)))
             .map(|(k, _)| k as AgentId)
             .collect();
         history_to.sort_unstable();
-        // Whose histories my functions need.
-        let mut histories_due: Vec<AgentId> = owned.iter().flat_map(|f| f.scope.clone()).filter(|&a| a != me).collect();
+        let mut histories_due: Vec<AgentId> =
+            topology.scopes[me_u].iter().flatten().copied().filter(|&a| a != me).collect();
         histories_due.sort_unstable();
         histories_due.dedup();
-        let mut a = MaxPlusAgent {
+        let (parent, children) = spanning_forest(n, &topology.scopes, me);
+        let parent = parent.map(|p| neighbours.iter().position(|&j| j == p).unwrap_or(usize::MAX));
+        let k = neighbours.len();
+        Ok(MaxPlus {
+            parent,
+            children,
+            parent_action: Vec::new(),
+            got_parent: false,
             me,
-            header,
-            actions: actions.to_vec(),
+            agents: n,
+            actions: topology.actions.clone(),
             iterations,
-            unary: vec![0.0; actions[me_u] as usize],
-            pair: neighbours
-                .iter()
-                .map(|&j| vec![0.0; actions[me_u] as usize * actions[j as usize] as usize])
-                .collect(),
-            mu_now: vec![None; neighbours.len()],
-            mu_next: vec![None; neighbours.len()],
-            neighbours,
+            my_scopes: topology.scopes[me_u].clone(),
+            scopes: topology.scopes.clone(),
             shares_due,
-            owned: Vec::new(),
-            history: Vec::with_capacity(iterations as usize),
-            histories: vec![None; n],
-            histories_due,
-            payoffs: vec![None; n],
             history_to,
-            stage: Stage::Shares,
-            decision: None,
-            best_payoff: None,
-        };
-        for f in &owned {
-            a.check(f)?;
-            a.absorb(&f.scope, &f.table);
-        }
-        a.owned = owned;
-        Ok(a)
+            got_histories: vec![false; histories_due.len()],
+            histories: vec![Vec::new(); histories_due.len()],
+            histories_due,
+            header: Header::new(0, 0, 0),
+            stage: Stage::Idle,
+            active: Vec::new(),
+            own: FactorBatch::default(),
+            unary: Vec::new(),
+            pair: vec![Vec::new(); k],
+            shares_got: 0,
+            mu_now: vec![Vec::new(); k],
+            mu_next: vec![Vec::new(); k],
+            got_now: vec![false; k],
+            got_next: vec![false; k],
+            neighbours,
+            history: Vec::new(),
+            payoffs: vec![Vec::new(); n],
+            got_payoffs: vec![false; n],
+            decision: Vec::new(),
+            best_payoff: Vec::new(),
+            belief: Vec::new(),
+            tie_streams: Vec::new(),
+            step_lanes: Vec::new(),
+        })
     }
 
-    fn check(&self, f: &Factor) -> Result<(), String> {
-        let len: usize = f.scope.iter().map(|&a| self.actions.get(a as usize).map_or(0, |&c| c as usize)).product();
-        if f.scope.windows(2).any(|w| w[0] >= w[1]) || f.table.len() != len || f.scope.len() > 2 {
-            return Err(format!("agent {}: a payoff function over {:?} of {} values", self.me, f.scope, f.table.len()));
-        }
-        Ok(())
+    /// Breaks ties in lane `l` with `streams[l]` from now on (one stream per lane of the phase;
+    /// empty: ties go to the lowest action).
+    pub fn set_tie_streams(&mut self, streams: Vec<ChaCha8Rng>) {
+        self.tie_streams = streams;
     }
 
-    /// Adds a function over `scope` (which contains me, or is empty) to my local payoffs.
-    fn absorb(&mut self, scope: &[AgentId], table: &[f64]) {
+    /// Says which lane of the phase each lane of the next step is (see
+    /// [`crate::ve::Eliminator::set_step_lanes`]).
+    pub fn set_step_lanes(&mut self, lane_ids: &[u32]) {
+        if !self.tie_streams.is_empty() {
+            self.step_lanes.clear();
+            self.step_lanes.extend_from_slice(lane_ids);
+        }
+    }
+
+    /// Takes the batch of conditioned payoff functions out, cleared (its buffers kept), to be
+    /// filled and given back with [`MaxPlus::put_local`] before [`MaxPlus::start`].
+    pub fn take_local(&mut self) -> FactorBatch {
+        let mut b = std::mem::take(&mut self.own);
+        b.clear();
+        b
+    }
+
+    /// Gives back the batch taken with [`MaxPlus::take_local`], filled.
+    pub fn put_local(&mut self, batch: FactorBatch) {
+        self.own = batch;
+    }
+
+    /// Whether every lane's action is decided.
+    pub fn decided(&self) -> bool {
+        self.stage == Stage::Done
+    }
+
+    /// My action in lane `l` once decided ([`NO_ACTION`] for inactive lanes).
+    pub fn greedy(&self, l: usize) -> u8 {
+        if self.active[l] {
+            self.decision[l]
+        } else {
+            NO_ACTION
+        }
+    }
+
+    /// Agent 0, once decided: the payoff of the chosen joint action in lane `l`.
+    pub fn best_payoff(&self, l: usize) -> Option<f64> {
+        (self.me == 0 && self.stage == Stage::Done).then(|| self.best_payoff[l])
+    }
+
+    /// Marks the step as finished (the caller has read the results).
+    pub fn finish(&mut self) {
+        self.stage = Stage::Idle;
+    }
+
+    fn n_me(&self) -> usize {
+        self.actions[self.me as usize] as usize
+    }
+
+    fn lanes(&self) -> usize {
+        self.active.len()
+    }
+
+    /// Joint actions the anytime choice compares: one per iteration, then the decoded one.
+    fn candidates(&self) -> usize {
+        self.iterations as usize + 1
+    }
+
+    fn send(&self, to: AgentId, body: MaxPlusBody, out: &mut Outbox) {
+        out.send(Endpoint::Agent(to), Message::MaxPlus(MaxPlusMsg { header: self.header, from: self.me, to, body }));
+    }
+
+    /// Adds lane `l`'s function over `scope` (which contains me, or does not concern my
+    /// messages) to my local payoffs.
+    fn absorb(&mut self, l: usize, scope: &[AgentId], table: &[f64]) {
         let me = self.me;
-        match scope {
-            [a] if *a == me => self.unary.iter_mut().zip(table).for_each(|(u, v)| *u += v),
-            [a, b] if *a == me || *b == me => {
-                let j = if *a == me { *b } else { *a };
+        let ni = self.n_me();
+        match *scope {
+            [a] if a == me => {
+                self.unary[l * ni..(l + 1) * ni].iter_mut().zip(table).for_each(|(u, v)| *u += v);
+            }
+            [a, b] if a == me || b == me => {
+                let j = if a == me { b } else { a };
                 let Some(k) = self.neighbours.iter().position(|&x| x == j) else { return };
-                let (ni, nj) = (self.actions[me as usize] as usize, self.actions[j as usize] as usize);
-                let p = &mut self.pair[k];
+                let nj = self.actions[j as usize] as usize;
+                let p = &mut self.pair[k][l * ni * nj..(l + 1) * ni * nj];
                 for ai in 0..ni {
                     for aj in 0..nj {
                         // The table is row-major over (lower, higher); mine is [a_me][a_j].
@@ -200,215 +325,494 @@ impl MaxPlusAgent {
         }
     }
 
-    /// The action decided, once done.
-    pub fn decision(&self) -> Option<u8> {
-        self.decision
+    fn table_len(&self, scope: &[AgentId]) -> usize {
+        scope.iter().map(|&a| self.actions[a as usize] as usize).product()
     }
 
-    /// Agent 0, once done: the payoff of the chosen joint action.
-    pub fn best_payoff(&self) -> Option<f64> {
-        self.best_payoff
-    }
-
-    fn send(&self, to: AgentId, body: MaxPlusBody, out: &mut Outbox) {
-        out.send(Endpoint::Agent(to), Message::MaxPlus(MaxPlusMsg { header: self.header, from: self.me, to, body }));
-    }
-
-    /// Starts the decision: shares the tables of my functions with their other members.
-    pub fn start(&mut self, out: &mut Outbox) {
-        for f in &self.owned {
-            for &a in f.scope.iter().filter(|&&a| a != self.me) {
-                self.send(a, MaxPlusBody::Share { scope: f.scope.clone(), table: f.table.clone() }, out);
+    /// Starts a step with the functions given back by [`MaxPlus::put_local`], one lane per entry
+    /// of `active` (inactive lanes have no functions and get no action): shares the tables of
+    /// my functions with their other members.
+    pub fn start(&mut self, header: Header, active: &[bool], out: &mut Outbox) {
+        self.header = header;
+        self.active.clear();
+        self.active.extend_from_slice(active);
+        let lanes = active.len();
+        let ni = self.n_me();
+        let t = self.candidates();
+        self.got_parent = false;
+        self.parent_action.clear();
+        self.parent_action.resize(lanes, 0);
+        self.unary.clear();
+        self.unary.resize(lanes * ni, 0.0);
+        for k in 0..self.neighbours.len() {
+            let len = lanes * ni * self.actions[self.neighbours[k] as usize] as usize;
+            for v in [&mut self.pair[k], &mut self.mu_now[k], &mut self.mu_next[k]] {
+                v.clear();
+            }
+            self.pair[k].resize(len, 0.0);
+            self.mu_now[k].resize(lanes * ni, 0.0);
+            self.mu_next[k].resize(lanes * ni, 0.0);
+        }
+        self.got_now.iter_mut().chain(self.got_next.iter_mut()).for_each(|g| *g = false);
+        self.got_histories.iter_mut().chain(self.got_payoffs.iter_mut()).for_each(|g| *g = false);
+        self.shares_got = 0;
+        self.history.clear();
+        self.history.resize(lanes * t, 0);
+        self.decision.clear();
+        self.decision.resize(lanes, NO_ACTION);
+        self.best_payoff.clear();
+        self.best_payoff.resize(lanes, 0.0);
+        let own = std::mem::take(&mut self.own);
+        for l in 0..lanes {
+            for h in own.lane(l) {
+                let scope = h.agents();
+                let table = own.table(h, self.table_len(scope));
+                self.absorb(l, scope, table);
             }
         }
+        for scope in &self.my_scopes {
+            let len = self.table_len(scope);
+            for &m in scope.iter().filter(|&&a| a != self.me) {
+                let mut tables: Vec<f64> = out.spares.take();
+                tables.resize(lanes * len, 0.0);
+                for l in 0..lanes {
+                    if let Some(h) = own.lane(l).iter().find(|h| h.agents() == scope.as_slice()) {
+                        tables[l * len..(l + 1) * len].copy_from_slice(own.table(h, len));
+                    }
+                }
+                let mut s: Vec<AgentId> = out.spares.take();
+                s.extend_from_slice(scope);
+                self.send(m, MaxPlusBody::Share { scope: s, tables }, out);
+            }
+        }
+        self.own = own;
+        self.stage = Stage::Shares;
         self.advance(out);
     }
 
-    /// The message to neighbour `k` (index into `neighbours`) from the messages of `mu`.
-    fn message_to(&self, k: usize, mu: &[Option<Vec<f64>>]) -> Vec<f64> {
-        let j = self.neighbours[k];
-        let (ni, nj) = (self.actions[self.me as usize] as usize, self.actions[j as usize] as usize);
-        let mut belief = self.unary.clone();
-        for (m, msg) in mu.iter().enumerate() {
-            if m != k {
-                if let Some(v) = msg {
-                    belief.iter_mut().zip(v).for_each(|(b, x)| *b += x);
+    /// The message to neighbour `k` in lane `l` (written to `out`, over j's actions), from my
+    /// received messages of this iteration (`with_mu`) or from none.
+    fn message_to(&mut self, k: usize, l: usize, with_mu: bool, out: &mut [f64]) {
+        let ni = self.n_me();
+        let nj = self.actions[self.neighbours[k] as usize] as usize;
+        self.belief.clear();
+        self.belief.extend_from_slice(&self.unary[l * ni..(l + 1) * ni]);
+        if with_mu {
+            for (m, mu) in self.mu_now.iter().enumerate() {
+                if m != k {
+                    self.belief.iter_mut().zip(&mu[l * ni..(l + 1) * ni]).for_each(|(b, x)| *b += x);
                 }
             }
         }
-        let p = &self.pair[k];
-        let mut out: Vec<f64> = (0..nj)
-            .map(|aj| (0..ni).map(|ai| belief[ai] + p[ai * nj + aj]).fold(f64::NEG_INFINITY, f64::max))
-            .collect();
+        let p = &self.pair[k][l * ni * nj..(l + 1) * ni * nj];
+        for (aj, o) in out.iter_mut().enumerate().take(nj) {
+            *o = (0..ni).map(|ai| self.belief[ai] + p[ai * nj + aj]).fold(f64::NEG_INFINITY, f64::max);
+        }
         let mean = out.iter().sum::<f64>() / nj as f64;
         out.iter_mut().for_each(|x| *x -= mean);
-        out
     }
 
-    fn local_action(&self) -> u8 {
-        let mut g = self.unary.clone();
-        for v in self.mu_now.iter().flatten() {
-            g.iter_mut().zip(v).for_each(|(b, x)| *b += x);
+    /// Sends iteration `t`'s messages to every neighbour.
+    fn send_messages(&mut self, t: u32, with_mu: bool, out: &mut Outbox) {
+        let lanes = self.lanes();
+        for k in 0..self.neighbours.len() {
+            let nj = self.actions[self.neighbours[k] as usize] as usize;
+            let mut values: Vec<f64> = out.spares.take();
+            values.resize(lanes * nj, 0.0);
+            for l in 0..lanes {
+                if self.active[l] {
+                    self.message_to(k, l, with_mu, &mut values[l * nj..(l + 1) * nj]);
+                }
+            }
+            self.send(self.neighbours[k], MaxPlusBody::Mu { iteration: t, values }, out);
         }
-        // Ties to the lowest action, as VE.
-        let mut best = 0;
-        for (a, &v) in g.iter().enumerate() {
-            if v > g[best] {
-                best = a;
+    }
+
+    /// My best action in lane `l` on this iteration's messages.
+    fn local_action(&mut self, l: usize) -> u8 {
+        let ni = self.n_me();
+        self.belief.clear();
+        self.belief.extend_from_slice(&self.unary[l * ni..(l + 1) * ni]);
+        for mu in &self.mu_now {
+            self.belief.iter_mut().zip(&mu[l * ni..(l + 1) * ni]).for_each(|(b, x)| *b += x);
+        }
+        let phase_lane = self.step_lanes.get(l).map_or(l, |&p| p as usize);
+        match self.tie_streams.get_mut(phase_lane) {
+            Some(stream) => argmax(&self.belief, stream),
+            None => argmax(&self.belief, &mut LowestAction),
+        }
+    }
+
+    /// My decoded action in lane `l`: the best on the last messages, with the pairwise table
+    /// at the parent's decoded action in place of the parent's message.
+    fn decoded_action(&mut self, l: usize) -> u8 {
+        let ni = self.n_me();
+        self.belief.clear();
+        self.belief.extend_from_slice(&self.unary[l * ni..(l + 1) * ni]);
+        for (k, mu) in self.mu_now.iter().enumerate() {
+            if Some(k) == self.parent {
+                let nj = self.actions[self.neighbours[k] as usize] as usize;
+                let ap = self.parent_action[l] as usize;
+                let p = &self.pair[k][l * ni * nj..(l + 1) * ni * nj];
+                self.belief.iter_mut().enumerate().for_each(|(ai, b)| *b += p[ai * nj + ap]);
+            } else {
+                self.belief.iter_mut().zip(&mu[l * ni..(l + 1) * ni]).for_each(|(b, x)| *b += x);
             }
         }
-        best as u8
+        let phase_lane = self.step_lanes.get(l).map_or(l, |&p| p as usize);
+        match self.tie_streams.get_mut(phase_lane) {
+            Some(stream) => argmax(&self.belief, stream),
+            None => argmax(&self.belief, &mut LowestAction),
+        }
+    }
+
+    /// The payoff of my functions in lane `l` at candidate joint action `t` (0-based).
+    fn owned_payoff(&self, l: usize, t: usize) -> f64 {
+        let iters = self.candidates();
+        let action = |a: AgentId| -> usize {
+            if a == self.me {
+                self.history[l * iters + t] as usize
+            } else {
+                let k = self.histories_due.iter().position(|&x| x == a).unwrap_or(usize::MAX);
+                self.histories.get(k).map_or(0, |h| h[l * iters + t] as usize)
+            }
+        };
+        let mut sum = 0.0;
+        for h in self.own.lane(l) {
+            let scope = h.agents();
+            let idx = scope.iter().fold(0, |i, &a| i * self.actions[a as usize] as usize + action(a));
+            sum += self.own.table(h, self.table_len(scope))[idx];
+        }
+        sum + self.own.constants[l]
     }
 
     fn advance(&mut self, out: &mut Outbox) {
+        let lanes = self.lanes();
+        let iters = self.candidates();
         loop {
             match self.stage {
+                Stage::Idle | Stage::Best | Stage::Done => return,
                 Stage::Shares => {
-                    if self.shares_due > 0 {
+                    if self.shares_got < self.shares_due {
                         return;
                     }
-                    let none = vec![None; self.neighbours.len()];
-                    for k in 0..self.neighbours.len() {
-                        let values = self.message_to(k, &none);
-                        self.send(self.neighbours[k], MaxPlusBody::Mu { iteration: 1, values }, out);
-                    }
+                    self.send_messages(1, false, out);
                     self.stage = Stage::Iterate(1);
                 }
                 Stage::Iterate(t) => {
-                    if self.mu_now.iter().any(Option::is_none) {
+                    if self.got_now.iter().any(|&g| !g) {
                         return;
                     }
-                    self.history.push(self.local_action());
-                    if t < self.iterations {
-                        for k in 0..self.neighbours.len() {
-                            let values = self.message_to(k, &self.mu_now);
-                            self.send(self.neighbours[k], MaxPlusBody::Mu { iteration: t + 1, values }, out);
+                    for l in 0..lanes {
+                        if self.active[l] {
+                            self.history[l * iters + t as usize - 1] = self.local_action(l);
                         }
-                        self.mu_now = std::mem::replace(&mut self.mu_next, vec![None; self.neighbours.len()]);
+                    }
+                    if t < self.iterations {
+                        self.send_messages(t + 1, true, out);
+                        std::mem::swap(&mut self.mu_now, &mut self.mu_next);
+                        std::mem::swap(&mut self.got_now, &mut self.got_next);
+                        self.got_next.iter_mut().for_each(|g| *g = false);
                         self.stage = Stage::Iterate(t + 1);
                     } else {
-                        for &o in &self.history_to {
-                            self.send(o, MaxPlusBody::History { actions: self.history.clone() }, out);
-                        }
-                        self.stage = Stage::Histories;
+                        self.stage = Stage::Decode;
                     }
                 }
-                Stage::Histories => {
-                    if self.histories_due.iter().any(|&a| self.histories[a as usize].is_none()) {
+                Stage::Decode => {
+                    if self.parent.is_some() && !self.got_parent {
                         return;
                     }
-                    let payoffs: Vec<f64> = (0..self.iterations as usize).map(|t| self.owned_payoff(t)).collect();
+                    let mut fixed: Vec<u8> = out.spares.take();
+                    for l in 0..lanes {
+                        let a = if self.active[l] { self.decoded_action(l) } else { 0 };
+                        self.history[l * iters + iters - 1] = a;
+                        fixed.push(a);
+                    }
+                    for &c in &self.children {
+                        let actions = out.spares.copy_of(&fixed);
+                        self.send(c, MaxPlusBody::Fixed { actions }, out);
+                    }
+                    out.spares.give(fixed);
+                    for &o in &self.history_to {
+                        let actions = out.spares.copy_of(&self.history);
+                        self.send(o, MaxPlusBody::History { actions }, out);
+                    }
+                    self.stage = Stage::Histories;
+                }
+                Stage::Histories => {
+                    if self.got_histories.iter().any(|&g| !g) {
+                        return;
+                    }
+                    let mut values: Vec<f64> = out.spares.take();
+                    for l in 0..lanes {
+                        for t in 0..iters {
+                            values.push(if self.active[l] { self.owned_payoff(l, t) } else { 0.0 });
+                        }
+                    }
                     if self.me == 0 {
-                        self.payoffs[0] = Some(payoffs);
+                        self.payoffs[0] = values;
+                        self.got_payoffs[0] = true;
                         self.stage = Stage::Payoffs;
                     } else {
-                        self.send(0, MaxPlusBody::Payoffs { values: payoffs }, out);
+                        self.send(0, MaxPlusBody::Payoffs { values }, out);
                         self.stage = Stage::Best;
                     }
                 }
                 Stage::Payoffs => {
-                    if self.payoffs.iter().any(Option::is_none) {
+                    if self.got_payoffs.iter().any(|&g| !g) {
                         return;
                     }
-                    let total = |t: usize| self.payoffs.iter().flatten().map(|p| p[t]).sum::<f64>();
-                    let mut best = 0;
-                    for t in 1..self.iterations as usize {
-                        if total(t) > total(best) {
-                            best = t;
+                    let mut best_of: Vec<u32> = out.spares.take();
+                    for l in 0..lanes {
+                        let total = |t: usize| self.payoffs.iter().map(|p| p[l * iters + t]).sum::<f64>();
+                        let mut best = 0;
+                        let mut best_total = total(0);
+                        for t in 1..iters {
+                            let v = total(t);
+                            if v > best_total {
+                                best = t;
+                                best_total = v;
+                            }
                         }
+                        self.best_payoff[l] = best_total;
+                        self.decision[l] = self.history[l * iters + best];
+                        best_of.push(best as u32 + 1);
                     }
-                    self.best_payoff = Some(total(best));
-                    for a in 1..self.actions.len() as AgentId {
-                        self.send(a, MaxPlusBody::Best { iteration: best as u32 + 1 }, out);
+                    for a in 1..self.agents as AgentId {
+                        let iterations = out.spares.copy_of(&best_of);
+                        self.send(a, MaxPlusBody::Best { iterations }, out);
                     }
-                    self.decision = Some(self.history[best]);
+                    out.spares.give(best_of);
                     self.stage = Stage::Done;
                 }
-                Stage::Best | Stage::Done => return,
             }
         }
     }
 
-    /// The payoff of my functions at the joint action of iteration `t` (0-based).
-    fn owned_payoff(&self, t: usize) -> f64 {
-        let action = |a: AgentId| -> usize {
-            if a == self.me {
-                self.history[t] as usize
-            } else {
-                self.histories[a as usize].as_ref().map_or(0, |h| h[t] as usize)
-            }
-        };
-        self.owned
-            .iter()
-            .map(|f| {
-                let idx = f.scope.iter().fold(0, |i, &a| i * self.actions[a as usize] as usize + action(a));
-                f.table[idx]
-            })
-            .sum()
-    }
-
-    /// Handles a max-plus message for this agent.
-    pub fn on_message(&mut self, m: &MaxPlusMsg, out: &mut Outbox) -> Result<(), String> {
+    /// Handles a max-plus message of the current step.
+    pub fn on_message(&mut self, m: &MaxPlusMsg, out: &mut Outbox) -> Result<(), ProtocolError> {
         let from = m.from;
-        let bad = |what: String| Err(format!("agent {}: max-plus message from {from}: {what}", self.me));
-        if m.to != self.me || from as usize >= self.actions.len() {
-            return bad(format!("addressed to {}", m.to));
+        let bad = |what: String| ProtocolError::Malformed {
+            from: Endpoint::Agent(from),
+            what: format!("max-plus to agent {}: {what}", m.to),
+        };
+        if m.to != self.me || from as usize >= self.agents || from == self.me {
+            return Err(bad(format!("addressed to {} (this is agent {})", m.to, self.me)));
         }
+        if self.stage == Stage::Idle {
+            return Err(bad("no decision under way".into()));
+        }
+        let lanes = self.lanes();
+        let iters = self.candidates();
+        let ni = self.n_me();
         match &m.body {
-            MaxPlusBody::Share { scope, table } => {
-                if self.stage != Stage::Shares || self.shares_due == 0 {
-                    return bad("a table after all were shared".into());
+            MaxPlusBody::Fixed { actions } => {
+                let parent = self.parent.map(|k| self.neighbours[k]);
+                if parent != Some(from)
+                    || actions.len() != lanes
+                    || actions.iter().any(|&a| a >= self.actions[from as usize])
+                {
+                    return Err(bad(format!(
+                        "a decoded action from {from}, whose child this agent is not, or of bad size"
+                    )));
                 }
-                let f = Factor { scope: scope.clone(), table: table.clone() };
-                if !scope.contains(&self.me) || !scope.iter().all(|&a| a == self.me || self.neighbours.contains(&a)) {
-                    return bad(format!("a function over {scope:?} that is not mine"));
+                if std::mem::replace(&mut self.got_parent, true) {
+                    return Err(bad("a decoded action twice".into()));
                 }
-                self.check(&f)?;
-                self.absorb(scope, table);
-                self.shares_due -= 1;
+                self.parent_action.copy_from_slice(actions);
+            }
+            MaxPlusBody::Share { scope, tables } => {
+                if self.stage != Stage::Shares || self.shares_got >= self.shares_due {
+                    return Err(bad("a table after all were shared".into()));
+                }
+                let known = self.scopes[from as usize].iter().any(|s| s == scope);
+                if !known || !scope.contains(&self.me) {
+                    return Err(bad(format!("a function over {scope:?} that agent {from} does not share with me")));
+                }
+                let len = self.table_len(scope);
+                if tables.len() != lanes * len || tables.iter().any(|v| !v.is_finite()) {
+                    return Err(bad(format!("{} values for {lanes} tables of {len}", tables.len())));
+                }
+                for l in 0..lanes {
+                    self.absorb(l, scope, &tables[l * len..(l + 1) * len]);
+                }
+                self.shares_got += 1;
             }
             MaxPlusBody::Mu { iteration, values } => {
                 let Some(k) = self.neighbours.iter().position(|&j| j == from) else {
-                    return bad("not a neighbour".into());
+                    return Err(bad("not a neighbour".into()));
                 };
-                if values.len() != self.actions[self.me as usize] as usize || values.iter().any(|v| !v.is_finite()) {
-                    return bad(format!("a message of {} values", values.len()));
+                if values.len() != lanes * ni || values.iter().any(|v| !v.is_finite()) {
+                    return Err(bad(format!("a message of {} values for {lanes} lanes of {ni}", values.len())));
                 }
-                let slot = match self.stage {
-                    Stage::Shares if *iteration == 1 => &mut self.mu_now[k],
-                    Stage::Iterate(t) if *iteration == t => &mut self.mu_now[k],
-                    Stage::Iterate(t) if *iteration == t + 1 => &mut self.mu_next[k],
-                    _ => return bad(format!("iteration {iteration} at {:?}", self.stage)),
+                let (slot, got) = match self.stage {
+                    Stage::Shares if *iteration == 1 => (&mut self.mu_now[k], &mut self.got_now[k]),
+                    Stage::Iterate(t) if *iteration == t => (&mut self.mu_now[k], &mut self.got_now[k]),
+                    Stage::Iterate(t) if *iteration == t + 1 => (&mut self.mu_next[k], &mut self.got_next[k]),
+                    _ => return Err(bad(format!("iteration {iteration} at {:?}", self.stage))),
                 };
-                if slot.replace(values.clone()).is_some() {
-                    return bad(format!("iteration {iteration} twice"));
+                if std::mem::replace(got, true) {
+                    return Err(bad(format!("iteration {iteration} twice")));
                 }
+                slot.copy_from_slice(values);
             }
             MaxPlusBody::History { actions } => {
-                if actions.len() != self.iterations as usize
+                let Some(k) = self.histories_due.iter().position(|&a| a == from) else {
+                    return Err(bad("a history nobody asked for".into()));
+                };
+                if actions.len() != lanes * iters
                     || actions.iter().any(|&a| a >= self.actions[from as usize])
-                    || self.histories[from as usize].replace(actions.clone()).is_some()
+                    || std::mem::replace(&mut self.got_histories[k], true)
                 {
-                    return bad("a bad or second history".into());
+                    return Err(bad("a bad or second history".into()));
                 }
+                self.histories[k].clear();
+                self.histories[k].extend_from_slice(actions);
             }
             MaxPlusBody::Payoffs { values } => {
                 if self.me != 0
-                    || values.len() != self.iterations as usize
-                    || self.payoffs[from as usize].replace(values.clone()).is_some()
+                    || values.len() != lanes * iters
+                    || values.iter().any(|v| !v.is_finite())
+                    || std::mem::replace(&mut self.got_payoffs[from as usize], true)
                 {
-                    return bad("payoffs not for agent 0 or twice".into());
+                    return Err(bad("payoffs not for agent 0, of the wrong size, or twice".into()));
                 }
+                self.payoffs[from as usize].clear();
+                self.payoffs[from as usize].extend_from_slice(values);
             }
-            MaxPlusBody::Best { iteration } => {
-                if self.stage != Stage::Best || *iteration == 0 || *iteration > self.iterations || from != 0 {
-                    return bad(format!("best iteration {iteration} at {:?}", self.stage));
+            MaxPlusBody::Best { iterations } => {
+                if self.stage != Stage::Best
+                    || from != 0
+                    || iterations.len() != lanes
+                    || iterations.iter().any(|&t| t == 0 || t as usize > iters)
+                {
+                    return Err(bad(format!("best iterations at {:?}", self.stage)));
                 }
-                self.decision = Some(self.history[*iteration as usize - 1]);
+                for (l, &t) in iterations.iter().enumerate() {
+                    self.decision[l] = self.history[l * iters + t as usize - 1];
+                }
                 self.stage = Stage::Done;
             }
         }
         self.advance(out);
         Ok(())
+    }
+}
+
+/// The BFS spanning forest of the pairwise graph of `scopes` (roots: the lowest agent of each
+/// component; neighbours visited in ascending order): `me`'s parent and children.
+fn spanning_forest(n: usize, scopes: &[Vec<Vec<AgentId>>], me: AgentId) -> (Option<AgentId>, Vec<AgentId>) {
+    let mut adjacent = vec![Vec::new(); n];
+    for s in scopes.iter().flatten().filter(|s| s.len() == 2) {
+        adjacent[s[0] as usize].push(s[1]);
+        adjacent[s[1] as usize].push(s[0]);
+    }
+    for a in adjacent.iter_mut() {
+        a.sort_unstable();
+        a.dedup();
+    }
+    let mut parent: Vec<Option<AgentId>> = vec![None; n];
+    let mut seen = vec![false; n];
+    for root in 0..n {
+        if seen[root] {
+            continue;
+        }
+        seen[root] = true;
+        let mut queue = std::collections::VecDeque::from([root as AgentId]);
+        while let Some(i) = queue.pop_front() {
+            for &j in &adjacent[i as usize] {
+                if !std::mem::replace(&mut seen[j as usize], true) {
+                    parent[j as usize] = Some(i);
+                    queue.push_back(j);
+                }
+            }
+        }
+    }
+    let children = (0..n as AgentId).filter(|&j| parent[j as usize] == Some(me)).collect();
+    (parent[me as usize], children)
+}
+
+/// The best action of `values`, ties broken by `ties` (as VE breaks them).
+fn argmax<T: TieBreak>(values: &[f64], ties: &mut T) -> u8 {
+    let mut best_v = f64::NEG_INFINITY;
+    let mut best_a = 0u8;
+    let mut tied = 0u32;
+    for (a, &v) in values.iter().enumerate() {
+        if v > best_v {
+            best_v = v;
+            best_a = a as u8;
+            tied = 1;
+        } else if v == best_v {
+            tied += 1;
+            if ties.take_tie(tied) {
+                best_a = a as u8;
+            }
+        }
+    }
+    best_a
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use protocol::Router;
+    use rand::{RngExt, SeedableRng};
+
+    /// Runs max-plus for every agent of `topology` on per-agent batches; returns per lane the
+    /// joint action and agent 0's payoff of it.
+    fn run(topology: &Topology, batches: Vec<FactorBatch>, lanes: usize, iterations: u32) -> Vec<(Vec<u8>, f64)> {
+        let mut agents: Vec<MaxPlus> =
+            (0..topology.agents()).map(|k| MaxPlus::new(k as AgentId, topology, iterations).unwrap()).collect();
+        let mut router = Router::new();
+        let active = vec![true; lanes];
+        for (a, b) in agents.iter_mut().zip(batches) {
+            a.put_local(b);
+            a.start(Header::new(0, 0, 0), &active, &mut router.outbox);
+        }
+        router
+            .run_until_quiet(|env, out| {
+                let Endpoint::Agent(to) = env.to else { return Err("not an agent".to_string()) };
+                match &env.msg {
+                    Message::MaxPlus(m) => agents[to as usize].on_message(m, out).map_err(|e| e.to_string()),
+                    other => Err(format!("unexpected {}", other.kind())),
+                }
+            })
+            .unwrap();
+        assert!(agents.iter().all(MaxPlus::decided));
+        (0..lanes).map(|l| (agents.iter().map(|a| a.greedy(l)).collect(), agents[0].best_payoff(l).unwrap())).collect()
+    }
+
+    #[test]
+    fn every_lane_of_a_pair_gets_its_own_optimum() {
+        // Agent 0 owns f0 and f01, agent 1 owns f1 (the 2-predator SCQ shape); many lanes.
+        let topology = Topology { actions: vec![5, 5], scopes: vec![vec![vec![0], vec![0, 1]], vec![vec![1]]] };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let lanes = 40;
+        let mut b0 = FactorBatch::default();
+        let mut b1 = FactorBatch::default();
+        b0.clear();
+        b1.clear();
+        let mut tables = Vec::new();
+        for l in 0..lanes {
+            let f0: Vec<f64> = (0..5).map(|_| rng.random_range(-5..5) as f64).collect();
+            let f1: Vec<f64> = (0..5).map(|_| rng.random_range(-5..5) as f64).collect();
+            let f01: Vec<f64> = (0..25).map(|_| rng.random_range(-5..5) as f64).collect();
+            b0.push(&[0], &f0);
+            // Some lanes have no joint rule active (the context-specific graph is empty there).
+            if l % 3 != 0 {
+                b0.push(&[0, 1], &f01);
+            }
+            b1.push(&[1], &f1);
+            b0.end_lane(0.0);
+            b1.end_lane(0.0);
+            tables.push((f0, f1, if l % 3 != 0 { f01 } else { vec![0.0; 25] }));
+        }
+        let got = run(&topology, vec![b0, b1], lanes, 3);
+        for (l, ((f0, f1, f01), (joint, payoff))) in tables.iter().zip(got).enumerate() {
+            let value = |a0: usize, a1: usize| f0[a0] + f1[a1] + f01[a0 * 5 + a1];
+            let best = (0..25).map(|i| value(i / 5, i % 5)).fold(f64::NEG_INFINITY, f64::max);
+            assert_eq!(value(joint[0] as usize, joint[1] as usize), best, "lane {l}: {joint:?}");
+            assert_eq!(payoff, best, "lane {l}");
+        }
     }
 }

@@ -130,8 +130,9 @@ impl Problem {
             .collect()
     }
 
-    /// Each agent's functions of the problem: its rules summed into one table per member set.
-    fn factors(compiled: &[CompiledRules]) -> Vec<Vec<crate::maxplus::Factor>> {
+    /// Each agent's functions of the problem as one lane: its rules summed into one table per
+    /// member set.
+    fn factors(compiled: &[CompiledRules]) -> Vec<protocol::FactorBatch> {
         let features = [NO_VALUE; FEATURE_SLOTS];
         let mut scratch = ConditionScratch::default();
         compiled
@@ -144,14 +145,6 @@ impl Problem {
                 c.condition_into(&buckets, &c.initial, &mut batch, &mut scratch);
                 batch.end_lane(0.0);
                 batch
-                    .lane(0)
-                    .iter()
-                    .map(|h| {
-                        let scope = h.agents().to_vec();
-                        let len: usize = scope.iter().map(|&a| c.actions[a as usize] as usize).product();
-                        crate::maxplus::Factor { scope, table: batch.table(h, len).to_vec() }
-                    })
-                    .collect()
             })
             .collect()
     }
@@ -161,29 +154,30 @@ impl Problem {
     pub fn solve_max_plus(&self, iterations: u32) -> Result<Solution, String> {
         let counts = self.action_counts()?;
         let compiled = self.compile(&counts)?;
-        let scopes: Vec<Vec<Vec<AgentId>>> = compiled.iter().map(|c| c.member_sets()).collect();
+        let topology = Topology { actions: counts.clone(), scopes: compiled.iter().map(|c| c.member_sets()).collect() };
         let header = Header::new(0, 0, 0);
-        let mut agents: Vec<crate::maxplus::MaxPlusAgent> = Self::factors(&compiled)
-            .into_iter()
-            .enumerate()
-            .map(|(k, f)| crate::maxplus::MaxPlusAgent::new(k as AgentId, &counts, f, &scopes, iterations, header))
+        let mut agents: Vec<crate::maxplus::MaxPlus> = (0..counts.len())
+            .map(|k| crate::maxplus::MaxPlus::new(k as AgentId, &topology, iterations))
             .collect::<Result<_, _>>()?;
         let mut router = Router::new();
-        for a in agents.iter_mut() {
-            a.start(&mut router.outbox);
+        for (a, batch) in agents.iter_mut().zip(Self::factors(&compiled)) {
+            a.put_local(batch);
+            a.start(header, &[true], &mut router.outbox);
         }
         router.run_until_quiet(|env, out| {
             let Endpoint::Agent(to) = env.to else { return Err("message to a non-agent".to_string()) };
             let a = agents.get_mut(to as usize).ok_or_else(|| format!("message to unknown agent {to}"))?;
             match &env.msg {
-                Message::MaxPlus(m) => a.on_message(m, out),
+                Message::MaxPlus(m) => a.on_message(m, out).map_err(|e| e.to_string()),
                 other => Err(format!("unexpected message {}", other.kind())),
             }
         })?;
-        let actions: Vec<u8> =
-            agents.iter().map(|a| a.decision()).collect::<Option<_>>().ok_or("max-plus did not finish")?;
+        if !agents.iter().all(|a| a.decided()) {
+            return Err("max-plus did not finish".into());
+        }
+        let actions: Vec<u8> = agents.iter().map(|a| a.greedy(0)).collect();
         let payoff = self.payoff(&actions);
-        let summed = agents[0].best_payoff().unwrap_or(f64::NAN);
+        let summed = agents[0].best_payoff(0).unwrap_or(f64::NAN);
         if (summed - payoff).abs() > 1e-9 * (1.0 + payoff.abs()) {
             return Err(format!("internal error: the agents' summed payoff {summed} differs from {payoff}"));
         }

@@ -216,29 +216,58 @@ pub fn eliminate<T: TieBreak>(
     best: &mut Vec<u8>,
     ties: &mut T,
 ) -> Scope {
-    // Remaining scope: union of scopes without me.
-    let mut present = [false; MAX_AGENTS];
+    // Remaining scope: union of scopes without me (a bit per agent, read off ascending).
+    let mut present = 0u32;
     for (scope, _) in factors {
         for &a in scope.iter() {
-            present[a as usize] = true;
+            present |= 1 << a;
         }
     }
-    present[me as usize] = false;
+    present &= !(1u32 << me);
     let mut rest = Scope::default();
-    for (a, &p) in present.iter().enumerate() {
-        if p {
-            rest.agents[rest.len as usize] = a as AgentId;
-            rest.len += 1;
+    while present != 0 {
+        rest.agents[rest.len as usize] = present.trailing_zeros() as AgentId;
+        rest.len += 1;
+        present &= present - 1;
+    }
+    const INLINE: usize = 8;
+    let n = factors.len();
+    if rest.len <= 1 && n <= INLINE {
+        // The usual case, one neighbour or none: one stride per factor for me and one for the
+        // neighbour, on the stack (a full stride matrix would be zeroed on every call).
+        let mut me_stride = [0usize; INLINE];
+        let mut rest_stride = [0usize; INLINE];
+        let neighbour = rest.as_slice().first().copied();
+        for (f, (scope, _)) in factors.iter().enumerate() {
+            let mut s = 1usize;
+            for &a in scope.iter().rev() {
+                if a == me {
+                    me_stride[f] = s;
+                } else if Some(a) == neighbour {
+                    rest_stride[f] = s;
+                }
+                s *= actions[a as usize] as usize;
+            }
         }
+        let n_rest = neighbour.map_or(1, |u| actions[u as usize] as usize);
+        maximise_rows(
+            actions[me as usize] as usize,
+            n_rest,
+            factors,
+            &me_stride[..n],
+            &rest_stride[..n],
+            values,
+            best,
+            ties,
+        );
+        return rest;
     }
     // Per factor: my stride, the strides of the remaining agents, and the offset of the
     // current assignment of the remaining agents; on the stack for the usual few factors.
-    const INLINE: usize = 8;
-    if factors.len() <= INLINE {
+    if n <= INLINE {
         let mut me_stride = [0usize; INLINE];
         let mut rest_stride = [[0usize; MAX_AGENTS]; INLINE];
         let mut base = [0usize; INLINE];
-        let n = factors.len();
         eliminate_with(
             me,
             actions,
@@ -250,7 +279,6 @@ pub fn eliminate<T: TieBreak>(
             ties,
         );
     } else {
-        let n = factors.len();
         let (mut me_stride, mut rest_stride, mut base) = (vec![0; n], vec![[0; MAX_AGENTS]; n], vec![0; n]);
         eliminate_with(me, actions, factors, &rest, (&mut me_stride, &mut rest_stride, &mut base), values, best, ties);
     }
@@ -283,32 +311,9 @@ fn eliminate_with<T: TieBreak>(
     }
     let n_me = actions[me as usize] as usize;
     if rest_agents.len() <= 1 {
-        // The usual case, one neighbour or none: no counter, one multiply per factor (the
-        // same sums in the same order as below).
         let n_rest = rest_agents.first().map_or(1, |&u| actions[u as usize] as usize);
-        for x in 0..n_rest {
-            let mut best_v = f64::NEG_INFINITY;
-            let mut best_a = 0u8;
-            let mut tied = 0u32;
-            for a in 0..n_me {
-                let mut v = 0.0;
-                for ((_, table), (&st_me, st_rest)) in factors.iter().zip(me_stride.iter().zip(rest_stride.iter())) {
-                    v += table[x * st_rest[0] + a * st_me];
-                }
-                if v > best_v {
-                    best_v = v;
-                    best_a = a as u8;
-                    tied = 1;
-                } else if v == best_v {
-                    tied += 1;
-                    if ties.take_tie(tied) {
-                        best_a = a as u8;
-                    }
-                }
-            }
-            values.push(best_v);
-            best.push(best_a);
-        }
+        let rest_stride: SmallVec<[usize; 8]> = rest_stride.iter().map(|r| r[0]).collect();
+        maximise_rows(n_me, n_rest, factors, me_stride, &rest_stride, values, best, ties);
         return;
     }
     let mut x = [0u8; MAX_AGENTS];
@@ -346,6 +351,46 @@ fn eliminate_with<T: TieBreak>(
             }
             x[k] = 0;
         }
+    }
+}
+
+/// For each of `n_rest` values `x` of at most one remaining agent: the best of my `n_me`
+/// actions for `Σ_f table_f[x·rest_stride_f + a·me_stride_f]` (summed in factor order) and
+/// its value, appended to `best` and `values`.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn maximise_rows<T: TieBreak>(
+    n_me: usize,
+    n_rest: usize,
+    factors: &[(&[AgentId], &[f64])],
+    me_stride: &[usize],
+    rest_stride: &[usize],
+    values: &mut Vec<f64>,
+    best: &mut Vec<u8>,
+    ties: &mut T,
+) {
+    for x in 0..n_rest {
+        let mut best_v = f64::NEG_INFINITY;
+        let mut best_a = 0u8;
+        let mut tied = 0u32;
+        for a in 0..n_me {
+            let mut v = 0.0;
+            for ((_, table), (&st_me, &st_rest)) in factors.iter().zip(me_stride.iter().zip(rest_stride)) {
+                v += table[x * st_rest + a * st_me];
+            }
+            if v > best_v {
+                best_v = v;
+                best_a = a as u8;
+                tied = 1;
+            } else if v == best_v {
+                tied += 1;
+                if ties.take_tie(tied) {
+                    best_a = a as u8;
+                }
+            }
+        }
+        values.push(best_v);
+        best.push(best_a);
     }
 }
 
@@ -449,8 +494,7 @@ impl Eliminator {
                 "agent {} would eliminate itself over a table of {per_lane} joint actions (its scope {:?} and \
                  itself) in each of {lanes} lanes: {:.1} GB, more than the {} GB allowed. The coordination graph \
                  is too dense for exact variable elimination: use fewer predators, a smaller \
-                 rules.coordination_radius, fewer runs or test episodes per phase, or max-plus (which \
-                 scq solve offers as --maximizer max-plus; training does not yet)",
+                 rules.coordination_radius, fewer runs or test episodes per phase, or max-plus (learning.maximizer = \"max-plus\"; scq solve --maximizer max-plus)",
                 self.me,
                 self.plan.scope,
                 total as f64 * 9.0 / 1e9,

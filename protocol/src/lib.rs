@@ -24,10 +24,13 @@ pub use router::{Flow, Node, RouteError, Router};
 
 /// Largest number of predators (agents) the protocol carries. Fixed so that per-lane records
 /// are plain fixed-size data that can later be sent without serialisation.
-pub const MAX_AGENTS: usize = 8;
+pub const MAX_AGENTS: usize = 16;
+
+// Sets of agents are handled as bit masks of a `u32` in places (VE's planning and scopes).
+const _: () = assert!(MAX_AGENTS <= 32);
 
 /// Version of the message protocol; a message of another version is rejected.
-pub const PROTOCOL_VERSION: u32 = 2;
+pub const PROTOCOL_VERSION: u32 = 3;
 
 /// Index of an agent (predator), `0..predators`.
 pub type AgentId = u8;

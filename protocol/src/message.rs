@@ -570,38 +570,45 @@ pub struct MaxPlusMsg {
     pub body: MaxPlusBody,
 }
 
-/// The parts of a max-plus decision.
+/// The parts of a max-plus decision; every array holds all lanes of the step, lane-major.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub enum MaxPlusBody {
-    /// The owner of a payoff function that the receiver is in shares it, conditioned on the
-    /// state (a table, not the rules).
+    /// The owner of a payoff function over `scope` that the receiver is in shares it,
+    /// conditioned on each lane's state (tables, not the rules; zeros where no rule holds).
     Share {
         /// Its agents, ascending (the receiver among them; at most two).
         scope: Vec<AgentId>,
-        /// Row-major over `scope` (first agent slowest).
-        table: Vec<f64>,
+        /// Per lane, a table row-major over `scope` (first agent slowest).
+        tables: Vec<f64>,
     },
-    /// μ_from→to of one iteration, over the receiver's actions.
+    /// μ_from→to of one iteration, per lane over the receiver's actions.
     Mu {
         /// 1-based iteration.
         iteration: u32,
-        /// One value per action of the receiver.
+        /// Per lane, one value per action of the receiver.
         values: Vec<f64>,
     },
-    /// The sender's action after every iteration (for the anytime choice).
+    /// The sender's action decoded along the spanning tree of the graph (after the last
+    /// iteration): sent by a parent to its children there, per lane.
+    Fixed {
+        /// Per lane, the sender's action.
+        actions: Vec<u8>,
+    },
+    /// The sender's action after every iteration, then its decoded action (for the anytime
+    /// choice).
     History {
-        /// One action per iteration.
+        /// Per lane, one action per iteration.
         actions: Vec<u8>,
     },
     /// The payoff of the sender's own functions at the joint action of every iteration.
     Payoffs {
-        /// One value per iteration.
+        /// Per lane, one value per iteration.
         values: Vec<f64>,
     },
-    /// The iteration whose joint action is best: everyone plays its action of it.
+    /// Per lane, the iteration whose joint action is best: everyone plays its action of it.
     Best {
-        /// 1-based iteration.
-        iteration: u32,
+        /// Per lane, a 1-based iteration.
+        iterations: Vec<u32>,
     },
 }
 

@@ -146,6 +146,15 @@ impl Message {
             Message::Decisions(m) => spares.give(m.lanes),
             Message::Contributions(m) => spares.give(m.lanes),
             Message::Deltas(m) => spares.give(m.lanes),
+            Message::MaxPlus(m) => match m.body {
+                crate::MaxPlusBody::Share { scope, tables } => {
+                    spares.give(scope);
+                    spares.give(tables);
+                }
+                crate::MaxPlusBody::Mu { values, .. } | crate::MaxPlusBody::Payoffs { values } => spares.give(values),
+                crate::MaxPlusBody::History { actions } | crate::MaxPlusBody::Fixed { actions } => spares.give(actions),
+                crate::MaxPlusBody::Best { iterations } => spares.give(iterations),
+            },
             // Control messages: once a phase or a run, not worth keeping.
             _ => {}
         }

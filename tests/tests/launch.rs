@@ -61,6 +61,16 @@ fn launch_equals_train_with_random_ties() {
     same_as_train_with("eq-ties-3", "scq", "3", "200", 1, &ties);
 }
 
+#[test]
+fn launch_equals_train_with_max_plus() {
+    let mp = ["--set", "learning.maximizer=\"max-plus\""];
+    same_as_train_with("eq-mp-2", "scq", "2", "300", 2, &mp);
+    // Three predators: every pair coordinates, so the graph is a cycle.
+    same_as_train_with("eq-mp-3", "scq", "3", "150", 1, &mp);
+    let mp_ties = ["--set", "learning.maximizer=\"max-plus\"", "--set", "learning.ties=\"random\""];
+    same_as_train_with("eq-mp-ties", "scq", "2", "200", 1, &mp_ties);
+}
+
 fn log_field(log: &Path, needle: &str) -> Option<String> {
     let text = std::fs::read_to_string(log).ok()?;
     let line = text.lines().find(|l| l.contains(needle))?;

@@ -27,6 +27,31 @@ pub enum Ties {
     Random,
 }
 
+/// How the greedy joint action is found.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum Maximizer {
+    /// Variable elimination by messages (exact; §5). Default.
+    #[default]
+    Ve,
+    /// Max-plus by messages (Kok & Vlassis 2006; approximate on graphs with cycles, exact on
+    /// trees, anytime): for rules over at most two agents' actions.
+    MaxPlus,
+}
+
+impl Maximizer {
+    fn is_ve(&self) -> bool {
+        *self == Maximizer::Ve
+    }
+}
+
+/// Iterations of one max-plus decision unless `learning.max_plus_iterations` says otherwise.
+pub const DEFAULT_MAX_PLUS_ITERATIONS: u32 = 10;
+
+fn is_default_iterations(n: &u32) -> bool {
+    *n == DEFAULT_MAX_PLUS_ITERATIONS
+}
+
 /// What the bootstrap term of the update is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
@@ -54,6 +79,13 @@ pub struct LearnConfig {
     pub exploration: Option<Exploration>,
     /// Tie-breaking of the greedy action (`lowest`).
     pub ties: Ties,
+    /// How the greedy joint action is found (`ve`). Left out of written configurations when
+    /// it is the default, so that they read as before it existed.
+    #[serde(skip_serializing_if = "Maximizer::is_ve")]
+    pub maximizer: Maximizer,
+    /// Iterations of each max-plus decision (10; the anytime choice keeps the best of them).
+    #[serde(skip_serializing_if = "is_default_iterations")]
+    pub max_plus_iterations: u32,
     /// Update target: Eq. 10, or mixed values for `dvf` (set by the method, not by the file).
     #[serde(skip)]
     pub target: Target,
@@ -67,6 +99,8 @@ impl Default for LearnConfig {
             epsilon: 0.2,
             exploration: None,
             ties: Ties::Lowest,
+            maximizer: Maximizer::Ve,
+            max_plus_iterations: DEFAULT_MAX_PLUS_ITERATIONS,
             target: Target::Sparse,
         }
     }
@@ -87,6 +121,13 @@ impl LearnConfig {
             if !(lo..=hi).contains(&v) {
                 return Err(protocol::ConfigError::new(format!("{prefix}{k}"), format!("{v} is not in [{lo}, {hi}]")));
             }
+        }
+        let max = crate::maxplus::MAX_ITERATIONS;
+        if !(1..=max).contains(&self.max_plus_iterations) {
+            return Err(protocol::ConfigError::new(
+                format!("{prefix}max_plus_iterations"),
+                format!("{} is not in 1..={max}", self.max_plus_iterations),
+            ));
         }
         Ok(())
     }

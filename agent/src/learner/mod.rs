@@ -32,6 +32,7 @@ use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::manual::manual_joint_action;
+use crate::maxplus::MaxPlus;
 use crate::rules::{CompiledRules, ConditionScratch, NO_BUCKET};
 use crate::ve::{Eliminator, Topology, VeState};
 use protocol::derive_seed;
@@ -42,7 +43,7 @@ mod on_the_way;
 mod rounds;
 mod snapshot;
 
-pub use config::{Exploration, LearnConfig, Target, Ties};
+pub use config::{Exploration, LearnConfig, Maximizer, Target, Ties, DEFAULT_MAX_PLUS_ITERATIONS};
 use rounds::{recycle_slots, store_once};
 pub use snapshot::AgentRunSnapshot;
 
@@ -123,6 +124,8 @@ pub struct Agent {
     phase: Option<u32>,
     kind: PhaseKind,
     elim: Option<Eliminator>,
+    /// With `learning.maximizer = max-plus`, instead of `elim`.
+    maxplus: Option<MaxPlus>,
     // Step.
     header: Header,
     stage: Stage,
@@ -224,6 +227,7 @@ impl Agent {
             phase: None,
             kind: PhaseKind::Test { max_steps: 0 },
             elim: None,
+            maxplus: None,
             header: Header::new(run_id, 0, 0),
             stage: Stage::Idle,
             lane_runs: Vec::new(),
@@ -377,6 +381,14 @@ impl Agent {
                 self.release_held(out)?;
                 self.advance(out)?;
             }
+            Message::MaxPlus(m) => {
+                let mp = self
+                    .maxplus
+                    .as_mut()
+                    .ok_or_else(|| malformed("max-plus message, but this agent runs VE".into()))?;
+                mp.on_message(m, out)?;
+                self.advance(out)?;
+            }
             Message::Decisions(m) => {
                 let n = self.lanes.len();
                 store_once(&mut self.got_decisions, &self.decision_from, m.from, take(&mut m.lanes), n, "decisions")
@@ -410,16 +422,30 @@ impl Agent {
                 }));
             }
         }
+        self.elim = None;
+        self.maxplus = None;
         if matches!(self.behaviour, Behaviour::Rules(_)) {
-            let mut e = Eliminator::new(self.me, &self.topology, &p.order)
-                .map_err(|what| AgentError::Protocol(ProtocolError::Malformed { from, what }))?;
-            e.check_size(p.lanes.len()).map_err(AgentError::Config)?;
-            if self.learn.ties == Ties::Random {
-                e.set_tie_streams(self.tie_streams(p));
+            match self.learn.maximizer {
+                Maximizer::Ve => {
+                    let mut e = Eliminator::new(self.me, &self.topology, &p.order)
+                        .map_err(|what| AgentError::Protocol(ProtocolError::Malformed { from, what }))?;
+                    e.check_size(p.lanes.len()).map_err(AgentError::Config)?;
+                    if self.learn.ties == Ties::Random {
+                        e.set_tie_streams(self.tie_streams(p));
+                    }
+                    let training = matches!(p.kind, PhaseKind::Train { .. });
+                    e.set_hold(training && e.plan().learning_on_the_way && self.learn.target == Target::Sparse);
+                    self.elim = Some(e);
+                }
+                Maximizer::MaxPlus => {
+                    let mut m = MaxPlus::new(self.me, &self.topology, self.learn.max_plus_iterations)
+                        .map_err(AgentError::Config)?;
+                    if self.learn.ties == Ties::Random {
+                        m.set_tie_streams(self.tie_streams(p));
+                    }
+                    self.maxplus = Some(m);
+                }
             }
-            let training = matches!(p.kind, PhaseKind::Train { .. });
-            e.set_hold(training && e.plan().learning_on_the_way && self.learn.target == Target::Sparse);
-            self.elim = Some(e);
         }
         self.phase = Some(p.header.phase);
         self.phase_over = false;
@@ -498,9 +524,10 @@ impl Agent {
         let training = self.training();
         let np = self.npat();
         self.active_rules.clear();
-        let mut local = match self.elim.as_mut() {
-            Some(e) => e.take_local(),
-            None => {
+        let mut local = match (self.elim.as_mut(), self.maxplus.as_mut()) {
+            (Some(e), _) => e.take_local(),
+            (None, Some(m)) => m.take_local(),
+            (None, None) => {
                 let mut b: FactorBatch = out.spares.take();
                 b.clear();
                 b
@@ -565,9 +592,10 @@ impl Agent {
             }
             local.end_lane(0.0);
         }
-        match self.elim.as_mut() {
-            Some(e) => e.put_local(local),
-            None => out.spares.give(local),
+        match (self.elim.as_mut(), self.maxplus.as_mut()) {
+            (Some(e), _) => e.put_local(local),
+            (None, Some(m)) => m.put_local(local),
+            (None, None) => out.spares.give(local),
         }
         recycle_slots(&mut self.got_decisions, &mut out.spares);
         recycle_slots(&mut self.got_contributions, &mut out.spares);
@@ -597,10 +625,19 @@ impl Agent {
                         e.set_step_lanes(&self.lane_ids);
                         e.start(self.header, &self.acting, out);
                     }
+                    if let Some(m) = self.maxplus.as_mut() {
+                        m.set_step_lanes(&self.lane_ids);
+                        m.start(self.header, &self.acting, out);
+                    }
                     self.release_held(out)?;
-                } else if let Some(e) = self.elim.as_mut() {
-                    // Nothing to decide this step; keep the eliminator idle.
-                    e.finish();
+                } else {
+                    // Nothing to decide this step; keep the maximiser idle.
+                    if let Some(e) = self.elim.as_mut() {
+                        e.finish();
+                    }
+                    if let Some(m) = self.maxplus.as_mut() {
+                        m.finish();
+                    }
                 }
             }
         }
@@ -623,9 +660,23 @@ impl Agent {
                             }
                         }
                     }
+                    if let (Behaviour::Rules(_), Some(m)) = (&self.behaviour, self.maxplus.as_ref()) {
+                        let acting = self.lanes.iter().any(|l| l.act);
+                        if acting && !m.decided() {
+                            return Ok(());
+                        }
+                        if acting {
+                            for (l, lane) in self.lanes.iter_mut().enumerate() {
+                                lane.greedy = m.greedy(l);
+                            }
+                        }
+                    }
                     self.act(out);
                     if let Some(e) = self.elim.as_mut() {
                         e.finish();
+                    }
+                    if let Some(m) = self.maxplus.as_mut() {
+                        m.finish();
                     }
                     if !self.training() || matches!(self.behaviour, Behaviour::Manual) {
                         self.finish_step(out);
