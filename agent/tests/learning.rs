@@ -340,3 +340,74 @@ fn hybrid_gets_equations_4_and_5() {
         assert!((got - expected).abs() < 1e-9, "Eq. 5 agent {i}: {got} vs {expected}");
     }
 }
+
+/// The 2006 updates (Kok & Vlassis, JMLR 2006) on a hand-computed step where agent 0 has two
+/// neighbours: agent 0 owns A over {0, 1} and B over {0, 2}, both active in (s, a = (1, 1, 1)),
+/// so |Γ(0)| = 2 and |Γ(1)| = |Γ(2)| = 1; in s' the greedy joint action is (0, 0, 0), where C
+/// over {0, 1} and agent 2's E hold.
+fn two_neighbours(update: agent::learner::Update) -> (Vec<Vec<f64>>, [f64; 6], [f64; 3], f64, f64) {
+    let (s, s2) = (1u16, 2u16);
+    let v = [4.0, 2.0, 5.0, 1.0, 3.0, 0.0]; // A, B, C, D, E, unused
+    let sets = vec![
+        RuleSet {
+            rules: vec![
+                rule(s, &[(0, 1), (1, 1)], v[0]),
+                rule(s, &[(0, 1), (2, 1)], v[1]),
+                rule(s2, &[(0, 0), (1, 0)], v[2]),
+            ],
+        },
+        RuleSet { rules: vec![rule(s2, &[(1, 1)], v[3])] },
+        RuleSet { rules: vec![rule(s2, &[(2, 0)], v[4])] },
+    ];
+    let world = WorldConfig { predators: 3, ..WorldConfig::default() };
+    let learn = LearnConfig { epsilon: 0.0, update, ..LearnConfig::default() };
+    let (alpha, gamma) = (learn.alpha, learn.gamma);
+    let mut h = Harness::new(&world, sets, 2, learn);
+    let at = |idx| (0..3).map(|k| obs_with_prey_index(k, 3, idx)).collect::<Vec<_>>();
+    h.step(0, &at(s), Learn::Nothing, &[0.0; 3], &[]);
+    let r = [1.0, -0.5, 2.0];
+    h.step(1, &at(s2), Learn::Bootstrap, &r, &[1, 1, 1]);
+    assert_eq!(h.actions.iter().map(|a| a[0]).collect::<Vec<_>>(), vec![0, 0, 0]);
+    (h.values(), v, r, alpha, gamma)
+}
+
+#[test]
+fn agent_based_update_shares_each_delta_over_the_agents_edges() {
+    use agent::learner::Update;
+    let (got, [a, b, c, d, e, _], [r0, r1, r2], alpha, gamma) = two_neighbours(Update::Agent);
+    // Q_0(s, a) = A/2 + B/2, Q_1(s, a) = A/2, Q_2(s, a) = B/2; in s': Q_0 = Q_1 = C/2, Q_2 = E.
+    let d0 = r0 + gamma * c / 2.0 - (a / 2.0 + b / 2.0);
+    let d1 = r1 + gamma * c / 2.0 - a / 2.0;
+    let d2 = r2 + gamma * e - b / 2.0;
+    assert_eq!(got[0], vec![a + alpha * (d0 / 2.0 + d1), b + alpha * (d0 / 2.0 + d2), c]);
+    assert_eq!(got[1], vec![d]);
+    assert_eq!(got[2], vec![e]);
+    // Eq. 10 on the same step, for contrast: every member's whole δ.
+    let (eq10, ..) = two_neighbours(Update::Rule);
+    assert_eq!(eq10[0], vec![a + alpha * (d0 + d1), b + alpha * (d0 + d2), c]);
+}
+
+#[test]
+fn edge_based_update_learns_each_edge_on_its_own_error() {
+    use agent::learner::Update;
+    let (got, [a, b, c, d, e, _], [r0, r1, r2], alpha, gamma) = two_neighbours(Update::Edge);
+    // Q_01(s', a*) = C (C holds at a* = (0, 0)); Q_02(s', a*) = 0 (no rule of {0, 2} holds).
+    let e01 = r0 / 2.0 + r1 / 1.0 + gamma * c - a;
+    let e02 = r0 / 2.0 + r2 / 1.0 + gamma * 0.0 - b;
+    assert_eq!(got[0], vec![a + alpha * e01, b + alpha * e02, c]);
+    assert_eq!(got[1], vec![d]);
+    assert_eq!(got[2], vec![e]);
+}
+
+#[test]
+fn the_2006_updates_refuse_rules_over_three_agents() {
+    use agent::learner::Update;
+    let grid = Grid { width: 10, height: 10 };
+    let set = RuleSet { rules: vec![rule(1, &[(0, 0), (1, 0), (2, 0)], 1.0)] };
+    let compiled = Arc::new(CompiledRules::compile(0, &set, &[5, 5, 5], grid).unwrap());
+    let topology = Topology { actions: vec![5; 3], scopes: vec![compiled.member_sets(), vec![], vec![]] };
+    let world = WorldConfig { predators: 3, ..WorldConfig::default() };
+    let learn = LearnConfig { update: Update::Edge, ..LearnConfig::default() };
+    let err = Agent::new(0, RUN, 7, 0, 1, world, 2, learn, Behaviour::Rules(compiled), topology).err().unwrap();
+    assert!(err.to_string().contains("pairwise"), "{err}");
+}

@@ -370,6 +370,10 @@ pub struct LaneContribution {
     pub current: f64,
     /// Part of Q_i(s', a*).
     pub next: f64,
+    /// How many distinct pairs {owner's rules' members} with the receiver have an active rule
+    /// of the sender in (s, a): the sender's part of |Γ_i| (the 2006 agent- and edge-based
+    /// updates).
+    pub edges: u32,
 }
 
 /// owner → member: contributions to the member's Q_i (Eq. 9).

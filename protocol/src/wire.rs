@@ -127,13 +127,15 @@ impl Wire for LaneDecision {
 }
 
 impl Wire for LaneContribution {
-    const SIZE: usize = 16;
+    const SIZE: usize = 20;
     fn put(&self, out: &mut Vec<u8>) {
         self.current.put(out);
         self.next.put(out);
+        out.extend_from_slice(&self.edges.to_le_bytes());
     }
     fn get(b: &[u8]) -> Result<Self, String> {
-        Ok(LaneContribution { current: f64::get(b)?, next: f64::get(&b[8..])? })
+        let edges = u32::from_le_bytes(b[16..20].try_into().map_err(|_| "a contribution record is short".to_string())?);
+        Ok(LaneContribution { current: f64::get(b)?, next: f64::get(&b[8..])?, edges })
     }
 }
 

@@ -71,6 +71,14 @@ fn launch_equals_train_with_max_plus() {
     same_as_train_with("eq-mp-ties", "scq", "2", "200", 1, &mp_ties);
 }
 
+#[test]
+fn launch_equals_train_with_the_2006_updates() {
+    // Three predators: agent 0 has two neighbours, so |Γ(0)| = 2 travels in the contributions.
+    same_as_train_with("eq-agent-3", "scq", "3", "150", 1, &["--set", "learning.update=\"agent\""]);
+    let edge = ["--set", "learning.update=\"edge\"", "--set", "learning.maximizer=\"max-plus\""];
+    same_as_train_with("eq-edge-3", "scq", "3", "150", 1, &edge);
+}
+
 fn log_field(log: &Path, needle: &str) -> Option<String> {
     let text = std::fs::read_to_string(log).ok()?;
     let line = text.lines().find(|l| l.contains(needle))?;

@@ -45,6 +45,28 @@ impl Maximizer {
     }
 }
 
+/// Which temporal-difference errors a rule learns from (for pairwise rule sets, Kok & Vlassis
+/// 2006, §5; `Γ(k)`: the agents k shares an active pairwise rule with in (s, a)).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Update {
+    /// Eq. 10: `ρ += α Σ_{k ∈ members} δ_k`. Default.
+    #[default]
+    Rule,
+    /// Agent-based: a pairwise rule takes `Σ_k δ_k / |Γ(k)|`; a rule over one agent its δ.
+    Agent,
+    /// Edge-based: a pairwise rule over {i, j} takes
+    /// `R_i/|Γ(i)| + R_j/|Γ(j)| + γ Q_ij(s', a*) − Q_ij(s, a)`, with `Q_ij` the summed values of
+    /// the pair's active rules; a rule over one agent its δ.
+    Edge,
+}
+
+impl Update {
+    fn is_rule(&self) -> bool {
+        *self == Update::Rule
+    }
+}
+
 /// Iterations of one max-plus decision unless `learning.max_plus_iterations` says otherwise.
 pub const DEFAULT_MAX_PLUS_ITERATIONS: u32 = 10;
 
@@ -86,6 +108,9 @@ pub struct LearnConfig {
     /// Iterations of each max-plus decision (10; the anytime choice keeps the best of them).
     #[serde(skip_serializing_if = "is_default_iterations")]
     pub max_plus_iterations: u32,
+    /// The update of the rules (`rule`: Eq. 10; `agent`, `edge`: the 2006 updates).
+    #[serde(skip_serializing_if = "Update::is_rule")]
+    pub update: Update,
     /// Update target: Eq. 10, or mixed values for `dvf` (set by the method, not by the file).
     #[serde(skip)]
     pub target: Target,
@@ -101,6 +126,7 @@ impl Default for LearnConfig {
             ties: Ties::Lowest,
             maximizer: Maximizer::Ve,
             max_plus_iterations: DEFAULT_MAX_PLUS_ITERATIONS,
+            update: Update::Rule,
             target: Target::Sparse,
         }
     }

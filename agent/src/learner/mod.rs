@@ -43,7 +43,7 @@ mod on_the_way;
 mod rounds;
 mod snapshot;
 
-pub use config::{Exploration, LearnConfig, Maximizer, Target, Ties, DEFAULT_MAX_PLUS_ITERATIONS};
+pub use config::{Exploration, LearnConfig, Maximizer, Target, Ties, Update, DEFAULT_MAX_PLUS_ITERATIONS};
 use rounds::{recycle_slots, store_once};
 pub use snapshot::AgentRunSnapshot;
 
@@ -92,6 +92,10 @@ struct Lane {
     delta: [f64; MAX_AGENTS],
     active_start: u32,
     active_end: u32,
+    /// Agent- and edge-based updates: how many pairs with me have an active rule of mine in
+    /// (s, a), and what I sent my owners instead of δ (δ/|Γ| or R/|Γ|).
+    own_edges: u32,
+    own_share: f64,
 }
 
 impl protocol::Node for Agent {
@@ -158,6 +162,13 @@ pub struct Agent {
     held: Vec<Envelope>,
     /// A contribution table being built.
     table_scratch: Vec<f64>,
+    /// Edge-based update: per present lane and member set of my rules, the summed values of
+    /// its rules active in (s', a*).
+    edge_next: Vec<f64>,
+    /// Agent- and edge-based updates: per present lane, how many pairs with each agent have an
+    /// active rule of mine in (s, a); and per member set, a pair's error being summed.
+    edge_counts: Vec<[u32; MAX_AGENTS]>,
+    edge_error: Vec<f64>,
     steps_done: u64,
 }
 
@@ -192,6 +203,20 @@ impl Agent {
                 (all.clone(), all)
             }
         };
+        if learn.update != Update::Rule {
+            if learn.target != Target::Sparse {
+                return Err(AgentError::Config("the agent- and edge-based updates need the sparse target".into()));
+            }
+            for (k, sets) in topology.scopes.iter().enumerate() {
+                if let Some(s) = sets.iter().find(|s| s.is_empty() || s.len() > 2 || !s.contains(&(k as AgentId))) {
+                    return Err(AgentError::Config(format!(
+                        "learning.update = {:?} is for pairwise rule sets (each rule over its owner's action, \
+                         or over its owner's and one other agent's); agent {k} has rules over {s:?}",
+                        learn.update
+                    )));
+                }
+            }
+        }
         let tables = match &behaviour {
             Behaviour::Rules(c) => vec![c.initial.clone(); runs],
             Behaviour::Manual => vec![Vec::new(); runs],
@@ -245,6 +270,9 @@ impl Agent {
             acting: Vec::new(),
             held: Vec::new(),
             table_scratch: Vec::new(),
+            edge_next: Vec::new(),
+            edge_counts: Vec::new(),
+            edge_error: Vec::new(),
             steps_done: 0,
         })
     }
@@ -434,7 +462,12 @@ impl Agent {
                         e.set_tie_streams(self.tie_streams(p));
                     }
                     let training = matches!(p.kind, PhaseKind::Train { .. });
-                    e.set_hold(training && e.plan().learning_on_the_way && self.learn.target == Target::Sparse);
+                    e.set_hold(
+                        training
+                            && e.plan().learning_on_the_way
+                            && self.learn.target == Target::Sparse
+                            && self.learn.update == Update::Rule,
+                    );
                     self.elim = Some(e);
                 }
                 Maximizer::MaxPlus => {
@@ -514,6 +547,8 @@ impl Agent {
             delta: [0.0; MAX_AGENTS],
             active_start: 0,
             active_end: 0,
+            own_edges: 0,
+            own_share: 0.0,
         };
         self.lanes.clear();
         self.lanes.extend(m.lane_ids.iter().map(|&l| blank(self.lane_runs[l as usize])));
@@ -606,6 +641,7 @@ impl Agent {
         self.on_the_way = self.training()
             && self.learn.target == Target::Sparse
             && self.lanes.iter().any(|l| l.act)
+            && self.learn.update == Update::Rule
             && self.elim.as_ref().is_some_and(|e| e.plan().learning_on_the_way);
         self.stage = Stage::Ve;
         match &self.behaviour {
@@ -723,6 +759,9 @@ impl Agent {
     fn update(&mut self) {
         let Behaviour::Rules(rules) = &self.behaviour else { return };
         let alpha = self.learn.alpha;
+        let gamma = self.learn.gamma;
+        let update = self.learn.update;
+        let nscopes = rules.scopes.len();
         for l in 0..self.lanes.len() {
             for (k, &m) in self.members.iter().enumerate() {
                 if let Some(d) = &self.got_deltas[k] {
@@ -733,11 +772,58 @@ impl Agent {
             if lane.learn == Learn::Nothing {
                 continue;
             }
+            let me = self.me as usize;
+            // What a pairwise rule learns from each member: δ (Eq. 10) or the member's share.
+            let pair_part = |i: usize| if i == me { lane.own_share } else { lane.delta[i] };
+            let active = &self.active_rules[lane.active_start as usize..lane.active_end as usize];
             let table = &mut self.tables[lane.run as usize];
-            for &r in &self.active_rules[lane.active_start as usize..lane.active_end as usize] {
-                let scope = &rules.scopes[rules.rule_scope[r as usize] as usize];
-                let sum: f64 = scope.as_slice().iter().map(|&i| lane.delta[i as usize]).sum();
-                table[r as usize] += alpha * sum;
+            match update {
+                Update::Rule => {
+                    for &r in active {
+                        let scope = &rules.scopes[rules.rule_scope[r as usize] as usize];
+                        let sum: f64 = scope.as_slice().iter().map(|&i| lane.delta[i as usize]).sum();
+                        table[r as usize] += alpha * sum;
+                    }
+                }
+                Update::Agent => {
+                    for &r in active {
+                        let scope = &rules.scopes[rules.rule_scope[r as usize] as usize];
+                        let sum: f64 = if scope.len == 2 {
+                            scope.as_slice().iter().map(|&i| pair_part(i as usize)).sum()
+                        } else {
+                            lane.delta[me]
+                        };
+                        table[r as usize] += alpha * sum;
+                    }
+                }
+                Update::Edge => {
+                    // Each pair's error, from its values before any of them is written:
+                    // shares + γ Q_ij(s', a*) − Q_ij(s, a).
+                    let error = &mut self.edge_error;
+                    error.clear();
+                    error.resize(nscopes, f64::NAN);
+                    for &r in active {
+                        let s = rules.rule_scope[r as usize] as usize;
+                        if rules.scopes[s].len == 2 {
+                            if error[s].is_nan() {
+                                let shares: f64 =
+                                    rules.scopes[s].as_slice().iter().map(|&i| pair_part(i as usize)).sum();
+                                let next = if lane.learn == Learn::Bootstrap {
+                                    gamma * self.edge_next[l * nscopes + s]
+                                } else {
+                                    0.0
+                                };
+                                error[s] = shares + next;
+                            }
+                            error[s] -= table[r as usize];
+                        }
+                    }
+                    for &r in active {
+                        let s = rules.rule_scope[r as usize] as usize;
+                        let e = if rules.scopes[s].len == 2 { error[s] } else { lane.delta[me] };
+                        table[r as usize] += alpha * e;
+                    }
+                }
             }
         }
     }

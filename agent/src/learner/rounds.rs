@@ -77,6 +77,11 @@ impl Agent {
         let Behaviour::Rules(rules) = &self.behaviour else { return };
         let np = rules.patterns();
         let sparse = self.learn.target == Target::Sparse;
+        let nscopes = rules.scopes.len();
+        self.edge_next.clear();
+        if self.learn.update == Update::Edge {
+            self.edge_next.resize(self.lanes.len() * nscopes, 0.0);
+        }
         for l in 0..self.lanes.len() {
             let lane = &self.lanes[l];
             if lane.learn != Learn::Bootstrap || !sparse {
@@ -95,22 +100,50 @@ impl Agent {
             }
             let table = &self.tables[lane.run as usize];
             let mut q = [0.0; MAX_AGENTS];
+            let edge = self.learn.update == Update::Edge;
+            let edge_next: &mut [f64] =
+                if edge { &mut self.edge_next[l * nscopes..(l + 1) * nscopes] } else { &mut [] };
             rules.for_each_active(&self.cur_buckets[l * np..(l + 1) * np], &joint, |r, scope| {
                 let share = table[r] / scope.len as f64;
                 for &i in scope.as_slice() {
                     q[i as usize] += share;
                 }
+                if edge {
+                    edge_next[rules.rule_scope[r] as usize] += table[r];
+                }
             });
             self.lanes[l].q_next = q;
         }
+        // |Γ| counts: per lane, the member sets over two agents with an active rule in (s, a).
+        let counts = &mut self.edge_counts;
+        counts.clear();
+        if self.learn.update != Update::Rule {
+            let mut pair_scopes: smallvec::SmallVec<[u16; 16]> = smallvec::SmallVec::new();
+            for lane in self.lanes.iter_mut() {
+                pair_scopes.clear();
+                for &r in &self.active_rules[lane.active_start as usize..lane.active_end as usize] {
+                    let s = rules.rule_scope[r as usize];
+                    if rules.scopes[s as usize].len == 2 && !pair_scopes.contains(&s) {
+                        pair_scopes.push(s);
+                    }
+                }
+                let mut edges = [0u32; MAX_AGENTS];
+                for &s in &pair_scopes {
+                    for &i in rules.scopes[s as usize].as_slice() {
+                        edges[i as usize] += 1;
+                    }
+                }
+                lane.own_edges = edges[self.me as usize];
+                counts.push(edges);
+            }
+        }
         for &to in &self.members {
             let mut lanes: Vec<LaneContribution> = out.spares.take();
-            lanes.extend(
-                self.lanes.iter().map(|lane| LaneContribution {
-                    current: lane.q_current[to as usize],
-                    next: lane.q_next[to as usize],
-                }),
-            );
+            lanes.extend(self.lanes.iter().enumerate().map(|(l, lane)| LaneContribution {
+                current: lane.q_current[to as usize],
+                next: lane.q_next[to as usize],
+                edges: self.edge_counts.get(l).map_or(0, |c| c[to as usize]),
+            }));
             out.send(
                 Endpoint::Agent(to),
                 Message::Contributions(Contributions { header: self.header, from: self.me, to, lanes }),
@@ -127,9 +160,11 @@ impl Agent {
             let lane = &self.lanes[l];
             let mut q = lane.q_current[me];
             let mut q_next = lane.q_next[me];
+            let mut edges = lane.own_edges;
             for c in self.got_contributions.iter().flatten() {
                 q += c[l].current;
                 q_next += c[l].next;
+                edges += c[l].edges;
             }
             if self.learn.target == Target::MixedValues {
                 // f(i, j) = 1/n for every agent j, including i.
@@ -144,8 +179,16 @@ impl Agent {
                 Learn::Bootstrap => lane.reward + gamma * q_next - q,
                 Learn::Terminal => lane.reward - q,
             };
+            // The 2006 updates: what a pairwise rule of mine or of my owners learns from me.
+            let share = match self.learn.update {
+                Update::Rule => delta,
+                _ if edges == 0 || lane.learn == Learn::Nothing => delta,
+                Update::Agent => delta / edges as f64,
+                Update::Edge => lane.reward / edges as f64,
+            };
             self.lanes[l].delta[me] = delta;
-            deltas.push(delta);
+            self.lanes[l].own_share = share;
+            deltas.push(share);
         }
         for &to in &self.owners {
             let lanes = out.spares.copy_of(&deltas);
