@@ -14,9 +14,11 @@
 //! `a_i^t = argmax g_i` with `g_i(a_i) = f_i(a_i) + Σ_j μ_ji(a_i)` (ties as VE breaks them).
 //! On a tree the joint action is optimal once the messages have crossed it.
 //!
-//! The graph is the static one of the rules' member sets (the [`Topology`]); in a lane where no
-//! rule of a pair holds, its table is zero and its messages carry nothing (a normalised
-//! constant), so the coordination is context-specific in effect.
+//! The graph is the static one of the rules' member sets (the [`Topology`]), made
+//! context-specific per step: in a lane where no rule of a pair holds, its shared table is zero
+//! and its messages are zero (what they would be, a normalised constant, without the rounding),
+//! and a pair whose table is zero in every lane of the step exchanges no messages at all — both
+//! ends know it from the table.
 //!
 //! **Decoding.** Independent argmaxes can mismatch where the optimum is tied (common when
 //! learning starts: every rule holds the same value), so after the last iteration the agents
@@ -115,6 +117,10 @@ pub struct MaxPlus {
     mu_next: Vec<Vec<f64>>,
     got_now: Vec<bool>,
     got_next: Vec<bool>,
+    /// Per neighbour, per lane: whether the pair's table is not zero; and whether it is not
+    /// zero in some lane (else no messages are exchanged with it this step).
+    edge_active: Vec<Vec<bool>>,
+    edge_any: Vec<bool>,
     /// Per lane, my action after every iteration, then my decoded action.
     history: Vec<u8>,
     /// Per lane, the parent's decoded action, once it came.
@@ -218,6 +224,8 @@ impl MaxPlus {
             mu_next: vec![Vec::new(); k],
             got_now: vec![false; k],
             got_next: vec![false; k],
+            edge_active: vec![Vec::new(); k],
+            edge_any: vec![false; k],
             neighbours,
             history: Vec::new(),
             payoffs: vec![Vec::new(); n],
@@ -395,6 +403,10 @@ impl MaxPlus {
     fn message_to(&mut self, k: usize, l: usize, with_mu: bool, out: &mut [f64]) {
         let ni = self.n_me();
         let nj = self.actions[self.neighbours[k] as usize] as usize;
+        if !self.edge_active[k][l] {
+            out.iter_mut().for_each(|x| *x = 0.0);
+            return;
+        }
         self.belief.clear();
         self.belief.extend_from_slice(&self.unary[l * ni..(l + 1) * ni]);
         if with_mu {
@@ -412,10 +424,32 @@ impl MaxPlus {
         out.iter_mut().for_each(|x| *x -= mean);
     }
 
-    /// Sends iteration `t`'s messages to every neighbour.
+    /// Once every table is in: which pairs hold a rule in which lanes. A μ of iteration 1 can
+    /// only have come over an active pair (its sender knows the same table).
+    fn find_active_edges(&mut self) {
+        let lanes = self.lanes();
+        let ni = self.n_me();
+        for k in 0..self.neighbours.len() {
+            let len = ni * self.actions[self.neighbours[k] as usize] as usize;
+            let pair = &self.pair[k];
+            let active = &mut self.edge_active[k];
+            active.clear();
+            active.extend((0..lanes).map(|l| pair[l * len..(l + 1) * len].iter().any(|&v| v != 0.0)));
+            self.edge_any[k] = active.iter().any(|&a| a);
+            if !self.edge_any[k] {
+                self.got_now[k] = true;
+                self.got_next[k] = true;
+            }
+        }
+    }
+
+    /// Sends iteration `t`'s messages to every neighbour it has an active pair with.
     fn send_messages(&mut self, t: u32, with_mu: bool, out: &mut Outbox) {
         let lanes = self.lanes();
         for k in 0..self.neighbours.len() {
+            if !self.edge_any[k] {
+                continue;
+            }
             let nj = self.actions[self.neighbours[k] as usize] as usize;
             let mut values: Vec<f64> = out.spares.take();
             values.resize(lanes * nj, 0.0);
@@ -496,6 +530,7 @@ impl MaxPlus {
                     if self.shares_got < self.shares_due {
                         return;
                     }
+                    self.find_active_edges();
                     self.send_messages(1, false, out);
                     self.stage = Stage::Iterate(1);
                 }
@@ -512,7 +547,10 @@ impl MaxPlus {
                         self.send_messages(t + 1, true, out);
                         std::mem::swap(&mut self.mu_now, &mut self.mu_next);
                         std::mem::swap(&mut self.got_now, &mut self.got_next);
-                        self.got_next.iter_mut().for_each(|g| *g = false);
+                        // Nothing comes over a pair that is zero in every lane.
+                        for (g, &any) in self.got_next.iter_mut().zip(&self.edge_any) {
+                            *g = !any;
+                        }
                         self.stage = Stage::Iterate(t + 1);
                     } else {
                         self.stage = Stage::Decode;
@@ -642,6 +680,9 @@ impl MaxPlus {
                 let Some(k) = self.neighbours.iter().position(|&j| j == from) else {
                     return Err(bad("not a neighbour".into()));
                 };
+                if self.stage != Stage::Shares && !self.edge_any[k] {
+                    return Err(bad("a message over a pair without an active rule".into()));
+                }
                 if values.len() != lanes * ni || values.iter().any(|v| !v.is_finite()) {
                     return Err(bad(format!("a message of {} values for {lanes} lanes of {ni}", values.len())));
                 }

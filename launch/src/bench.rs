@@ -482,3 +482,180 @@ pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
     }
     Ok(())
 }
+
+/// One row of `scq bench --scale`: SCQ with `predators` predators and one maximiser.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ScaleRow {
+    /// Predators (agents).
+    pub predators: u8,
+    /// `ve` or `max-plus`.
+    pub maximizer: String,
+    /// Rules of the agent holding the fewest and the most, and in all.
+    pub rules_min: usize,
+    /// See `rules_min`.
+    pub rules_max: usize,
+    /// See `rules_min`.
+    pub rules_total: usize,
+    /// VE: the largest table one agent maximises over, per lane (its planned scope and
+    /// itself); max-plus: the largest message (one value per action).
+    pub largest_table: u64,
+    /// Why the row was not measured (VE refused), if it was not.
+    pub refused: Option<String>,
+    /// Training steps measured, and per second (one lane, in one process).
+    pub steps: u64,
+    /// See `steps`.
+    pub steps_per_second: f64,
+    /// Messages and encoded bytes between the nodes per training step (every hop, as the
+    /// processes would send them).
+    pub messages_per_step: f64,
+    /// See `messages_per_step`.
+    pub bytes_per_step: f64,
+}
+
+/// `scq bench --scale`: SCQ (the paper's pairwise rules for every pair) with 2, 4, 8, … predators
+/// on a `size`×`size` torus, with VE and with max-plus: rules per agent, the largest table VE
+/// would build, training steps/s in one process, messages and bytes per step. Training
+/// episodes are capped at `max_steps` steps so that untrained many-predator episodes stay
+/// bounded. Writes the table to `out` (markdown) when given.
+pub fn bench_scale(predators: &[u8], size: u16, episodes: u64, max_steps: u32, out: Option<&std::path::Path>) -> Result<()> {
+    use agent::learner::Maximizer;
+    let mut rows = Vec::new();
+    for &n in predators {
+        let mut cfg = ExperimentConfig { method: "scq".into(), ..ExperimentConfig::default() };
+        cfg.world.predators = n;
+        cfg.world.width = size;
+        cfg.world.height = size;
+        cfg.starts.count = 1;
+        cfg.schedule = ScheduleConfig {
+            runs: 1,
+            episodes,
+            test_interval: episodes,
+            test_repeats: 1,
+            test_max_steps: 1,
+            train_max_steps: max_steps,
+            final_window: 1,
+            ..ScheduleConfig::default()
+        };
+        cfg.validate().map_err(|e| anyhow!("{e}"))?;
+        let compiled = crate::experiment::compile_all(&cfg)?;
+        let counts: Vec<usize> = compiled.iter().map(|c| c.len()).collect();
+        let topology = agent::ve::Topology {
+            actions: vec![NUM_ACTIONS as u8; n as usize],
+            scopes: compiled.iter().map(|c| c.member_sets()).collect(),
+        };
+        let order: Vec<protocol::AgentId> = (0..n).collect();
+        let plans = topology.plan(&order).map_err(|e| anyhow!("{e}"))?;
+        let ve_table =
+            plans.iter().enumerate().map(|(k, p)| p.table_entries(k as u8, &topology.actions)).max().unwrap_or(1);
+        for maximizer in [Maximizer::Ve, Maximizer::MaxPlus] {
+            let mut cfg = cfg.clone();
+            cfg.learning.maximizer = maximizer;
+            let mut row = ScaleRow {
+                predators: n,
+                maximizer: if maximizer == Maximizer::Ve { "ve" } else { "max-plus" }.into(),
+                rules_min: counts.iter().copied().min().unwrap_or(0),
+                rules_max: counts.iter().copied().max().unwrap_or(0),
+                rules_total: counts.iter().sum(),
+                largest_table: if maximizer == Maximizer::Ve { ve_table } else { NUM_ACTIONS as u64 },
+                refused: None,
+                steps: 0,
+                steps_per_second: 0.0,
+                messages_per_step: 0.0,
+                bytes_per_step: 0.0,
+            };
+            if maximizer == Maximizer::Ve && ve_table > agent::ve::MAX_ELIMINATION_ENTRIES {
+                row.refused = Some(format!("VE would maximise over 5^{} entries a lane", ve_table.ilog(5)));
+                println!("{n} predators, ve: refused ({})", row.refused.as_deref().unwrap_or(""));
+                rows.push(row);
+                continue;
+            }
+            let starts = env_server::random_starts(&cfg.world, 1, 1);
+            // Timed, counting messages only.
+            let mut ip = InProcess::new(&cfg, cfg.schedule.clone(), starts.clone())?;
+            let (mut seconds, mut messages, mut training) = (0.0, 0u64, false);
+            loop {
+                let s0 = ip.training_steps();
+                let t = Instant::now();
+                let mut m = 0u64;
+                let Some(kind) = ip.run_next_phase_with(|_| {
+                    m += 1;
+                    true
+                })?
+                else {
+                    break;
+                };
+                if matches!(kind, PhaseKind::Train { .. }) {
+                    seconds += t.elapsed().as_secs_f64();
+                    messages += m;
+                    training |= ip.training_steps() > s0;
+                }
+            }
+            let steps = ip.training_steps();
+            // Bytes, on a second run of the same seed (the same messages), encoding each.
+            let mut ip = InProcess::new(&cfg, cfg.schedule.clone(), starts)?;
+            let (mut bytes, mut buf) = (0u64, Vec::new());
+            loop {
+                let mut b = 0u64;
+                let mut failed = None;
+                let Some(kind) = ip.run_next_phase_with(|e| {
+                    buf.clear();
+                    match protocol::codec::encode_into(&e.msg, &mut buf, "message") {
+                        Ok(()) => b += buf.len() as u64,
+                        Err(err) => failed = Some(err),
+                    }
+                    true
+                })?
+                else {
+                    break;
+                };
+                if let Some(err) = failed {
+                    return Err(anyhow!("{err}"));
+                }
+                if matches!(kind, PhaseKind::Train { .. }) {
+                    bytes += b;
+                }
+            }
+            if !training || steps == 0 {
+                return Err(anyhow!("{n} predators: no training step was measured"));
+            }
+            row.steps = steps;
+            row.steps_per_second = steps as f64 / seconds;
+            row.messages_per_step = messages as f64 / steps as f64;
+            row.bytes_per_step = bytes as f64 / steps as f64;
+            println!(
+                "{n} predators, {}: {steps} steps, {:.0} steps/s, {:.1} messages and {:.0} bytes a step",
+                row.maximizer, row.steps_per_second, row.messages_per_step, row.bytes_per_step
+            );
+            rows.push(row);
+        }
+    }
+    let mut md = format!(
+        "SCQ on a {size}×{size} torus, one lane in one process, {episodes} training episodes capped at {max_steps} \
+         steps (`scq bench --scale`):\n\n| predators | rules per agent (min–max) | rules in all | maximiser | largest \
+         table a lane | training steps/s | messages / step | bytes / step |\n|---:|---:|---:|---|---:|---:|---:|---:|\n"
+    );
+    for r in &rows {
+        let measured = |v: String| if r.refused.is_some() { "–".to_string() } else { v };
+        md.push_str(&format!(
+            "| {} | {}–{} | {} | {} | {} | {} | {} | {} |\n",
+            r.predators,
+            r.rules_min,
+            r.rules_max,
+            r.rules_total,
+            r.maximizer,
+            match &r.refused {
+                Some(why) => format!("{} (refused: {why})", r.largest_table),
+                None => r.largest_table.to_string(),
+            },
+            measured(format!("{:.0}", r.steps_per_second)),
+            measured(format!("{:.1}", r.messages_per_step)),
+            measured(format!("{:.0}", r.bytes_per_step)),
+        ));
+    }
+    println!("\n{md}");
+    if let Some(path) = out {
+        std::fs::write(path, &md).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+        println!("written to {}", path.display());
+    }
+    Ok(())
+}

@@ -290,9 +290,9 @@ struct BenchArgs {
     /// Methods to measure.
     #[arg(long, default_value = "scq,mdp,il,hybrid", value_delimiter = ',')]
     methods: Vec<String>,
-    /// Training episodes per run for each measurement.
-    #[arg(long, default_value_t = 20_000)]
-    episodes: u64,
+    /// Training episodes per run for each measurement (20,000; with --scale 20).
+    #[arg(long)]
+    episodes: Option<u64>,
     /// Runs (lanes) per measurement.
     #[arg(long, default_value_t = 10)]
     runs: u16,
@@ -306,6 +306,22 @@ struct BenchArgs {
     /// Round trips per measurement (--ipc).
     #[arg(long, default_value_t = 20_000)]
     round_trips: usize,
+    /// Measure how SCQ scales with the number of predators instead, with VE and with max-plus
+    /// (rules per agent, VE's largest table, steps/s, messages and bytes per step).
+    #[arg(long)]
+    scale: bool,
+    /// Predator counts for --scale.
+    #[arg(long, default_value = "2,4,8,16", value_delimiter = ',')]
+    predators: Vec<u8>,
+    /// Grid side for --scale.
+    #[arg(long, default_value_t = 20)]
+    size: u16,
+    /// Training step cap for --scale (untrained episodes with many predators run long).
+    #[arg(long, default_value_t = 200)]
+    max_steps: u32,
+    /// Where --scale writes its markdown table.
+    #[arg(long)]
+    out: Option<std::path::PathBuf>,
 }
 
 /// The one-line result of `train` and `launch`.
@@ -505,8 +521,11 @@ fn run() -> Result<()> {
             .map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
             println!("{}", serde_json::to_string(&s)?);
         }
-        Command::Bench(a) if a.ipc => launch::bench::bench_ipc(a.round_trips, a.episodes)?,
-        Command::Bench(a) => launch::bench::bench(&a.methods, a.episodes, a.runs, a.full)?,
+        Command::Bench(a) if a.scale => {
+            launch::bench::bench_scale(&a.predators, a.size, a.episodes.unwrap_or(20), a.max_steps, a.out.as_deref())?
+        }
+        Command::Bench(a) if a.ipc => launch::bench::bench_ipc(a.round_trips, a.episodes.unwrap_or(20_000))?,
+        Command::Bench(a) => launch::bench::bench(&a.methods, a.episodes.unwrap_or(20_000), a.runs, a.full)?,
         Command::BenchEcho { run_id } => launch::bench::ipc_echo(run_id)?,
     }
     Ok(())

@@ -40,7 +40,7 @@ fn max_plus_learns_as_ve_does_with_two_predators() {
     assert!(ve < 150.0, "VE: {ve}");
     assert!(mp < 150.0, "max-plus: {mp}");
     // Both attain the maximal payoff in every step (unit-tested in `agent::maxplus`), but they
-    // break tied optima differently, so the runs part ways: seeded, 20.85 (VE) and 37.1 here.
+    // break tied optima differently, so the seeded runs part ways after the first ties.
 }
 
 #[test]
