@@ -72,6 +72,24 @@ fn launch_equals_train_with_max_plus() {
 }
 
 #[test]
+fn launch_equals_train_with_8_and_16_predator_processes() {
+    // 10 and 18 processes on the machine's cores, coordinating by max-plus (VE would refuse
+    // at 16: its planned table is 5^16 entries a lane).
+    let small = [
+        "--set",
+        "learning.maximizer=\"max-plus\"",
+        "--set",
+        "world.width=8",
+        "--set",
+        "world.height=8",
+        "--set",
+        "schedule.train_max_steps=100",
+    ];
+    same_as_train_with("eq-8", "scq", "8", "20", 1, &small);
+    same_as_train_with("eq-16", "scq", "16", "10", 1, &small);
+}
+
+#[test]
 fn launch_equals_train_with_the_2006_updates() {
     // Three predators: agent 0 has two neighbours, so |Γ(0)| = 2 travels in the contributions.
     same_as_train_with("eq-agent-3", "scq", "3", "150", 1, &["--set", "learning.update=\"agent\""]);
