@@ -135,6 +135,8 @@ pub fn run(cfg: &CoordinatorProcessConfig) -> Result<(), String> {
         t.send(Endpoint::Agent(i), &Message::Topology(topology.clone())).map_err(|e| e.to_string())?;
     }
     let mut schedule = Schedule::new(cfg.run_id, cfg.seed, n, cfg.schedule.clone(), cfg.starts.clone());
+    schedule.set_default_order(crate::schedule::min_degree_order(&topology.scopes));
+    info!(order = ?schedule.order(), "elimination order");
     let mut wall_before = 0.0;
     if let Some(path) = cfg.checkpoint.resume_path("coordinator") {
         let c: CoordinatorCheckpoint =

@@ -37,7 +37,8 @@ pub struct ScheduleConfig {
     pub train_max_steps: u32,
     /// Number of last test points averaged for the final number (10).
     pub final_window: usize,
-    /// Elimination order (default: 0, 1, …, n−1, so owners of joint rules come first).
+    /// Elimination order (default: the min-degree order of the rules' member sets, computed once
+    /// the agents have said what they hold; see [`Schedule::set_default_order`]).
     pub elimination_order: Option<Vec<AgentId>>,
 }
 
@@ -111,6 +112,41 @@ impl ScheduleConfig {
     }
 }
 
+/// An elimination order by the min-degree heuristic on the graph of the agents' member sets
+/// (`scopes[k]`: those of agent k's rules)
+/// (two agents are adjacent when some rule involves both): repeatedly the agent with the
+/// fewest remaining neighbours (the lowest of equals), whose neighbours then become adjacent
+/// to each other. Agents that coordinate with everyone (the paper's rule sets, where every
+/// pair coordinates) or with no one keep the order 0, 1, …, n−1; on a star, the leaves go
+/// first and the tables stay over one agent instead of all leaves.
+pub fn min_degree_order(scopes: &[Vec<Vec<AgentId>>]) -> Vec<AgentId> {
+    let n = scopes.len();
+    let mut adjacent = vec![0u32; n];
+    for s in scopes.iter().flatten() {
+        let m = s.iter().fold(0u32, |m, &a| m | 1 << a);
+        for &a in s {
+            adjacent[a as usize] |= m & !(1 << a);
+        }
+    }
+    let mut left = if n >= 32 { u32::MAX } else { (1u32 << n) - 1 };
+    let mut order = Vec::with_capacity(n);
+    while left != 0 {
+        let next = (0..n)
+            .filter(|&a| left & (1 << a) != 0)
+            .min_by_key(|&a| ((adjacent[a] & left).count_ones(), a))
+            .unwrap_or(0);
+        let neighbours = adjacent[next] & left & !(1 << next);
+        for (a, adj) in adjacent.iter_mut().enumerate() {
+            if neighbours & (1 << a) != 0 {
+                *adj |= neighbours & !(1 << a);
+            }
+        }
+        left &= !(1 << next);
+        order.push(next as AgentId);
+    }
+    order
+}
+
 /// Where a schedule stands between two phases.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ScheduleProgress {
@@ -157,6 +193,19 @@ pub struct Schedule {
 }
 
 impl Schedule {
+    /// The elimination order to use unless the configuration names one (the coordinator
+    /// computes it from the agents' member sets before the first phase).
+    pub fn set_default_order(&mut self, order: Vec<AgentId>) {
+        if self.cfg.elimination_order.is_none() && order.len() == self.agents {
+            self.order = order;
+        }
+    }
+
+    /// The elimination order of the phases.
+    pub fn order(&self) -> &[AgentId] {
+        &self.order
+    }
+
     /// A schedule for `agents` agents testing on `starts`.
     pub fn new(run_id: u64, seed: u64, agents: usize, cfg: ScheduleConfig, starts: Vec<StartConfig>) -> Self {
         Self::new_part(run_id, seed, agents, cfg, starts, 0)
@@ -417,5 +466,29 @@ impl Schedule {
     /// Where phase starts go.
     pub fn phase_targets(&self) -> Vec<Endpoint> {
         std::iter::once(Endpoint::Env).chain((0..self.agents as AgentId).map(Endpoint::Agent)).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn min_degree_keeps_the_paper_order_and_puts_the_leaves_of_a_star_first() {
+        let all_pairs = |n: u8| -> Vec<Vec<Vec<AgentId>>> {
+            (0..n).map(|i| std::iter::once(vec![i]).chain((i + 1..n).map(|j| vec![i, j])).collect()).collect()
+        };
+        assert_eq!(min_degree_order(&all_pairs(4)), vec![0, 1, 2, 3]);
+        let independent: Vec<Vec<Vec<AgentId>>> = (0..3).map(|i| vec![vec![i]]).collect();
+        assert_eq!(min_degree_order(&independent), vec![0, 1, 2]);
+        assert_eq!(min_degree_order(&[vec![vec![0, 1, 2]], vec![], vec![]]), vec![0, 1, 2]);
+        // Agent 0 coordinates with each of 1, 2, 3: eliminating 0 first would leave a table
+        // over all three; leaves first leave tables over one agent (with one leaf left, it and
+        // the centre tie).
+        let star = vec![vec![vec![0], vec![0, 1], vec![0, 2], vec![0, 3]], vec![vec![1]], vec![], vec![]];
+        assert_eq!(min_degree_order(&star), vec![1, 2, 0, 3]);
+        // A chain 3 - 1 - 0 - 2: an end first, then along it.
+        let chain = vec![vec![vec![0, 1], vec![0, 2]], vec![vec![1, 3]], vec![], vec![]];
+        assert_eq!(min_degree_order(&chain), vec![2, 0, 1, 3]);
     }
 }

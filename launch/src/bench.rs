@@ -517,7 +517,13 @@ pub struct ScaleRow {
 /// would build, training steps/s in one process, messages and bytes per step. Training
 /// episodes are capped at `max_steps` steps so that untrained many-predator episodes stay
 /// bounded. Writes the table to `out` (markdown) when given.
-pub fn bench_scale(predators: &[u8], size: u16, episodes: u64, max_steps: u32, out: Option<&std::path::Path>) -> Result<()> {
+pub fn bench_scale(
+    predators: &[u8],
+    size: u16,
+    episodes: u64,
+    max_steps: u32,
+    out: Option<&std::path::Path>,
+) -> Result<()> {
     use agent::learner::Maximizer;
     let mut rows = Vec::new();
     for &n in predators {

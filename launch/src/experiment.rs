@@ -104,7 +104,8 @@ impl InProcess {
             })
             .collect::<Result<Vec<_>>>()?;
         let env = EnvServer::try_new(id, cfg.world.clone(), cfg.seed, cfg.world.predators)?.with_first_run(first_run);
-        let schedule = Schedule::new_part(id, cfg.seed, cfg.world.predators as usize, schedule, starts, first_run);
+        let mut schedule = Schedule::new_part(id, cfg.seed, cfg.world.predators as usize, schedule, starts, first_run);
+        schedule.set_default_order(coordinator::schedule::min_degree_order(&topo.scopes));
         Ok(InProcess { env, agents, schedule, compiled, router: Router::new() })
     }
 
