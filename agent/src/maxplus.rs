@@ -41,7 +41,7 @@ use protocol::{
 };
 use rand_chacha::ChaCha8Rng;
 
-use crate::ve::{LowestAction, TieBreak, Topology};
+use crate::ve::{BestAction, LowestAction, TieBreak, TieStreams, Topology};
 
 /// The most iterations of one decision (each agent keeps its action of every iteration).
 pub const MAX_ITERATIONS: u32 = 100_000;
@@ -137,10 +137,8 @@ pub struct MaxPlus {
     /// Agent 0, per lane: the payoff of the chosen joint action.
     best_payoff: Vec<f64>,
     belief: Vec<f64>,
-    /// Per lane of the phase, the stream that breaks ties (empty: ties go to the lowest action).
-    tie_streams: Vec<ChaCha8Rng>,
-    /// The phase lane of each lane of the current step (empty: the same index).
-    step_lanes: Vec<u32>,
+    /// Per lane, the stream that breaks ties (none: ties go to the lowest action).
+    ties: TieStreams,
 }
 
 impl MaxPlus {
@@ -233,24 +231,20 @@ impl MaxPlus {
             decision: Vec::new(),
             best_payoff: Vec::new(),
             belief: Vec::new(),
-            tie_streams: Vec::new(),
-            step_lanes: Vec::new(),
+            ties: TieStreams::default(),
         })
     }
 
     /// Breaks ties in lane `l` with `streams[l]` from now on (one stream per lane of the phase;
     /// empty: ties go to the lowest action).
     pub fn set_tie_streams(&mut self, streams: Vec<ChaCha8Rng>) {
-        self.tie_streams = streams;
+        self.ties = TieStreams::new(streams);
     }
 
     /// Says which lane of the phase each lane of the next step is (see
     /// [`crate::ve::Eliminator::set_step_lanes`]).
     pub fn set_step_lanes(&mut self, lane_ids: &[u32]) {
-        if !self.tie_streams.is_empty() {
-            self.step_lanes.clear();
-            self.step_lanes.extend_from_slice(lane_ids);
-        }
+        self.ties.set_step_lanes(lane_ids);
     }
 
     /// Takes the batch of conditioned payoff functions out, cleared (its buffers kept), to be
@@ -470,8 +464,7 @@ impl MaxPlus {
         for mu in &self.mu_now {
             self.belief.iter_mut().zip(&mu[l * ni..(l + 1) * ni]).for_each(|(b, x)| *b += x);
         }
-        let phase_lane = self.step_lanes.get(l).map_or(l, |&p| p as usize);
-        match self.tie_streams.get_mut(phase_lane) {
+        match self.ties.of_lane(l) {
             Some(stream) => argmax(&self.belief, stream),
             None => argmax(&self.belief, &mut LowestAction),
         }
@@ -493,8 +486,7 @@ impl MaxPlus {
                 self.belief.iter_mut().zip(&mu[l * ni..(l + 1) * ni]).for_each(|(b, x)| *b += x);
             }
         }
-        let phase_lane = self.step_lanes.get(l).map_or(l, |&p| p as usize);
-        match self.tie_streams.get_mut(phase_lane) {
+        match self.ties.of_lane(l) {
             Some(stream) => argmax(&self.belief, stream),
             None => argmax(&self.belief, &mut LowestAction),
         }
@@ -775,22 +767,11 @@ fn spanning_forest(n: usize, scopes: &[Vec<Vec<AgentId>>], me: AgentId) -> (Opti
 
 /// The best action of `values`, ties broken by `ties` (as VE breaks them).
 fn argmax<T: TieBreak>(values: &[f64], ties: &mut T) -> u8 {
-    let mut best_v = f64::NEG_INFINITY;
-    let mut best_a = 0u8;
-    let mut tied = 0u32;
+    let mut b = BestAction::new();
     for (a, &v) in values.iter().enumerate() {
-        if v > best_v {
-            best_v = v;
-            best_a = a as u8;
-            tied = 1;
-        } else if v == best_v {
-            tied += 1;
-            if ties.take_tie(tied) {
-                best_a = a as u8;
-            }
-        }
+        b.offer(a as u8, v, ties);
     }
-    best_a
+    b.action
 }
 
 #[cfg(test)]

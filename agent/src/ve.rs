@@ -205,6 +205,65 @@ impl TieBreak for ChaCha8Rng {
     }
 }
 
+/// The running best of a maximisation over actions, with how many actions tie with it, so
+/// that `ties` picks uniformly among equals (the lowest with [`LowestAction`]).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct BestAction {
+    pub(crate) value: f64,
+    pub(crate) action: u8,
+    tied: u32,
+}
+
+impl BestAction {
+    pub(crate) fn new() -> BestAction {
+        BestAction { value: f64::NEG_INFINITY, action: 0, tied: 0 }
+    }
+
+    /// Considers action `a` worth `v`.
+    #[inline(always)]
+    pub(crate) fn offer<T: TieBreak>(&mut self, a: u8, v: f64, ties: &mut T) {
+        if v > self.value {
+            self.value = v;
+            self.action = a;
+            self.tied = 1;
+        } else if v == self.value {
+            self.tied += 1;
+            if ties.take_tie(self.tied) {
+                self.action = a;
+            }
+        }
+    }
+}
+
+/// The tie-breaking streams of a phase's lanes (`learning.ties = random`), shared by VE and
+/// max-plus: one per lane of the phase, and which phase lane each lane of the current step is.
+#[derive(Clone, Debug, Default)]
+pub struct TieStreams {
+    streams: Vec<ChaCha8Rng>,
+    step_lanes: Vec<u32>,
+}
+
+impl TieStreams {
+    /// One stream per lane of the phase (empty: ties go to the lowest action).
+    pub fn new(streams: Vec<ChaCha8Rng>) -> TieStreams {
+        TieStreams { streams, step_lanes: Vec::new() }
+    }
+
+    /// The phase lanes of the next step's lanes (a step carries only the lanes still running).
+    pub fn set_step_lanes(&mut self, lane_ids: &[u32]) {
+        if !self.streams.is_empty() {
+            self.step_lanes.clear();
+            self.step_lanes.extend_from_slice(lane_ids);
+        }
+    }
+
+    /// The stream of the step's lane `l`, if ties are random.
+    pub fn of_lane(&mut self, l: usize) -> Option<&mut ChaCha8Rng> {
+        let phase_lane = self.step_lanes.get(l).map_or(l, |&p| p as usize);
+        self.streams.get_mut(phase_lane)
+    }
+}
+
 /// Computes `max_{a_me}` of the sum of `factors` (each a scope and a row-major table) and the
 /// conditional strategy. Returns the remaining scope; writes its table to `values` and the best
 /// action per entry to `best` (both appended). `ties` chooses among equally good actions.
@@ -322,27 +381,16 @@ fn eliminate_with<T: TieBreak>(
         for (f, b) in base.iter_mut().enumerate() {
             *b = (0..rest_agents.len()).map(|k| x[k] as usize * rest_stride[f][k]).sum();
         }
-        let mut best_v = f64::NEG_INFINITY;
-        let mut best_a = 0u8;
-        let mut tied = 0u32;
+        let mut b = BestAction::new();
         for a in 0..n_me {
             let mut v = 0.0;
             for (f, (_, table)) in factors.iter().enumerate() {
                 v += table[base[f] + a * me_stride[f]];
             }
-            if v > best_v {
-                best_v = v;
-                best_a = a as u8;
-                tied = 1;
-            } else if v == best_v {
-                tied += 1;
-                if ties.take_tie(tied) {
-                    best_a = a as u8;
-                }
-            }
+            b.offer(a as u8, v, ties);
         }
-        values.push(best_v);
-        best.push(best_a);
+        values.push(b.value);
+        best.push(b.action);
         // Advance the row-major counter over the remaining scope (last agent fastest).
         for k in (0..rest_agents.len()).rev() {
             x[k] += 1;
@@ -370,27 +418,16 @@ fn maximise_rows<T: TieBreak>(
     ties: &mut T,
 ) {
     for x in 0..n_rest {
-        let mut best_v = f64::NEG_INFINITY;
-        let mut best_a = 0u8;
-        let mut tied = 0u32;
+        let mut b = BestAction::new();
         for a in 0..n_me {
             let mut v = 0.0;
             for ((_, table), (&st_me, &st_rest)) in factors.iter().zip(me_stride.iter().zip(rest_stride)) {
                 v += table[x * st_rest + a * st_me];
             }
-            if v > best_v {
-                best_v = v;
-                best_a = a as u8;
-                tied = 1;
-            } else if v == best_v {
-                tied += 1;
-                if ties.take_tie(tied) {
-                    best_a = a as u8;
-                }
-            }
+            b.offer(a as u8, v, ties);
         }
-        values.push(best_v);
-        best.push(best_a);
+        values.push(b.value);
+        best.push(b.action);
     }
 }
 
@@ -431,10 +468,8 @@ pub struct Eliminator {
     scratch_values: Vec<f64>,
     hold: bool,
     held: Vec<Envelope>,
-    /// Per lane of the phase, the stream that breaks ties (empty: ties go to the lowest action).
-    tie_streams: Vec<ChaCha8Rng>,
-    /// The phase lane of each lane of the current step (empty: the same index).
-    step_lanes: Vec<u32>,
+    /// Per lane, the stream that breaks ties (none: ties go to the lowest action).
+    ties: TieStreams,
 }
 
 impl Eliminator {
@@ -463,24 +498,20 @@ impl Eliminator {
             scratch_values: Vec::new(),
             hold: false,
             held: Vec::new(),
-            tie_streams: Vec::new(),
-            step_lanes: Vec::new(),
+            ties: TieStreams::default(),
         })
     }
 
     /// Breaks ties in lane `l` with `streams[l]` from now on (one stream per lane of the phase;
     /// empty: ties go to the lowest action).
     pub fn set_tie_streams(&mut self, streams: Vec<ChaCha8Rng>) {
-        self.tie_streams = streams;
+        self.ties = TieStreams::new(streams);
     }
 
     /// Says which lane of the phase each lane of the next step is (the steps of a phase carry
     /// only the lanes still running), so that every lane breaks its ties with its own stream.
     pub fn set_step_lanes(&mut self, lane_ids: &[u32]) {
-        if !self.tie_streams.is_empty() {
-            self.step_lanes.clear();
-            self.step_lanes.extend_from_slice(lane_ids);
-        }
+        self.ties.set_step_lanes(lane_ids);
     }
 
     /// Refuses a phase of `lanes` lanes whose elimination tables would exceed
@@ -711,8 +742,7 @@ impl Eliminator {
                 }
             }
             self.scratch_values.clear();
-            let phase_lane = self.step_lanes.get(l).map_or(l, |&p| p as usize);
-            let rest = match self.tie_streams.get_mut(phase_lane) {
+            let rest = match self.ties.of_lane(l) {
                 Some(stream) => {
                     eliminate(self.me, &self.actions, &mine, &mut self.scratch_values, &mut self.best, stream)
                 }
