@@ -470,13 +470,23 @@ pub struct Eliminator {
     held: Vec<Envelope>,
     /// Per lane, the stream that breaks ties (none: ties go to the lowest action).
     ties: TieStreams,
+    /// The plan exchanges nothing (no rule of mine is shared, none of others has me): each
+    /// lane is a local maximisation (see [`Eliminator::eliminate_alone`]).
+    alone: bool,
 }
 
 impl Eliminator {
     /// An eliminator for agent `me` with elimination `order` (a permutation of all agents).
     pub fn new(me: AgentId, topology: &Topology, order: &[AgentId]) -> Result<Eliminator, String> {
         let plan = topology.plan(order)?.swap_remove(me as usize);
+        let alone = plan.local_to.is_empty()
+            && plan.local_from.is_empty()
+            && plan.bundle_from.is_empty()
+            && plan.bundle_to.is_none()
+            && plan.scope.is_empty()
+            && plan.actions_to.is_empty();
         Ok(Eliminator {
+            alone,
             me,
             actions: topology.actions.clone(),
             order: order.to_vec(),
@@ -702,6 +712,10 @@ impl Eliminator {
         {
             return;
         }
+        if self.alone && self.eliminate_alone() {
+            self.state = VeState::Decided;
+            return;
+        }
         let lanes = self.active.len();
         let mut forward: FactorBatch = out.spares.take();
         forward.clear();
@@ -788,6 +802,52 @@ impl Eliminator {
             out.spares.give(forward);
         }
         self.try_decide(out);
+    }
+
+    /// An agent that exchanges nothing (an independent learner's): per lane, the best of my
+    /// actions for the sum of my factors over me alone, summed and tie-broken exactly as
+    /// [`eliminate`] does, without building the forward batch that nobody would get. False
+    /// (nothing changed) if some lane has a factor over other agents: the general path then
+    /// handles it.
+    fn eliminate_alone(&mut self) -> bool {
+        let me = self.me;
+        let n_me = self.actions[me as usize] as usize;
+        let Eliminator { own, scratch_values: sum, .. } = self;
+        if !own.factors.iter().all(|h| h.len == 0 || (h.len == 1 && h.scope[0] == me)) {
+            return false;
+        }
+        self.strategy_scope.clear();
+        self.strategy_offset.clear();
+        self.best.clear();
+        for l in 0..self.active.len() {
+            self.strategy_offset.push(self.best.len() as u32);
+            self.strategy_scope.push(Scope::default());
+            if !self.active[l] {
+                self.best.push(0);
+                continue;
+            }
+            let mut constant = own.constants[l];
+            sum.clear();
+            sum.resize(n_me, 0.0);
+            for h in own.lane(l) {
+                if h.len == 0 {
+                    constant += own.values[h.offset as usize];
+                } else {
+                    for (s, &v) in sum.iter_mut().zip(own.table(h, n_me)) {
+                        *s += v;
+                    }
+                }
+            }
+            let mut b = BestAction::new();
+            match self.ties.of_lane(l) {
+                Some(stream) => sum.iter().enumerate().for_each(|(a, &v)| b.offer(a as u8, v, stream)),
+                None => sum.iter().enumerate().for_each(|(a, &v)| b.offer(a as u8, v, &mut LowestAction)),
+            }
+            self.best.push(b.action);
+            self.assignment[l][me as usize] = b.action;
+            self.payoff[l] = constant + b.value;
+        }
+        true
     }
 
     fn try_decide(&mut self, out: &mut Outbox) {
