@@ -98,6 +98,43 @@ struct Lane {
     own_share: f64,
 }
 
+impl Lane {
+    const BLANK: Lane = Lane {
+        run: 0,
+        learn: Learn::Nothing,
+        act: false,
+        reward: 0.0,
+        greedy: NO_ACTION,
+        executed: NO_ACTION,
+        q_current: [0.0; MAX_AGENTS],
+        q_next: [0.0; MAX_AGENTS],
+        delta: [0.0; MAX_AGENTS],
+        active_start: 0,
+        active_end: 0,
+        own_edges: 0,
+        own_share: 0.0,
+    };
+
+    /// A blank lane of `run`, as far as its first `agents` entries are read.
+    #[inline]
+    fn reset(&mut self, run: u16, agents: usize) {
+        let b = Lane::BLANK;
+        self.run = run;
+        self.learn = b.learn;
+        self.act = b.act;
+        self.reward = b.reward;
+        self.greedy = b.greedy;
+        self.executed = b.executed;
+        self.q_current[..agents].fill(0.0);
+        self.q_next[..agents].fill(0.0);
+        self.delta[..agents].fill(0.0);
+        self.active_start = b.active_start;
+        self.active_end = b.active_end;
+        self.own_edges = b.own_edges;
+        self.own_share = b.own_share;
+    }
+}
+
 impl protocol::Node for Agent {
     type Error = AgentError;
     fn on(&mut self, msg: &mut Message, out: &mut Outbox) -> Result<(), AgentError> {
@@ -535,23 +572,13 @@ impl Agent {
             }));
         }
         self.lane_ids.clone_from(&m.lane_ids);
-        let blank = |run: u16| Lane {
-            run,
-            learn: Learn::Nothing,
-            act: false,
-            reward: 0.0,
-            greedy: NO_ACTION,
-            executed: NO_ACTION,
-            q_current: [0.0; MAX_AGENTS],
-            q_next: [0.0; MAX_AGENTS],
-            delta: [0.0; MAX_AGENTS],
-            active_start: 0,
-            active_end: 0,
-            own_edges: 0,
-            own_share: 0.0,
-        };
-        self.lanes.clear();
-        self.lanes.extend(m.lane_ids.iter().map(|&l| blank(self.lane_runs[l as usize])));
+        // Lanes are reused step after step: only the entries of the agents there are need
+        // resetting (members are agents), not all MAX_AGENTS of each array.
+        let n = self.topology.agents();
+        self.lanes.resize(m.lane_ids.len(), Lane::BLANK);
+        for (lane, &l) in self.lanes.iter_mut().zip(&m.lane_ids) {
+            lane.reset(self.lane_runs[l as usize], n);
+        }
         self.cur_buckets.clear();
         self.cur_buckets.resize(m.lanes.len() * self.npat(), NO_BUCKET);
         self.header = m.header;
