@@ -447,15 +447,38 @@ impl CompiledRules {
         &self.groups[self.group_start[b] as usize..self.group_start[b + 1] as usize]
     }
 
+    /// Like [`CompiledRules::for_each_active`], for the rules that have `member` among their
+    /// members only (the other groups are skipped before their entry is computed).
+    #[inline]
+    pub fn for_each_active_with(&self, buckets: &[u32], joint: &[u8], member: AgentId, f: impl FnMut(usize, &Scope)) {
+        self.for_each_active_where(buckets, joint, |s| s.contains(member), f);
+    }
+
     /// Calls `f(rule)` for every rule of `buckets` whose action context holds in `joint`.
     #[inline]
-    pub fn for_each_active(&self, buckets: &[u32], joint: &[u8], mut f: impl FnMut(usize, &Scope)) {
+    pub fn for_each_active(&self, buckets: &[u32], joint: &[u8], f: impl FnMut(usize, &Scope)) {
+        self.for_each_active_where(buckets, joint, |_| true, f);
+    }
+
+    /// Calls `f(rule)` for every rule of `buckets` whose action context holds in `joint` and
+    /// whose member set passes `keep` (in bucket, group, rule order).
+    #[inline(always)]
+    fn for_each_active_where(
+        &self,
+        buckets: &[u32],
+        joint: &[u8],
+        keep: impl Fn(&Scope) -> bool,
+        mut f: impl FnMut(usize, &Scope),
+    ) {
         for &b in buckets {
             if b == NO_BUCKET {
                 continue;
             }
             for g in self.bucket_groups(b) {
                 let scope = &self.scopes[g.scope as usize];
+                if !keep(scope) {
+                    continue;
+                }
                 let e = scope.index_of(&self.actions, joint);
                 if g.complete {
                     f(g.start as usize + e, scope);

@@ -634,7 +634,7 @@ impl Eliminator {
             for l in 0..lanes {
                 for h in local.lane(l) {
                     let scope = h.agents();
-                    let len = Scope::from_sorted(scope).table_len(&self.actions);
+                    let len: usize = scope.iter().map(|&a| self.actions[a as usize] as usize).product();
                     let table = local.table(h, len);
                     let first = scope.iter().copied().min_by_key(|&a| self.position(a));
                     match first.and_then(|f| self.local_to.iter().position(|&t| t == f)) {
@@ -744,7 +744,7 @@ impl Eliminator {
                 }
                 for h in batch.lane(l) {
                     let scope = h.agents();
-                    let len = Scope::from_sorted(scope).table_len(&self.actions);
+                    let len: usize = scope.iter().map(|&a| self.actions[a as usize] as usize).product();
                     let table = batch.table(h, len);
                     if scope.contains(&self.me) {
                         mine.push((scope, table));

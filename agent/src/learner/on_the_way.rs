@@ -57,11 +57,7 @@ impl Agent {
                     }
                     joint[self.me as usize] = b;
                     let mut q = 0.0;
-                    rules.for_each_active(buckets, &joint, |r, s| {
-                        if s.contains(to) {
-                            q += values[r] / s.len as f64;
-                        }
-                    });
+                    rules.for_each_active_with(buckets, &joint, to, |r, s| q += values[r] / s.len as f64);
                     table.push(q);
                 }
                 batch.push(scope.as_slice(), table);
@@ -86,10 +82,8 @@ impl Agent {
             let mut q_next = 0.0;
             if lane.learn == Learn::Bootstrap {
                 let values = &self.tables[lane.run as usize];
-                rules.for_each_active(&self.cur_buckets[l * np..(l + 1) * np], &joint, |r, s| {
-                    if s.contains(self.me) {
-                        q_next += values[r] / s.len as f64;
-                    }
+                rules.for_each_active_with(&self.cur_buckets[l * np..(l + 1) * np], &joint, self.me, |r, s| {
+                    q_next += values[r] / s.len as f64
                 });
             }
             for c in self.got_on_the_way.iter() {
