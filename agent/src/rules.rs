@@ -394,6 +394,11 @@ impl CompiledRules {
         self.entry.is_empty()
     }
 
+    /// Whether some rule's state context mentions `feature`.
+    pub fn reads(&self, feature: Feature) -> bool {
+        self.patterns.iter().any(|p| p.features.iter().any(|&(slot, _)| slot == feature.slot()))
+    }
+
     /// Number of patterns (the most buckets one observation can match).
     pub fn patterns(&self) -> usize {
         self.patterns.len()

@@ -116,6 +116,14 @@ impl Observation {
 
     /// The feature vector rules condition on.
     pub fn features(&self, grid: Grid, radius: u32) -> FeatureVec {
+        self.features_for(grid, Some(radius))
+    }
+
+    /// The feature vector, with [`Feature::Coordinated`] computed only given a coordination
+    /// radius (it is [`NO_VALUE`] without one): for rule sets that never read it, it is the
+    /// dearest feature to compute.
+    #[inline]
+    pub fn features_for(&self, grid: Grid, coordination_radius: Option<u32>) -> FeatureVec {
         let mut f = [NO_VALUE; FEATURE_SLOTS];
         f[Feature::Prey.slot()] = grid.offset_index(self.prey);
         for j in 0..self.predators {
@@ -123,7 +131,9 @@ impl Observation {
                 f[Feature::Predator(j).slot()] = grid.offset_index(self.others[j as usize]);
             }
         }
-        f[Feature::Coordinated.slot()] = self.coordinated(grid, radius) as u16;
+        if let Some(radius) = coordination_radius {
+            f[Feature::Coordinated.slot()] = self.coordinated(grid, radius) as u16;
+        }
         f
     }
 }

@@ -151,7 +151,8 @@ pub struct Agent {
     first_run: u16,
     run_id: u64,
     world: WorldConfig,
-    radius: u32,
+    /// The coordination radius, if some rule reads [`protocol::Feature::Coordinated`].
+    radius: Option<u32>,
     learn: LearnConfig,
     behaviour: Behaviour,
     topology: Topology,
@@ -273,7 +274,10 @@ impl Agent {
             first_run,
             run_id,
             world,
-            radius,
+            radius: match &behaviour {
+                Behaviour::Rules(c) if c.reads(protocol::Feature::Coordinated) => Some(radius),
+                _ => None,
+            },
             learn,
             behaviour,
             got_decisions: vec![None; decision_from.len()],
@@ -646,7 +650,7 @@ impl Agent {
             lane.active_end = self.active_rules.len() as u32;
             let buckets = &mut self.cur_buckets[l * np..(l + 1) * np];
             if lo.act {
-                let features = lo.obs.features(grid, self.radius);
+                let features = lo.obs.features_for(grid, self.radius);
                 rules.matching(&features, buckets);
                 rules.condition_into(buckets, &self.tables[lane.run as usize], &mut local, &mut self.scratch);
             } else {
