@@ -12,7 +12,7 @@ use protocol::{FactorBatch, Observation, Offset, WorldConfig, MAX_AGENTS};
 fn scq_rules(me: u8) -> CompiledRules {
     let world = WorldConfig::default();
     let set = paper_rules(Method::Scq, &world, &RuleConfig::default(), me).expect("paper rules");
-    CompiledRules::compile(me, &set, &[5, 5], world.grid()).expect("compiled rules")
+    CompiledRules::compile(me, &set, &[5, 5], &world.view()).expect("compiled rules")
 }
 
 /// A coordinated state: the prey next to agent 0, agent 1 two cells away.

@@ -10,7 +10,7 @@
 //! Joint rules of a pair are owned by its lower-numbered predator; with more than two
 //! predators `scq` has them for every pair.
 
-use protocol::{AgentId, Feature, Grid, Observation, Offset, WorldConfig, NUM_ACTIONS};
+use protocol::{AgentId, Feature, Grid, Observation, Offset, View, WorldConfig, NUM_ACTIONS};
 use serde::{Deserialize, Serialize};
 
 use crate::rules::{RuleSet, ValueRule};
@@ -181,33 +181,99 @@ fn joint_actions(agents: &[AgentId]) -> Vec<Vec<(AgentId, u8)>> {
     out
 }
 
-fn full_state(obs: &Observation, grid: Grid) -> Vec<(Feature, u16)> {
-    let mut s = vec![(Feature::Prey, grid.offset_index(obs.prey))];
+fn full_state(obs: &Observation, view: &View) -> Vec<(Feature, u16)> {
+    let mut s = vec![(Feature::Prey, view.value(obs.prey))];
     for j in 0..obs.predators {
         if j != obs.me {
-            s.push((Feature::Predator(j), grid.offset_index(obs.others[j as usize])));
+            s.push((Feature::Predator(j), view.value(obs.others[j as usize])));
         }
     }
     s
 }
 
+/// Every state context over the whole observation that predator `me` can have, calling `f`
+/// with it: with full observation one per observation (in [`for_each_state`]'s order); through
+/// a view radius one per distinct feature vector (the prey's and the others' values, the
+/// visible ones on distinct cells), enumerated over the view's values directly.
+fn for_each_full_state(world: &WorldConfig, me: AgentId, view: &View, mut f: impl FnMut(Vec<(Feature, u16)>)) {
+    if view.radius().is_none() {
+        return for_each_state(world, me, |obs| f(full_state(obs, view)));
+    }
+    let centre = view.value(Offset::default());
+    let visible_end = view.value_count_visible();
+    let values: Vec<u16> = (0..view.domain() as u16).filter(|&v| v != centre).collect();
+    let features: Vec<Feature> = std::iter::once(Feature::Prey)
+        .chain((0..world.predators).filter(|&j| j != me).map(Feature::Predator))
+        .collect();
+    fn rec(
+        k: usize,
+        features: &[Feature],
+        values: &[u16],
+        visible_end: u16,
+        state: &mut Vec<(Feature, u16)>,
+        f: &mut dyn FnMut(Vec<(Feature, u16)>),
+    ) {
+        if k == features.len() {
+            f(state.clone());
+            return;
+        }
+        for &v in values {
+            // Two things on one visible cell cannot be; in one direction beyond the view they can.
+            if v < visible_end && state.iter().any(|&(_, u)| u == v) {
+                continue;
+            }
+            state.push((features[k], v));
+            rec(k + 1, features, values, visible_end, state, f);
+            state.pop();
+        }
+    }
+    rec(0, &features, &values, visible_end, &mut Vec::new(), &mut f);
+}
+
+/// The distinct values `offsets` take through `view`, in first-seen order.
+fn distinct_values(view: &View, offsets: impl IntoIterator<Item = Offset>) -> Vec<u16> {
+    let mut seen = std::collections::HashSet::new();
+    offsets.into_iter().map(|o| view.value(o)).filter(|&v| seen.insert(v)).collect()
+}
+
+/// The (prey, other) feature values of the coordinated states of a pair through `view`, each
+/// once, in [`coordinated_pairs`]' order (with full observation: its offsets' indices).
+fn coordinated_values(view: &View, radius: u32) -> Vec<(u16, u16)> {
+    let mut seen = std::collections::HashSet::new();
+    coordinated_pairs(view.grid(), radius)
+        .into_iter()
+        .map(|(p, q)| (view.value(p), view.value(q)))
+        .filter(|&pq| seen.insert(pq))
+        .collect()
+}
+
 /// The rules agent `me` owns under `method` (empty for the manual policy).
 pub fn paper_rules(method: Method, world: &WorldConfig, rc: &RuleConfig, me: AgentId) -> Result<RuleSet, String> {
     let grid = world.grid();
+    let view = world.view();
     let n = world.predators;
     let v = rc.initial_value;
-    let cells = grid.cells() as f64;
-    let states_full = (1..n as u32).fold(cells - 1.0, |acc, k| acc * (cells - 1.0 - k as f64));
+    // Values an offset feature takes besides the observer's own cell: the grid's other cells,
+    // or through a view radius the visible ones and the directions beyond.
+    let others = view.domain() as f64 - 1.0;
+    let states_full = match view.radius() {
+        None => (1..n as u32).fold(others, |acc, k| acc * (others - k as f64)),
+        Some(_) => others.powi(n as i32),
+    };
+    if method == Method::Hybrid && view.radius().is_some() {
+        return Err("the §4 hybrid needs full observation (world.view_radius is set)".into());
+    }
     // Counted before anything is built, so that a size that would not fit is refused at once.
     let scq_pairs = match method {
-        Method::Scq => coordinated_pairs(grid, rc.coordination_radius).len() as f64,
-        _ => 0.0,
+        Method::Scq => coordinated_values(&view, rc.coordination_radius),
+        _ => Vec::new(),
     };
     let estimate = match method {
         Method::Il | Method::Dvf | Method::Hybrid => states_full * NUM_ACTIONS as f64,
         Method::Mdp if me == 0 => states_full * (NUM_ACTIONS as f64).powi(n as i32),
         Method::Scq => {
-            (cells - 1.0) * NUM_ACTIONS as f64 + (n - 1 - me) as f64 * scq_pairs * (NUM_ACTIONS * NUM_ACTIONS) as f64
+            others * NUM_ACTIONS as f64
+                + (n - 1 - me) as f64 * scq_pairs.len() as f64 * (NUM_ACTIONS * NUM_ACTIONS) as f64
         }
         _ => 0.0,
     };
@@ -223,24 +289,20 @@ pub fn paper_rules(method: Method, world: &WorldConfig, rc: &RuleConfig, me: Age
     match method {
         Method::Manual => {}
         Method::Scq => {
-            for p in valid_offsets(grid) {
+            for p in distinct_values(&view, valid_offsets(grid)) {
                 for a in 0..NUM_ACTIONS as u8 {
-                    let mut state = vec![(Feature::Prey, grid.offset_index(p))];
+                    let mut state = vec![(Feature::Prey, p)];
                     if rc.individual_rules == IndividualRules::Uncoordinated {
                         state.push((Feature::Coordinated, 0));
                     }
                     rules.push(ValueRule { state, actions: vec![(me, a)], value: v });
                 }
             }
-            let pairs = coordinated_pairs(grid, rc.coordination_radius);
             for j in me + 1..n {
-                for &(p, q) in &pairs {
+                for &(p, q) in &scq_pairs {
                     for acts in joint_actions(&[me, j]) {
                         rules.push(ValueRule {
-                            state: vec![
-                                (Feature::Prey, grid.offset_index(p)),
-                                (Feature::Predator(j), grid.offset_index(q)),
-                            ],
+                            state: vec![(Feature::Prey, p), (Feature::Predator(j), q)],
                             actions: acts,
                             value: v,
                         });
@@ -249,9 +311,9 @@ pub fn paper_rules(method: Method, world: &WorldConfig, rc: &RuleConfig, me: Age
             }
         }
         Method::Il | Method::Dvf => {
-            for_each_state(world, me, |obs| {
+            for_each_full_state(world, me, &view, |state| {
                 for a in 0..NUM_ACTIONS as u8 {
-                    rules.push(ValueRule { state: full_state(obs, grid), actions: vec![(me, a)], value: v });
+                    rules.push(ValueRule { state: state.clone(), actions: vec![(me, a)], value: v });
                 }
             });
         }
@@ -259,9 +321,9 @@ pub fn paper_rules(method: Method, world: &WorldConfig, rc: &RuleConfig, me: Age
             if me == 0 {
                 let all: Vec<AgentId> = (0..n).collect();
                 let joints = joint_actions(&all);
-                for_each_state(world, me, |obs| {
+                for_each_full_state(world, me, &view, |state| {
                     for acts in &joints {
-                        rules.push(ValueRule { state: full_state(obs, grid), actions: acts.clone(), value: v });
+                        rules.push(ValueRule { state: state.clone(), actions: acts.clone(), value: v });
                     }
                 });
             }
@@ -275,12 +337,12 @@ pub fn paper_rules(method: Method, world: &WorldConfig, rc: &RuleConfig, me: Age
                 if coordinated(obs) {
                     if me == 0 {
                         for acts in joint_actions(&[0, 1]) {
-                            rules.push(ValueRule { state: full_state(obs, grid), actions: acts, value: v });
+                            rules.push(ValueRule { state: full_state(obs, &view), actions: acts, value: v });
                         }
                     }
                 } else {
                     for a in 0..NUM_ACTIONS as u8 {
-                        rules.push(ValueRule { state: full_state(obs, grid), actions: vec![(me, a)], value: v });
+                        rules.push(ValueRule { state: full_state(obs, &view), actions: vec![(me, a)], value: v });
                     }
                 }
             });

@@ -13,7 +13,7 @@
 
 use std::collections::HashMap;
 
-use protocol::{AgentId, FactorBatch, Feature, FeatureVec, Grid, NO_VALUE};
+use protocol::{AgentId, FactorBatch, Feature, FeatureVec, View, NO_VALUE};
 use serde::{Deserialize, Serialize};
 
 /// A problem in a rule set; says which rule and what.
@@ -220,8 +220,8 @@ pub struct CompiledRules {
 
 impl CompiledRules {
     /// Compiles `set` owned by `owner`, validating every rule against the agents' action counts
-    /// and the grid (for feature domains).
-    pub fn compile(owner: AgentId, set: &RuleSet, actions: &[u8], grid: Grid) -> Result<CompiledRules, RuleError> {
+    /// and the owner's view of the grid (for feature domains).
+    pub fn compile(owner: AgentId, set: &RuleSet, actions: &[u8], view: &View) -> Result<CompiledRules, RuleError> {
         let agents = actions.len();
         // Validate and normalise each rule.
         struct Norm {
@@ -250,7 +250,7 @@ impl CompiledRules {
                         )));
                     }
                 }
-                let domain = f.domain(grid);
+                let domain = f.domain(view);
                 if v as u32 >= domain {
                     return Err(RuleError::FeatureValue { rule: r, feature: f.name(), value: v as u32, domain });
                 }
@@ -296,7 +296,7 @@ impl CompiledRules {
             });
             let mut key = 0u64;
             for &(f, v) in &n.features {
-                key = key * f.domain(grid) as u64 + v as u64;
+                key = key * f.domain(view) as u64 + v as u64;
             }
             let s = *scope_of.entry(n.scope).or_insert_with(|| {
                 scopes.push(n.scope);
@@ -317,7 +317,7 @@ impl CompiledRules {
                 let mut features = vec![(0usize, 0u64); fs.len()];
                 for (k, f) in fs.iter().enumerate().rev() {
                     features[k] = (f.slot(), mult);
-                    mult = mult.saturating_mul(f.domain(grid) as u64);
+                    mult = mult.saturating_mul(f.domain(view) as u64);
                 }
                 let index = if mult <= 1 << 22 {
                     KeyIndex::Dense(vec![NO_BUCKET; mult as usize])
@@ -570,8 +570,8 @@ mod tests {
     use super::*;
     use protocol::FEATURE_SLOTS;
 
-    fn grid() -> Grid {
-        Grid { width: 10, height: 10 }
+    fn grid() -> protocol::Grid {
+        protocol::Grid { width: 10, height: 10 }
     }
 
     #[test]
@@ -589,7 +589,7 @@ mod tests {
                 ValueRule { state: vec![], actions: vec![(1, 4)], value: 5.0 },
             ],
         };
-        let c = CompiledRules::compile(0, &set, &[5, 5], grid()).unwrap();
+        let c = CompiledRules::compile(0, &set, &[5, 5], &View::full(grid())).unwrap();
         assert_eq!(c.len(), 5);
         assert_eq!(c.members, vec![0, 1]);
         let mut f = [NO_VALUE; FEATURE_SLOTS];
@@ -612,13 +612,22 @@ mod tests {
     #[test]
     fn bad_rules_are_rejected_with_the_rule_index() {
         let bad = RuleSet { rules: vec![ValueRule { state: vec![], actions: vec![(2, 0)], value: 1.0 }] };
-        let e = CompiledRules::compile(0, &bad, &[5, 5], grid()).unwrap_err();
+        let e = CompiledRules::compile(0, &bad, &[5, 5], &View::full(grid())).unwrap_err();
         assert!(e.to_string().contains("rule 0"), "{e}");
         let bad = RuleSet { rules: vec![ValueRule { state: vec![], actions: vec![(0, 5)], value: 1.0 }] };
-        assert!(matches!(CompiledRules::compile(0, &bad, &[5, 5], grid()), Err(RuleError::UnknownAction { .. })));
+        assert!(matches!(
+            CompiledRules::compile(0, &bad, &[5, 5], &View::full(grid())),
+            Err(RuleError::UnknownAction { .. })
+        ));
         let bad = RuleSet { rules: vec![ValueRule { state: vec![], actions: vec![(0, 1), (0, 2)], value: 1.0 }] };
-        assert!(matches!(CompiledRules::compile(0, &bad, &[5, 5], grid()), Err(RuleError::DuplicateAgent { .. })));
+        assert!(matches!(
+            CompiledRules::compile(0, &bad, &[5, 5], &View::full(grid())),
+            Err(RuleError::DuplicateAgent { .. })
+        ));
         let bad = RuleSet { rules: vec![ValueRule { state: vec![(Feature::Prey, 100)], actions: vec![], value: 1.0 }] };
-        assert!(matches!(CompiledRules::compile(0, &bad, &[5, 5], grid()), Err(RuleError::FeatureValue { .. })));
+        assert!(matches!(
+            CompiledRules::compile(0, &bad, &[5, 5], &View::full(grid())),
+            Err(RuleError::FeatureValue { .. })
+        ));
     }
 }

@@ -56,7 +56,7 @@ impl AgentSetup {
             None => paper_rules(self.method()?, &self.world, &self.rules, self.me).map_err(AgentError::Config)?,
         };
         let actions = vec![NUM_ACTIONS as u8; self.world.predators as usize];
-        CompiledRules::compile(self.me, &set, &actions, self.world.grid())
+        CompiledRules::compile(self.me, &set, &actions, &self.world.view())
             .map_err(|e| AgentError::Config(format!("rules of agent {}: {e}", self.me)))
     }
 

@@ -126,7 +126,10 @@ impl Problem {
         let grid = Grid { width: 3, height: 3 };
         sets.iter()
             .enumerate()
-            .map(|(k, s)| CompiledRules::compile(k as AgentId, s, counts, grid).map_err(|e| format!("agent {k}: {e}")))
+            .map(|(k, s)| {
+                CompiledRules::compile(k as AgentId, s, counts, &protocol::View::full(grid))
+                    .map_err(|e| format!("agent {k}: {e}"))
+            })
             .collect()
     }
 

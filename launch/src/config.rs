@@ -140,6 +140,31 @@ impl ExperimentConfig {
         if self.rules.coordination_radius > 64 {
             return Err(protocol::ConfigError::new("rules.coordination_radius", "must be at most 64"));
         }
+        if let Some(view) = self.world.view_radius {
+            if method == Method::Hybrid {
+                return Err(protocol::ConfigError::new(
+                    "world.view_radius",
+                    "the §4 hybrid needs full observation; leave world.view_radius out",
+                ));
+            }
+            if method == Method::Scq && view < 2 * self.rules.coordination_radius {
+                return Err(protocol::ConfigError::new(
+                    "world.view_radius",
+                    format!(
+                        "{view} is less than twice rules.coordination_radius ({}): whether two predators are \
+                         coordinated (both within the radius of the prey) would depend on cells the predator \
+                         does not see",
+                        self.rules.coordination_radius
+                    ),
+                ));
+            }
+            if self.rule_file.is_some() {
+                return Err(protocol::ConfigError::new(
+                    "world.view_radius",
+                    "rule files give exact offsets; with a view radius use the generated rules",
+                ));
+            }
+        }
         if self.starts.file.is_none() && self.starts.count == 0 {
             return Err(protocol::ConfigError::new("starts.count", "must be at least 1"));
         }

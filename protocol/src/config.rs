@@ -88,6 +88,12 @@ pub struct WorldConfig {
     pub unsupported_reward: f64,
     /// Reward of every other predator in every other step (−0.5).
     pub step_reward: f64,
+    /// Partial observation: a predator's rules tell apart the prey's and the other predators'
+    /// cells only within this Manhattan distance, and see only a coarse direction beyond it
+    /// (see [`crate::View`]), so that rule sets stay bounded as the grid grows. Absent: full
+    /// observation (the paper's). Left out of written configurations when absent.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub view_radius: Option<u32>,
 }
 
 impl Default for WorldConfig {
@@ -105,6 +111,7 @@ impl Default for WorldConfig {
             collision_reward: -50.0,
             unsupported_reward: -5.0,
             step_reward: -0.5,
+            view_radius: None,
         }
     }
 }
@@ -113,6 +120,11 @@ impl WorldConfig {
     /// The grid of this world.
     pub fn grid(&self) -> Grid {
         Grid { width: self.width, height: self.height }
+    }
+
+    /// What a predator's rules see of this world (`view_radius`).
+    pub fn view(&self) -> crate::View {
+        crate::View::new(self.grid(), self.view_radius)
     }
 
     /// Checks every field; the error names the key (prefixed by `prefix`, e.g. `world.`).
@@ -138,6 +150,14 @@ impl WorldConfig {
                 key("prey_stay_probability"),
                 format!("{} is not a probability", self.prey_stay_probability),
             ));
+        }
+        if let Some(r) = self.view_radius {
+            if !(1..=(self.width.max(self.height) as u32)).contains(&r) {
+                return Err(ConfigError::new(
+                    key("view_radius"),
+                    format!("{r} is not in 1..={} (the larger side of the grid)", self.width.max(self.height)),
+                ));
+            }
         }
         for (k, v) in [
             ("capture_reward", self.capture_reward),

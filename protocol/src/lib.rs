@@ -18,7 +18,7 @@ pub mod wire;
 pub use config::{CaptureSupport, ConfigError, PenaltyReplacement, WorldConfig};
 pub use grid::{Action, Grid, Offset, Pos, NUM_ACTIONS};
 pub use message::*;
-pub use observation::{Feature, FeatureVec, Observation, FEATURE_SLOTS, NO_VALUE};
+pub use observation::{Feature, FeatureVec, Observation, View, FEATURE_SLOTS, NO_VALUE, VIEW_DIRECTIONS};
 pub use outbox::{Outbox, Spare, Spares};
 pub use router::{Flow, Node, RouteError, Router};
 

@@ -2,7 +2,10 @@
 //!
 //! A predator sees the prey and every other predator relative to itself. Rules condition on
 //! *features*: `prey` (the prey's offset), `pred<j>` (predator j's offset) and the derived
-//! boolean `coordinated`. Offsets are encoded by [`Grid::offset_index`].
+//! boolean `coordinated`. Offsets are encoded by the predator's [`View`]: with full observation
+//! (the paper's) by [`Grid::offset_index`]; with a view radius, the cells within it are told
+//! apart and everything beyond is only a coarse direction, so that the features' domains, and
+//! the rule sets over them, do not grow with the grid.
 
 use serde::{Deserialize, Serialize};
 
@@ -11,6 +14,106 @@ use crate::{AgentId, MAX_AGENTS};
 
 /// A value that a feature does not have (e.g. the observer's own `pred<self>` slot).
 pub const NO_VALUE: u16 = u16::MAX;
+
+/// How a predator's features encode offsets: every cell of the grid apart (full observation,
+/// the paper's), or only the cells within a Manhattan view radius, with anything farther
+/// reduced to one of four coarse directions (east, west, south, north of the observer, by the
+/// larger displacement; east and west win ties).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct View {
+    grid: Grid,
+    radius: Option<u32>,
+    /// With a radius: the feature value of every offset, by [`Grid::offset_index`].
+    value_of: Vec<u16>,
+    /// How many cells are within the view (all of them with full observation).
+    visible: u32,
+}
+
+/// Number of coarse directions a [`View`] tells apart beyond its radius.
+pub const VIEW_DIRECTIONS: u32 = 4;
+
+impl View {
+    /// The paper's full observation of `grid`.
+    pub fn full(grid: Grid) -> View {
+        View { grid, radius: None, value_of: Vec::new(), visible: grid.cells() as u32 }
+    }
+
+    /// A view of `grid` within Manhattan `radius` (`None`: full observation). The visible
+    /// cells keep their [`Grid::offset_index`] order.
+    pub fn new(grid: Grid, radius: Option<u32>) -> View {
+        let Some(r) = radius else { return View::full(grid) };
+        let mut value_of = vec![0u16; grid.cells()];
+        let mut visible = 0u32;
+        for i in 0..grid.cells() as u16 {
+            if Grid::manhattan(grid.offset_from_index(i)) <= r {
+                value_of[i as usize] = visible as u16;
+                visible += 1;
+            }
+        }
+        for i in 0..grid.cells() as u16 {
+            let off = grid.offset_from_index(i);
+            if Grid::manhattan(off) > r {
+                value_of[i as usize] = (visible + Self::direction(off)) as u16;
+            }
+        }
+        View { grid, radius, value_of, visible }
+    }
+
+    fn direction(off: Offset) -> u32 {
+        if off.dx.unsigned_abs() >= off.dy.unsigned_abs() {
+            if off.dx > 0 {
+                0
+            } else {
+                1
+            }
+        } else if off.dy > 0 {
+            2
+        } else {
+            3
+        }
+    }
+
+    /// The grid seen.
+    pub fn grid(&self) -> Grid {
+        self.grid
+    }
+
+    /// The view radius (`None`: full observation).
+    pub fn radius(&self) -> Option<u32> {
+        self.radius
+    }
+
+    /// The feature value of an offset of the grid.
+    #[inline]
+    pub fn value(&self, off: Offset) -> u16 {
+        let i = self.grid.offset_index(off);
+        if self.radius.is_none() {
+            i
+        } else {
+            self.value_of[i as usize]
+        }
+    }
+
+    /// How many values are visible cells (they come first; the directions follow).
+    pub fn value_count_visible(&self) -> u16 {
+        self.visible as u16
+    }
+
+    /// Whether an offset is within the view.
+    pub fn sees(&self, off: Offset) -> bool {
+        self.radius.is_none_or(|r| Grid::manhattan(off) <= r)
+    }
+
+    /// Number of values an offset feature takes: the visible cells, and with a radius the
+    /// directions beyond it.
+    pub fn domain(&self) -> u32 {
+        if self.visible == self.grid.cells() as u32 {
+            self.visible
+        } else {
+            self.visible + VIEW_DIRECTIONS
+        }
+    }
+}
 
 /// A feature a value rule can condition on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -37,10 +140,10 @@ impl Feature {
         }
     }
 
-    /// Number of values the feature takes on `grid`.
-    pub fn domain(self, grid: Grid) -> u32 {
+    /// Number of values the feature takes through `view`.
+    pub fn domain(self, view: &View) -> u32 {
         match self {
-            Feature::Prey | Feature::Predator(_) => grid.cells() as u32,
+            Feature::Prey | Feature::Predator(_) => view.domain(),
             Feature::Coordinated => 2,
         }
     }
@@ -114,21 +217,22 @@ impl Observation {
         (0..self.predators).any(|j| j != self.me && self.pair_coordinated(grid, self.me, j, radius))
     }
 
-    /// The feature vector rules condition on.
+    /// The feature vector rules condition on, with full observation.
     pub fn features(&self, grid: Grid, radius: u32) -> FeatureVec {
-        self.features_for(grid, Some(radius))
+        self.features_for(&View::full(grid), Some(radius))
     }
 
-    /// The feature vector, with [`Feature::Coordinated`] computed only given a coordination
-    /// radius (it is [`NO_VALUE`] without one): for rule sets that never read it, it is the
-    /// dearest feature to compute.
+    /// The feature vector through `view`, with [`Feature::Coordinated`] computed only given a
+    /// coordination radius (it is [`NO_VALUE`] without one): for rule sets that never read it,
+    /// it is the dearest feature to compute. `coordinated` is judged on the exact offsets.
     #[inline]
-    pub fn features_for(&self, grid: Grid, coordination_radius: Option<u32>) -> FeatureVec {
+    pub fn features_for(&self, view: &View, coordination_radius: Option<u32>) -> FeatureVec {
+        let grid = view.grid();
         let mut f = [NO_VALUE; FEATURE_SLOTS];
-        f[Feature::Prey.slot()] = grid.offset_index(self.prey);
+        f[Feature::Prey.slot()] = view.value(self.prey);
         for j in 0..self.predators {
             if j != self.me {
-                f[Feature::Predator(j).slot()] = grid.offset_index(self.others[j as usize]);
+                f[Feature::Predator(j).slot()] = view.value(self.others[j as usize]);
             }
         }
         if let Some(radius) = coordination_radius {

@@ -151,6 +151,8 @@ pub struct Agent {
     first_run: u16,
     run_id: u64,
     world: WorldConfig,
+    /// What my rules see of the world (`world.view_radius`).
+    view: protocol::View,
     /// The coordination radius, if some rule reads [`protocol::Feature::Coordinated`].
     radius: Option<u32>,
     learn: LearnConfig,
@@ -273,6 +275,7 @@ impl Agent {
             seed,
             first_run,
             run_id,
+            view: world.view(),
             world,
             radius: match &behaviour {
                 Behaviour::Rules(c) if c.reads(protocol::Feature::Coordinated) => Some(radius),
@@ -650,7 +653,7 @@ impl Agent {
             lane.active_end = self.active_rules.len() as u32;
             let buckets = &mut self.cur_buckets[l * np..(l + 1) * np];
             if lo.act {
-                let features = lo.obs.features_for(grid, self.radius);
+                let features = lo.obs.features_for(&self.view, self.radius);
                 rules.matching(&features, buckets);
                 rules.condition_into(buckets, &self.tables[lane.run as usize], &mut local, &mut self.scratch);
             } else {
