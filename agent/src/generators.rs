@@ -378,6 +378,32 @@ mod tests {
     }
 
     #[test]
+    fn with_a_view_radius_rule_counts_do_not_grow_with_the_grid() {
+        let rc = RuleConfig::default();
+        let counts = |n: u8, side: u16| -> Vec<usize> {
+            let w = WorldConfig { predators: n, width: side, height: side, view_radius: Some(4), ..Default::default() };
+            (0..n).map(|i| paper_rules(Method::Scq, &w, &rc, i).unwrap().len()).collect()
+        };
+        // Individual rules: the 41 cells of the radius-4 diamond and 4 directions, less the own
+        // cell, × 5 actions = 220. A pair's coordinated states through the view: the other
+        // within 2 (12 cells) with the prey on one of the other 39 visible cells or in one of
+        // the 4 directions (516), or the prey within 2 and the other within 2 of it but not of
+        // me (72): 588, × 25 joint actions.
+        let (individual, pair) = (220, 588 * 25);
+        assert_eq!(counts(4, 12), vec![individual + 3 * pair, individual + 2 * pair, individual + pair, individual]);
+        assert_eq!(counts(4, 30), counts(4, 12));
+        let sixteen = counts(16, 12);
+        assert_eq!(sixteen.iter().sum::<usize>(), 16 * individual + 120 * pair);
+        assert_eq!(sixteen.iter().sum::<usize>(), 1_767_520);
+        assert_eq!(counts(16, 40), sixteen);
+        // Independent learners see the prey and the other predator through the view: 44 values
+        // each, visible ones on distinct cells (44 · 43 + 4 shared directions) × 5 actions.
+        let w = WorldConfig { width: 20, height: 20, view_radius: Some(4), ..Default::default() };
+        assert_eq!(paper_rules(Method::Il, &w, &rc, 0).unwrap().len(), (44 * 43 + 4) * 5);
+        assert!(paper_rules(Method::Hybrid, &w, &rc, 0).unwrap_err().contains("full observation"));
+    }
+
+    #[test]
     fn scq_for_more_predators_has_rules_for_every_pair() {
         let w = WorldConfig { predators: 3, ..WorldConfig::default() };
         let rc = RuleConfig::default();

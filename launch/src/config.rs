@@ -267,6 +267,31 @@ mod tests {
     }
 
     #[test]
+    fn a_view_radius_is_checked_against_the_method_and_the_grid() {
+        let load = |kv: &[(&str, &str)]| {
+            let kv: Vec<(String, String)> = kv.iter().map(|(k, v)| (k.to_string(), v.to_string())).collect();
+            ExperimentConfig::load(None, &kv)
+        };
+        let e = load(&[("world.view_radius", "0")]).unwrap_err().to_string();
+        assert!(e.contains("world.view_radius") && e.contains("1..=10"), "{e}");
+        let e = load(&[("world.view_radius", "11")]).unwrap_err().to_string();
+        assert!(e.contains("world.view_radius"), "{e}");
+        let e = load(&[("world.view_radius", "3")]).unwrap_err().to_string();
+        assert!(e.contains("twice rules.coordination_radius"), "{e}");
+        let e = load(&[("world.view_radius", "4"), ("method", "\"hybrid\"")]).unwrap_err().to_string();
+        assert!(e.contains("full observation"), "{e}");
+        let e = load(&[("world.view_radius", "4"), ("rule_file", "\"rules.json\"")]).unwrap_err().to_string();
+        assert!(e.contains("rule files"), "{e}");
+        let ok = load(&[("world.view_radius", "4")]).unwrap();
+        assert_eq!(ok.world.view().domain(), 41 + protocol::VIEW_DIRECTIONS);
+        // Independent learners do not judge coordination: any radius of at least 1 will do.
+        assert!(load(&[("world.view_radius", "1"), ("method", "\"il\"")]).is_ok());
+        // Without it, the written configuration reads as before the option existed.
+        let text = toml::to_string(&ExperimentConfig::default()).unwrap();
+        assert!(!text.contains("view_radius"), "{text}");
+    }
+
+    #[test]
     fn the_paper_experiment_file_is_the_default() {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments/paper.toml");
         let cfg = ExperimentConfig::load(Some(&path), &[]).unwrap();

@@ -241,3 +241,73 @@ impl Observation {
         f
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn off(dx: i16, dy: i16) -> Offset {
+        Offset { dx, dy }
+    }
+
+    #[test]
+    fn full_view_is_the_grid_index() {
+        let g = Grid { width: 10, height: 10 };
+        let v = View::full(g);
+        assert_eq!(v.domain(), 100);
+        for i in 0..100u16 {
+            assert_eq!(v.value(g.offset_from_index(i)), i);
+        }
+        // A radius that covers the whole grid sees every cell apart, with no directions.
+        assert_eq!(View::new(g, Some(10)).domain(), 100);
+    }
+
+    #[test]
+    fn a_view_tells_cells_apart_within_its_radius_and_directions_beyond() {
+        for side in [12u16, 20, 64] {
+            let g = Grid { width: side, height: side };
+            let v = View::new(g, Some(3));
+            // The Manhattan diamond of radius 3 holds 2·3² + 2·3 + 1 = 25 cells.
+            assert_eq!(v.value_count_visible(), 25);
+            assert_eq!(v.domain(), 25 + VIEW_DIRECTIONS, "{side}x{side}: the domain does not grow with the grid");
+            let mut visible = std::collections::HashSet::new();
+            for i in 0..g.cells() as u16 {
+                let o = g.offset_from_index(i);
+                let value = v.value(o);
+                assert!((value as u32) < v.domain());
+                if v.sees(o) {
+                    assert!(value < 25);
+                    assert!(visible.insert(value), "two visible cells share value {value}");
+                } else {
+                    assert!(value >= 25);
+                }
+            }
+            assert_eq!(visible.len(), 25);
+            // The four directions, by the larger displacement (east and west win ties).
+            assert_eq!(v.value(off(5, 1)), 25);
+            assert_eq!(v.value(off(-4, 0)), 26);
+            assert_eq!(v.value(off(1, 4)), 27);
+            assert_eq!(v.value(off(0, -5)), 28);
+            assert_eq!(v.value(off(-2, 2)), 26);
+            assert_eq!(v.value(off(2, -2)), 25);
+        }
+    }
+
+    #[test]
+    fn features_through_a_view_hide_what_is_far() {
+        let g = Grid { width: 20, height: 20 };
+        let v = View::new(g, Some(4));
+        let mut o = Observation { me: 0, predators: 3, prey: off(1, 1), ..Default::default() };
+        o.others[1] = off(-9, 2);
+        o.others[2] = off(0, 2);
+        let f = o.features_for(&v, None);
+        assert_eq!(f[Feature::Prey.slot()], v.value(off(1, 1)));
+        assert!(f[Feature::Prey.slot()] < v.value_count_visible());
+        assert_eq!(f[Feature::Predator(1).slot()], v.value_count_visible() + 1, "far west");
+        assert!(f[Feature::Predator(2).slot()] < v.value_count_visible());
+        assert_eq!(f[Feature::Coordinated.slot()], NO_VALUE, "not asked for");
+        assert_eq!(o.features_for(&v, Some(2))[Feature::Coordinated.slot()], 1);
+        // Full observation is the paper's encoding.
+        assert_eq!(o.features(g, 2)[Feature::Predator(1).slot()], g.offset_index(off(-9, 2)));
+    }
+}

@@ -90,6 +90,13 @@ fn launch_equals_train_with_8_and_16_predator_processes() {
 }
 
 #[test]
+fn launch_equals_train_with_a_view_radius() {
+    let view = ["--set", "world.view_radius=4", "--set", "world.width=12", "--set", "world.height=12"];
+    same_as_train_with("eq-view-3", "scq", "3", "150", 1, &view);
+    same_as_train_with("eq-view-il", "il", "2", "200", 1, &view);
+}
+
+#[test]
 fn launch_equals_train_with_the_2006_updates() {
     // Three predators: agent 0 has two neighbours, so |Γ(0)| = 2 travels in the contributions.
     same_as_train_with("eq-agent-3", "scq", "3", "150", 1, &["--set", "learning.update=\"agent\""]);
