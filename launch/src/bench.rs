@@ -520,6 +520,7 @@ pub struct ScaleRow {
 pub fn bench_scale(
     predators: &[u8],
     size: u16,
+    view_radius: Option<u32>,
     episodes: u64,
     max_steps: u32,
     out: Option<&std::path::Path>,
@@ -531,6 +532,7 @@ pub fn bench_scale(
         cfg.world.predators = n;
         cfg.world.width = size;
         cfg.world.height = size;
+        cfg.world.view_radius = view_radius;
         cfg.starts.count = 1;
         cfg.schedule = ScheduleConfig {
             runs: 1,
@@ -635,9 +637,14 @@ pub fn bench_scale(
             rows.push(row);
         }
     }
+    let seen = match view_radius {
+        Some(r) => format!(", each predator seeing cells within {r} (`world.view_radius = {r}`)"),
+        None => String::new(),
+    };
+    let flag = view_radius.map_or(String::new(), |r| format!(" --view-radius {r}"));
     let mut md = format!(
-        "SCQ on a {size}×{size} torus, one lane in one process, {episodes} training episodes capped at {max_steps} \
-         steps (`scq bench --scale`):\n\n| predators | rules per agent (min–max) | rules in all | maximiser | largest \
+        "SCQ on a {size}×{size} torus{seen}, one lane in one process, {episodes} training episodes capped at \
+         {max_steps} steps (`scq bench --scale{flag}`):\n\n| predators | rules per agent (min–max) | rules in all | maximiser | largest \
          table a lane | training steps/s | messages / step | bytes / step |\n|---:|---:|---:|---|---:|---:|---:|---:|\n"
     );
     for r in &rows {

@@ -319,6 +319,9 @@ struct BenchArgs {
     /// Training step cap for --scale (untrained episodes with many predators run long).
     #[arg(long, default_value_t = 200)]
     max_steps: u32,
+    /// Partial observation for --scale (world.view_radius; absent: full observation).
+    #[arg(long)]
+    view_radius: Option<u32>,
     /// Where --scale writes its markdown table.
     #[arg(long)]
     out: Option<std::path::PathBuf>,
@@ -522,7 +525,14 @@ fn run() -> Result<()> {
             println!("{}", serde_json::to_string(&s)?);
         }
         Command::Bench(a) if a.scale => {
-            launch::bench::bench_scale(&a.predators, a.size, a.episodes.unwrap_or(20), a.max_steps, a.out.as_deref())?
+            launch::bench::bench_scale(
+                &a.predators,
+                a.size,
+                a.view_radius,
+                a.episodes.unwrap_or(20),
+                a.max_steps,
+                a.out.as_deref(),
+            )?
         }
         Command::Bench(a) if a.ipc => launch::bench::bench_ipc(a.round_trips, a.episodes.unwrap_or(20_000))?,
         Command::Bench(a) => launch::bench::bench(&a.methods, a.episodes.unwrap_or(20_000), a.runs, a.full)?,
