@@ -516,13 +516,17 @@ pub struct ScaleRow {
 /// on a `size`×`size` torus, with VE and with max-plus: rules per agent, the largest table VE
 /// would build, training steps/s in one process, messages and bytes per step. Training
 /// episodes are capped at `max_steps` steps so that untrained many-predator episodes stay
-/// bounded. Writes the table to `out` (markdown) when given.
+/// bounded. With `curves`, also the learning curves of [`bench_scale_curves`] for that many
+/// episodes (their figure next to `out`, as .svg). Writes the table to `out` (markdown) when
+/// given.
+#[allow(clippy::too_many_arguments)]
 pub fn bench_scale(
     predators: &[u8],
     size: u16,
     view_radius: Option<u32>,
     episodes: u64,
     max_steps: u32,
+    curves: Option<u64>,
     out: Option<&std::path::Path>,
 ) -> Result<()> {
     use agent::learner::Maximizer;
@@ -665,10 +669,142 @@ pub fn bench_scale(
             measured(format!("{:.0}", r.bytes_per_step)),
         ));
     }
+    if let Some(budget) = curves {
+        let svg = out.map(|p| p.with_extension("svg"));
+        md.push_str(&bench_scale_curves(predators, size, view_radius, budget, max_steps, svg.as_deref())?);
+    }
     println!("\n{md}");
     if let Some(path) = out {
         std::fs::write(path, &md).map_err(|e| anyhow!("{}: {e}", path.display()))?;
         println!("written to {}", path.display());
     }
     Ok(())
+}
+
+/// One trained cell of the scaling study's learning curves.
+struct CurveCell {
+    predators: u8,
+    label: &'static str,
+    /// Why it was not trained (its rules or VE's tables would not fit).
+    refused: Option<String>,
+    summary: Option<coordinator::results::Summary>,
+}
+
+/// The learning half of `scq bench --scale --curves EPISODES`: at every predator count, SCQ with
+/// VE (where its tables fit) and with max-plus, independent learners (where their rules fit) and
+/// the manual policy, trained for `episodes` episodes of at most `max_steps` steps (one run,
+/// seed 1, tested every tenth of the budget greedily on 50 starts capped at 500 steps). Writes
+/// a markdown table of the final capture times (returned) and, with `svg`, one panel of curves
+/// per predator count.
+pub fn bench_scale_curves(
+    predators: &[u8],
+    size: u16,
+    view_radius: Option<u32>,
+    episodes: u64,
+    max_steps: u32,
+    svg: Option<&std::path::Path>,
+) -> Result<String> {
+    use agent::learner::Maximizer;
+    use coordinator::plot::Series;
+    let scratch = std::env::temp_dir().join(format!("scq-scale-curves-{}", std::process::id()));
+    let mut cells = Vec::new();
+    let mut panels = Vec::new();
+    for &n in predators {
+        let mut series = Vec::new();
+        let methods: [(&'static str, &str, Maximizer); 4] = [
+            ("SCQ, VE", "scq", Maximizer::Ve),
+            ("SCQ, max-plus", "scq", Maximizer::MaxPlus),
+            ("IL", "il", Maximizer::Ve),
+            ("manual", "manual", Maximizer::Ve),
+        ];
+        for (label, method, maximizer) in methods {
+            let mut cfg = ExperimentConfig { method: method.into(), seed: 1, ..ExperimentConfig::default() };
+            cfg.world.predators = n;
+            cfg.world.width = size;
+            cfg.world.height = size;
+            cfg.world.view_radius = view_radius;
+            cfg.learning.maximizer = maximizer;
+            // Independent learners' full-state rules grow as cells^n: refused beyond 4 M an agent.
+            cfg.rules.max_rules_per_agent = 4_000_000;
+            cfg.starts.count = 50;
+            cfg.schedule = ScheduleConfig {
+                runs: 1,
+                episodes: if method == "manual" { 0 } else { episodes },
+                test_interval: (episodes / 10).max(1),
+                test_repeats: 1,
+                test_max_steps: 500,
+                train_max_steps: max_steps,
+                final_window: 1,
+                ..ScheduleConfig::default()
+            };
+            cfg.validate().map_err(|e| anyhow!("{e}"))?;
+            let out = scratch.join(format!("{n}-{method}-{maximizer:?}"));
+            let trained = crate::experiment::train(&cfg, &out, &crate::experiment::TrainOptions::default());
+            let cell = match trained {
+                Ok(t) => {
+                    let curve = coordinator::results::read_curve_csv(out.join("curve.csv"))?;
+                    let mut s = Series::from_curve(label, &curve);
+                    if method == "manual" {
+                        // One test point; drawn as a level line across the budget.
+                        let v = s.values.first().copied().unwrap_or(f64::NAN);
+                        s = Series { label: label.into(), episodes: vec![0, episodes], values: vec![v, v] };
+                    }
+                    series.push(s);
+                    println!(
+                        "{n} predators, {label}: capture time {:.1} after {} episodes ({:.0} s)",
+                        t.summary.final_capture_time_mean, t.summary.episodes, t.summary.wall_seconds
+                    );
+                    CurveCell { predators: n, label, refused: None, summary: Some(t.summary) }
+                }
+                Err(e) => {
+                    let why = format!("{e:#}");
+                    // The refusals say what they would need; keep that part.
+                    let short = match why.find("needs about ") {
+                        Some(k) => why[k..].split(", more than").next().unwrap_or("").to_string(),
+                        None => why.lines().next().unwrap_or("").chars().take(160).collect(),
+                    };
+                    println!("{n} predators, {label}: not trained ({short})");
+                    CurveCell { predators: n, label, refused: Some(short), summary: None }
+                }
+            };
+            let _ = std::fs::remove_dir_all(&out);
+            cells.push(cell);
+        }
+        panels.push((format!("{n} predators"), series));
+    }
+    let _ = std::fs::remove_dir_all(&scratch);
+    let flag = view_radius.map_or(String::new(), |r| format!(" --view-radius {r}"));
+    let mut md = format!(
+        "\nLearning on the same {size}×{size} torus: one run (seed 1) of {episodes} training episodes capped at \
+         {max_steps} steps, the greedy policy tested on 50 starts capped at 500 steps (`scq bench --scale{flag} \
+         --curves {episodes}`):\n\n| predators | method | rules in all | final capture time | capped test episodes | \
+         training steps | wall s |\n|---:|---|---:|---:|---:|---:|---:|\n"
+    );
+    for c in &cells {
+        match (&c.summary, &c.refused) {
+            (Some(s), _) => md.push_str(&format!(
+                "| {} | {} | {} | {:.1} | {} | {} | {:.0} |\n",
+                c.predators,
+                c.label,
+                s.q_values,
+                s.final_capture_time_mean,
+                s.capped_test_episodes,
+                s.training_steps,
+                s.wall_seconds
+            )),
+            (None, why) => md.push_str(&format!(
+                "| {} | {} | – | not trained: {} | – | – | – |\n",
+                c.predators,
+                c.label,
+                why.as_deref().unwrap_or("").replace('|', "/")
+            )),
+        }
+    }
+    if let Some(path) = svg {
+        let title = format!("Capture time while learning, {size}×{size}, by number of predators");
+        let figure = coordinator::plot::panels_svg(&title, &panels, 2, &coordinator::plot::PlotOptions::default())?;
+        std::fs::write(path, figure).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+        println!("figure: {}", path.display());
+    }
+    Ok(md)
 }

@@ -322,6 +322,11 @@ struct BenchArgs {
     /// Partial observation for --scale (world.view_radius; absent: full observation).
     #[arg(long)]
     view_radius: Option<u32>,
+    /// With --scale: also train SCQ (VE and max-plus), independent learners and the manual
+    /// policy for this many episodes at every predator count, and draw their learning curves
+    /// (next to --out, as .svg).
+    #[arg(long)]
+    curves: Option<u64>,
     /// Where --scale writes its markdown table.
     #[arg(long)]
     out: Option<std::path::PathBuf>,
@@ -531,6 +536,7 @@ fn run() -> Result<()> {
                 a.view_radius,
                 a.episodes.unwrap_or(20),
                 a.max_steps,
+                a.curves,
                 a.out.as_deref(),
             )?
         }
