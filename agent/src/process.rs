@@ -127,6 +127,8 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
                         dropped = t.dropped,
                         wake_ups = t.wake_ups.0,
                         wake_ups_skipped = t.wake_ups.1,
+                        yields = t.yields.yields,
+                        late_yields = t.yields.late_yields,
                         steady_steps = steady.steps,
                         steady_allocations = steady.allocations,
                         steady_iceoryx2_allocations = steady.excluded,

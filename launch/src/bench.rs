@@ -759,9 +759,12 @@ pub fn bench_scale_curves(
                 Err(e) => {
                     let why = format!("{e:#}");
                     // The refusals say what they would need; keep that part.
-                    let short = match why.find("needs about ") {
-                        Some(k) => why[k..].split(", more than").next().unwrap_or("").to_string(),
-                        None => why.lines().next().unwrap_or("").chars().take(160).collect(),
+                    let short = if let Some(k) = why.find("needs about ") {
+                        why[k..].split(", more than").next().unwrap_or("").to_string()
+                    } else if let Some(k) = why.find("a table of ") {
+                        format!("VE would build {}", why[k..].split(" (").next().unwrap_or(""))
+                    } else {
+                        why.lines().next().unwrap_or("").chars().take(160).collect()
                     };
                     println!("{n} predators, {label}: not trained ({short})");
                     CurveCell { predators: n, label, refused: Some(short), summary: None }

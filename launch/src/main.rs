@@ -529,17 +529,15 @@ fn run() -> Result<()> {
             .map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
             println!("{}", serde_json::to_string(&s)?);
         }
-        Command::Bench(a) if a.scale => {
-            launch::bench::bench_scale(
-                &a.predators,
-                a.size,
-                a.view_radius,
-                a.episodes.unwrap_or(20),
-                a.max_steps,
-                a.curves,
-                a.out.as_deref(),
-            )?
-        }
+        Command::Bench(a) if a.scale => launch::bench::bench_scale(
+            &a.predators,
+            a.size,
+            a.view_radius,
+            a.episodes.unwrap_or(20),
+            a.max_steps,
+            a.curves,
+            a.out.as_deref(),
+        )?,
         Command::Bench(a) if a.ipc => launch::bench::bench_ipc(a.round_trips, a.episodes.unwrap_or(20_000))?,
         Command::Bench(a) => launch::bench::bench(&a.methods, a.episodes.unwrap_or(20_000), a.runs, a.full)?,
         Command::BenchEcho { run_id } => launch::bench::ipc_echo(run_id)?,

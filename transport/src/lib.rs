@@ -15,6 +15,7 @@
 pub mod checkpoint;
 pub mod process;
 pub mod sleep_flag;
+pub mod yield_policy;
 
 use std::time::{Duration, Instant};
 
@@ -27,6 +28,7 @@ use iceoryx2::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use crate::sleep_flag::SleepFlag;
+use crate::yield_policy::YieldPolicy;
 use protocol::codec;
 use protocol::{Endpoint, Message, ProtocolError};
 
@@ -41,6 +43,9 @@ pub struct WaitConfig {
     pub spin: u32,
     /// Microseconds of `yield` loop before blocking (50).
     pub yield_micros: u64,
+    /// Waits that block at once, without yielding, after a yield that came back late because
+    /// another busy program had the core (1,000; 0: always yield). See [`YieldPolicy`].
+    pub late_yield_backoff: u32,
     /// Milliseconds of one blocking wait slice (100); liveness is checked between slices.
     pub block_slice_ms: u64,
     /// Within a phase, milliseconds without the next message after which a process gives up
@@ -61,6 +66,7 @@ impl Default for WaitConfig {
         WaitConfig {
             spin: 0,
             yield_micros: 50,
+            late_yield_backoff: yield_policy::BACKOFF_WAITS,
             block_slice_ms: 100,
             step_timeout_ms: 2_000,
             idle_timeout_s: 600,
@@ -261,6 +267,9 @@ pub struct Transport {
     /// Heap allocations made inside iceoryx2: sample loans (one per message sent), wake-ups,
     /// blocking waits and the liveness check's listing of the run's nodes (every 200 ms).
     pub library_allocations: u64,
+    /// Whether a wait may yield before blocking (see [`YieldPolicy`]); its late yields are
+    /// logged.
+    pub yields: YieldPolicy,
 }
 
 const BUFFER: usize = 16;
@@ -289,6 +298,7 @@ impl Transport {
         let listener = wake.listener_builder().create().map_err(|e| setup(format!("listener: {e:?}")))?;
         let asleep = SleepFlag::create(&sleep_flag_name(run_id, me)).map_err(setup)?;
         asleep.set_sleeping(false);
+        let yields = YieldPolicy::new(wait.late_yield_backoff);
         Ok(Transport {
             me,
             run_id,
@@ -307,6 +317,7 @@ impl Transport {
             asleep,
             wake_ups: (0, 0),
             library_allocations: 0,
+            yields,
         })
     }
 
@@ -550,11 +561,17 @@ impl Transport {
         }
         let started = Instant::now();
         let yield_for = Duration::from_micros(self.wait.yield_micros);
-        while started.elapsed() < yield_for {
-            if let Some(m) = attempt(self)? {
-                return Ok(m);
+        if self.yields.may_yield() {
+            while started.elapsed() < yield_for {
+                if let Some(m) = attempt(self)? {
+                    return Ok(m);
+                }
+                let before = Instant::now();
+                std::thread::yield_now();
+                if !self.yields.yielded(before.elapsed()) {
+                    break;
+                }
             }
-            std::thread::yield_now();
         }
         let slice = Duration::from_millis(self.wait.block_slice_ms.max(1)).min(timeout.max(Duration::from_millis(1)));
         // Raise the sleeping flag, look once more, then block: a sender that published before
