@@ -532,11 +532,7 @@ pub fn bench_scale(
     use agent::learner::Maximizer;
     let mut rows = Vec::new();
     for &n in predators {
-        let mut cfg = ExperimentConfig { method: "scq".into(), ..ExperimentConfig::default() };
-        cfg.world.predators = n;
-        cfg.world.width = size;
-        cfg.world.height = size;
-        cfg.world.view_radius = view_radius;
+        let mut cfg = scale_config("scq", n, size, view_radius);
         cfg.starts.count = 1;
         cfg.schedule = ScheduleConfig {
             runs: 1,
@@ -681,6 +677,17 @@ pub fn bench_scale(
     Ok(())
 }
 
+/// The scaling study's experiment: `method` with `n` predators on a `size`×`size` torus seen
+/// through `view_radius`, seed 1.
+fn scale_config(method: &str, n: u8, size: u16, view_radius: Option<u32>) -> ExperimentConfig {
+    let mut cfg = ExperimentConfig { method: method.into(), seed: 1, ..ExperimentConfig::default() };
+    cfg.world.predators = n;
+    cfg.world.width = size;
+    cfg.world.height = size;
+    cfg.world.view_radius = view_radius;
+    cfg
+}
+
 /// One trained cell of the scaling study's learning curves.
 struct CurveCell {
     predators: u8,
@@ -718,11 +725,7 @@ pub fn bench_scale_curves(
             ("manual", "manual", Maximizer::Ve),
         ];
         for (label, method, maximizer) in methods {
-            let mut cfg = ExperimentConfig { method: method.into(), seed: 1, ..ExperimentConfig::default() };
-            cfg.world.predators = n;
-            cfg.world.width = size;
-            cfg.world.height = size;
-            cfg.world.view_radius = view_radius;
+            let mut cfg = scale_config(method, n, size, view_radius);
             cfg.learning.maximizer = maximizer;
             // Independent learners' full-state rules grow as cells^n: refused beyond 4 M an agent.
             cfg.rules.max_rules_per_agent = 4_000_000;
