@@ -235,6 +235,8 @@ pub fn run(cfg: &CoordinatorProcessConfig) -> Result<(), String> {
         sent = t.sent,
         received = t.received,
         dropped = t.dropped,
+        yields = t.yields.yields,
+        late_yields = t.yields.late_yields,
         seconds = started.elapsed().as_secs_f64(),
         "shutdown"
     );

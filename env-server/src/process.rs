@@ -86,7 +86,15 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
         if let Message::Control(c) = &msg {
             match c.control {
                 Control::Shutdown => {
-                    info!(phases, sent = t.sent, received = t.received, dropped = t.dropped, "shutdown");
+                    info!(
+                        phases,
+                        sent = t.sent,
+                        received = t.received,
+                        dropped = t.dropped,
+                        yields = t.yields.yields,
+                        late_yields = t.yields.late_yields,
+                        "shutdown"
+                    );
                     return Ok(());
                 }
                 Control::Checkpoint { trained } => {
