@@ -105,6 +105,7 @@ pub fn record(
 fn episode(cfg: &ExperimentConfig, ip: &InProcess, rec: &EpisodeRecord, title: &str) -> Result<Episode> {
     let n = cfg.world.predators as usize;
     let grid = cfg.world.grid();
+    let view = cfg.world.view();
     let radius = cfg.rules.coordination_radius;
     let edges = |prey: Pos, predators: &[Pos]| -> Result<Vec<(u8, u8)>> {
         let snapshot =
@@ -112,7 +113,7 @@ fn episode(cfg: &ExperimentConfig, ip: &InProcess, rec: &EpisodeRecord, title: &
         let world = PredatorPrey::from_snapshot(&cfg.world, snapshot).context("a recorded state")?;
         let mut pairs = Vec::new();
         for (i, rules) in ip.compiled.iter().enumerate().take(n) {
-            let features = world.observe(i).features(grid, radius);
+            let features = world.observe(i).features_for(&view, Some(radius));
             for members in rules.active_member_sets(&features) {
                 for (a, &x) in members.iter().enumerate() {
                     pairs.extend(members[a + 1..].iter().map(|&y| (x, y)));
