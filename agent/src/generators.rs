@@ -191,13 +191,16 @@ fn full_state(obs: &Observation, view: &View) -> Vec<(Feature, u16)> {
     s
 }
 
+/// A state context: (feature, value) pairs.
+type StateContext = [(Feature, u16)];
+
 /// Every state context over the whole observation that predator `me` can have, calling `f`
 /// with it: with full observation one per observation (in [`for_each_state`]'s order); through
 /// a view radius one per distinct feature vector (the prey's and the others' values, the
 /// visible ones on distinct cells), enumerated over the view's values directly.
-fn for_each_full_state(world: &WorldConfig, me: AgentId, view: &View, mut f: impl FnMut(Vec<(Feature, u16)>)) {
+fn for_each_full_state(world: &WorldConfig, me: AgentId, view: &View, mut f: impl FnMut(&StateContext)) {
     if view.radius().is_none() {
-        return for_each_state(world, me, |obs| f(full_state(obs, view)));
+        return for_each_state(world, me, |obs| f(&full_state(obs, view)));
     }
     let centre = view.value(Offset::default());
     let visible_end = view.value_count_visible();
@@ -211,10 +214,10 @@ fn for_each_full_state(world: &WorldConfig, me: AgentId, view: &View, mut f: imp
         values: &[u16],
         visible_end: u16,
         state: &mut Vec<(Feature, u16)>,
-        f: &mut dyn FnMut(Vec<(Feature, u16)>),
+        f: &mut dyn FnMut(&StateContext),
     ) {
         if k == features.len() {
-            f(state.clone());
+            f(state);
             return;
         }
         for &v in values {
@@ -313,7 +316,7 @@ pub fn paper_rules(method: Method, world: &WorldConfig, rc: &RuleConfig, me: Age
         Method::Il | Method::Dvf => {
             for_each_full_state(world, me, &view, |state| {
                 for a in 0..NUM_ACTIONS as u8 {
-                    rules.push(ValueRule { state: state.clone(), actions: vec![(me, a)], value: v });
+                    rules.push(ValueRule { state: state.to_vec(), actions: vec![(me, a)], value: v });
                 }
             });
         }
@@ -323,7 +326,7 @@ pub fn paper_rules(method: Method, world: &WorldConfig, rc: &RuleConfig, me: Age
                 let joints = joint_actions(&all);
                 for_each_full_state(world, me, &view, |state| {
                     for acts in &joints {
-                        rules.push(ValueRule { state: state.clone(), actions: acts.clone(), value: v });
+                        rules.push(ValueRule { state: state.to_vec(), actions: acts.clone(), value: v });
                     }
                 });
             }
