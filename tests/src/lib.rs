@@ -10,13 +10,16 @@ pub fn workspace() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().map(Path::to_path_buf).unwrap_or_default()
 }
 
-/// The release `scq` binary, built once per test process (`cargo build --release --bins`).
+/// The release `scq` binary, built once per test process (`cargo build --release --bins --tests`).
 pub fn scq() -> &'static Path {
     static BIN: OnceLock<PathBuf> = OnceLock::new();
     BIN.get_or_init(|| {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let status = Command::new(cargo)
-            .args(["build", "--release", "--quiet", "--workspace", "--bins"])
+            // `--tests` as well: the same feature set as `cargo test --workspace --release`
+            // (dev-dependencies unify features), so under the test command this finds the
+            // binary already built instead of rebuilding the workspace a second way.
+            .args(["build", "--release", "--quiet", "--workspace", "--bins", "--tests"])
             .current_dir(workspace())
             .status()
             .expect("cannot run cargo build");

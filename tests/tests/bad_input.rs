@@ -10,9 +10,11 @@ use scq_tests::{run_ok, scq, scratch};
 
 /// Runs `scq` with `args` (at most 60 s) and checks the refusal.
 fn refused(class: &str, args: &[&str], expect: &[&str]) {
+    // The binary first: the time limit is for scq, not for building it.
+    let bin = scq();
     let started = Instant::now();
     let mut child =
-        Command::new(scq()).args(args).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("cannot run scq");
+        Command::new(bin).args(args).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("cannot run scq");
     loop {
         if child.try_wait().unwrap().is_some() {
             break;
