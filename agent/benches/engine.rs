@@ -7,7 +7,7 @@ use std::hint::black_box;
 use agent::generators::{paper_rules, Method, RuleConfig};
 use agent::rules::{CompiledRules, ConditionScratch, NO_BUCKET};
 use agent::ve::{eliminate, LowestAction};
-use protocol::{FactorBatch, Observation, Offset, WorldConfig, MAX_AGENTS};
+use protocol::{FactorBatch, Observation, Offset, WorldConfig};
 
 fn scq_rules(me: u8) -> CompiledRules {
     let world = WorldConfig::default();
@@ -17,9 +17,9 @@ fn scq_rules(me: u8) -> CompiledRules {
 
 /// A coordinated state: the prey next to agent 0, agent 1 two cells away.
 fn observation(me: u8) -> Observation {
-    let mut others = [Offset::default(); MAX_AGENTS];
-    others[1 - me as usize] = Offset { dx: 1, dy: 1 };
-    Observation { me, predators: 2, prey: Offset { dx: 1, dy: 0 }, others }
+    let mut o = Observation::with_prey(me, 2, Offset { dx: 1, dy: 0 });
+    o.others[1 - me as usize] = Offset { dx: 1, dy: 1 };
+    o
 }
 
 fn conditioning(c: &mut Criterion) {

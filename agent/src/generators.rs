@@ -138,7 +138,7 @@ fn for_each_state(world: &WorldConfig, me: AgentId, mut f: impl FnMut(&Observati
         }
     }
     for &p in &offs {
-        obs.prey = p;
+        obs.prey[0] = p;
         let mut used = vec![p];
         rec(0, &others, &offs, &mut obs, &mut used, &mut f);
     }
@@ -154,7 +154,7 @@ pub fn coordinated_pairs(grid: Grid, radius: u32) -> Vec<(Offset, Offset)> {
             if q == p {
                 continue;
             }
-            let mut obs = Observation { me: 0, predators: 2, prey: p, ..Default::default() };
+            let mut obs = Observation::with_prey(0, 2, p);
             obs.others[1] = q;
             if obs.pair_coordinated(grid, 0, 1, radius) {
                 out.push((p, q));
@@ -182,7 +182,7 @@ fn joint_actions(agents: &[AgentId]) -> Vec<Vec<(AgentId, u8)>> {
 }
 
 fn full_state(obs: &Observation, view: &View) -> Vec<(Feature, u16)> {
-    let mut s = vec![(Feature::Prey, view.value(obs.prey))];
+    let mut s = vec![(Feature::Prey, view.value(obs.nearest_prey()))];
     for j in 0..obs.predators {
         if j != obs.me {
             s.push((Feature::Predator(j), view.value(obs.others[j as usize])));

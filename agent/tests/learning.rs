@@ -107,7 +107,7 @@ impl Harness {
 
 fn obs_with_prey_index(me: AgentId, n: u8, idx: u16) -> Observation {
     let grid = Grid { width: 10, height: 10 };
-    Observation { me, predators: n, prey: grid.offset_from_index(idx), ..Default::default() }
+    Observation::with_prey(me, n, grid.offset_from_index(idx))
 }
 
 fn rule(state: u16, actions: &[(AgentId, u8)], value: f64) -> ValueRule {
@@ -157,7 +157,10 @@ fn observations(grid: Grid, prey: Pos, preds: &[Pos]) -> Vec<Observation> {
             for (j, p) in preds.iter().enumerate() {
                 others[j] = grid.offset(preds[i], *p);
             }
-            Observation { me: i as AgentId, predators: preds.len() as u8, prey: grid.offset(preds[i], prey), others }
+            Observation {
+                others,
+                ..Observation::with_prey(i as AgentId, preds.len() as u8, grid.offset(preds[i], prey))
+            }
         })
         .collect()
 }

@@ -33,7 +33,7 @@ pub struct EnvProcessConfig {
 
 /// The env-server's checkpoint file: per run, its training world.
 pub const ENV_CHECKPOINT: protocol::codec::FileKind =
-    protocol::codec::FileKind { magic: *b"SCQCKENV", version: 1, name: "env-server checkpoint" };
+    protocol::codec::FileKind { magic: *b"SCQCKENV", version: 2, name: "env-server checkpoint" };
 
 /// Runs the env-server until the coordinator says shut down.
 pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {

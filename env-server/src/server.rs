@@ -235,11 +235,11 @@ pub struct RecordedStep {
     pub actions: Vec<u8>,
     /// Each predator's reward for it.
     pub rewards: Vec<f64>,
-    /// The prey's cell after the step.
-    pub prey: protocol::Pos,
+    /// The cells of the prey still on the grid after the step.
+    pub prey: Vec<protocol::Pos>,
     /// The predators' cells after the step.
     pub predators: Vec<protocol::Pos>,
-    /// Whether the step captured the prey.
+    /// Whether the step captured a prey.
     pub captured: bool,
     /// Whether some predator was penalised.
     pub penalised: bool,
@@ -569,7 +569,7 @@ impl EnvServer {
                     r.steps.push(RecordedStep {
                         actions: joint[..agents].to_vec(),
                         rewards: stepped.rewards[..agents].to_vec(),
-                        prey: lane.world.prey(),
+                        prey: lane.world.prey().to_vec(),
                         predators: lane.world.predators().to_vec(),
                         captured: stepped.captured,
                         penalised: stepped.penalised,
@@ -1042,7 +1042,7 @@ mod tests {
         // Step 0 shows the configured start.
         let o = t.lane(0, 2)[0].obs;
         let g = c.grid();
-        assert_eq!(o.prey, g.offset(starts[2].predators[0], starts[2].prey));
+        assert_eq!(o.prey[0], g.offset(starts[2].predators[0], starts[2].prey[0]));
         assert_eq!(o.others[1], g.offset(starts[2].predators[0], starts[2].predators[1]));
     }
 
@@ -1323,7 +1323,7 @@ mod tests {
         // Testing: lane 0 captures at once and is absent from then on; lane 1 goes on.
         let c = cfg(10);
         let p = |x, y| Pos { x, y };
-        let mut capture = StartConfig { prey: p(5, 5), predators: [Pos::default(); MAX_AGENTS] };
+        let mut capture = StartConfig::new(&[p(5, 5)], &[]);
         capture.predators[0] = p(5, 4);
         capture.predators[1] = p(6, 5);
         let mut far = capture;
@@ -1377,7 +1377,7 @@ mod tests {
         }
         rejected(&mut s, &no_start, |e| *e == EnvError::MissingStart { lane: 1 });
         let mut bad = starts.clone();
-        bad[0].predators[1] = bad[0].prey;
+        bad[0].predators[1] = bad[0].prey[0];
         rejected(&mut s, &test(0, 10, &bad, &[0, 1]), |e| {
             matches!(e, EnvError::BadStart { lane: 0, source: WorldError::SharedCell { .. } })
         });

@@ -1,7 +1,8 @@
 //! Start configurations of the test protocol: random generation and a small CSV format.
 //!
 //! The CSV file has a header `prey_x,prey_y,pred0_x,pred0_y,pred1_x,pred1_y` (one more
-//! `predK_x,predK_y` pair per further predator) and one start configuration per line. Blank
+//! `predK_x,predK_y` pair per further predator; with several prey, `prey0_x,prey0_y,prey1_x,…`
+//! in place of `prey_x,prey_y`) and one start configuration per line. Blank
 //! lines, surrounding whitespace, `\r\n` line ends and a UTF-8 byte-order mark are accepted;
 //! everything else that is wrong is reported with the file, the line and what is wrong.
 
@@ -9,7 +10,7 @@ use std::fmt::Write as _;
 use std::io::{self, Write};
 use std::path::Path;
 
-use protocol::{Pos, StartConfig, WorldConfig, MAX_AGENTS};
+use protocol::{Pos, StartConfig, WorldConfig, MAX_AGENTS, MAX_PREY};
 
 use crate::world::{validate_start, PredatorPrey, WorldError};
 
@@ -36,6 +37,14 @@ pub enum StartsProblem {
         /// Predators in the header.
         found: usize,
         /// Predators in the configuration.
+        expected: usize,
+    },
+    /// The header names another number of prey than the configuration has.
+    #[error("the header has {found} prey, the world has {expected} (world.prey)")]
+    PreyCount {
+        /// Prey in the header.
+        found: usize,
+        /// Prey in the configuration.
         expected: usize,
     },
     /// A data line has the wrong number of columns.
@@ -111,9 +120,13 @@ pub fn random_starts(cfg: &WorldConfig, count: usize, seed: u64) -> Vec<StartCon
         .collect()
 }
 
-/// The CSV header for `predators` predators.
-pub fn starts_header(predators: usize) -> String {
-    let mut h = String::from("prey_x,prey_y");
+/// The CSV header for `prey` prey and `predators` predators.
+pub fn starts_header(prey: usize, predators: usize) -> String {
+    let mut h = if prey <= 1 {
+        String::from("prey_x,prey_y")
+    } else {
+        (0..prey).map(|q| format!("prey{q}_x,prey{q}_y")).collect::<Vec<_>>().join(",")
+    };
     for k in 0..predators {
         // Writing to a String cannot fail.
         let _ = write!(h, ",pred{k}_x,pred{k}_y");
@@ -124,18 +137,22 @@ pub fn starts_header(predators: usize) -> String {
 /// Parses a start-configuration CSV text for `cfg`; `file` names the source in errors.
 pub fn parse_starts(text: &str, file: &str, cfg: &WorldConfig) -> Result<Vec<StartConfig>, StartsError> {
     let n = cfg.predators as usize;
+    let prey = cfg.prey as usize;
     let grid = cfg.grid();
     let invalid = |line: usize, problem| StartsError::Invalid { file: file.to_string(), line, problem };
     let text = text.strip_prefix('\u{feff}').unwrap_or(text);
     let mut lines = text.lines().enumerate().map(|(k, l)| (k + 1, l.trim())).filter(|(_, l)| !l.is_empty());
 
     let Some((header_line, header)) = lines.next() else {
-        return Err(invalid(1, StartsProblem::Empty { expected: starts_header(n) }));
+        return Err(invalid(1, StartsProblem::Empty { expected: starts_header(prey, n) }));
     };
     let columns: Vec<&str> = header.split(',').map(str::trim).collect();
-    let found = header_predators(&columns).ok_or_else(|| {
-        invalid(header_line, StartsProblem::Header { found: header.to_string(), expected: starts_header(n) })
+    let (found_prey, found) = header_pieces(&columns).ok_or_else(|| {
+        invalid(header_line, StartsProblem::Header { found: header.to_string(), expected: starts_header(prey, n) })
     })?;
+    if found_prey != prey {
+        return Err(invalid(header_line, StartsProblem::PreyCount { found: found_prey, expected: prey }));
+    }
     if found != n {
         return Err(invalid(header_line, StartsProblem::PredatorCount { found, expected: n }));
     }
@@ -146,7 +163,7 @@ pub fn parse_starts(text: &str, file: &str, cfg: &WorldConfig) -> Result<Vec<Sta
         if fields.len() != columns.len() {
             return Err(invalid(line, StartsProblem::ColumnCount { found: fields.len(), expected: columns.len() }));
         }
-        let mut coords = [0u16; 2 * (MAX_AGENTS + 1)];
+        let mut coords = [0u16; 2 * (MAX_AGENTS + MAX_PREY)];
         for (k, (field, column)) in fields.iter().zip(&columns).enumerate() {
             let value: i64 = field.parse().map_err(|_| {
                 invalid(line, StartsProblem::NotAnInteger { column: column.to_string(), value: field.to_string() })
@@ -158,11 +175,14 @@ pub fn parse_starts(text: &str, file: &str, cfg: &WorldConfig) -> Result<Vec<Sta
             coords[k] = value as u16;
         }
         let pos = |k: usize| Pos { x: coords[2 * k], y: coords[2 * k + 1] };
-        let mut start = StartConfig { prey: pos(0), predators: [Pos::default(); MAX_AGENTS] };
-        for (i, p) in start.predators[..n].iter_mut().enumerate() {
-            *p = pos(i + 1);
+        let mut start = StartConfig::new(&[], &[]);
+        for (q, p) in start.prey[..prey].iter_mut().enumerate() {
+            *p = pos(q);
         }
-        validate_start(grid, n, &start).map_err(|e| invalid(line, StartsProblem::SharedCell(e)))?;
+        for (i, p) in start.predators[..n].iter_mut().enumerate() {
+            *p = pos(prey + i);
+        }
+        validate_start(grid, prey, n, &start).map_err(|e| invalid(line, StartsProblem::SharedCell(e)))?;
         starts.push(start);
     }
     if starts.is_empty() {
@@ -171,17 +191,26 @@ pub fn parse_starts(text: &str, file: &str, cfg: &WorldConfig) -> Result<Vec<Sta
     Ok(starts)
 }
 
-/// The number of predators named by a header's columns, if it is a well-formed header.
-fn header_predators(columns: &[&str]) -> Option<usize> {
-    let (prey, preds) = columns.split_at_checked(2)?;
+/// The numbers of prey and of predators named by a header's columns, if it is a well-formed
+/// header.
+fn header_pieces(columns: &[&str]) -> Option<(usize, usize)> {
+    let prey = if columns.first() == Some(&"prey_x") {
+        1
+    } else {
+        (0..MAX_PREY).take_while(|q| columns.get(2 * q) == Some(&format!("prey{q}_x").as_str())).count()
+    };
+    if prey == 0 {
+        return None;
+    }
+    let (prey_columns, preds) = columns.split_at_checked(2 * prey)?;
     let pairs = preds.chunks_exact(2);
-    if prey != ["prey_x", "prey_y"] || !pairs.remainder().is_empty() {
+    if prey_columns != starts_header(prey, 0).split(',').collect::<Vec<_>>() || !pairs.remainder().is_empty() {
         return None;
     }
     let found = pairs.len();
     let well_formed =
         pairs.enumerate().all(|(k, pair)| pair[0] == format!("pred{k}_x") && pair[1] == format!("pred{k}_y"));
-    (well_formed && found <= MAX_AGENTS).then_some(found)
+    (well_formed && found <= MAX_AGENTS).then_some((prey, found))
 }
 
 /// Reads and parses a start-configuration CSV file for `cfg`.
@@ -191,12 +220,16 @@ pub fn load_starts(path: &Path, cfg: &WorldConfig) -> Result<Vec<StartConfig>, S
     parse_starts(&text, &file, cfg)
 }
 
-/// Writes `starts` (the first `predators` predators of each) as CSV, header first.
-pub fn write_starts<W: Write>(mut out: W, starts: &[StartConfig], predators: usize) -> io::Result<()> {
+/// Writes `starts` (the first `prey` prey and `predators` predators of each) as CSV, header
+/// first.
+pub fn write_starts<W: Write>(mut out: W, starts: &[StartConfig], prey: usize, predators: usize) -> io::Result<()> {
     let n = predators.min(MAX_AGENTS);
-    writeln!(out, "{}", starts_header(n))?;
+    let k = prey.clamp(1, MAX_PREY);
+    writeln!(out, "{}", starts_header(k, n))?;
     for s in starts {
-        write!(out, "{},{}", s.prey.x, s.prey.y)?;
+        for (q, p) in s.prey[..k].iter().enumerate() {
+            write!(out, "{}{},{}", if q == 0 { "" } else { "," }, p.x, p.y)?;
+        }
         for p in &s.predators[..n] {
             write!(out, ",{},{}", p.x, p.y)?;
         }
@@ -206,10 +239,10 @@ pub fn write_starts<W: Write>(mut out: W, starts: &[StartConfig], predators: usi
 }
 
 /// Writes `starts` to a CSV file at `path` (see [`write_starts`]).
-pub fn save_starts(path: &Path, starts: &[StartConfig], predators: usize) -> Result<(), StartsError> {
+pub fn save_starts(path: &Path, starts: &[StartConfig], prey: usize, predators: usize) -> Result<(), StartsError> {
     let io_err = |source| StartsError::Io { file: path.display().to_string(), source };
     let f = std::fs::File::create(path).map_err(io_err)?;
-    write_starts(io::BufWriter::new(f), starts, predators).map_err(io_err)
+    write_starts(io::BufWriter::new(f), starts, prey, predators).map_err(io_err)
 }
 
 #[cfg(test)]
@@ -236,7 +269,7 @@ mod tests {
             let s = random_starts(&c, 500, 9);
             assert_eq!(s.len(), 500);
             for st in &s {
-                validate_start(c.grid(), n as usize, st).unwrap();
+                validate_start(c.grid(), 1, n as usize, st).unwrap();
                 assert!(st.predators[n as usize..].iter().all(|p| *p == Pos::default()));
             }
             assert_eq!(s, random_starts(&c, 500, 9));
@@ -250,9 +283,9 @@ mod tests {
             let c = cfg(n);
             let s = random_starts(&c, 50, 1);
             let mut buf = Vec::new();
-            write_starts(&mut buf, &s, n as usize).unwrap();
+            write_starts(&mut buf, &s, 1, n as usize).unwrap();
             let text = String::from_utf8(buf).unwrap();
-            assert!(text.starts_with(&starts_header(n as usize)));
+            assert!(text.starts_with(&starts_header(1, n as usize)));
             assert_eq!(parse_starts(&text, "mem", &c).unwrap(), s);
         }
     }
@@ -264,7 +297,7 @@ mod tests {
         let path = dir.join("starts.csv");
         let c = cfg(2);
         let s = random_starts(&c, 20, 3);
-        save_starts(&path, &s, 2).unwrap();
+        save_starts(&path, &s, 1, 2).unwrap();
         assert_eq!(load_starts(&path, &c).unwrap(), s);
         let missing = dir.join("missing.csv");
         let e = load_starts(&missing, &c).unwrap_err();
@@ -275,12 +308,12 @@ mod tests {
 
     #[test]
     fn header_and_format() {
-        assert_eq!(starts_header(2), "prey_x,prey_y,pred0_x,pred0_y,pred1_x,pred1_y");
+        assert_eq!(starts_header(1, 2), "prey_x,prey_y,pred0_x,pred0_y,pred1_x,pred1_y");
         let c = cfg(2);
         let text = "\u{feff}prey_x, prey_y ,pred0_x,pred0_y,pred1_x,pred1_y\r\n\r\n 1, 2,3,4,5,6 \r\n9,9,0,0,0,9\n\n";
         let s = parse_starts(text, "mem", &c).unwrap();
         assert_eq!(s.len(), 2);
-        assert_eq!(s[0].prey, Pos { x: 1, y: 2 });
+        assert_eq!(s[0].prey[0], Pos { x: 1, y: 2 });
         assert_eq!(s[0].predators[..2], [Pos { x: 3, y: 4 }, Pos { x: 5, y: 6 }]);
         assert_eq!(s[1].predators[1], Pos { x: 0, y: 9 });
     }
@@ -288,7 +321,7 @@ mod tests {
     #[test]
     fn bad_input_names_file_line_and_problem() {
         let c = cfg(2);
-        let h = starts_header(2);
+        let h = starts_header(1, 2);
 
         let (line, p, msg) = problem("", &c);
         assert_eq!(line, 1);
@@ -303,7 +336,7 @@ mod tests {
         let (_, p, _) = problem("x,y,pred0_x,pred0_y,pred1_x,pred1_y\n1,2,3,4,5,6", &c);
         assert!(matches!(p, StartsProblem::Header { .. }));
 
-        let (line, p, msg) = problem(&format!("{}\n1,2,3,4,5,6,7,8", starts_header(3)), &c);
+        let (line, p, msg) = problem(&format!("{}\n1,2,3,4,5,6,7,8", starts_header(1, 3)), &c);
         assert_eq!(line, 1);
         assert_eq!(p, StartsProblem::PredatorCount { found: 3, expected: 2 });
         assert!(msg.contains("3 predators"), "{msg}");
@@ -342,7 +375,7 @@ mod tests {
     #[test]
     fn grid_size_is_respected() {
         let c = WorldConfig { width: 12, height: 5, ..WorldConfig::default() };
-        let h = starts_header(2);
+        let h = starts_header(1, 2);
         assert!(parse_starts(&format!("{h}\n11,4,0,0,1,1"), "mem", &c).is_ok());
         let (_, p, _) = problem(&format!("{h}\n11,5,0,0,1,1"), &c);
         assert_eq!(p, StartsProblem::OutOfGrid { column: "prey_y".into(), value: 5, limit: 5 });

@@ -30,6 +30,18 @@
 //! otherwise it moves to a uniformly chosen adjacent cell that no predator occupies (staying if
 //! there is none).
 //!
+//! # Several prey (`world.prey`)
+//!
+//! Each prey is judged on its own by the rule above, in prey order: the non-colliding predator
+//! moving onto its cell captures it if another predator adjacent to it supports the move.
+//! One predator may support two prey at once. A captured prey leaves the grid; the episode
+//! ends when every prey is captured (the last one stays on its cell, under its captor, until
+//! the next episode starts, as the one prey of the paper's world does). Rewards: every predator that took part in a capture gets
+//! `capture_reward`, except that an unsupported move onto a prey is penalised whatever else
+//! the mover did. The prey still on the grid move after the predators (in prey order), each
+//! onto a cell without a predator or another prey. With one prey, all of this is the paper's
+//! world, draw for draw.
+//!
 //! All randomness (resets, re-placements, prey moves) comes from the world's own
 //! [`ChaCha8Rng`], always drawn in the same order, so a seed determines the whole trajectory.
 
@@ -38,7 +50,7 @@ use std::fmt;
 use protocol::config::MoveOrder;
 use protocol::{
     Action, CaptureSupport, ConfigError, Grid, Observation, PenaltyReplacement, Pos, StartConfig, WorldConfig,
-    MAX_AGENTS,
+    MAX_AGENTS, MAX_PREY,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -49,8 +61,8 @@ const PREY_MOVES: [Action; 4] = [Action::North, Action::East, Action::South, Act
 /// A piece on the board, for error messages.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Piece {
-    /// The prey.
-    Prey,
+    /// The prey (`None` in a world of one prey), or prey `k`.
+    Prey(Option<u8>),
     /// Predator `i`.
     Predator(u8),
 }
@@ -58,7 +70,8 @@ pub enum Piece {
 impl fmt::Display for Piece {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            Piece::Prey => write!(f, "prey"),
+            Piece::Prey(None) => write!(f, "prey"),
+            Piece::Prey(Some(k)) => write!(f, "prey {k}"),
             Piece::Predator(i) => write!(f, "predator {i}"),
         }
     }
@@ -102,21 +115,27 @@ pub enum WorldError {
 pub struct StepOutcome {
     /// Each predator's reward (the first `predators` entries are used, the rest are 0).
     pub rewards: [f64; MAX_AGENTS],
-    /// Whether the prey was captured.
+    /// Whether a prey was captured in this step.
     pub captured: bool,
     /// Whether some predator was penalised (collision or unsupported move onto the prey).
     pub penalised: bool,
-    /// Whether the episode has ended (a capture, or a penalty with `penalty_ends_episode`).
+    /// Whether the episode has ended (the last prey captured, or a penalty with
+    /// `penalty_ends_episode`).
     pub done: bool,
 }
 
-/// Checks a start configuration against a grid and a number of predators: every piece in the
-/// grid, no two pieces on the same cell.
-pub fn validate_start(grid: Grid, predators: usize, start: &StartConfig) -> Result<(), WorldError> {
+/// Checks a start configuration against a grid and numbers of prey and predators: every piece
+/// in the grid, no two pieces on the same cell.
+pub fn validate_start(grid: Grid, prey: usize, predators: usize, start: &StartConfig) -> Result<(), WorldError> {
     let n = predators.min(MAX_AGENTS);
-    let pieces = std::iter::once((Piece::Prey, start.prey))
+    let k = prey.clamp(1, MAX_PREY);
+    let name = |q: usize| Piece::Prey((k > 1).then_some(q as u8));
+    let pieces = start.prey[..k]
+        .iter()
+        .enumerate()
+        .map(|(q, &p)| (name(q), p))
         .chain(start.predators[..n].iter().enumerate().map(|(i, &p)| (Piece::Predator(i as u8), p)));
-    let mut seen: [(Piece, Pos); MAX_AGENTS + 1] = [(Piece::Prey, Pos::default()); MAX_AGENTS + 1];
+    let mut seen: [(Piece, Pos); MAX_AGENTS + MAX_PREY] = [(Piece::Prey(None), Pos::default()); MAX_AGENTS + MAX_PREY];
     for (k, (piece, pos)) in pieces.enumerate() {
         if pos.x >= grid.width || pos.y >= grid.height {
             return Err(WorldError::OutOfGrid { piece, pos, width: grid.width, height: grid.height });
@@ -132,8 +151,8 @@ pub fn validate_start(grid: Grid, predators: usize, start: &StartConfig) -> Resu
 /// What changes in a [`PredatorPrey`] as it runs: saved in checkpoints.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct WorldSnapshot {
-    /// The prey's cell.
-    pub prey: Pos,
+    /// The cells of the prey still on the grid, in prey order.
+    pub prey: Vec<Pos>,
     /// The predators' cells.
     pub predators: Vec<Pos>,
     /// The world's random stream (prey moves, resets).
@@ -146,7 +165,10 @@ pub struct PredatorPrey {
     cfg: WorldConfig,
     grid: Grid,
     n: usize,
-    prey: Pos,
+    /// The prey still on the grid (the first `alive`), in prey order: a captured prey is
+    /// removed and the later ones move up.
+    prey: [Pos; MAX_PREY],
+    alive: usize,
     predators: [Pos; MAX_AGENTS],
     rng: ChaCha8Rng,
 }
@@ -154,8 +176,8 @@ pub struct PredatorPrey {
 impl PredatorPrey {
     /// A world for `cfg` whose random stream is seeded with `seed`.
     ///
-    /// The pieces start on a fixed layout (prey on cell 0, predator `i` on cell `i + 1` in
-    /// row-major order) without drawing from the random stream; call
+    /// The pieces start on a fixed layout (prey `k` on cell `k`, predator `i` on the cell after
+    /// the prey's `i`th, in row-major order) without drawing from the random stream; call
     /// [`PredatorPrey::reset_random`] or [`PredatorPrey::reset_to`] to start an episode.
     ///
     /// # Panics
@@ -174,11 +196,16 @@ impl PredatorPrey {
         let grid = cfg.grid();
         let cell = |k: usize| Pos { x: (k % grid.width as usize) as u16, y: (k / grid.width as usize) as u16 };
         let n = cfg.predators as usize;
+        let k = cfg.prey as usize;
+        let mut prey = [Pos::default(); MAX_PREY];
+        for (q, p) in prey[..k].iter_mut().enumerate() {
+            *p = cell(q);
+        }
         let mut predators = [Pos::default(); MAX_AGENTS];
         for (i, p) in predators[..n].iter_mut().enumerate() {
-            *p = cell(i + 1);
+            *p = cell(k + i);
         }
-        Ok(PredatorPrey { cfg: cfg.clone(), grid, n, prey: cell(0), predators, rng: ChaCha8Rng::seed_from_u64(seed) })
+        Ok(PredatorPrey { cfg: cfg.clone(), grid, n, prey, alive: k, predators, rng: ChaCha8Rng::seed_from_u64(seed) })
     }
 
     /// The configuration.
@@ -189,7 +216,11 @@ impl PredatorPrey {
     /// Everything that changes as the world runs (positions and the random stream), for a
     /// checkpoint.
     pub fn snapshot(&self) -> WorldSnapshot {
-        WorldSnapshot { prey: self.prey, predators: self.predators[..self.n].to_vec(), rng: self.rng.clone() }
+        WorldSnapshot {
+            prey: self.prey().to_vec(),
+            predators: self.predators[..self.n].to_vec(),
+            rng: self.rng.clone(),
+        }
     }
 
     /// The world of `cfg` in the state of `snapshot`; refused if the snapshot does not fit `cfg`.
@@ -202,17 +233,21 @@ impl PredatorPrey {
                 w.n
             )));
         }
-        let mut start = StartConfig { prey: snapshot.prey, predators: [Pos::default(); MAX_AGENTS] };
-        start.predators[..w.n].copy_from_slice(&snapshot.predators);
+        if !(1..=cfg.prey as usize).contains(&snapshot.prey.len()) {
+            return Err(WorldError::Snapshot(format!(
+                "{} prey in the snapshot, 1..={} in the world",
+                snapshot.prey.len(),
+                cfg.prey
+            )));
+        }
+        let start = StartConfig::new(&snapshot.prey, &snapshot.predators);
         // Positions between episodes may be those of a capture (predator on the prey's cell):
         // only check that they are on the grid.
-        if std::iter::once(&start.prey)
-            .chain(&start.predators[..w.n])
-            .any(|p| p.x >= w.grid.width || p.y >= w.grid.height)
-        {
+        if snapshot.prey.iter().chain(&start.predators[..w.n]).any(|p| p.x >= w.grid.width || p.y >= w.grid.height) {
             return Err(WorldError::Snapshot("a position off the grid".into()));
         }
         w.prey = start.prey;
+        w.alive = snapshot.prey.len();
         w.predators = start.predators;
         w.rng = snapshot.rng;
         Ok(w)
@@ -228,9 +263,9 @@ impl PredatorPrey {
         self.n
     }
 
-    /// The prey's cell.
-    pub fn prey(&self) -> Pos {
-        self.prey
+    /// The cells of the prey still on the grid, in prey order.
+    pub fn prey(&self) -> &[Pos] {
+        &self.prey[..self.alive]
     }
 
     /// The predators' cells, in index order.
@@ -238,32 +273,39 @@ impl PredatorPrey {
         &self.predators[..self.n]
     }
 
-    /// The current positions as a start configuration (unused predator slots are default).
+    /// The current positions as a start configuration (unused slots are default; captured
+    /// prey are left out).
     pub fn state(&self) -> StartConfig {
-        StartConfig { prey: self.prey, predators: self.predators }
+        StartConfig::new(self.prey(), self.predators())
     }
 
     /// Starts an episode with the prey and the predators on distinct uniformly random cells
     /// (prey first, then predators in index order), drawn from the world's random stream.
     pub fn reset_random(&mut self) {
-        self.prey = random_cell(&mut self.rng, self.grid);
+        self.alive = self.cfg.prey as usize;
+        self.prey[0] = random_cell(&mut self.rng, self.grid);
+        for q in 1..self.alive {
+            self.prey[q] = random_free_cell(&mut self.rng, self.grid, &self.prey[..q], &[]);
+        }
         for i in 0..self.n {
-            self.predators[i] = random_free_cell(&mut self.rng, self.grid, self.prey, &self.predators[..i]);
+            self.predators[i] =
+                random_free_cell(&mut self.rng, self.grid, &self.prey[..self.alive], &self.predators[..i]);
         }
     }
 
     /// Starts an episode from `start`, which must have every piece in the grid and no two on
     /// the same cell; on error the world is unchanged. Draws nothing from the random stream.
     pub fn reset_to(&mut self, start: &StartConfig) -> Result<(), WorldError> {
-        validate_start(self.grid, self.n, start)?;
+        validate_start(self.grid, self.cfg.prey as usize, self.n, start)?;
+        self.alive = self.cfg.prey as usize;
         self.prey = start.prey;
         self.predators = [Pos::default(); MAX_AGENTS];
         self.predators[..self.n].copy_from_slice(&start.predators[..self.n]);
         Ok(())
     }
 
-    /// Predator `i`'s observation: the prey's and every predator's offset from it (its own
-    /// slot is (0, 0)).
+    /// Predator `i`'s observation: the offsets from it of the prey still on the grid and of
+    /// every predator (its own slot is (0, 0)).
     ///
     /// # Panics
     ///
@@ -275,7 +317,11 @@ impl PredatorPrey {
         for (o, &p) in others.iter_mut().zip(&self.predators[..self.n]) {
             *o = self.grid.offset(me, p);
         }
-        Observation { me: i as u8, predators: self.n as u8, prey: self.grid.offset(me, self.prey), others }
+        let mut prey = [Default::default(); MAX_PREY];
+        for (o, &p) in prey.iter_mut().zip(self.prey()) {
+            *o = self.grid.offset(me, p);
+        }
+        Observation { me: i as u8, predators: self.n as u8, prey_count: self.alive as u8, prey, others }
     }
 
     /// Executes one joint action (`actions[i]` is predator `i`'s) and returns the rewards and
@@ -296,7 +342,6 @@ impl PredatorPrey {
         if self.cfg.move_order == MoveOrder::PreyFirst {
             self.move_prey();
         }
-        let prey = self.prey;
         let before = self.predators;
 
         let mut target = [Pos::default(); MAX_AGENTS];
@@ -325,9 +370,12 @@ impl PredatorPrey {
             }
         }
 
-        // 2./3. The non-colliding predator moving onto the prey (at most one: two would collide).
-        let mut captured = false;
-        if let Some(m) = (0..n).find(|&i| !colliding[i] && target[i] == prey) {
+        // 2./3. For each prey, the non-colliding predator moving onto it (at most one: two
+        // would collide), and its support.
+        let mut captured = [false; MAX_PREY];
+        let mut unsupported = [false; MAX_AGENTS];
+        for (q, &prey) in self.prey[..self.alive].iter().enumerate() {
+            let Some(m) = (0..n).find(|&i| !colliding[i] && target[i] == prey) else { continue };
             let adjacent = |j: usize| grid.distance(before[j], prey) == 1;
             let supports = |j: usize| {
                 j != m
@@ -341,19 +389,25 @@ impl PredatorPrey {
             for (j, r) in rewards[..n].iter_mut().enumerate() {
                 if supports(j) {
                     *r = self.cfg.capture_reward;
-                    captured = true;
+                    captured[q] = true;
                 }
             }
-            if captured {
+            if captured[q] {
                 rewards[m] = self.cfg.capture_reward;
             } else {
-                rewards[m] = self.cfg.unsupported_reward;
-                penalised[m] = true;
+                unsupported[m] = true;
             }
         }
+        for m in (0..n).filter(|&m| unsupported[m]) {
+            rewards[m] = self.cfg.unsupported_reward;
+            penalised[m] = true;
+        }
+        let any_captured = captured.iter().any(|&c| c);
 
         self.predators[..n].copy_from_slice(&target[..n]);
 
+        // Re-placements avoid every prey that was on the grid at the judgement, also one just
+        // captured (whose cell the capturing predator holds unless it is re-placed itself).
         let any_penalised = penalised[..n].iter().any(|&p| p);
         if any_penalised {
             let mut replace = penalised;
@@ -363,20 +417,38 @@ impl PredatorPrey {
             self.replace(&replace);
         }
 
-        if self.cfg.move_order == MoveOrder::PredatorsFirst && !captured {
+        // Captured prey leave the grid, except the last: it stays on its cell (under its
+        // captor) until the next episode, so that the terminal state shows where it ended.
+        let all_captured = captured[..self.alive].iter().all(|&c| c);
+        if all_captured {
+            let first = captured.iter().position(|&c| c).unwrap_or(0);
+            self.prey[0] = self.prey[first];
+            self.alive = 1;
+        } else if any_captured {
+            let mut kept = 0;
+            for q in 0..self.alive {
+                if !captured[q] {
+                    self.prey[kept] = self.prey[q];
+                    kept += 1;
+                }
+            }
+            self.alive = kept;
+        }
+
+        if self.cfg.move_order == MoveOrder::PredatorsFirst && !all_captured {
             self.move_prey();
         }
 
         StepOutcome {
             rewards,
-            captured,
+            captured: any_captured,
             penalised: any_penalised,
-            done: captured || (any_penalised && self.cfg.penalty_ends_episode),
+            done: all_captured || (any_penalised && self.cfg.penalty_ends_episode),
         }
     }
 
     /// Re-places the predators marked in `replace`, in index order, on uniformly random cells
-    /// not occupied by the prey, a predator that stays, or one already re-placed.
+    /// not occupied by a prey, a predator that stays, or one already re-placed.
     fn replace(&mut self, replace: &[bool; MAX_AGENTS]) {
         let n = self.n;
         let mut occupied = [Pos::default(); MAX_AGENTS];
@@ -386,31 +458,38 @@ impl PredatorPrey {
             k += 1;
         }
         for i in (0..n).filter(|&i| replace[i]) {
-            let p = random_free_cell(&mut self.rng, self.grid, self.prey, &occupied[..k]);
+            let p = random_free_cell(&mut self.rng, self.grid, &self.prey[..self.alive], &occupied[..k]);
             self.predators[i] = p;
             occupied[k] = p;
             k += 1;
         }
     }
 
-    /// The prey's move: stays with `prey_stay_probability`, else moves to a uniformly chosen
-    /// adjacent cell without a predator (stays if there is none). Always draws the stay coin,
-    /// then (when moving with a choice) the cell.
+    /// The moves of the prey still on the grid, in prey order.
     fn move_prey(&mut self) {
+        for q in 0..self.alive {
+            self.move_one_prey(q);
+        }
+    }
+
+    /// Prey `q`'s move: stays with `prey_stay_probability`, else moves to a uniformly chosen
+    /// adjacent cell without a predator or another prey (stays if there is none). Always draws
+    /// the stay coin, then (when moving with a choice) the cell.
+    fn move_one_prey(&mut self, q: usize) {
         if self.rng.random_bool(self.cfg.prey_stay_probability) {
             return;
         }
         let mut free = [Pos::default(); PREY_MOVES.len()];
         let mut k = 0;
         for a in PREY_MOVES {
-            let c = self.grid.step(self.prey, a);
-            if !self.predators[..self.n].contains(&c) {
+            let c = self.grid.step(self.prey[q], a);
+            if !self.predators[..self.n].contains(&c) && !self.prey[..self.alive].contains(&c) {
                 free[k] = c;
                 k += 1;
             }
         }
         if k > 0 {
-            self.prey = free[self.rng.random_range(0..k as u32) as usize];
+            self.prey[q] = free[self.rng.random_range(0..k as u32) as usize];
         }
     }
 }
@@ -420,12 +499,12 @@ fn random_cell(rng: &mut ChaCha8Rng, grid: Grid) -> Pos {
     Pos { x: rng.random_range(0..grid.width), y: rng.random_range(0..grid.height) }
 }
 
-/// A uniformly random cell of `grid` that is neither `prey` nor in `taken` (rejection sampling;
-/// a valid configuration leaves at least half the cells free).
-fn random_free_cell(rng: &mut ChaCha8Rng, grid: Grid, prey: Pos, taken: &[Pos]) -> Pos {
+/// A uniformly random cell of `grid` that is in neither `prey` nor `taken` (rejection
+/// sampling; a valid configuration leaves at least half the cells free).
+fn random_free_cell(rng: &mut ChaCha8Rng, grid: Grid, prey: &[Pos], taken: &[Pos]) -> Pos {
     loop {
         let c = random_cell(rng, grid);
-        if c != prey && !taken.contains(&c) {
+        if !prey.contains(&c) && !taken.contains(&c) {
             return c;
         }
     }
@@ -443,9 +522,7 @@ mod tests {
     }
 
     fn start(prey: Pos, preds: &[Pos]) -> StartConfig {
-        let mut predators = [Pos::default(); MAX_AGENTS];
-        predators[..preds.len()].copy_from_slice(preds);
-        StartConfig { prey, predators }
+        StartConfig::new(&[prey], preds)
     }
 
     fn cfg(n: u8) -> WorldConfig {
@@ -463,7 +540,7 @@ mod tests {
     fn assert_invariant(w: &PredatorPrey) {
         let ps = w.predators();
         for (i, a) in ps.iter().enumerate() {
-            assert_ne!(*a, w.prey(), "predator {i} on the prey");
+            assert_ne!(*a, w.prey()[0], "predator {i} on the prey");
             for (j, b) in ps.iter().enumerate().skip(i + 1) {
                 assert_ne!(a, b, "predators {i} and {j} share a cell");
             }
@@ -482,7 +559,7 @@ mod tests {
         let o = w.step(&[Stay, West]);
         assert!(o.captured && o.done && !o.penalised);
         assert_eq!(rewards(&o, 2), vec![37.5, 37.5]);
-        assert_eq!(w.prey(), p(5, 5), "the prey does not move after a capture");
+        assert_eq!(w.prey()[0], p(5, 5), "the prey does not move after a capture");
         assert_eq!(w.predators(), &[p(5, 4), p(5, 5)]);
     }
 
@@ -651,7 +728,7 @@ mod tests {
         let acts = [Stay, Stay, Stay, South, Stay];
         let mut w = world(&prey_first(5), p(5, 5), &preds);
         let o = w.step(&acts);
-        assert_eq!(w.prey(), p(4, 5));
+        assert_eq!(w.prey()[0], p(4, 5));
         assert!(o.captured && o.done);
         assert_eq!(rewards(&o, 5), vec![-0.5, -0.5, -0.5, 37.5, 37.5]);
 
@@ -660,7 +737,7 @@ mod tests {
         let mut w = world(&c, p(5, 5), &preds);
         let o = w.step(&acts);
         assert!(!o.captured && !o.penalised);
-        assert_eq!(w.prey(), p(5, 5));
+        assert_eq!(w.prey()[0], p(5, 5));
         assert_eq!(rewards(&o, 5), vec![-0.5; 5]);
     }
 
@@ -671,7 +748,7 @@ mod tests {
         let acts = [South, Stay, Stay, Stay];
         let mut w = world(&prey_first(4), p(5, 5), &preds);
         let o = w.step(&acts);
-        assert_eq!(w.prey(), p(4, 5));
+        assert_eq!(w.prey()[0], p(4, 5));
         assert!(!o.captured && !o.penalised);
         assert_eq!(rewards(&o, 4), vec![-0.5; 4]);
         assert_eq!(w.predators()[0], p(5, 5));
@@ -692,14 +769,14 @@ mod tests {
             let mut w = PredatorPrey::new(&c, seed);
             w.reset_to(&start(p(5, 5), &[p(5, 4), p(6, 5), p(5, 6)])).unwrap();
             w.step(&[Stay, Stay, Stay]);
-            assert_eq!(w.prey(), p(4, 5));
+            assert_eq!(w.prey()[0], p(4, 5));
         }
         // Surrounded on all four sides: stays.
         let c4 = WorldConfig { prey_stay_probability: 0.0, ..cfg(4) };
         let mut w = world(&c4, p(5, 5), &[p(5, 4), p(6, 5), p(5, 6), p(4, 5)]);
         let o = w.step(&[Stay, Stay, Stay, Stay]);
         assert!(!o.captured);
-        assert_eq!(w.prey(), p(5, 5));
+        assert_eq!(w.prey()[0], p(5, 5));
         // Random play: invariant holds after every step.
         let c = cfg(4);
         let mut w = PredatorPrey::new(&c, 3);
@@ -727,12 +804,12 @@ mod tests {
         let mut stays = 0;
         let mut seen = HashSet::new();
         for _ in 0..4000 {
-            let before = w.prey();
+            let before = w.prey()[0];
             w.step(&[Stay, Stay]);
-            let d = w.grid().distance(before, w.prey());
+            let d = w.grid().distance(before, w.prey()[0]);
             assert!(d <= 1);
             stays += (d == 0) as u32;
-            seen.insert(w.grid().offset(before, w.prey()));
+            seen.insert(w.grid().offset(before, w.prey()[0]));
             w.reset_to(&start(p(5, 5), &[p(0, 0), p(9, 0)])).unwrap();
         }
         assert_eq!(seen.len(), 5);
@@ -863,7 +940,7 @@ mod tests {
         let before = w.state();
         assert_eq!(
             w.reset_to(&start(p(10, 0), &[p(1, 1), p(2, 2)])),
-            Err(WorldError::OutOfGrid { piece: Piece::Prey, pos: p(10, 0), width: 10, height: 10 })
+            Err(WorldError::OutOfGrid { piece: Piece::Prey(None), pos: p(10, 0), width: 10, height: 10 })
         );
         assert!(matches!(
             w.reset_to(&start(p(0, 0), &[p(1, 1), p(2, 10)])),
@@ -874,7 +951,7 @@ mod tests {
         assert_eq!(e.to_string(), "predator 0 and predator 1 share the cell (1, 1)");
         assert!(matches!(
             w.reset_to(&start(p(3, 3), &[p(3, 3), p(1, 1)])),
-            Err(WorldError::SharedCell { first: Piece::Prey, .. })
+            Err(WorldError::SharedCell { first: Piece::Prey(_), .. })
         ));
         assert_eq!(w.state(), before, "a rejected start changes nothing");
         // Unused slots are ignored.
@@ -897,7 +974,7 @@ mod tests {
         for _ in 0..1000 {
             w.reset_random();
             assert_invariant(&w);
-            assert!(validate_start(w.grid(), 8, &w.state()).is_ok());
+            assert!(validate_start(w.grid(), 1, 8, &w.state()).is_ok());
         }
     }
 
@@ -915,12 +992,12 @@ mod tests {
                 let o = w.observe(i);
                 assert_eq!((o.me, o.predators), (i as u8, 2));
                 assert_eq!(o.others[i], Offset::default());
-                assert_eq!(g.apply(w.predators()[i], o.prey), w.prey());
+                assert_eq!(g.apply(w.predators()[i], o.prey[0]), w.prey()[0]);
                 let j = 1 - i;
                 assert_eq!(g.apply(w.predators()[i], o.others[j]), w.predators()[j]);
-                prey.insert(o.prey);
+                prey.insert(o.prey[0]);
                 other.insert(o.others[j]);
-                joint.insert((o.prey, o.others[j]));
+                joint.insert((o.prey[0], o.others[j]));
             }
         }
         assert_eq!(prey.len(), 99, "the prey is never on the observer's cell");

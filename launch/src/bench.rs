@@ -89,7 +89,7 @@ pub fn table_baseline(joint: bool, episodes: u64, seed: u64) -> Throughput {
     let mut rng = ChaCha8Rng::seed_from_u64(seed ^ 0xBA5E);
     let state_of = |w: &PredatorPrey, i: usize| {
         let o = w.observe(i);
-        grid.offset_index(o.prey) as usize * cells + grid.offset_index(o.others[1 - i]) as usize
+        grid.offset_index(o.prey[0]) as usize * cells + grid.offset_index(o.others[1 - i]) as usize
     };
     let argmax = |row: &[f64]| {
         let mut b = 0;

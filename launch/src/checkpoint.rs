@@ -23,7 +23,7 @@ use serde::{Deserialize, Serialize};
 use crate::experiment::InProcess;
 
 /// The checkpoint file format.
-pub const CHECKPOINT_FILE: FileKind = FileKind { magic: *b"SCQCKPT\0", version: 1, name: "checkpoint" };
+pub const CHECKPOINT_FILE: FileKind = FileKind { magic: *b"SCQCKPT\0", version: 2, name: "checkpoint" };
 
 /// Default training episodes between checkpoints (about 6 s of the paper's SCQ protocol on 2
 /// cores, 40 s of its independent learners).

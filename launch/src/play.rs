@@ -40,7 +40,7 @@ pub struct PlayOptions {
 
 /// A start written as `prey_x,prey_y,pred0_x,pred0_y,…` for the world of `cfg`.
 pub fn parse_start(text: &str, cfg: &ExperimentConfig) -> Result<StartConfig> {
-    let csv = format!("{}\n{text}\n", env_server::starts_header(cfg.world.predators as usize));
+    let csv = format!("{}\n{text}\n", env_server::starts_header(cfg.world.prey as usize, cfg.world.predators as usize));
     let starts = env_server::parse_starts(&csv, "--start", &cfg.world).map_err(|e| anyhow!("{e}"))?;
     starts.into_iter().next().ok_or_else(|| anyhow!("--start: no start given"))
 }
@@ -107,9 +107,12 @@ fn episode(cfg: &ExperimentConfig, ip: &InProcess, rec: &EpisodeRecord, title: &
     let grid = cfg.world.grid();
     let view = cfg.world.view();
     let radius = cfg.rules.coordination_radius;
-    let edges = |prey: Pos, predators: &[Pos]| -> Result<Vec<(u8, u8)>> {
-        let snapshot =
-            WorldSnapshot { prey, predators: predators.to_vec(), rng: rand_chacha::ChaCha8Rng::seed_from_u64(0) };
+    let edges = |prey: &[Pos], predators: &[Pos]| -> Result<Vec<(u8, u8)>> {
+        let snapshot = WorldSnapshot {
+            prey: prey.to_vec(),
+            predators: predators.to_vec(),
+            rng: rand_chacha::ChaCha8Rng::seed_from_u64(0),
+        };
         let world = PredatorPrey::from_snapshot(&cfg.world, snapshot).context("a recorded state")?;
         let mut pairs = Vec::new();
         for (i, rules) in ip.compiled.iter().enumerate().take(n) {
@@ -128,7 +131,7 @@ fn episode(cfg: &ExperimentConfig, ip: &InProcess, rec: &EpisodeRecord, title: &
     let start_predators = rec.start.predators[..n].to_vec();
     frames.push(Frame {
         step: 0,
-        prey: rec.start.prey,
+        prey: rec.start.prey[..cfg.world.prey as usize].to_vec(),
         predators: start_predators,
         actions: None,
         rewards: None,
@@ -140,7 +143,7 @@ fn episode(cfg: &ExperimentConfig, ip: &InProcess, rec: &EpisodeRecord, title: &
         frames[k].actions = Some(s.actions.clone());
         frames.push(Frame {
             step: k as u32 + 1,
-            prey: s.prey,
+            prey: s.prey.clone(),
             predators: s.predators.clone(),
             actions: None,
             rewards: Some(s.rewards.clone()),
@@ -150,7 +153,7 @@ fn episode(cfg: &ExperimentConfig, ip: &InProcess, rec: &EpisodeRecord, title: &
         });
     }
     for f in frames.iter_mut().filter(|f| f.actions.is_some()) {
-        f.edges = edges(f.prey, &f.predators)?;
+        f.edges = edges(&f.prey, &f.predators)?;
     }
     let ep = Episode { title: title.to_string(), width: grid.width, height: grid.height, frames };
     ep.validate().map_err(|e| anyhow!("{e}"))?;

@@ -67,8 +67,14 @@ pub struct WorldConfig {
     pub width: u16,
     /// Grid rows (10).
     pub height: u16,
-    /// Number of predators, 2..=8 (2).
+    /// Number of predators, 2..=16 (2).
     pub predators: u8,
+    /// Number of prey, 1..=8 (1: the paper's world). Each prey is captured by the paper's rule
+    /// on its own (one predator moves onto it, another adjacent one supports it) and then
+    /// leaves the grid; the episode ends when every prey is captured. Left out of written
+    /// configurations when 1.
+    #[serde(skip_serializing_if = "is_one")]
+    pub prey: u8,
     /// Probability that the prey stays put (0.2); otherwise it moves to a uniformly chosen
     /// free adjacent cell (staying if none is free).
     pub prey_stay_probability: f64,
@@ -96,12 +102,17 @@ pub struct WorldConfig {
     pub view_radius: Option<u32>,
 }
 
+fn is_one(n: &u8) -> bool {
+    *n == 1
+}
+
 impl Default for WorldConfig {
     fn default() -> Self {
         WorldConfig {
             width: 10,
             height: 10,
             predators: 2,
+            prey: 1,
             prey_stay_probability: 0.2,
             move_order: MoveOrder::PredatorsFirst,
             capture_support: CaptureSupport::AdjacentAndStaying,
@@ -139,10 +150,16 @@ impl WorldConfig {
         if !(2..=MAX_AGENTS as u8).contains(&self.predators) {
             return Err(ConfigError::new(key("predators"), format!("{} is not in 2..={MAX_AGENTS}", self.predators)));
         }
-        if (self.predators as usize + 1) * 2 > self.grid().cells() {
+        if !(1..=crate::MAX_PREY as u8).contains(&self.prey) {
+            return Err(ConfigError::new(key("prey"), format!("{} is not in 1..={}", self.prey, crate::MAX_PREY)));
+        }
+        if (self.predators as usize + self.prey as usize) * 2 > self.grid().cells() {
             return Err(ConfigError::new(
                 key("predators"),
-                format!("{} predators do not fit a {}x{} grid", self.predators, self.width, self.height),
+                format!(
+                    "{} predators and {} prey do not fit a {}x{} grid (at most half its cells are taken)",
+                    self.predators, self.prey, self.width, self.height
+                ),
             ));
         }
         if !(0.0..=1.0).contains(&self.prey_stay_probability) {

@@ -26,11 +26,14 @@ pub use router::{Flow, Node, RouteError, Router};
 /// are plain fixed-size data that can later be sent without serialisation.
 pub const MAX_AGENTS: usize = 16;
 
+/// Largest number of prey in one world (`world.prey`).
+pub const MAX_PREY: usize = 8;
+
 // Sets of agents are handled as bit masks of a `u32` in places (VE's planning and scopes).
 const _: () = assert!(MAX_AGENTS <= 32);
 
 /// Version of the message protocol; a message of another version is rejected.
-pub const PROTOCOL_VERSION: u32 = 3;
+pub const PROTOCOL_VERSION: u32 = 4;
 
 /// Index of an agent (predator), `0..predators`.
 pub type AgentId = u8;

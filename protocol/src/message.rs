@@ -428,10 +428,27 @@ pub enum PhaseKind {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[repr(C)]
 pub struct StartConfig {
-    /// The prey's cell.
-    pub prey: crate::grid::Pos,
+    /// The prey's cells (first `world.prey` used).
+    pub prey: [crate::grid::Pos; crate::MAX_PREY],
     /// The predators' cells (first `predators` used).
     pub predators: [crate::grid::Pos; MAX_AGENTS],
+}
+
+impl StartConfig {
+    /// The start with these prey and predators (the rest of each array at (0, 0)).
+    ///
+    /// # Panics
+    ///
+    /// If there are more than [`crate::MAX_PREY`] prey or [`MAX_AGENTS`] predators.
+    pub fn new(prey: &[crate::grid::Pos], predators: &[crate::grid::Pos]) -> StartConfig {
+        let mut s = StartConfig {
+            prey: [crate::grid::Pos::default(); crate::MAX_PREY],
+            predators: [crate::grid::Pos::default(); MAX_AGENTS],
+        };
+        s.prey[..prey.len()].copy_from_slice(prey);
+        s.predators[..predators.len()].copy_from_slice(predators);
+        s
+    }
 }
 
 /// One lane of a phase.

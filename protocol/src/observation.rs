@@ -1,8 +1,8 @@
 //! What a predator observes, and the features that value rules condition on.
 //!
 //! A predator sees the prey and every other predator relative to itself. Rules condition on
-//! *features*: `prey` (the prey's offset), `pred<j>` (predator j's offset) and the derived
-//! boolean `coordinated`. Offsets are encoded by the predator's [`View`]: with full observation
+//! *features*: `prey` (the prey's offset; with several prey, the nearest one's), `pred<j>`
+//! (predator j's offset) and the derived boolean `coordinated`. Offsets are encoded by the predator's [`View`]: with full observation
 //! (the paper's) by [`Grid::offset_index`]; with a view radius, the cells within it are told
 //! apart and everything beyond is only a coarse direction, so that the features' domains, and
 //! the rule sets over them, do not grow with the grid.
@@ -10,7 +10,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::grid::{Grid, Offset};
-use crate::{AgentId, MAX_AGENTS};
+use crate::{AgentId, MAX_AGENTS, MAX_PREY};
 
 /// A value that a feature does not have (e.g. the observer's own `pred<self>` slot).
 pub const NO_VALUE: u16 = u16::MAX;
@@ -118,12 +118,14 @@ impl View {
 /// A feature a value rule can condition on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 pub enum Feature {
-    /// The prey's offset from the observer.
+    /// The prey's offset from the observer; with several prey, that of the nearest one still on
+    /// the grid (the lowest-numbered among equally near ones).
     Prey,
     /// Predator `j`'s offset from the observer.
     Predator(AgentId),
     /// Whether the observer is in a coordinated state with some other predator: the toroidal
-    /// Manhattan distance between them is ≤ r, or both are within r of the prey (paper §7, r=2).
+    /// Manhattan distance between them is ≤ r, or both are within r of the prey (paper §7, r=2;
+    /// with several prey, of the same prey).
     Coordinated,
 }
 
@@ -173,20 +175,62 @@ impl Feature {
 pub type FeatureVec = [u16; FEATURE_SLOTS];
 
 /// One predator's observation: the prey's and the other predators' offsets from it.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[repr(C)]
 pub struct Observation {
     /// The observer.
     pub me: AgentId,
     /// Number of predators.
     pub predators: u8,
-    /// The prey's offset.
-    pub prey: Offset,
+    /// Number of prey still on the grid, 1..=[`MAX_PREY`].
+    pub prey_count: u8,
+    /// Offsets of the prey still on the grid, in the world's prey order (the first
+    /// `prey_count` are used), so that every predator names the same prey alike.
+    pub prey: [Offset; MAX_PREY],
     /// Offsets of every predator (own slot is (0,0)).
     pub others: [Offset; MAX_AGENTS],
 }
 
+impl Default for Observation {
+    /// Observer 0 of 0 predators, with one prey on its cell.
+    fn default() -> Self {
+        Observation {
+            me: 0,
+            predators: 0,
+            prey_count: 1,
+            prey: [Offset::default(); MAX_PREY],
+            others: [Offset::default(); MAX_AGENTS],
+        }
+    }
+}
+
 impl Observation {
+    /// An observation of a world with one prey, at offset `prey`.
+    pub fn with_prey(me: AgentId, predators: u8, prey: Offset) -> Observation {
+        let mut o = Observation { me, predators, ..Default::default() };
+        o.prey[0] = prey;
+        o
+    }
+
+    /// The offsets of the prey still on the grid, in the world's order.
+    #[inline]
+    pub fn prey(&self) -> &[Offset] {
+        &self.prey[..self.prey_count as usize]
+    }
+
+    /// The offset of the nearest prey (Manhattan on the torus; the lowest-numbered of equally
+    /// near ones): the one the `prey` feature and the coordination test read.
+    #[inline]
+    pub fn nearest_prey(&self) -> Offset {
+        let mut best = self.prey[0];
+        for &p in self.prey().iter().skip(1) {
+            if Grid::manhattan(p) < Grid::manhattan(best) {
+                best = p;
+            }
+        }
+        best
+    }
+
     /// Checks an observation that came in a message: the observer and the predator count are
     /// in range and every offset is one of the grid's.
     pub fn validate(&self, grid: Grid) -> Result<(), String> {
@@ -194,22 +238,44 @@ impl Observation {
         if n == 0 || n > MAX_AGENTS || self.me as usize >= n {
             return Err(format!("observer {} among {} predators", self.me, self.predators));
         }
-        let all = std::iter::once(&self.prey).chain(&self.others[..n]);
+        if !(1..=MAX_PREY).contains(&(self.prey_count as usize)) {
+            return Err(format!("{} prey is not in 1..={MAX_PREY}", self.prey_count));
+        }
+        let all = self.prey().iter().chain(&self.others[..n]);
         if let Some(off) = all.into_iter().find(|o| !grid.is_offset(**o)) {
             return Err(format!("offset ({}, {}) is not on the {}×{} grid", off.dx, off.dy, grid.width, grid.height));
         }
         Ok(())
     }
 
+    /// The offset (from the observer) of the prey nearest to predator `i` (the lowest-numbered
+    /// of equally near ones); for the observer itself, [`Observation::nearest_prey`].
+    #[inline]
+    pub fn nearest_prey_to(&self, grid: Grid, i: AgentId) -> Offset {
+        let pi = self.others[i as usize];
+        let mut best = self.prey[0];
+        for &p in self.prey().iter().skip(1) {
+            if Grid::manhattan(grid.sub(p, pi)) < Grid::manhattan(grid.sub(best, pi)) {
+                best = p;
+            }
+        }
+        best
+    }
+
     /// Whether predators `i` and `j` (both seen from this observer) are in a coordinated
-    /// state: distance ≤ r between them, or both within r of the prey.
+    /// state: distance ≤ r between them, or both within r of the prey. With several prey,
+    /// "the prey" is the one nearest to the lower-numbered of the two: the pair's coordination
+    /// rules belong to that predator and see its nearest prey, so every predator judges a pair
+    /// as its rules do (no state is left without an active rule).
     pub fn pair_coordinated(&self, grid: Grid, i: AgentId, j: AgentId, radius: u32) -> bool {
         let pi = self.others[i as usize];
         let pj = self.others[j as usize];
         let d_ij = Grid::manhattan(grid.sub(pj, pi));
-        let d_i_prey = Grid::manhattan(grid.sub(self.prey, pi));
-        let d_j_prey = Grid::manhattan(grid.sub(self.prey, pj));
-        d_ij <= radius || (d_i_prey <= radius && d_j_prey <= radius)
+        if d_ij <= radius {
+            return true;
+        }
+        let prey = self.nearest_prey_to(grid, i.min(j));
+        Grid::manhattan(grid.sub(prey, pi)) <= radius && Grid::manhattan(grid.sub(prey, pj)) <= radius
     }
 
     /// Whether the observer is coordinated with any other predator.
@@ -229,7 +295,7 @@ impl Observation {
     pub fn features_for(&self, view: &View, coordination_radius: Option<u32>) -> FeatureVec {
         let grid = view.grid();
         let mut f = [NO_VALUE; FEATURE_SLOTS];
-        f[Feature::Prey.slot()] = view.value(self.prey);
+        f[Feature::Prey.slot()] = view.value(self.nearest_prey());
         for j in 0..self.predators {
             if j != self.me {
                 f[Feature::Predator(j).slot()] = view.value(self.others[j as usize]);
@@ -297,7 +363,7 @@ mod tests {
     fn features_through_a_view_hide_what_is_far() {
         let g = Grid { width: 20, height: 20 };
         let v = View::new(g, Some(4));
-        let mut o = Observation { me: 0, predators: 3, prey: off(1, 1), ..Default::default() };
+        let mut o = Observation::with_prey(0, 3, off(1, 1));
         o.others[1] = off(-9, 2);
         o.others[2] = off(0, 2);
         let f = o.features_for(&v, None);

@@ -12,7 +12,7 @@ use serde::{Deserializer, Serializer};
 use crate::grid::Offset;
 use crate::message::{FactorHeader, LaneContribution, LaneDecision, LaneObservation, Learn};
 use crate::observation::Observation;
-use crate::MAX_AGENTS;
+use crate::{MAX_AGENTS, MAX_PREY};
 
 /// A fixed-size record with a little-endian byte form.
 pub trait Wire: Sized {
@@ -78,7 +78,7 @@ fn get_offset(b: &[u8]) -> Offset {
 }
 
 impl Wire for LaneObservation {
-    const SIZE: usize = 8 + 1 + 1 + MAX_AGENTS + 2 + 4 + 4 * MAX_AGENTS;
+    const SIZE: usize = 8 + 1 + 1 + MAX_AGENTS + 3 + 4 * MAX_PREY + 4 * MAX_AGENTS;
     fn put(&self, out: &mut Vec<u8>) {
         out.extend_from_slice(&self.reward.to_le_bytes());
         out.push(self.learn as u8);
@@ -86,7 +86,10 @@ impl Wire for LaneObservation {
         out.extend_from_slice(&self.joint_action);
         out.push(self.obs.me);
         out.push(self.obs.predators);
-        put_offset(&self.obs.prey, out);
+        out.push(self.obs.prey_count);
+        for o in &self.obs.prey {
+            put_offset(o, out);
+        }
         for o in &self.obs.others {
             put_offset(o, out);
         }
@@ -106,11 +109,15 @@ impl Wire for LaneObservation {
         };
         let joint_action = <[u8; MAX_AGENTS]>::get(&b[10..])?;
         let o = 10 + MAX_AGENTS;
+        let mut prey = [Offset::default(); MAX_PREY];
+        for (k, x) in prey.iter_mut().enumerate() {
+            *x = get_offset(&b[o + 3 + 4 * k..]);
+        }
         let mut others = [Offset::default(); MAX_AGENTS];
         for (k, x) in others.iter_mut().enumerate() {
-            *x = get_offset(&b[o + 6 + 4 * k..]);
+            *x = get_offset(&b[o + 3 + 4 * MAX_PREY + 4 * k..]);
         }
-        let obs = Observation { me: b[o], predators: b[o + 1], prey: get_offset(&b[o + 2..]), others };
+        let obs = Observation { me: b[o], predators: b[o + 1], prey_count: b[o + 2], prey, others };
         Ok(LaneObservation { reward, learn, act, joint_action, obs })
     }
 }
@@ -257,7 +264,9 @@ mod tests {
         lo.learn = Learn::Terminal;
         lo.act = true;
         lo.joint_action[1] = 3;
-        lo.obs = Observation { me: 1, predators: 2, prey: Offset { dx: -3, dy: 4 }, ..Default::default() };
+        lo.obs = Observation::with_prey(1, 2, Offset { dx: -3, dy: 4 });
+        lo.obs.prey_count = 2;
+        lo.obs.prey[1] = Offset { dx: 2, dy: -1 };
         lo.obs.others[0] = Offset { dx: 2, dy: -5 };
         let msg = Message::Observations(Observations {
             header: Header::new(9, 1, 2),

@@ -172,8 +172,7 @@ fn draw(ep: &Episode, k: usize, w: usize, h: usize) -> Canvas {
         |x: u16, y: u16| ((gx + x as usize * CELL + CELL / 2) as i64, (gy + y as usize * CELL + CELL / 2) as i64);
     let clip = (gx as i64 + 2, gy as i64 + 2, (gx + gw) as i64 - 1, (gy + gh) as i64 - 1);
     for j in 1..=k {
-        let (p, q) = (ep.frames[j - 1].prey, ep.frames[j].prey);
-        if (p.x as i32 - q.x as i32).abs() + (p.y as i32 - q.y as i32).abs() == 1 {
+        for (p, q) in ep.prey_moves(j) {
             c.line(centre(p.x, p.y), centre(q.x, q.y), 5, clip, PATH);
         }
     }
@@ -186,8 +185,10 @@ fn draw(ep: &Episode, k: usize, w: usize, h: usize) -> Canvas {
         c.line(b, (b.0 - dx, b.1 - dy), 4, clip, EDGE);
     }
     let r = CELL as i64 / 2;
-    let prey = centre(f.prey.x, f.prey.y);
-    c.disc(prey.0, prey.1, 0, r * 5 / 9, PREY);
+    for p in &f.prey {
+        let prey = centre(p.x, p.y);
+        c.disc(prey.0, prey.1, 0, r * 5 / 9, PREY);
+    }
     for (i, p) in f.predators.iter().enumerate() {
         let (cx, cy) = centre(p.x, p.y);
         c.disc(cx, cy, 0, r * 5 / 7, FIRST_PREDATOR + (i % PREDATOR_COLOURS) as u8);
@@ -195,8 +196,9 @@ fn draw(ep: &Episode, k: usize, w: usize, h: usize) -> Canvas {
         let gw = font::width(&g, TEXT) - TEXT;
         c.text(&g, (cx as usize).saturating_sub(gw / 2), (cy as usize).saturating_sub(font::GLYPH_H * TEXT / 2), WHITE);
     }
-    if f.captured {
-        c.disc(prey.0, prey.1, r - 3, r, GOLD);
+    for p in ep.captured_cells(k) {
+        let at = centre(p.x, p.y);
+        c.disc(at.0, at.1, r - 3, r, GOLD);
     }
     let end = ep.frames.last().map_or(0, |l| l.step);
     c.text(&format!("STEP {}/{end}", f.step), MARGIN, 4, INK);

@@ -28,8 +28,8 @@ use serde::{Deserialize, Serialize};
 pub struct Frame {
     /// Steps taken before this state (0 for the start).
     pub step: u32,
-    /// The prey's cell.
-    pub prey: Pos,
+    /// The cells of the prey on the grid (one in the paper's world), in prey order.
+    pub prey: Vec<Pos>,
     /// Predator `i`'s cell at `i`.
     pub predators: Vec<Pos>,
     /// The joint action chosen in this state (none in an episode's last state).
@@ -38,7 +38,7 @@ pub struct Frame {
     pub rewards: Option<Vec<f64>>,
     /// Pairs of predators coordinating in this state, `(i, j)` with `i < j`, ascending.
     pub edges: Vec<(u8, u8)>,
-    /// The step into this state captured the prey.
+    /// The step into this state captured a prey.
     pub captured: bool,
     /// The step into this state penalised some predator.
     pub penalised: bool,
@@ -68,6 +68,32 @@ impl Episode {
         self.frames.last().is_some_and(|f| f.captured)
     }
 
+    /// The cells where the step into frame `k` captured a prey: those of frame `k − 1`'s prey
+    /// that a predator now stands on.
+    pub fn captured_cells(&self, k: usize) -> Vec<Pos> {
+        match (k.checked_sub(1).and_then(|j| self.frames.get(j)), self.frames.get(k)) {
+            (Some(before), Some(f)) if f.captured => {
+                before.prey.iter().copied().filter(|c| f.predators.contains(c)).collect()
+            }
+            _ => Vec::new(),
+        }
+    }
+
+    /// The prey paths of the step into frame `j`: (from, to) for each prey that moved by one
+    /// cell (none when a capture changed the number of prey, or for a move that wraps around).
+    pub fn prey_moves(&self, j: usize) -> Vec<(Pos, Pos)> {
+        match (j.checked_sub(1).and_then(|i| self.frames.get(i)), self.frames.get(j)) {
+            (Some(a), Some(b)) if a.prey.len() == b.prey.len() => a
+                .prey
+                .iter()
+                .zip(&b.prey)
+                .filter(|(p, q)| (p.x as i32 - q.x as i32).abs() + (p.y as i32 - q.y as i32).abs() == 1)
+                .map(|(&p, &q)| (p, q))
+                .collect(),
+            _ => Vec::new(),
+        }
+    }
+
     /// Number of predators.
     pub fn predators(&self) -> usize {
         self.frames.first().map_or(0, |f| f.predators.len())
@@ -89,9 +115,7 @@ impl Episode {
             if f.predators.len() != n {
                 return bad(k, format!("{} predators, the first frame has {n}", f.predators.len()));
             }
-            if let Some(p) =
-                std::iter::once(&f.prey).chain(&f.predators).find(|p| p.x >= self.width || p.y >= self.height)
-            {
+            if let Some(p) = f.prey.iter().chain(&f.predators).find(|p| p.x >= self.width || p.y >= self.height) {
                 return bad(k, format!("cell ({}, {}) is off the {}×{} grid", p.x, p.y, self.width, self.height));
             }
             if f.actions.as_ref().is_some_and(|a| a.len() != n || a.iter().any(|&a| a as usize >= Action::ALL.len())) {
@@ -215,7 +239,7 @@ pub(crate) mod tests {
         let p = |x, y| Pos { x, y };
         let frame = |step, prey, predators: Vec<Pos>, actions: Option<Vec<u8>>, edges: Vec<(u8, u8)>, captured| Frame {
             step,
-            prey,
+            prey: vec![prey],
             predators,
             actions,
             rewards: (step > 0).then(|| vec![if captured { 37.5 } else { -0.5 }; 2]),

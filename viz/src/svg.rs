@@ -112,22 +112,26 @@ pub fn animate_with_id(episodes: &[Episode], timing: Timing, id: &str) -> Result
             );
         }
         let centre = |x: f64, y: f64| (MARGIN + (x + 0.5) * CELL, TITLE + (y + 0.5) * CELL);
-        // The prey's path so far in this episode, broken where it wraps around.
-        let mut path = String::new();
-        for j in 0..=k {
-            let p = ep.frames[j].prey;
-            let (cx, cy) = centre(p.x as f64, p.y as f64);
-            let joined = j > 0 && {
-                let q = ep.frames[j - 1].prey;
-                (p.x as i32 - q.x as i32).abs() + (p.y as i32 - q.y as i32).abs() <= 1
-            };
-            let _ = write!(path, "{}{cx} {cy} ", if joined { "L" } else { "M" });
+        // Each prey's path so far in this episode (by its place in the prey order), broken
+        // where it wraps around or a capture renumbered the prey.
+        let most = ep.frames[..=k].iter().map(|f| f.prey.len()).max().unwrap_or(0);
+        for q in 0..most {
+            let mut path = String::new();
+            for j in (0..=k).filter(|&j| q < ep.frames[j].prey.len()) {
+                let p = ep.frames[j].prey[q];
+                let (cx, cy) = centre(p.x as f64, p.y as f64);
+                let joined = j > 0 && ep.frames[j - 1].prey.len() == ep.frames[j].prey.len() && {
+                    let q = ep.frames[j - 1].prey[q];
+                    (p.x as i32 - q.x as i32).abs() + (p.y as i32 - q.y as i32).abs() <= 1
+                };
+                let _ = write!(path, "{}{cx} {cy} ", if joined { "L" } else { "M" });
+            }
+            let _ = writeln!(
+                s,
+                r##"<path class="prey-path" d="{}" fill="none" stroke="#000000" stroke-opacity="0.18" stroke-width="5" stroke-linecap="round" stroke-linejoin="round"/>"##,
+                path.trim_end()
+            );
         }
-        let _ = writeln!(
-            s,
-            r##"<path class="prey-path" d="{}" fill="none" stroke="#000000" stroke-opacity="0.18" stroke-width="5" stroke-linecap="round" stroke-linejoin="round"/>"##,
-            path.trim_end()
-        );
         // Coordination edges, drawn from both ends so that a wrapped edge shows on both sides.
         let _ = writeln!(
             s,
@@ -150,13 +154,15 @@ pub fn animate_with_id(episodes: &[Episode], timing: Timing, id: &str) -> Result
             }
         }
         let _ = writeln!(s, "</g>");
-        let (px, py) = centre(f.prey.x as f64, f.prey.y as f64);
-        let _ = writeln!(
-            s,
-            r#"<circle class="prey" cx="{px}" cy="{py}" r="{}" fill="{}"/>"#,
-            CELL * 0.28,
-            rgb(PREY_COLOUR)
-        );
+        for p in &f.prey {
+            let (px, py) = centre(p.x as f64, p.y as f64);
+            let _ = writeln!(
+                s,
+                r#"<circle class="prey" cx="{px}" cy="{py}" r="{}" fill="{}"/>"#,
+                CELL * 0.28,
+                rgb(PREY_COLOUR)
+            );
+        }
         for (i, p) in f.predators.iter().enumerate() {
             let (cx, cy) = centre(p.x as f64, p.y as f64);
             let _ = writeln!(
@@ -169,7 +175,8 @@ pub fn animate_with_id(episodes: &[Episode], timing: Timing, id: &str) -> Result
                 predator_glyph(i)
             );
         }
-        if f.captured {
+        for c in ep.captured_cells(k) {
+            let (px, py) = centre(c.x as f64, c.y as f64);
             let _ = writeln!(
                 s,
                 r##"<g class="capture"><circle cx="{px}" cy="{py}" r="{}" fill="none" stroke="#e0b000" stroke-width="4"/></g>"##,

@@ -16,7 +16,9 @@ pub fn frame(ep: &Episode, k: usize, colour: bool) -> String {
     let (w, h) = (ep.width as usize, ep.height as usize);
     // One cell is a glyph and a space; the glyph of each cell, then who stands there.
     let mut cells: Vec<Option<(char, Option<usize>)>> = vec![None; w * h];
-    cells[f.prey.y as usize * w + f.prey.x as usize] = Some(('@', None));
+    for p in &f.prey {
+        cells[p.y as usize * w + p.x as usize] = Some(('@', None));
+    }
     for (i, p) in f.predators.iter().enumerate() {
         cells[p.y as usize * w + p.x as usize] = Some((predator_glyph(i), Some(i)));
     }
@@ -44,7 +46,7 @@ pub fn frame(ep: &Episode, k: usize, colour: bool) -> String {
                     if colour {
                         let [r, gg, b] = predator_colour(i);
                         let mut styled = g.with(Color::Rgb { r, g: gg, b }).attribute(Attribute::Bold);
-                        if f.captured && f.predators[i] == f.prey {
+                        if f.captured && f.prey.contains(&f.predators[i]) {
                             styled = styled.attribute(Attribute::Reverse);
                         }
                         s.push_str(&format!("{styled}"));
