@@ -266,6 +266,9 @@ pub fn paper_rules(method: Method, world: &WorldConfig, rc: &RuleConfig, me: Age
     if method == Method::Hybrid && view.radius().is_some() {
         return Err("the §4 hybrid needs full observation (world.view_radius is set)".into());
     }
+    if method == Method::Hybrid && world.prey > 1 {
+        return Err(format!("the §4 hybrid is defined for the paper's one prey, not world.prey = {}", world.prey));
+    }
     // Counted before anything is built, so that a size that would not fit is refused at once.
     let scq_pairs = match method {
         Method::Scq => coordinated_values(&view, rc.coordination_radius),

@@ -291,6 +291,27 @@ mod tests {
     }
 
     #[test]
+    fn several_prey_round_trip_and_a_header_of_the_wrong_prey_count() {
+        let c = WorldConfig { predators: 3, prey: 2, ..WorldConfig::default() };
+        let s = random_starts(&c, 5, 4);
+        let mut buf = Vec::new();
+        write_starts(&mut buf, &s, 2, 3).unwrap();
+        let text = String::from_utf8(buf).unwrap();
+        assert!(text.starts_with("prey0_x,prey0_y,prey1_x,prey1_y,pred0_x,pred0_y,pred1_x,"), "{text}");
+        assert_eq!(parse_starts(&text, "s.csv", &c).unwrap(), s);
+        // A one-prey file for a two-prey world says so.
+        let (line, p, msg) =
+            problem("prey_x,prey_y,pred0_x,pred0_y,pred1_x,pred1_y,pred2_x,pred2_y\n1,2,3,4,5,6,7,8", &c);
+        assert_eq!((line, p), (1, StartsProblem::PreyCount { found: 1, expected: 2 }));
+        assert!(msg.contains("world.prey"), "{msg}");
+        let (_, p, _) = problem(
+            "prey0_x,prey0_y,prey1_x,prey1_y,pred0_x,pred0_y,pred1_x,pred1_y,pred2_x,pred2_y\n1,1,1,1,3,4,5,6,7,8",
+            &c,
+        );
+        assert!(matches!(p, StartsProblem::SharedCell(_)), "{p:?}");
+    }
+
+    #[test]
     fn file_round_trip_and_missing_file() {
         let dir = std::env::temp_dir().join(format!("scq-starts-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();

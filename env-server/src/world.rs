@@ -426,8 +426,8 @@ impl PredatorPrey {
             self.alive = 1;
         } else if any_captured {
             let mut kept = 0;
-            for q in 0..self.alive {
-                if !captured[q] {
+            for (q, &gone) in captured[..self.alive].iter().enumerate() {
+                if !gone {
                     self.prey[kept] = self.prey[q];
                     kept += 1;
                 }
@@ -1006,5 +1006,98 @@ mod tests {
         assert_eq!(joint.len(), 99 * 98);
         let fixed = Offset { dx: 1, dy: 0 };
         assert_eq!(joint.iter().filter(|(p, _)| *p == fixed).count(), 98);
+    }
+
+    /// A world of `cfg` (with `prey.len()` prey) set to the given positions.
+    fn several(cfg: &WorldConfig, prey: &[Pos], preds: &[Pos]) -> PredatorPrey {
+        let cfg = WorldConfig { prey: prey.len() as u8, ..cfg.clone() };
+        let mut w = PredatorPrey::new(&cfg, 7);
+        w.reset_to(&StartConfig::new(prey, preds)).expect("valid start");
+        w
+    }
+
+    #[test]
+    fn a_captured_prey_leaves_the_grid_and_the_episode_ends_with_the_last() {
+        // Prey 0 at (5,5) with predators 0 (moving in from the west) and 1 (north of it,
+        // staying); prey 1 far away at (1,8) between predators 2 and 3.
+        let c = WorldConfig { prey_stay_probability: 1.0, ..cfg(4) };
+        let mut w = several(&c, &[p(5, 5), p(1, 8)], &[p(4, 5), p(5, 4), p(1, 7), p(1, 9)]);
+        let out = w.step(&[East, Stay, Stay, Stay]);
+        assert!(out.captured && !out.done && !out.penalised);
+        assert_eq!(out.rewards[..4], [37.5, 37.5, -0.5, -0.5]);
+        assert_eq!(w.prey(), &[p(1, 8)], "prey 0 is off the grid, prey 1 is left");
+        assert_eq!(w.observe(3).prey_count, 1);
+        assert_eq!(w.observe(3).prey[0], Offset { dx: 0, dy: -1 });
+        // Predator 3 moves onto prey 1 with 2's support: the last prey ends the episode.
+        let out = w.step(&[Stay, Stay, Stay, North]);
+        assert!(out.captured && out.done);
+        assert_eq!(out.rewards[..4], [-0.5, -0.5, 37.5, 37.5]);
+        assert_eq!(w.prey(), &[p(1, 8)], "the last prey stays under its captor");
+        assert_eq!(w.predators()[3], p(1, 8));
+    }
+
+    #[test]
+    fn one_predator_supports_two_captures_at_once() {
+        // Predator 1 at (5,5) stays between prey 0 (5,4) and prey 1 (5,6); predators 0 and 2
+        // move onto them.
+        let c = WorldConfig { prey_stay_probability: 1.0, ..cfg(3) };
+        let mut w = several(&c, &[p(5, 4), p(5, 6)], &[p(4, 4), p(5, 5), p(6, 6)]);
+        let out = w.step(&[East, Stay, West]);
+        assert!(out.captured && out.done && !out.penalised);
+        assert_eq!(out.rewards[..3], [37.5, 37.5, 37.5]);
+        assert_eq!(w.prey(), &[p(5, 4)], "of two caught at once, the first stays on the grid");
+    }
+
+    #[test]
+    fn an_unsupported_move_onto_one_prey_is_penalised_beside_a_capture() {
+        let c = WorldConfig { prey_stay_probability: 1.0, ..cfg(3) };
+        // Predator 0 captures prey 0 with 1's support; predator 2 moves onto prey 1 alone.
+        let mut w = several(&c, &[p(5, 5), p(1, 1)], &[p(4, 5), p(5, 4), p(0, 1)]);
+        let out = w.step(&[East, Stay, East]);
+        assert!(out.captured && out.penalised && !out.done);
+        assert_eq!(out.rewards[..3], [37.5, 37.5, -5.0]);
+        assert_eq!(w.prey(), &[p(1, 1)]);
+        assert_ne!(w.predators()[2], p(1, 1), "the offender is re-placed off the prey");
+    }
+
+    #[test]
+    fn several_prey_start_apart_and_never_share_a_cell() {
+        let c = WorldConfig { predators: 6, prey: 4, width: 7, height: 7, ..WorldConfig::default() };
+        let mut w = PredatorPrey::new(&c, 3);
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        for _ in 0..200 {
+            w.reset_random();
+            assert_eq!(w.prey().len(), 4);
+            for _ in 0..30 {
+                let mut cells: Vec<Pos> = w.prey().to_vec();
+                cells.extend(w.predators());
+                let distinct: HashSet<Pos> = cells.iter().copied().collect();
+                assert_eq!(distinct.len(), cells.len(), "two pieces share a cell: {cells:?}");
+                let o = w.observe(2);
+                assert_eq!(o.prey_count as usize, w.prey().len());
+                for (q, &at) in w.prey().iter().enumerate() {
+                    assert_eq!(w.grid().apply(w.predators()[2], o.prey[q]), at, "prey {q} seen in world order");
+                }
+                let acts: Vec<Action> = (0..6).map(|_| Action::ALL[rng.random_range(0..5usize)]).collect();
+                if w.step(&acts).done {
+                    break;
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_start_with_two_prey_on_one_cell_is_refused() {
+        let e = validate_start(
+            Grid { width: 10, height: 10 },
+            2,
+            2,
+            &StartConfig::new(&[p(1, 1), p(1, 1)], &[p(2, 2), p(3, 3)]),
+        );
+        assert_eq!(
+            e,
+            Err(WorldError::SharedCell { first: Piece::Prey(Some(0)), second: Piece::Prey(Some(1)), pos: p(1, 1) })
+        );
+        assert_eq!(e.unwrap_err().to_string(), "prey 0 and prey 1 share the cell (1, 1)");
     }
 }

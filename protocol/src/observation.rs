@@ -360,6 +360,38 @@ mod tests {
     }
 
     #[test]
+    fn with_several_prey_the_rules_see_the_nearest_and_a_pair_the_owners_nearest() {
+        let g = Grid { width: 20, height: 20 };
+        let mut o = Observation::with_prey(1, 3, off(5, 5));
+        o.prey_count = 3;
+        o.prey[1] = off(-1, 2);
+        o.prey[2] = off(2, 1);
+        // (−1,2) and (2,1) are both 3 away: the lower-numbered wins.
+        assert_eq!(o.nearest_prey(), off(-1, 2));
+        assert_eq!(o.features_for(&View::full(g), None)[Feature::Prey.slot()], g.offset_index(off(-1, 2)));
+        // Predator 0 at (6,5) is next to prey 0, predator 2 at (4,6) is 2 from it, and the two
+        // are 3 apart.
+        o.others[0] = off(6, 5);
+        o.others[2] = off(4, 6);
+        assert_eq!(o.nearest_prey_to(g, 0), off(5, 5));
+        assert_eq!(o.nearest_prey_to(g, 2), off(5, 5));
+        // Pair (0, 2): owner 0's nearest prey (5,5) is within 2 of both.
+        assert!(o.pair_coordinated(g, 0, 2, 2));
+        assert!(o.pair_coordinated(g, 2, 0, 2), "symmetric");
+        // Pair (1, 2): owner 1 (the observer) sees (−1,2) nearest; predator 2 is 6 from it.
+        assert!(!o.pair_coordinated(g, 1, 2, 2));
+        // Pair (1, 0) judged by owner 0's nearest prey (5,5): the observer is 10 from it.
+        assert!(!o.pair_coordinated(g, 1, 0, 2));
+        assert!(!o.coordinated(g, 2), "the observer coordinates with nobody");
+        // The last prey on the grid: one, wherever it is in the order.
+        o.prey_count = 1;
+        assert_eq!(o.nearest_prey(), off(5, 5));
+        assert!(o.validate(g).is_ok());
+        o.prey_count = 0;
+        assert!(o.validate(g).unwrap_err().contains("prey"));
+    }
+
+    #[test]
     fn features_through_a_view_hide_what_is_far() {
         let g = Grid { width: 20, height: 20 };
         let v = View::new(g, Some(4));

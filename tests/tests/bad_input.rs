@@ -70,6 +70,8 @@ fn every_class_of_bad_input_gets_a_clear_error() {
         ("world.width=99999999", "world.width"),
         ("world.predators=0", "world.predators"),
         ("world.predators=300", "world.predators"),
+        ("world.prey=0", "world.prey"),
+        ("world.prey=9", "world.prey"),
         ("schedule.test_interval=0", "schedule.test_interval"),
         ("schedule.test_repeats=4000000000", "schedule.test_repeats"),
         ("starts.count=100000000", "test lanes"),
@@ -83,6 +85,9 @@ fn every_class_of_bad_input_gets_a_clear_error() {
     ] {
         check("setting", train(&["--set", set]), &[key]);
     }
+    let crowded = ["--set", "world.prey=8", "--set", "world.width=4", "--set", "world.height=4"];
+    check("setting", train(&crowded), &["world.predators", "8 prey do not fit"]);
+    check("setting", train(&["--method", "hybrid", "--set", "world.prey=2"]), &["hybrid", "world.prey = 2"]);
     check("never ends", train(&["--set", "learning.alpha=0", "--set", "learning.epsilon=0"]), &["never ends"]);
     // A megabyte of a value is quoted cut short.
     let huge = format!("world.width={}", "9".repeat(100_000));

@@ -97,6 +97,13 @@ fn launch_equals_train_with_a_view_radius() {
 }
 
 #[test]
+fn launch_equals_train_with_several_prey() {
+    let prey = ["--set", "world.prey=2", "--set", "world.view_radius=4"];
+    same_as_train_with("eq-prey-scq", "scq", "4", "100", 1, &prey);
+    same_as_train_with("eq-prey-manual", "manual", "3", "20", 1, &["--set", "world.prey=3"]);
+}
+
+#[test]
 fn launch_equals_train_with_the_2006_updates() {
     // Three predators: agent 0 has two neighbours, so |Γ(0)| = 2 travels in the contributions.
     same_as_train_with("eq-agent-3", "scq", "3", "150", 1, &["--set", "learning.update=\"agent\""]);
