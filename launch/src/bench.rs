@@ -519,20 +519,12 @@ pub struct ScaleRow {
 /// bounded. With `curves`, also the learning curves of [`bench_scale_curves`] for that many
 /// episodes (their figure next to `out`, as .svg). Writes the table to `out` (markdown) when
 /// given.
-#[allow(clippy::too_many_arguments)]
-pub fn bench_scale(
-    predators: &[u8],
-    size: u16,
-    view_radius: Option<u32>,
-    episodes: u64,
-    max_steps: u32,
-    curves: Option<u64>,
-    out: Option<&std::path::Path>,
-) -> Result<()> {
+pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Option<&std::path::Path>) -> Result<()> {
     use agent::learner::Maximizer;
+    let (predators, max_steps) = (&scale.predators[..], scale.max_steps);
     let mut rows = Vec::new();
     for &n in predators {
-        let mut cfg = scale_config("scq", n, size, view_radius);
+        let mut cfg = scale.config("scq", n);
         cfg.starts.count = 1;
         cfg.schedule = ScheduleConfig {
             runs: 1,
@@ -637,11 +629,7 @@ pub fn bench_scale(
             rows.push(row);
         }
     }
-    let seen = match view_radius {
-        Some(r) => format!(", each predator seeing cells within {r} (`world.view_radius = {r}`)"),
-        None => String::new(),
-    };
-    let flag = view_radius.map_or(String::new(), |r| format!(" --view-radius {r}"));
+    let (size, seen, flag) = (scale.size, scale.seen(), scale.flags());
     let mut md = format!(
         "SCQ on a {size}×{size} torus{seen}, one lane in one process, {episodes} training episodes capped at \
          {max_steps} steps (`scq bench --scale{flag}`):\n\n| predators | rules per agent (min–max) | rules in all | maximiser | largest \
@@ -651,7 +639,7 @@ pub fn bench_scale(
         let measured = |v: String| if r.refused.is_some() { "–".to_string() } else { v };
         md.push_str(&format!(
             "| {} | {}–{} | {} | {} | {} | {} | {} | {} |\n",
-            r.predators,
+            scale.label(r.predators),
             r.rules_min,
             r.rules_max,
             r.rules_total,
@@ -667,7 +655,7 @@ pub fn bench_scale(
     }
     if let Some(budget) = curves {
         let svg = out.map(|p| p.with_extension("svg"));
-        md.push_str(&bench_scale_curves(predators, size, view_radius, budget, max_steps, svg.as_deref())?);
+        md.push_str(&bench_scale_curves(scale, budget, svg.as_deref())?);
     }
     println!("\n{md}");
     if let Some(path) = out {
@@ -679,13 +667,73 @@ pub fn bench_scale(
 
 /// The scaling study's experiment: `method` with `n` predators on a `size`×`size` torus seen
 /// through `view_radius`, seed 1.
-fn scale_config(method: &str, n: u8, size: u16, view_radius: Option<u32>) -> ExperimentConfig {
-    let mut cfg = ExperimentConfig { method: method.into(), seed: 1, ..ExperimentConfig::default() };
-    cfg.world.predators = n;
-    cfg.world.width = size;
-    cfg.world.height = size;
-    cfg.world.view_radius = view_radius;
-    cfg
+/// The worlds of a scaling study (`scq bench --scale`).
+#[derive(Clone, Debug)]
+pub struct Scale {
+    /// Predator counts.
+    pub predators: Vec<u8>,
+    /// Grid side.
+    pub size: u16,
+    /// `world.view_radius` (absent: full observation).
+    pub view_radius: Option<u32>,
+    /// One prey per this many predators (at least one prey); 0: always one prey.
+    pub predators_per_prey: u8,
+    /// Training step cap (untrained episodes with many predators run long).
+    pub max_steps: u32,
+}
+
+impl Scale {
+    /// The number of prey with `n` predators.
+    pub fn prey(&self, n: u8) -> u8 {
+        if self.predators_per_prey == 0 {
+            1
+        } else {
+            (n / self.predators_per_prey).clamp(1, protocol::MAX_PREY as u8)
+        }
+    }
+
+    /// `n` in the study's tables, with the prey when there are several.
+    fn label(&self, n: u8) -> String {
+        match self.prey(n) {
+            1 => n.to_string(),
+            k => format!("{n} ({k} prey)"),
+        }
+    }
+
+    /// What the predators see and hunt, for the study's headline.
+    fn seen(&self) -> String {
+        let mut s = String::new();
+        if let Some(r) = self.view_radius {
+            s += &format!(", each predator seeing cells within {r} (`world.view_radius = {r}`)");
+        }
+        if self.predators_per_prey > 0 {
+            s += &format!(", one prey per {} predators (`world.prey`)", self.predators_per_prey);
+        }
+        s
+    }
+
+    /// The options of `scq bench --scale` that give this study.
+    fn flags(&self) -> String {
+        let mut s = String::new();
+        if let Some(r) = self.view_radius {
+            s += &format!(" --view-radius {r}");
+        }
+        if self.predators_per_prey > 0 {
+            s += &format!(" --predators-per-prey {}", self.predators_per_prey);
+        }
+        s
+    }
+
+    /// The experiment of `method` with `n` predators (seed 1).
+    fn config(&self, method: &str, n: u8) -> ExperimentConfig {
+        let mut cfg = ExperimentConfig { method: method.into(), seed: 1, ..ExperimentConfig::default() };
+        cfg.world.predators = n;
+        cfg.world.prey = self.prey(n);
+        cfg.world.width = self.size;
+        cfg.world.height = self.size;
+        cfg.world.view_radius = self.view_radius;
+        cfg
+    }
 }
 
 /// One trained cell of the scaling study's learning curves.
@@ -703,14 +751,8 @@ struct CurveCell {
 /// seed 1, tested every tenth of the budget greedily on 50 starts capped at 500 steps). Writes
 /// a markdown table of the final capture times (returned) and, with `svg`, one panel of curves
 /// per predator count.
-pub fn bench_scale_curves(
-    predators: &[u8],
-    size: u16,
-    view_radius: Option<u32>,
-    episodes: u64,
-    max_steps: u32,
-    svg: Option<&std::path::Path>,
-) -> Result<String> {
+pub fn bench_scale_curves(scale: &Scale, episodes: u64, svg: Option<&std::path::Path>) -> Result<String> {
+    let (predators, max_steps) = (&scale.predators[..], scale.max_steps);
     use agent::learner::Maximizer;
     use coordinator::plot::Series;
     let scratch = std::env::temp_dir().join(format!("scq-scale-curves-{}", std::process::id()));
@@ -725,7 +767,7 @@ pub fn bench_scale_curves(
             ("manual", "manual", Maximizer::Ve),
         ];
         for (label, method, maximizer) in methods {
-            let mut cfg = scale_config(method, n, size, view_radius);
+            let mut cfg = scale.config(method, n);
             cfg.learning.maximizer = maximizer;
             // Independent learners' full-state rules grow as cells^n: refused beyond 4 M an agent.
             cfg.rules.max_rules_per_agent = 4_000_000;
@@ -779,7 +821,7 @@ pub fn bench_scale_curves(
         panels.push((format!("{n} predators"), series));
     }
     let _ = std::fs::remove_dir_all(&scratch);
-    let flag = view_radius.map_or(String::new(), |r| format!(" --view-radius {r}"));
+    let (size, flag) = (scale.size, scale.flags());
     let mut md = format!(
         "\nLearning on the same {size}×{size} torus: one run (seed 1) of {episodes} training episodes capped at \
          {max_steps} steps, the greedy policy tested on 50 starts capped at 500 steps (`scq bench --scale{flag} \
@@ -790,7 +832,7 @@ pub fn bench_scale_curves(
         match (&c.summary, &c.refused) {
             (Some(s), _) => md.push_str(&format!(
                 "| {} | {} | {} | {:.1} | {} | {} | {:.0} |\n",
-                c.predators,
+                scale.label(c.predators),
                 c.label,
                 s.q_values,
                 s.final_capture_time_mean,
@@ -800,7 +842,7 @@ pub fn bench_scale_curves(
             )),
             (None, why) => md.push_str(&format!(
                 "| {} | {} | – | not trained: {} | – | – | – |\n",
-                c.predators,
+                scale.label(c.predators),
                 c.label,
                 why.as_deref().unwrap_or("").replace('|', "/")
             )),

@@ -322,6 +322,10 @@ struct BenchArgs {
     /// Partial observation for --scale (world.view_radius; absent: full observation).
     #[arg(long)]
     view_radius: Option<u32>,
+    /// Several prey for --scale: one prey per this many predators (4: 4 prey for 16
+    /// predators); 0: one prey at every size.
+    #[arg(long, default_value_t = 0)]
+    predators_per_prey: u8,
     /// With --scale: also train SCQ (VE and max-plus), independent learners and the manual
     /// policy for this many episodes at every predator count, and draw their learning curves
     /// (next to --out, as .svg).
@@ -529,15 +533,16 @@ fn run() -> Result<()> {
             .map_err(|e| anyhow::anyhow!("{}: {e}", file.display()))?;
             println!("{}", serde_json::to_string(&s)?);
         }
-        Command::Bench(a) if a.scale => launch::bench::bench_scale(
-            &a.predators,
-            a.size,
-            a.view_radius,
-            a.episodes.unwrap_or(20),
-            a.max_steps,
-            a.curves,
-            a.out.as_deref(),
-        )?,
+        Command::Bench(a) if a.scale => {
+            let scale = launch::bench::Scale {
+                predators: a.predators.clone(),
+                size: a.size,
+                view_radius: a.view_radius,
+                predators_per_prey: a.predators_per_prey,
+                max_steps: a.max_steps,
+            };
+            launch::bench::bench_scale(&scale, a.episodes.unwrap_or(20), a.curves, a.out.as_deref())?
+        }
         Command::Bench(a) if a.ipc => launch::bench::bench_ipc(a.round_trips, a.episodes.unwrap_or(20_000))?,
         Command::Bench(a) => launch::bench::bench(&a.methods, a.episodes.unwrap_or(20_000), a.runs, a.full)?,
         Command::BenchEcho { run_id } => launch::bench::ipc_echo(run_id)?,
