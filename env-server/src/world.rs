@@ -55,6 +55,9 @@ use protocol::{
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
+// Captured prey are a bit mask of a `u32` in `step`.
+const _: () = assert!(MAX_PREY <= 32);
+
 /// The prey's four possible moves, in the order its free cells are enumerated.
 const PREY_MOVES: [Action; 4] = [Action::North, Action::East, Action::South, Action::West];
 
@@ -372,37 +375,32 @@ impl PredatorPrey {
 
         // 2./3. For each prey, the non-colliding predator moving onto it (at most one: two
         // would collide), and its support.
-        let mut captured = [false; MAX_PREY];
-        let mut unsupported = [false; MAX_AGENTS];
-        for (q, &prey) in self.prey[..self.alive].iter().enumerate() {
+        // Bit q: prey q is captured. A penalty dominates: a predator moving onto a prey without
+        // support gets the penalty even where it also supports another capture.
+        let mut captured = 0u32;
+        let staying_needed = self.cfg.capture_support == CaptureSupport::AdjacentAndStaying;
+        for q in 0..self.alive {
+            let prey = self.prey[q];
             let Some(m) = (0..n).find(|&i| !colliding[i] && target[i] == prey) else { continue };
             let adjacent = |j: usize| grid.distance(before[j], prey) == 1;
-            let supports = |j: usize| {
-                j != m
-                    && !colliding[j]
-                    && adjacent(j)
-                    && match self.cfg.capture_support {
-                        CaptureSupport::AdjacentAndStaying => actions[j] == Action::None,
-                        CaptureSupport::AdjacentBefore => true,
-                    }
-            };
+            let supports =
+                |j: usize| j != m && !colliding[j] && adjacent(j) && (!staying_needed || actions[j] == Action::None);
             for (j, r) in rewards[..n].iter_mut().enumerate() {
                 if supports(j) {
-                    *r = self.cfg.capture_reward;
-                    captured[q] = true;
+                    if !penalised[j] {
+                        *r = self.cfg.capture_reward;
+                    }
+                    captured |= 1 << q;
                 }
             }
-            if captured[q] {
+            if captured & (1 << q) != 0 {
                 rewards[m] = self.cfg.capture_reward;
             } else {
-                unsupported[m] = true;
+                rewards[m] = self.cfg.unsupported_reward;
+                penalised[m] = true;
             }
         }
-        for m in (0..n).filter(|&m| unsupported[m]) {
-            rewards[m] = self.cfg.unsupported_reward;
-            penalised[m] = true;
-        }
-        let any_captured = captured.iter().any(|&c| c);
+        let any_captured = captured != 0;
 
         self.predators[..n].copy_from_slice(&target[..n]);
 
@@ -419,15 +417,14 @@ impl PredatorPrey {
 
         // Captured prey leave the grid, except the last: it stays on its cell (under its
         // captor) until the next episode, so that the terminal state shows where it ended.
-        let all_captured = captured[..self.alive].iter().all(|&c| c);
+        let all_captured = captured == (1u32 << self.alive) - 1;
         if all_captured {
-            let first = captured.iter().position(|&c| c).unwrap_or(0);
-            self.prey[0] = self.prey[first];
+            self.prey[0] = self.prey[captured.trailing_zeros() as usize];
             self.alive = 1;
         } else if any_captured {
             let mut kept = 0;
-            for (q, &gone) in captured[..self.alive].iter().enumerate() {
-                if !gone {
+            for q in 0..self.alive {
+                if captured & (1 << q) == 0 {
                     self.prey[kept] = self.prey[q];
                     kept += 1;
                 }
@@ -483,7 +480,7 @@ impl PredatorPrey {
         let mut k = 0;
         for a in PREY_MOVES {
             let c = self.grid.step(self.prey[q], a);
-            if !self.predators[..self.n].contains(&c) && !self.prey[..self.alive].contains(&c) {
+            if !self.predators[..self.n].contains(&c) && (self.alive == 1 || !self.prey[..self.alive].contains(&c)) {
                 free[k] = c;
                 k += 1;
             }

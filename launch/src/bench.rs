@@ -685,11 +685,7 @@ pub struct Scale {
 impl Scale {
     /// The number of prey with `n` predators.
     pub fn prey(&self, n: u8) -> u8 {
-        if self.predators_per_prey == 0 {
-            1
-        } else {
-            (n / self.predators_per_prey).clamp(1, protocol::MAX_PREY as u8)
-        }
+        n.checked_div(self.predators_per_prey).map_or(1, |k| k.clamp(1, protocol::MAX_PREY as u8))
     }
 
     /// `n` in the study's tables, with the prey when there are several.

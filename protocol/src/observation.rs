@@ -222,6 +222,9 @@ impl Observation {
     /// near ones): the one the `prey` feature and the coordination test read.
     #[inline]
     pub fn nearest_prey(&self) -> Offset {
+        if self.prey_count <= 1 {
+            return self.prey[0];
+        }
         let mut best = self.prey[0];
         for &p in self.prey().iter().skip(1) {
             if Grid::manhattan(p) < Grid::manhattan(best) {
@@ -252,6 +255,9 @@ impl Observation {
     /// of equally near ones); for the observer itself, [`Observation::nearest_prey`].
     #[inline]
     pub fn nearest_prey_to(&self, grid: Grid, i: AgentId) -> Offset {
+        if self.prey_count <= 1 {
+            return self.prey[0];
+        }
         let pi = self.others[i as usize];
         let mut best = self.prey[0];
         for &p in self.prey().iter().skip(1) {

@@ -38,7 +38,7 @@ fn play_draws_the_engines_own_episode_as_svg_gif_and_text() {
     let steps = states.last().unwrap()["step"].as_u64().unwrap() as usize;
     assert!(states.last().unwrap()["captured"].as_bool().unwrap(), "a learned policy captures within the cap");
     assert_eq!(states.len(), steps + 1, "one frame per state: the start and after every step");
-    assert_eq!(states[0]["prey"], serde_json::json!({"x": 2, "y": 7}));
+    assert_eq!(states[0]["prey"], serde_json::json!([{"x": 2, "y": 7}]), "the prey on the grid, as a list");
 
     // The same start and seed in `scq eval`: the engine's capture time is the episode's length.
     let starts = dir.join("one.csv");

@@ -29,18 +29,57 @@ fn same_outputs(a: &Path, b: &Path, what: &str) {
     }
 }
 
-/// Starts a run and SIGKILLs it after `after`, once it has written at least one checkpoint.
-fn kill_after(seed: &str, out: &Path, after: Duration, threads: &str) -> bool {
+/// Number of complete checkpoints in `out`: folders whose parts (`runs-<first>-<count>.ckpt`)
+/// cover the 3 runs of [`args`].
+fn complete_checkpoints(out: &Path) -> usize {
+    let runs_of = |name: &str| -> u32 {
+        let Some(part) = name.strip_prefix("runs-").and_then(|n| n.strip_suffix(".ckpt")) else { return 0 };
+        part.rsplit('-').next().and_then(|c| c.parse().ok()).unwrap_or(0)
+    };
+    std::fs::read_dir(out.join("checkpoints")).map_or(0, |d| {
+        d.flatten()
+            .filter(|e| {
+                let covered: u32 = std::fs::read_dir(e.path())
+                    .map(|f| f.flatten().map(|f| runs_of(&f.file_name().to_string_lossy())).sum())
+                    .unwrap_or(0);
+                covered == 3
+            })
+            .count()
+    })
+}
+
+/// When a run is SIGKILLed: after a fixed time, or a time after its first complete checkpoint
+/// (so that the kill finds something to resume from however busy the machine is).
+#[derive(Clone, Copy)]
+enum Kill {
+    After(Duration),
+    AfterCheckpoint(Duration),
+}
+
+/// Starts a run and SIGKILLs it at `kill`; false if it finished before.
+fn kill_at(seed: &str, out: &Path, kill: Kill, threads: &str) -> bool {
     let out_s = out.to_str().unwrap();
     let mut a = args(seed, out_s);
     a.extend_from_slice(&["--threads", threads]);
     let mut child = Command::new(scq()).args(&a).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
-    let started = Instant::now();
-    while started.elapsed() < after {
+    let mut started = Instant::now();
+    let mut after = match kill {
+        Kill::After(d) => Some(d),
+        Kill::AfterCheckpoint(_) => None,
+    };
+    loop {
         if child.try_wait().unwrap().is_some() {
             return false;
         }
-        std::thread::sleep(Duration::from_millis(5));
+        match (after, kill) {
+            (Some(d), _) if started.elapsed() >= d => break,
+            (None, Kill::AfterCheckpoint(d)) if complete_checkpoints(out) > 0 => {
+                started = Instant::now();
+                after = Some(d);
+            }
+            _ => assert!(started.elapsed() < Duration::from_secs(120), "no checkpoint within 120 s"),
+        }
+        std::thread::sleep(Duration::from_millis(2));
     }
     child.kill().unwrap();
     child.wait().unwrap();
@@ -54,11 +93,22 @@ fn a_train_killed_at_any_moment_resumes_to_the_same_bits() {
     for (k, seed) in ["1", "2", "3"].iter().enumerate() {
         let whole = dir.join(format!("whole-{seed}"));
         run_ok(&args(seed, whole.to_str().unwrap()));
-        // Kill moments spread over the run, including very early ones (before a checkpoint).
-        for (m, millis) in [150u64, 600, 1100].iter().enumerate() {
+        // Kill moments spread over the run: very early (most likely before a checkpoint), and
+        // at two moments after the first checkpoint.
+        let shift = Duration::from_millis(97 * k as u64);
+        let kills = [
+            Kill::After(Duration::from_millis(150) + shift),
+            Kill::AfterCheckpoint(shift),
+            Kill::AfterCheckpoint(Duration::from_millis(500) + shift),
+        ];
+        for (m, kill) in kills.into_iter().enumerate() {
             let cut = dir.join(format!("cut-{seed}-{m}"));
             let threads = if (k + m) % 2 == 0 { "2" } else { "1" };
-            if !kill_after(seed, &cut, Duration::from_millis(*millis + 97 * k as u64), threads) {
+            let when = match kill {
+                Kill::After(d) => format!("{} ms", d.as_millis()),
+                Kill::AfterCheckpoint(d) => format!("{} ms after its first checkpoint", d.as_millis()),
+            };
+            if !kill_at(seed, &cut, kill, threads) {
                 // Finished before the kill: nothing to resume; the outputs must still agree.
                 same_outputs(&whole, &cut, "unkilled");
                 continue;
@@ -72,15 +122,16 @@ fn a_train_killed_at_any_moment_resumes_to_the_same_bits() {
             if !r.status.success() {
                 // Killed before its first checkpoint: the refusal says so; a fresh run is the fix.
                 assert!(stderr.contains("no complete checkpoint"), "seed {seed} kill {m}: {stderr}");
+                eprintln!("seed {seed}, killed after {when}: {}", stderr.trim());
                 continue;
             }
-            same_outputs(&whole, &cut, &format!("seed {seed}, killed after {millis} ms with {threads} threads"));
+            same_outputs(&whole, &cut, &format!("seed {seed}, killed after {when} with {threads} threads"));
             assert!(!cut.join("checkpoints").exists(), "checkpoints are removed once the outputs are written");
             cycles += 1;
         }
     }
     eprintln!("{cycles} kill/resume cycles gave the uninterrupted bits");
-    assert!(cycles >= 5, "only {cycles} of 9 kills left a checkpoint to resume from");
+    assert!(cycles >= 6, "only {cycles} of 9 kills left a checkpoint to resume from");
 }
 
 /// A run with checkpoints (one thread: one part file each), killed after its second complete
@@ -93,16 +144,7 @@ fn interrupted(name: &str) -> std::path::PathBuf {
     let mut child = Command::new(scq()).args(&a).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
     let started = Instant::now();
     loop {
-        let complete = std::fs::read_dir(dir.join("checkpoints")).map_or(0, |d| {
-            d.flatten()
-                .filter(|e| {
-                    std::fs::read_dir(e.path())
-                        .map(|f| f.flatten().any(|f| f.path().extension().is_some_and(|x| x == "ckpt")))
-                        .unwrap_or(false)
-                })
-                .count()
-        });
-        if complete >= 2 {
+        if complete_checkpoints(&dir) >= 2 {
             break;
         }
         assert!(started.elapsed() < Duration::from_secs(60), "no second checkpoint");
