@@ -2,8 +2,8 @@
 //!
 //! A predator sees the prey and every other predator relative to itself. Rules condition on
 //! *features*: `prey` (the prey's offset; with several prey, the nearest one's), `pred<j>`
-//! (predator j's offset) and the derived boolean `coordinated`. Offsets are encoded by the predator's [`View`]: with full observation
-//! (the paper's) by [`Grid::offset_index`]; with a view radius, the cells within it are told
+//! (predator j's offset) and the derived boolean `coordinated`. Offsets are encoded by the
+//! predator's [`View`]: with full observation (the paper's) by [`Grid::offset_index`]; with a view radius, the cells within it are told
 //! apart and everything beyond is only a coarse direction, so that the features' domains, and
 //! the rule sets over them, do not grow with the grid.
 
@@ -222,13 +222,18 @@ impl Observation {
     /// near ones): the one the `prey` feature and the coordination test read.
     #[inline]
     pub fn nearest_prey(&self) -> Offset {
-        if self.prey_count <= 1 {
-            return self.prey[0];
-        }
+        self.nearest_by(Grid::manhattan)
+    }
+
+    /// The prey with the least `distance` (the lowest-numbered of equally near ones).
+    #[inline]
+    fn nearest_by(&self, distance: impl Fn(Offset) -> u32) -> Offset {
         let mut best = self.prey[0];
-        for &p in self.prey().iter().skip(1) {
-            if Grid::manhattan(p) < Grid::manhattan(best) {
-                best = p;
+        if self.prey_count > 1 {
+            for &p in self.prey().iter().skip(1) {
+                if distance(p) < distance(best) {
+                    best = p;
+                }
             }
         }
         best
@@ -255,17 +260,8 @@ impl Observation {
     /// of equally near ones); for the observer itself, [`Observation::nearest_prey`].
     #[inline]
     pub fn nearest_prey_to(&self, grid: Grid, i: AgentId) -> Offset {
-        if self.prey_count <= 1 {
-            return self.prey[0];
-        }
         let pi = self.others[i as usize];
-        let mut best = self.prey[0];
-        for &p in self.prey().iter().skip(1) {
-            if Grid::manhattan(grid.sub(p, pi)) < Grid::manhattan(grid.sub(best, pi)) {
-                best = p;
-            }
-        }
-        best
+        self.nearest_by(|p| Grid::manhattan(grid.sub(p, pi)))
     }
 
     /// Whether predators `i` and `j` (both seen from this observer) are in a coordinated
