@@ -78,6 +78,28 @@ pub enum IndividualRules {
     Everywhere,
 }
 
+/// How SCQ's pair rules name the partner.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Partners {
+    /// By id, as the paper: a pair's rules name both predators, and every pair has its own
+    /// values (so the values grow with the pairs, n²). Default.
+    #[default]
+    Id,
+    /// By place: the owner's pair rules read "the predator on cell q" for any predator numbered
+    /// above it ([`crate::rules::PARTNER`]), with one value per (prey, cell, joint action) that
+    /// all such partners share. Every agent but the last then learns the same number of values,
+    /// whatever the number of predators (linear in all), and what it learns with one partner
+    /// serves with every other.
+    Place,
+}
+
+impl Partners {
+    fn is_id(&self) -> bool {
+        *self == Partners::Id
+    }
+}
+
 /// Parameters of the rule construction.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -90,6 +112,9 @@ pub struct RuleConfig {
     pub individual_rules: IndividualRules,
     /// Largest number of rules one agent may be given (guards against exponential sets).
     pub max_rules_per_agent: usize,
+    /// How SCQ's pair rules name the partner (`id` or `place`); no effect on other methods.
+    #[serde(skip_serializing_if = "Partners::is_id")]
+    pub partners: Partners,
 }
 
 impl Default for RuleConfig {
@@ -99,6 +124,7 @@ impl Default for RuleConfig {
             coordination_radius: 2,
             individual_rules: IndividualRules::Uncoordinated,
             max_rules_per_agent: 20_000_000,
+            partners: Partners::Id,
         }
     }
 }
@@ -278,8 +304,11 @@ pub fn paper_rules(method: Method, world: &WorldConfig, rc: &RuleConfig, me: Age
         Method::Il | Method::Dvf | Method::Hybrid => states_full * NUM_ACTIONS as f64,
         Method::Mdp if me == 0 => states_full * (NUM_ACTIONS as f64).powi(n as i32),
         Method::Scq => {
-            others * NUM_ACTIONS as f64
-                + (n - 1 - me) as f64 * scq_pairs.len() as f64 * (NUM_ACTIONS * NUM_ACTIONS) as f64
+            let pairs = match rc.partners {
+                Partners::Id => (n - 1 - me) as f64,
+                Partners::Place => (me + 1 < n) as u8 as f64,
+            };
+            others * NUM_ACTIONS as f64 + pairs * scq_pairs.len() as f64 * (NUM_ACTIONS * NUM_ACTIONS) as f64
         }
         _ => 0.0,
     };
@@ -304,7 +333,12 @@ pub fn paper_rules(method: Method, world: &WorldConfig, rc: &RuleConfig, me: Age
                     rules.push(ValueRule { state, actions: vec![(me, a)], value: v });
                 }
             }
-            for j in me + 1..n {
+            let partners: Vec<AgentId> = match rc.partners {
+                Partners::Id => (me + 1..n).collect(),
+                Partners::Place if me + 1 < n => vec![crate::rules::PARTNER],
+                Partners::Place => vec![],
+            };
+            for j in partners {
                 for &(p, q) in &scq_pairs {
                     for acts in joint_actions(&[me, j]) {
                         rules.push(ValueRule {
@@ -407,6 +441,63 @@ mod tests {
         let w = WorldConfig { width: 20, height: 20, view_radius: Some(4), ..Default::default() };
         assert_eq!(paper_rules(Method::Il, &w, &rc, 0).unwrap().len(), (44 * 43 + 4) * 5);
         assert!(paper_rules(Method::Hybrid, &w, &rc, 0).unwrap_err().contains("full observation"));
+    }
+
+    #[test]
+    fn partners_by_place_make_the_rule_count_linear_in_the_predators() {
+        let place = RuleConfig { partners: Partners::Place, ..RuleConfig::default() };
+        let counts = |n: u8, side: u16, rc: &RuleConfig| -> Vec<(usize, usize)> {
+            let w = WorldConfig { predators: n, width: side, height: side, view_radius: Some(4), ..Default::default() };
+            let actions = vec![NUM_ACTIONS as u8; n as usize];
+            (0..n)
+                .map(|i| {
+                    let c = crate::rules::CompiledRules::compile(
+                        i,
+                        &paper_rules(Method::Scq, &w, rc, i).unwrap(),
+                        &actions,
+                        &w.view(),
+                    )
+                    .unwrap();
+                    (c.len(), c.instances)
+                })
+                .collect()
+        };
+        // The same 220 individual and 588 × 25 pair rules as by id, but one set for all partners.
+        let (individual, pair) = (220, 588 * 25);
+        let four = counts(4, 12, &place);
+        assert_eq!(
+            four.iter().map(|c| c.0).collect::<Vec<_>>(),
+            vec![individual + pair, individual + pair, individual + pair, individual]
+        );
+        // Each applies where the rules by id do: once per partner.
+        assert_eq!(
+            four,
+            counts(4, 12, &RuleConfig::default())
+                .iter()
+                .enumerate()
+                .map(|(i, c)| (if i < 3 { individual + pair } else { individual }, c.1))
+                .collect::<Vec<_>>()
+        );
+        let sixteen: usize = counts(16, 20, &place).iter().map(|c| c.0).sum();
+        assert_eq!(sixteen, 15 * (individual + pair) + individual);
+        assert_eq!(sixteen, 224_020);
+        let eight: usize = counts(8, 20, &place).iter().map(|c| c.0).sum();
+        assert_eq!(sixteen - eight, 8 * (individual + pair), "each predator more adds one agent's rules");
+        // With two predators there is one partner: the very rules by id.
+        let w = WorldConfig::default();
+        for i in 0..2 {
+            let by_id = paper_rules(Method::Scq, &w, &RuleConfig::default(), i).unwrap();
+            let by_place = paper_rules(Method::Scq, &w, &place, i).unwrap();
+            let actions = [5u8; 2];
+            let (a, b) = (
+                crate::rules::CompiledRules::compile(i, &by_id, &actions, &w.view()).unwrap(),
+                crate::rules::CompiledRules::compile(i, &by_place, &actions, &w.view()).unwrap(),
+            );
+            assert_eq!(
+                (a.len(), a.instances, &a.initial, &a.entry, &a.definition_index),
+                (b.len(), b.instances, &b.initial, &b.entry, &b.definition_index)
+            );
+        }
     }
 
     #[test]

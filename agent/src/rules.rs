@@ -82,6 +82,13 @@ pub enum RuleError {
     Other(String),
 }
 
+/// In a rule's definition, the partner of a pair rule named by its place rather than its id:
+/// the rule applies to each predator numbered above the owner in turn (its action context names
+/// that predator, and a state feature `Feature::Predator(PARTNER)` reads that predator's cell),
+/// with **one value** learned from all of them. A rule set whose pair rules name their partner
+/// this way has a number of values that does not grow with the number of predators.
+pub const PARTNER: AgentId = 0xFE;
+
 /// A value rule in its definition form.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ValueRule {
@@ -161,12 +168,13 @@ impl Scope {
 pub struct Group {
     /// Index into [`CompiledRules::scopes`].
     pub scope: u16,
-    /// Compiled rule range start.
+    /// Start of its rules' values (compiled order); the groups of a [`PARTNER`] rule's
+    /// instances, one per partner, share one range.
     pub start: u32,
-    /// Compiled rule range end.
+    /// End of the range.
     pub end: u32,
     /// Whether the group has exactly one rule per table entry, in entry order (then entry e is
-    /// rule `start + e`, and conditioning is a copy).
+    /// value `start + e`, and conditioning is a copy).
     pub complete: bool,
 }
 
@@ -192,6 +200,72 @@ pub struct ConditionScratch {
 /// Bucket id meaning "no bucket".
 pub const NO_BUCKET: u32 = u32::MAX;
 
+/// A rule instance, validated: its features sorted, its members and their actions.
+struct Norm {
+    features: Vec<(Feature, u16)>,
+    scope: Scope,
+    joint: [u8; protocol::MAX_AGENTS],
+    /// Its rule in the definition (instances of a `PARTNER` rule share it, and its value).
+    def: u32,
+}
+
+/// Validates rule `r` (or one instance of it) owned by `owner`.
+fn normalise(
+    owner: AgentId,
+    r: usize,
+    state: &[(Feature, u16)],
+    rule_actions: &[(AgentId, u8)],
+    actions: &[u8],
+    view: &View,
+) -> Result<Norm, RuleError> {
+    let agents = actions.len();
+    let mut features = state.to_vec();
+    features.sort_by_key(|f| f.0);
+    for w in features.windows(2) {
+        if w[0].0 == w[1].0 {
+            return Err(RuleError::DuplicateFeature { rule: r, feature: w[0].0.name() });
+        }
+    }
+    for &(f, v) in &features {
+        if let Feature::Predator(j) = f {
+            if j as usize >= agents || j == owner {
+                return Err(RuleError::Other(format!(
+                    "rule {r}: feature {} is not observed by agent {owner}",
+                    f.name()
+                )));
+            }
+        }
+        let domain = f.domain(view);
+        if v as u32 >= domain {
+            return Err(RuleError::FeatureValue { rule: r, feature: f.name(), value: v as u32, domain });
+        }
+    }
+    let mut acts = rule_actions.to_vec();
+    acts.sort();
+    acts.dedup();
+    let mut joint = [0u8; protocol::MAX_AGENTS];
+    let mut members = Vec::with_capacity(acts.len());
+    for &(a, act) in &acts {
+        if a as usize >= agents {
+            return Err(RuleError::UnknownAgent { rule: r, agent: a as usize, agents });
+        }
+        if act >= actions[a as usize] {
+            return Err(RuleError::UnknownAction {
+                rule: r,
+                agent: a as usize,
+                action: act as usize,
+                count: actions[a as usize] as usize,
+            });
+        }
+        if members.last() == Some(&a) {
+            return Err(RuleError::DuplicateAgent { rule: r, agent: a as usize });
+        }
+        members.push(a);
+        joint[a as usize] = act;
+    }
+    Ok(Norm { features, scope: Scope::from_sorted(&members), joint, def: r as u32 })
+}
+
 /// A rule set compiled for conditioning by index lookup.
 #[derive(Clone, Debug)]
 pub struct CompiledRules {
@@ -206,16 +280,16 @@ pub struct CompiledRules {
     pub groups: Vec<Group>,
     /// Distinct member sets.
     pub scopes: Vec<Scope>,
-    /// Per compiled rule: its entry in its scope's table.
+    /// Per value (compiled order): its entry in its scope's table.
     pub entry: Vec<u32>,
-    /// Per compiled rule: its group's scope.
-    pub rule_scope: Vec<u16>,
-    /// Compiled position → definition index.
+    /// Per value: its rule in the definition.
     pub definition_index: Vec<u32>,
     /// Initial values in compiled order.
     pub initial: Vec<f64>,
     /// Every agent that is a member of some rule.
     pub members: Vec<AgentId>,
+    /// Rule instances: a rule with a [`PARTNER`] counts once per partner; any other once.
+    pub instances: usize,
 }
 
 impl CompiledRules {
@@ -224,61 +298,33 @@ impl CompiledRules {
     pub fn compile(owner: AgentId, set: &RuleSet, actions: &[u8], view: &View) -> Result<CompiledRules, RuleError> {
         let agents = actions.len();
         // Validate and normalise each rule.
-        struct Norm {
-            features: Vec<(Feature, u16)>,
-            scope: Scope,
-            joint: [u8; protocol::MAX_AGENTS],
-        }
         let mut norm = Vec::with_capacity(set.rules.len());
         for (r, rule) in set.rules.iter().enumerate() {
             if !rule.value.is_finite() {
                 return Err(RuleError::NotFinite { rule: r, value: rule.value });
             }
-            let mut features = rule.state.clone();
-            features.sort_by_key(|f| f.0);
-            for w in features.windows(2) {
-                if w[0].0 == w[1].0 {
-                    return Err(RuleError::DuplicateFeature { rule: r, feature: w[0].0.name() });
-                }
+            let names_partner = rule.actions.iter().any(|&(a, _)| a == PARTNER)
+                || rule.state.iter().any(|&(f, _)| f == Feature::Predator(PARTNER));
+            if !names_partner {
+                norm.push(normalise(owner, r, &rule.state, &rule.actions, actions, view)?);
+                continue;
             }
-            for &(f, v) in &features {
-                if let Feature::Predator(j) = f {
-                    if j as usize >= agents || j == owner {
-                        return Err(RuleError::Other(format!(
-                            "rule {r}: feature {} is not observed by agent {owner}",
-                            f.name()
-                        )));
-                    }
-                }
-                let domain = f.domain(view);
-                if v as u32 >= domain {
-                    return Err(RuleError::FeatureValue { rule: r, feature: f.name(), value: v as u32, domain });
-                }
+            if !rule.actions.iter().any(|&(a, _)| a == PARTNER) {
+                return Err(RuleError::Other(format!(
+                    "rule {r}: reads the partner's cell but its action context names no partner"
+                )));
             }
-            let mut acts = rule.actions.clone();
-            acts.sort();
-            acts.dedup();
-            let mut joint = [0u8; protocol::MAX_AGENTS];
-            let mut members = Vec::with_capacity(acts.len());
-            for &(a, act) in &acts {
-                if a as usize >= agents {
-                    return Err(RuleError::UnknownAgent { rule: r, agent: a as usize, agents });
-                }
-                if act >= actions[a as usize] {
-                    return Err(RuleError::UnknownAction {
-                        rule: r,
-                        agent: a as usize,
-                        action: act as usize,
-                        count: actions[a as usize] as usize,
-                    });
-                }
-                if members.last() == Some(&a) {
-                    return Err(RuleError::DuplicateAgent { rule: r, agent: a as usize });
-                }
-                members.push(a);
-                joint[a as usize] = act;
+            // One instance per predator above the owner, all sharing the rule's one value.
+            for j in owner + 1..agents as AgentId {
+                let state: Vec<(Feature, u16)> = rule
+                    .state
+                    .iter()
+                    .map(|&(f, v)| if f == Feature::Predator(PARTNER) { (Feature::Predator(j), v) } else { (f, v) })
+                    .collect();
+                let acts: Vec<(AgentId, u8)> =
+                    rule.actions.iter().map(|&(a, x)| (if a == PARTNER { j } else { a }, x)).collect();
+                norm.push(normalise(owner, r, &state, &acts, actions, view)?);
             }
-            norm.push(Norm { features, scope: Scope::from_sorted(&members), joint });
         }
 
         // Patterns: distinct feature sets.
@@ -288,7 +334,7 @@ impl CompiledRules {
         let mut scopes: Vec<Scope> = Vec::new();
         // (pattern, key, scope, entry, def index)
         let mut keyed: Vec<(usize, u64, u16, u32, u32)> = Vec::with_capacity(norm.len());
-        for (r, n) in norm.iter().enumerate() {
+        for n in &norm {
             let fs: Vec<Feature> = n.features.iter().map(|f| f.0).collect();
             let p = *pattern_of.entry(fs.clone()).or_insert_with(|| {
                 pattern_feats.push(fs);
@@ -306,7 +352,7 @@ impl CompiledRules {
                 return Err(RuleError::Other("too many distinct member sets".into()));
             }
             let entry = n.scope.index_of(actions, &n.joint) as u32;
-            keyed.push((p, key, s, entry, r as u32));
+            keyed.push((p, key, s, entry, n.def));
         }
         keyed.sort_unstable();
 
@@ -330,10 +376,13 @@ impl CompiledRules {
 
         let mut group_start = vec![0u32];
         let mut groups = Vec::new();
-        let mut entry = Vec::with_capacity(keyed.len());
-        let mut rule_scope = Vec::with_capacity(keyed.len());
-        let mut definition_index = Vec::with_capacity(keyed.len());
-        let mut initial = Vec::with_capacity(keyed.len());
+        // Per value (in compiled order): its entry, its definition rule and its initial value.
+        // A definition rule has one value; the instances of a `PARTNER` rule are groups of other
+        // buckets over the same value range.
+        let mut entry = Vec::with_capacity(set.rules.len());
+        let mut definition_index = Vec::with_capacity(set.rules.len());
+        let mut initial = Vec::with_capacity(set.rules.len());
+        let mut value_of = vec![u32::MAX; set.rules.len()];
         let mut i = 0;
         while i < keyed.len() {
             let (p, key, ..) = keyed[i];
@@ -346,21 +395,58 @@ impl CompiledRules {
             }
             while i < keyed.len() && keyed[i].0 == p && keyed[i].1 == key {
                 let s = keyed[i].2;
-                let start = i;
+                let first = i;
                 while i < keyed.len() && keyed[i].0 == p && keyed[i].1 == key && keyed[i].2 == s {
-                    let (.., e, def) = keyed[i];
-                    entry.push(e);
-                    rule_scope.push(s);
-                    definition_index.push(def);
-                    initial.push(set.rules[def as usize].value);
                     i += 1;
                 }
+                let instances = &keyed[first..i];
+                let start = match value_of[instances[0].4 as usize] {
+                    u32::MAX => {
+                        let start = entry.len() as u32;
+                        for (k, &(.., e, def)) in instances.iter().enumerate() {
+                            if value_of[def as usize] != u32::MAX {
+                                return Err(RuleError::Other(format!(
+                                    "rule {def}: a partner rule shares its state context with rules of another"
+                                )));
+                            }
+                            value_of[def as usize] = start + k as u32;
+                            entry.push(e);
+                            definition_index.push(def);
+                            initial.push(set.rules[def as usize].value);
+                        }
+                        start
+                    }
+                    start => {
+                        // Another partner's instance: the same rules, in the same order.
+                        let same = instances.iter().enumerate().all(|(k, &(.., e, def))| {
+                            value_of[def as usize] == start + k as u32 && entry[(start as usize) + k] == e
+                        });
+                        if !same {
+                            return Err(RuleError::Other(format!(
+                                "rule {}: a partner rule's instances differ between partners",
+                                instances[0].4
+                            )));
+                        }
+                        start
+                    }
+                };
+                let end = start + instances.len() as u32;
                 let len = scopes[s as usize].table_len(actions);
-                let complete = i - start == len && (start..i).all(|k| entry[k] as usize == k - start);
-                groups.push(Group { scope: s, start: start as u32, end: i as u32, complete });
+                let complete = instances.len() == len && (start..end).all(|k| entry[k as usize] == k - start);
+                groups.push(Group { scope: s, start, end, complete });
             }
             group_start.push(groups.len() as u32);
         }
+        // Rules with no instance (a `PARTNER` rule of the highest-numbered owner) keep a value.
+        for (def, v) in value_of.iter_mut().enumerate() {
+            if *v == u32::MAX {
+                *v = entry.len() as u32;
+                entry.push(0);
+                definition_index.push(def as u32);
+                initial.push(set.rules[def].value);
+            }
+        }
+        let instances = keyed.len();
         let mut members: Vec<AgentId> = scopes.iter().flat_map(|s| s.as_slice().to_vec()).collect();
         members.sort();
         members.dedup();
@@ -372,14 +458,14 @@ impl CompiledRules {
             groups,
             scopes,
             entry,
-            rule_scope,
             definition_index,
             initial,
             members,
+            instances,
         })
     }
 
-    /// Number of rules.
+    /// Number of rules, each with its one value (a [`PARTNER`] rule counts once).
     pub fn len(&self) -> usize {
         self.entry.len()
     }
@@ -455,13 +541,27 @@ impl CompiledRules {
     /// Like [`CompiledRules::for_each_active`], for the rules that have `member` among their
     /// members only (the other groups are skipped before their entry is computed).
     #[inline]
-    pub fn for_each_active_with(&self, buckets: &[u32], joint: &[u8], member: AgentId, f: impl FnMut(usize, &Scope)) {
-        self.for_each_active_where(buckets, joint, |s| s.contains(member), f);
+    pub fn for_each_active_with(
+        &self,
+        buckets: &[u32],
+        joint: &[u8],
+        member: AgentId,
+        mut f: impl FnMut(usize, &Scope),
+    ) {
+        self.for_each_active_where(buckets, joint, |s| s.contains(member), |r, _, s| f(r, s));
     }
 
-    /// Calls `f(rule)` for every rule of `buckets` whose action context holds in `joint`.
+    /// Calls `f(value, scope)` for every rule of `buckets` whose action context holds in `joint`
+    /// (`value` indexes the rule's value).
     #[inline]
-    pub fn for_each_active(&self, buckets: &[u32], joint: &[u8], f: impl FnMut(usize, &Scope)) {
+    pub fn for_each_active(&self, buckets: &[u32], joint: &[u8], mut f: impl FnMut(usize, &Scope)) {
+        self.for_each_active_where(buckets, joint, |_| true, |r, _, s| f(r, s));
+    }
+
+    /// Like [`CompiledRules::for_each_active`], also giving the index of the rule's member set
+    /// in [`CompiledRules::scopes`] (one value may serve several, see [`PARTNER`]).
+    #[inline]
+    pub fn for_each_active_scoped(&self, buckets: &[u32], joint: &[u8], f: impl FnMut(usize, u16, &Scope)) {
         self.for_each_active_where(buckets, joint, |_| true, f);
     }
 
@@ -473,7 +573,7 @@ impl CompiledRules {
         buckets: &[u32],
         joint: &[u8],
         keep: impl Fn(&Scope) -> bool,
-        mut f: impl FnMut(usize, &Scope),
+        mut f: impl FnMut(usize, u16, &Scope),
     ) {
         for &b in buckets {
             if b == NO_BUCKET {
@@ -486,11 +586,11 @@ impl CompiledRules {
                 }
                 let e = scope.index_of(&self.actions, joint);
                 if g.complete {
-                    f(g.start as usize + e, scope);
+                    f(g.start as usize + e, g.scope, scope);
                 } else {
                     for r in g.start as usize..g.end as usize {
                         if self.entry[r] as usize == e {
-                            f(r, scope);
+                            f(r, g.scope, scope);
                         }
                     }
                 }
@@ -607,6 +707,61 @@ mod tests {
         assert_eq!(hit, vec![1.0, 5.0]);
         let back = c.to_definition_order(&c.initial);
         assert_eq!(back, vec![1.0, 2.0, 3.0, 4.0, 5.0]);
+    }
+
+    #[test]
+    fn a_partner_rule_applies_to_every_higher_partner_with_one_value() {
+        // Owner 1 of 4: the partner is predator 2 or 3, whichever is on cell 7.
+        let set = RuleSet {
+            rules: vec![
+                ValueRule { state: vec![(Feature::Prey, 3)], actions: vec![(1, 0)], value: 1.0 },
+                ValueRule {
+                    state: vec![(Feature::Prey, 3), (Feature::Predator(PARTNER), 7)],
+                    actions: vec![(1, 2), (PARTNER, 4)],
+                    value: 2.0,
+                },
+            ],
+        };
+        let c = CompiledRules::compile(1, &set, &[5; 4], &View::full(grid())).unwrap();
+        assert_eq!((c.len(), c.instances), (2, 3));
+        assert_eq!(c.members, vec![1, 2, 3]);
+        assert_eq!(c.member_sets(), vec![vec![1], vec![1, 2], vec![1, 3]]);
+        let active = |partner: usize, joint: [u8; 4]| {
+            let mut f = [NO_VALUE; FEATURE_SLOTS];
+            f[0] = 3;
+            f[Feature::Predator(partner as AgentId).slot()] = 7;
+            let other = if partner == 2 { 3 } else { 2 };
+            f[Feature::Predator(other).slot()] = 9;
+            let mut b = vec![0; c.patterns()];
+            c.matching(&f, &mut b);
+            let mut hit = vec![];
+            c.for_each_active_scoped(&b, &joint, |r, s, _| hit.push((r, c.scopes[s as usize].as_slice().to_vec())));
+            hit
+        };
+        let value = c.definition_index.iter().position(|&d| d == 1).unwrap();
+        assert_eq!(active(2, [0, 2, 4, 0]), vec![(value, vec![1, 2])]);
+        assert_eq!(active(3, [0, 2, 0, 4]), vec![(value, vec![1, 3])]);
+        assert_eq!(active(3, [0, 2, 4, 0]), vec![], "the partner is the predator on the cell");
+        // The highest-numbered owner has no partner: the rule keeps its value and applies nowhere.
+        let last = CompiledRules::compile(3, &set_for(3), &[5; 4], &View::full(grid())).unwrap();
+        assert_eq!((last.len(), last.instances), (1, 0));
+        assert_eq!(last.to_definition_order(&last.initial), vec![2.0]);
+        // A rule that reads the partner's cell must name the partner in its action context.
+        let bad = RuleSet {
+            rules: vec![ValueRule { state: vec![(Feature::Predator(PARTNER), 7)], actions: vec![(1, 0)], value: 1.0 }],
+        };
+        let e = CompiledRules::compile(1, &bad, &[5; 4], &View::full(grid())).unwrap_err();
+        assert!(e.to_string().contains("rule 0") && e.to_string().contains("partner"), "{e}");
+    }
+
+    fn set_for(owner: AgentId) -> RuleSet {
+        RuleSet {
+            rules: vec![ValueRule {
+                state: vec![(Feature::Prey, 3), (Feature::Predator(PARTNER), 7)],
+                actions: vec![(owner, 2), (PARTNER, 4)],
+                value: 2.0,
+            }],
+        }
     }
 
     #[test]

@@ -492,18 +492,22 @@ fn run() -> Result<()> {
             }
             let cfg = a.exp.load(a.method.as_deref())?;
             let compiled = experiment::compile_all(&cfg)?;
-            println!("{:<8} {:>12} {:>12}  neighbours", "agent", "rules", "member sets");
+            // A rule whose partner is named by its place (rules.partners = "place") is one rule
+            // with one value that applies once per partner: both counts are shown.
+            println!("{:<8} {:>12} {:>12} {:>12}  neighbours", "agent", "rules", "applies as", "member sets");
             for (i, c) in compiled.iter().enumerate() {
                 println!(
-                    "{:<8} {:>12} {:>12}  {:?}",
+                    "{:<8} {:>12} {:>12} {:>12}  {:?}",
                     i,
                     c.len(),
+                    c.instances,
                     c.member_sets().len(),
                     c.members.iter().filter(|&&m| m as usize != i).collect::<Vec<_>>()
                 );
             }
             let total: usize = compiled.iter().map(|c| c.len()).sum();
-            println!("{:<8} {:>12}", "all", total);
+            let instances: usize = compiled.iter().map(|c| c.instances).sum();
+            println!("{:<8} {:>12} {:>12}", "all", total, instances);
         }
         Command::Eval(a) => {
             let policy = PolicyFile::load(&a.policy)?;

@@ -82,6 +82,7 @@ fn every_class_of_bad_input_gets_a_clear_error() {
         ("ipc.heartbeat_ms=5000", "ipc.heartbeat_ms"),
         ("ipc.pin_cpu=999", "ipc.pin_cpu"),
         ("method=\"sarsa\"", "method"),
+        ("rules.partners=friend", "rules.partners"),
     ] {
         check("setting", train(&["--set", set]), &[key]);
     }
@@ -227,5 +228,12 @@ fn scq_rules_prints_the_counts_without_training() {
     assert_eq!(rows[0][..2], ["0", "62895"], "{out}");
     assert_eq!(rows[1][..2], ["1", "31695"], "{out}");
     assert_eq!(rows[2][..2], ["2", "495"], "{out}");
-    assert_eq!(rows[3][..2], ["all", "95085"], "{out}");
+    assert_eq!(rows[3][..3], ["all", "95085", "95085"], "{out}");
+    // Partners named by their place: agent 0's one set of pair rules applies to both partners.
+    let out = run_ok(&["rules", "--method", "scq", "--predators", "3", "--set", "rules.partners=place"]);
+    let rows: Vec<Vec<&str>> = out.lines().skip(1).map(|l| l.split_whitespace().collect()).collect();
+    assert_eq!(rows[0][..3], ["0", "31695", "62895"], "{out}");
+    assert_eq!(rows[1][..3], ["1", "31695", "31695"], "{out}");
+    assert_eq!(rows[2][..3], ["2", "495", "495"], "{out}");
+    assert_eq!(rows[3][..3], ["all", "63885", "95085"], "{out}");
 }

@@ -95,6 +95,32 @@ fn training_is_deterministic_for_a_seed() {
 }
 
 #[test]
+fn partners_by_place_learn_the_papers_values_with_two_predators_and_differ_with_three() {
+    // With two predators the one partner is the one pair: the same rules, the same curve. With
+    // three, agent 0's pair values serve both partners, so what it learns changes.
+    let dir = scratch("partners");
+    let train = |name: &str, predators: &str, partners: &str| {
+        let d = dir.join(name);
+        let mut args = vec!["train", "--method", "scq", "--runs", "1", "--episodes", "1000", "--seed", "3", "--quiet"];
+        args.extend(["--predators", predators, "--out", d.to_str().unwrap()]);
+        args.extend(["--set", partners]);
+        args.extend(scq_tests::SHORT_PROTOCOL);
+        run_ok(&args);
+        (std::fs::read(d.join("curve.csv")).unwrap(), json(&d.join("summary.json")))
+    };
+    let (id2, s_id2) = train("id-2", "2", "rules.partners=\"id\"");
+    let (place2, s_place2) = train("place-2", "2", "rules.partners=\"place\"");
+    assert_eq!(id2, place2);
+    assert_eq!(s_id2["q_values"], s_place2["q_values"]);
+    let (id3, s_id3) = train("id-3", "3", "rules.partners=\"id\"");
+    let (place3, s_place3) = train("place-3", "3", "rules.partners=\"place\"");
+    assert_ne!(id3, place3);
+    assert_eq!(s_id3["q_values"], 95_085);
+    assert_eq!(s_place3["q_values"], 63_885);
+    assert_eq!(s_place3["config"]["rules"]["partners"], "place");
+}
+
+#[test]
 fn solve_prints_the_optimal_joint_action() {
     let dir = scratch("solve");
     let f = dir.join("problem.json");

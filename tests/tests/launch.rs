@@ -104,6 +104,23 @@ fn launch_equals_train_with_several_prey() {
 }
 
 #[test]
+fn launch_equals_train_with_partners_named_by_place() {
+    // Agent 0's pair values serve partners 1–3 (VE), and the edge update keys its errors by
+    // member set, not by value (max-plus).
+    let place = ["--set", "rules.partners=\"place\""];
+    same_as_train_with("eq-place-4", "scq", "4", "150", 1, &place);
+    let edge = [
+        "--set",
+        "rules.partners=\"place\"",
+        "--set",
+        "learning.update=\"edge\"",
+        "--set",
+        "learning.maximizer=\"max-plus\"",
+    ];
+    same_as_train_with("eq-place-edge-3", "scq", "3", "150", 1, &edge);
+}
+
+#[test]
 fn launch_equals_train_with_the_2006_updates() {
     // Three predators: agent 0 has two neighbours, so |Γ(0)| = 2 travels in the contributions.
     same_as_train_with("eq-agent-3", "scq", "3", "150", 1, &["--set", "learning.update=\"agent\""]);

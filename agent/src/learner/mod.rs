@@ -182,7 +182,8 @@ pub struct Agent {
     lanes: Vec<Lane>,
     /// Per present lane: the buckets of the new state.
     cur_buckets: Vec<u32>,
-    active_rules: Vec<u32>,
+    /// The rules active in (s, a) of every lane: (value, member set).
+    active_rules: Vec<(u32, u16)>,
     got_decisions: Vec<Option<Vec<LaneDecision>>>,
     got_contributions: Vec<Option<Vec<LaneContribution>>>,
     got_deltas: Vec<Option<Vec<f64>>>,
@@ -642,8 +643,8 @@ impl Agent {
                 let table = &self.tables[lane.run as usize];
                 let active = &mut self.active_rules;
                 let q = &mut lane.q_current;
-                rules.for_each_active(&self.buckets[id * np..(id + 1) * np], &lo.joint_action, |r, scope| {
-                    active.push(r as u32);
+                rules.for_each_active_scoped(&self.buckets[id * np..(id + 1) * np], &lo.joint_action, |r, s, scope| {
+                    active.push((r as u32, s));
                     let share = table[r] / scope.len as f64;
                     for &i in scope.as_slice() {
                         q[i as usize] += share;
@@ -813,15 +814,15 @@ impl Agent {
             let table = &mut self.tables[lane.run as usize];
             match update {
                 Update::Rule => {
-                    for &r in active {
-                        let scope = &rules.scopes[rules.rule_scope[r as usize] as usize];
+                    for &(r, s) in active {
+                        let scope = &rules.scopes[s as usize];
                         let sum: f64 = scope.as_slice().iter().map(|&i| lane.delta[i as usize]).sum();
                         table[r as usize] += alpha * sum;
                     }
                 }
                 Update::Agent => {
-                    for &r in active {
-                        let scope = &rules.scopes[rules.rule_scope[r as usize] as usize];
+                    for &(r, s) in active {
+                        let scope = &rules.scopes[s as usize];
                         let sum: f64 = if scope.len == 2 {
                             scope.as_slice().iter().map(|&i| pair_part(i as usize)).sum()
                         } else {
@@ -836,8 +837,8 @@ impl Agent {
                     let error = &mut self.edge_error;
                     error.clear();
                     error.resize(nscopes, f64::NAN);
-                    for &r in active {
-                        let s = rules.rule_scope[r as usize] as usize;
+                    for &(r, s) in active {
+                        let s = s as usize;
                         if rules.scopes[s].len == 2 {
                             if error[s].is_nan() {
                                 let shares: f64 =
@@ -852,8 +853,8 @@ impl Agent {
                             error[s] -= table[r as usize];
                         }
                     }
-                    for &r in active {
-                        let s = rules.rule_scope[r as usize] as usize;
+                    for &(r, s) in active {
+                        let s = s as usize;
                         let e = if rules.scopes[s].len == 2 { error[s] } else { lane.delta[me] };
                         table[r as usize] += alpha * e;
                     }

@@ -103,13 +103,13 @@ impl Agent {
             let edge = self.learn.update == Update::Edge;
             let edge_next: &mut [f64] =
                 if edge { &mut self.edge_next[l * nscopes..(l + 1) * nscopes] } else { &mut [] };
-            rules.for_each_active(&self.cur_buckets[l * np..(l + 1) * np], &joint, |r, scope| {
+            rules.for_each_active_scoped(&self.cur_buckets[l * np..(l + 1) * np], &joint, |r, s, scope| {
                 let share = table[r] / scope.len as f64;
                 for &i in scope.as_slice() {
                     q[i as usize] += share;
                 }
                 if edge {
-                    edge_next[rules.rule_scope[r] as usize] += table[r];
+                    edge_next[s as usize] += table[r];
                 }
             });
             self.lanes[l].q_next = q;
@@ -121,8 +121,7 @@ impl Agent {
             let mut pair_scopes: smallvec::SmallVec<[u16; 16]> = smallvec::SmallVec::new();
             for lane in self.lanes.iter_mut() {
                 pair_scopes.clear();
-                for &r in &self.active_rules[lane.active_start as usize..lane.active_end as usize] {
-                    let s = rules.rule_scope[r as usize];
+                for &(_, s) in &self.active_rules[lane.active_start as usize..lane.active_end as usize] {
                     if rules.scopes[s as usize].len == 2 && !pair_scopes.contains(&s) {
                         pair_scopes.push(s);
                     }
