@@ -680,6 +680,8 @@ pub struct Scale {
     pub predators_per_prey: u8,
     /// Training step cap (untrained episodes with many predators run long).
     pub max_steps: u32,
+    /// How SCQ's pair rules name the partner (`rules.partners`).
+    pub partners: agent::generators::Partners,
 }
 
 impl Scale {
@@ -705,6 +707,9 @@ impl Scale {
         if self.predators_per_prey > 0 {
             s += &format!(", one prey per {} predators (`world.prey`)", self.predators_per_prey);
         }
+        if self.partners == agent::generators::Partners::Place {
+            s += ", pair rules naming the partner by its cell (`rules.partners = \"place\"`)";
+        }
         s
     }
 
@@ -717,6 +722,9 @@ impl Scale {
         if self.predators_per_prey > 0 {
             s += &format!(" --predators-per-prey {}", self.predators_per_prey);
         }
+        if self.partners == agent::generators::Partners::Place {
+            s += " --partners place";
+        }
         s
     }
 
@@ -728,6 +736,7 @@ impl Scale {
         cfg.world.width = self.size;
         cfg.world.height = self.size;
         cfg.world.view_radius = self.view_radius;
+        cfg.rules.partners = self.partners;
         cfg
     }
 }

@@ -326,6 +326,10 @@ struct BenchArgs {
     /// predators); 0: one prey at every size.
     #[arg(long, default_value_t = 0)]
     predators_per_prey: u8,
+    /// How SCQ's pair rules name the partner for --scale (rules.partners): id (every pair its
+    /// own values) or place (one set of values per owner, shared by its partners).
+    #[arg(long, default_value = "id", value_parser = ["id", "place"])]
+    partners: String,
     /// With --scale: also train SCQ (VE and max-plus), independent learners and the manual
     /// policy for this many episodes at every predator count, and draw their learning curves
     /// (next to --out, as .svg).
@@ -544,6 +548,7 @@ fn run() -> Result<()> {
                 view_radius: a.view_radius,
                 predators_per_prey: a.predators_per_prey,
                 max_steps: a.max_steps,
+                partners: if a.partners == "place" { agent::generators::Partners::Place } else { agent::generators::Partners::Id },
             };
             launch::bench::bench_scale(&scale, a.episodes.unwrap_or(20), a.curves, a.out.as_deref())?
         }
