@@ -510,6 +510,9 @@ pub struct ScaleRow {
     pub messages_per_step: f64,
     /// See `messages_per_step`.
     pub bytes_per_step: f64,
+    /// Training steps/s of the same experiment under `scq launch` (one process per agent, the
+    /// env-server and the coordinator), when measured.
+    pub launched_steps_per_second: Option<f64>,
 }
 
 /// `scq bench --scale`: SCQ (the paper's pairwise rules for every pair) with 2, 4, 8, … predators
@@ -562,6 +565,7 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
                 steps_per_second: 0.0,
                 messages_per_step: 0.0,
                 bytes_per_step: 0.0,
+                launched_steps_per_second: None,
             };
             if maximizer == Maximizer::Ve && ve_table > agent::ve::MAX_ELIMINATION_ENTRIES {
                 row.refused = Some(format!("VE would maximise over 5^{} entries a lane", ve_table.ilog(5)));
@@ -626,14 +630,55 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
                 "{n} predators, {}: {steps} steps, {:.0} steps/s, {:.1} messages and {:.0} bytes a step",
                 row.maximizer, row.steps_per_second, row.messages_per_step, row.bytes_per_step
             );
+            if scale.launched {
+                // The same experiment as processes: n agents, the env-server and the coordinator;
+                // and once with no training episode, whose wall time (start-up, rule building,
+                // the test phase) is taken off, so that what remains is the training.
+                let run = |cfg: &ExperimentConfig, tag: &str| {
+                    let dir = std::env::temp_dir().join(format!(
+                        "scq-bench-scale-{}-{n}-{}-{tag}",
+                        std::process::id(),
+                        row.maximizer
+                    ));
+                    let launched = crate::multiprocess::launch(
+                        cfg,
+                        &dir,
+                        &crate::multiprocess::LaunchOptions { checkpoint_every: 0, ..Default::default() },
+                    );
+                    let _ = std::fs::remove_dir_all(&dir);
+                    launched
+                };
+                let mut idle = cfg.clone();
+                idle.schedule.episodes = 0;
+                let fixed = run(&idle, "fixed")?.summary.wall_seconds;
+                let launched = run(&cfg, "train")?;
+                if launched.summary.training_steps != steps {
+                    return Err(anyhow!(
+                        "{n} predators, {}: launch took {} training steps where train took {steps}",
+                        row.maximizer,
+                        launched.summary.training_steps
+                    ));
+                }
+                let seconds = (launched.summary.wall_seconds - fixed).max(1e-9);
+                row.launched_steps_per_second = Some(steps as f64 / seconds);
+                println!(
+                    "{n} predators, {}: launched {:.0} steps/s ({} processes; {fixed:.2} s of start-up and testing taken off)",
+                    row.maximizer,
+                    steps as f64 / seconds,
+                    n as usize + 2
+                );
+            }
             rows.push(row);
         }
     }
     let (size, seen, flag) = (scale.size, scale.seen(), scale.flags());
     let mut md = format!(
         "SCQ on a {size}×{size} torus{seen}, one lane in one process, {episodes} training episodes capped at \
-         {max_steps} steps (`scq bench --scale{flag}`):\n\n| predators | rules per agent (min–max) | rules in all | maximiser | largest \
-         table a lane | training steps/s | messages / step | bytes / step |\n|---:|---:|---:|---|---:|---:|---:|---:|\n"
+         {max_steps} steps (`scq bench --scale{flag}`){}:\n\n| predators | rules per agent (min–max) | rules in all | maximiser | largest \
+         table a lane | training steps/s | messages / step | bytes / step |{}\n|---:|---:|---:|---|---:|---:|---:|---:|{}\n",
+        if scale.launched { "; launched: the same as processes, one per agent with the env-server and the coordinator, and µs per step round" } else { "" },
+        if scale.launched { " launched steps/s | train / launch | µs per step launched |" } else { "" },
+        if scale.launched { "---:|---:|---:|" } else { "" },
     );
     for r in &rows {
         let measured = |v: String| if r.refused.is_some() { "–".to_string() } else { v };
@@ -652,6 +697,13 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
             measured(format!("{:.1}", r.messages_per_step)),
             measured(format!("{:.0}", r.bytes_per_step)),
         ));
+        if scale.launched {
+            md.pop();
+            md.push_str(&match r.launched_steps_per_second {
+                Some(l) => format!(" {l:.0} | {:.1} | {:.0} |\n", r.steps_per_second / l, 1e6 / l),
+                None => " – | – | – |\n".to_string(),
+            });
+        }
     }
     if let Some(budget) = curves {
         let svg = out.map(|p| p.with_extension("svg"));
@@ -682,6 +734,8 @@ pub struct Scale {
     pub max_steps: u32,
     /// How SCQ's pair rules name the partner (`rules.partners`).
     pub partners: agent::generators::Partners,
+    /// Also measure every row under `scq launch` (as processes).
+    pub launched: bool,
 }
 
 impl Scale {
@@ -724,6 +778,9 @@ impl Scale {
         }
         if self.partners == agent::generators::Partners::Place {
             s += " --partners place";
+        }
+        if self.launched {
+            s += " --launched";
         }
         s
     }

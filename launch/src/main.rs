@@ -330,6 +330,10 @@ struct BenchArgs {
     /// own values) or place (one set of values per owner, shared by its partners).
     #[arg(long, default_value = "id", value_parser = ["id", "place"])]
     partners: String,
+    /// With --scale: also run every row as processes (`scq launch`) and report its speed
+    /// against one process.
+    #[arg(long)]
+    launched: bool,
     /// With --scale: also train SCQ (VE and max-plus), independent learners and the manual
     /// policy for this many episodes at every predator count, and draw their learning curves
     /// (next to --out, as .svg).
@@ -548,7 +552,12 @@ fn run() -> Result<()> {
                 view_radius: a.view_radius,
                 predators_per_prey: a.predators_per_prey,
                 max_steps: a.max_steps,
-                partners: if a.partners == "place" { agent::generators::Partners::Place } else { agent::generators::Partners::Id },
+                launched: a.launched,
+                partners: if a.partners == "place" {
+                    agent::generators::Partners::Place
+                } else {
+                    agent::generators::Partners::Id
+                },
             };
             launch::bench::bench_scale(&scale, a.episodes.unwrap_or(20), a.curves, a.out.as_deref())?
         }

@@ -121,6 +121,35 @@ fn partners_by_place_learn_the_papers_values_with_two_predators_and_differ_with_
 }
 
 #[test]
+fn the_scaling_study_measures_every_row_in_one_process_and_as_processes() {
+    let dir = scratch("bench-scale");
+    let md = dir.join("scale.md");
+    let flags = ["bench", "--scale", "--predators", "2,3", "--size", "8", "--episodes", "5", "--launched"];
+    let mut args = flags.to_vec();
+    args.extend(["--partners", "place", "--out", md.to_str().unwrap()]);
+    run_ok(&args);
+    let text = std::fs::read_to_string(&md).unwrap();
+    let rows: Vec<Vec<&str>> = text
+        .lines()
+        .filter(|l| l.starts_with("| 2 ") || l.starts_with("| 3 "))
+        .map(|l| l.split('|').map(str::trim).filter(|c| !c.is_empty()).collect())
+        .collect();
+    assert_eq!(rows.len(), 4, "{text}");
+    for r in &rows {
+        assert_eq!(r.len(), 11, "{r:?}");
+        for c in [5, 6, 7, 8, 9, 10] {
+            let v: f64 = r[c].parse().unwrap_or_else(|_| panic!("column {c} of {r:?}"));
+            assert!(v > 0.0, "{r:?}");
+        }
+    }
+    // Partners by place: the third predator adds one agent's rules, not a pair's.
+    let total = |r: &Vec<&str>| r[2].parse::<usize>().unwrap();
+    let (two, three) = (total(&rows[0]), total(&rows[2]));
+    let individual = 63 * 5;
+    assert_eq!(three - two, two - 2 * individual + individual, "{text}");
+}
+
+#[test]
 fn solve_prints_the_optimal_joint_action() {
     let dir = scratch("solve");
     let f = dir.join("problem.json");
