@@ -277,6 +277,9 @@ impl Problem {
             c.condition_into(&buckets, &c.initial, batch, &mut scratch);
             batch.end_lane(0.0);
             elim[k].start(header, &[true], &mut router.outbox);
+            if let Some(why) = elim[k].take_refusal() {
+                return Err(why);
+            }
         }
         router.run_until_quiet(|env, out| {
             let Endpoint::Agent(to) = env.to else { return Err("message to a non-agent".to_string()) };
@@ -286,7 +289,8 @@ impl Problem {
                 Message::Assignment(m) => e.on_assignment(m, out),
                 other => return Err(format!("unexpected message {other:?}")),
             }
-            .map_err(|e| e.to_string())
+            .map_err(|e| e.to_string())?;
+            e.take_refusal().map_or(Ok(()), Err)
         })?;
         let actions: Vec<u8> = (0..n).map(|k| elim[k].greedy(0)).collect();
         if actions.contains(&protocol::NO_ACTION) {

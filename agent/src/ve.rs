@@ -163,7 +163,8 @@ pub struct AgentPlan {
 }
 
 /// The most table entries (payoff values of all lanes together) one agent's elimination may
-/// build in a phase: 2^27, 1 GB of values. Beyond it a phase is refused before it starts.
+/// build in a step: 2^27, 1 GB of values. A step whose induced tables would exceed it is
+/// refused (see [`Eliminator::take_refusal`]) instead of running out of memory.
 pub const MAX_ELIMINATION_ENTRIES: u64 = 1 << 27;
 
 impl AgentPlan {
@@ -473,6 +474,10 @@ pub struct Eliminator {
     /// The plan exchanges nothing (no rule of mine is shared, none of others has me): each
     /// lane is a local maximisation (see [`Eliminator::eliminate_alone`]).
     alone: bool,
+    /// Why the current step was not eliminated (its tables would exceed the bound).
+    refusal: Option<String>,
+    /// The most table entries a step may build (all lanes together).
+    max_entries: u64,
 }
 
 impl Eliminator {
@@ -509,6 +514,8 @@ impl Eliminator {
             hold: false,
             held: Vec::new(),
             ties: TieStreams::default(),
+            refusal: None,
+            max_entries: MAX_ELIMINATION_ENTRIES,
         })
     }
 
@@ -524,9 +531,10 @@ impl Eliminator {
         self.ties.set_step_lanes(lane_ids);
     }
 
-    /// Refuses a phase of `lanes` lanes whose elimination tables would exceed
-    /// [`MAX_ELIMINATION_ENTRIES`], saying what it would need (instead of running out of
-    /// memory mid-phase).
+    /// Refuses a phase of `lanes` lanes whose elimination tables could exceed
+    /// [`MAX_ELIMINATION_ENTRIES`] in the worst case the plan allows (every possible scope at
+    /// once), saying what it would need: for a one-off problem (`scq solve`). Training does not
+    /// refuse on the plan; it refuses a step whose actual tables exceed the bound.
     pub fn check_size(&self, lanes: usize) -> Result<(), String> {
         let per_lane = self.plan.table_entries(self.me, &self.actions);
         let total = per_lane.saturating_mul(lanes as u64);
@@ -716,6 +724,15 @@ impl Eliminator {
             self.state = VeState::Decided;
             return;
         }
+        // Only a plan whose worst case exceeds the bound needs the step's actual tables counted.
+        let planned = self.plan.table_entries(self.me, &self.actions).saturating_mul(self.active.len() as u64);
+        if planned > self.max_entries {
+            if let Some(why) = self.induced_too_large() {
+                // Nothing is built and nothing sent: the caller takes the refusal and stops the run.
+                self.refusal = Some(why);
+                return;
+            }
+        }
         let lanes = self.active.len();
         let mut forward: FactorBatch = out.spares.take();
         forward.clear();
@@ -802,6 +819,65 @@ impl Eliminator {
             out.spares.give(forward);
         }
         self.try_decide(out);
+    }
+
+    /// Whether this step's elimination would build more than the bound: per lane, the table over
+    /// my actual scope (the agents of the functions I hold there, which in a given context is
+    /// a subset of the planned scope) and myself, summed over the lanes. `Some(why)` if so.
+    fn induced_too_large(&self) -> Option<String> {
+        let lanes = self.active.len();
+        let (mut total, mut largest, mut largest_scope) = (0u64, 0u64, 0u32);
+        for l in (0..lanes).filter(|&l| self.active[l]) {
+            let mut mask = 1u32 << self.me;
+            let sources = std::iter::once(&self.own)
+                .chain(self.received_local.iter().flatten())
+                .chain(self.received_bundle.iter().flatten());
+            for batch in sources.filter(|b| b.lanes() > 0) {
+                for h in batch.lane(l) {
+                    let scope = h.agents();
+                    if scope.contains(&self.me) {
+                        mask |= scope.iter().fold(0u32, |m, &a| m | 1 << a);
+                    }
+                }
+            }
+            let entries = (0..MAX_AGENTS)
+                .filter(|&a| mask & (1 << a) != 0)
+                .map(|a| self.actions[a] as u64)
+                .fold(1u64, u64::saturating_mul);
+            if entries > largest {
+                (largest, largest_scope) = (entries, mask & !(1u32 << self.me));
+            }
+            total = total.saturating_add(entries);
+        }
+        if total <= self.max_entries {
+            return None;
+        }
+        let scope: Vec<AgentId> = (0..MAX_AGENTS as AgentId).filter(|&a| largest_scope & (1 << a) != 0).collect();
+        Some(format!(
+            "phase {} step {}: agent {} would eliminate itself over {total} joint actions in all ({} lanes; the \
+             largest, {largest}, over agents {scope:?} and itself), more than the {} allowed ({} GB). The \
+             coordination graph of this step is too dense for exact variable elimination: use max-plus \
+             (learning.maximizer = \"max-plus\"), fewer predators, a smaller rules.coordination_radius, or \
+             fewer runs or test episodes per phase",
+            self.header.phase,
+            self.header.step,
+            self.me,
+            self.active.iter().filter(|&&a| a).count(),
+            self.max_entries,
+            self.max_entries * 9 / 1_000_000_000
+        ))
+    }
+
+    /// The refusal of the current step, if its elimination would have exceeded the bound on
+    /// table entries: the step is then stopped, and the caller must stop the phase with it.
+    pub fn take_refusal(&mut self) -> Option<String> {
+        self.refusal.take()
+    }
+
+    /// Sets the bound on the table entries of one step (all lanes together; default
+    /// [`MAX_ELIMINATION_ENTRIES`]).
+    pub fn set_max_entries(&mut self, entries: u64) {
+        self.max_entries = entries;
     }
 
     /// An agent that exchanges nothing (an independent learner's): per lane, the best of my
@@ -959,5 +1035,61 @@ mod tests {
         assert!(err.contains("390625") && err.contains("max-plus"), "{err}");
         // The last agent to be eliminated has nobody left: a table over itself only.
         assert!(Eliminator::new(7, &t, &order).unwrap().check_size(1_000_000).is_ok());
+    }
+
+    /// Runs one step of VE over `factors` (per agent: the functions it holds) with the plan of
+    /// `topology` and a bound of `max_entries`: the joint action, or the first refusal.
+    fn one_step(
+        topology: &Topology,
+        factors: &[Vec<(Vec<AgentId>, Vec<f64>)>],
+        max_entries: u64,
+    ) -> Result<Vec<u8>, String> {
+        let n = topology.agents();
+        let order: Vec<AgentId> = (0..n as AgentId).collect();
+        let mut elim: Vec<Eliminator> =
+            (0..n).map(|k| Eliminator::new(k as AgentId, topology, &order).unwrap()).collect();
+        let mut router = protocol::Router::new();
+        for (k, e) in elim.iter_mut().enumerate() {
+            e.set_max_entries(max_entries);
+            let batch = e.local_mut();
+            for (scope, table) in &factors[k] {
+                batch.push(scope, table);
+            }
+            batch.end_lane(0.0);
+            e.start(Header::new(0, 0, 0), &[true], &mut router.outbox);
+            if let Some(why) = e.take_refusal() {
+                return Err(why);
+            }
+        }
+        router.run_until_quiet(|env, out| {
+            let Endpoint::Agent(to) = env.to else { return Err("message to a non-agent".to_string()) };
+            let e = &mut elim[to as usize];
+            match &mut env.msg {
+                Message::Factors(m) => e.on_factors(m, out).map_err(|e| e.to_string())?,
+                Message::Assignment(m) => e.on_assignment(m, out).map_err(|e| e.to_string())?,
+                _ => return Err("unexpected message".into()),
+            }
+            e.take_refusal().map_or(Ok(()), Err)
+        })?;
+        Ok(elim.iter().map(|e| e.greedy(0)).collect())
+    }
+
+    #[test]
+    fn a_step_is_refused_by_its_actual_tables_not_by_the_plan() {
+        // Every pair may coordinate (agent 0's planned scope is {1, 2}: 125 entries), but a
+        // step in which only 0 and 1 do builds 25; with a bound of 30 that step runs and is exact.
+        let t = Topology { actions: vec![5; 3], scopes: vec![vec![vec![0, 1], vec![0, 2]], vec![vec![1, 2]], vec![]] };
+        assert_eq!(Eliminator::new(0, &t, &[0, 1, 2]).unwrap().plan().table_entries(0, &t.actions), 125);
+        let pair = |best: usize| -> Vec<f64> { (0..25).map(|e| if e == best { 1.0 } else { 0.0 }).collect() };
+        let sparse = vec![vec![(vec![0, 1], pair(3 * 5 + 4))], vec![], vec![(vec![2], vec![0.0, 0.0, 2.0, 0.0, 0.0])]];
+        assert_eq!(one_step(&t, &sparse, 30), Ok(vec![3, 4, 2]));
+        // A step in which 0 coordinates with both: 125 entries, refused with what and where.
+        let dense = vec![vec![(vec![0, 1], pair(0)), (vec![0, 2], pair(1))], vec![], vec![]];
+        let err = one_step(&t, &dense, 30).unwrap_err();
+        assert!(
+            err.contains("agent 0") && err.contains("125") && err.contains("[1, 2]") && err.contains("max-plus"),
+            "{err}"
+        );
+        assert_eq!(one_step(&t, &dense, 125), Ok(vec![0, 0, 1]));
     }
 }

@@ -567,12 +567,6 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
                 bytes_per_step: 0.0,
                 launched_steps_per_second: None,
             };
-            if maximizer == Maximizer::Ve && ve_table > agent::ve::MAX_ELIMINATION_ENTRIES {
-                row.refused = Some(format!("VE would maximise over 5^{} entries a lane", ve_table.ilog(5)));
-                println!("{n} predators, ve: refused ({})", row.refused.as_deref().unwrap_or(""));
-                rows.push(row);
-                continue;
-            }
             let starts = env_server::random_starts(&cfg.world, 1, 1);
             // Timed, counting messages only.
             let mut ip = InProcess::new(&cfg, cfg.schedule.clone(), starts.clone())?;
@@ -581,18 +575,33 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
                 let s0 = ip.training_steps();
                 let t = Instant::now();
                 let mut m = 0u64;
-                let Some(kind) = ip.run_next_phase_with(|_| {
+                let phase = ip.run_next_phase_with(|_| {
                     m += 1;
                     true
-                })?
-                else {
-                    break;
+                });
+                let kind = match phase {
+                    Ok(Some(kind)) => kind,
+                    Ok(None) => break,
+                    // VE runs on each step's actual graph and refuses a step whose tables would
+                    // exceed its bound: that is this row's result.
+                    Err(e) if maximizer == Maximizer::Ve && format!("{e:#}").contains("too dense") => {
+                        let e = format!("{e:#}");
+                        let at = e.find("phase ").map_or(e.as_str(), |i| &e[i..]);
+                        row.refused = Some(at.split(". ").next().unwrap_or(at).to_string());
+                        break;
+                    }
+                    Err(e) => return Err(e),
                 };
                 if matches!(kind, PhaseKind::Train { .. }) {
                     seconds += t.elapsed().as_secs_f64();
                     messages += m;
                     training |= ip.training_steps() > s0;
                 }
+            }
+            if let Some(why) = &row.refused {
+                println!("{n} predators, ve: refused ({why})");
+                rows.push(row);
+                continue;
             }
             let steps = ip.training_steps();
             // Bytes, on a second run of the same seed (the same messages), encoding each.
@@ -675,7 +684,7 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
     let mut md = format!(
         "SCQ on a {size}×{size} torus{seen}, one lane in one process, {episodes} training episodes capped at \
          {max_steps} steps (`scq bench --scale{flag}`){}:\n\n| predators | rules per agent (min–max) | rules in all | maximiser | largest \
-         table a lane | training steps/s | messages / step | bytes / step |{}\n|---:|---:|---:|---|---:|---:|---:|---:|{}\n",
+         table a lane (VE: planned) | training steps/s | messages / step | bytes / step |{}\n|---:|---:|---:|---|---:|---:|---:|---:|{}\n",
         if scale.launched { "; launched: the same as processes, one per agent with the env-server and the coordinator, and µs per step round" } else { "" },
         if scale.launched { " launched steps/s | train / launch | µs per step launched |" } else { "" },
         if scale.launched { "---:|---:|---:|" } else { "" },

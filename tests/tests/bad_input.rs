@@ -89,6 +89,9 @@ fn every_class_of_bad_input_gets_a_clear_error() {
     let crowded = ["--set", "world.prey=8", "--set", "world.width=4", "--set", "world.height=4"];
     check("setting", train(&crowded), &["world.predators", "8 prey do not fit"]);
     check("setting", train(&["--method", "hybrid", "--set", "world.prey=2"]), &["hybrid", "world.prey = 2"]);
+    // VE runs on each step's actual graph; a step too dense for it is refused, suggesting max-plus.
+    let dense = ["--predators", "16", "--set", "world.width=6", "--set", "world.height=6"];
+    check("dense step", train(&dense), &["phase 0 step 0", "too dense", "max-plus"]);
     check("never ends", train(&["--set", "learning.alpha=0", "--set", "learning.epsilon=0"]), &["never ends"]);
     // A megabyte of a value is quoted cut short.
     let huge = format!("world.width={}", "9".repeat(100_000));

@@ -73,8 +73,7 @@ fn launch_equals_train_with_max_plus() {
 
 #[test]
 fn launch_equals_train_with_8_and_16_predator_processes() {
-    // 10 and 18 processes on the machine's cores, coordinating by max-plus (VE would refuse
-    // at 16: its planned table is 5^16 entries a lane).
+    // 10 and 18 processes on the machine's cores, coordinating by max-plus.
     let small = [
         "--set",
         "learning.maximizer=\"max-plus\"",
@@ -87,6 +86,23 @@ fn launch_equals_train_with_8_and_16_predator_processes() {
     ];
     same_as_train_with("eq-8", "scq", "8", "20", 1, &small);
     same_as_train_with("eq-16", "scq", "16", "10", 1, &small);
+    // VE at 16: its planned table (5^16 a lane) does not fit, but it runs on each step's
+    // actual graph, and refuses only a step whose tables would not fit (20×20, 2 starts).
+    let ve = [
+        "--set",
+        "world.width=20",
+        "--set",
+        "world.height=20",
+        "--set",
+        "world.view_radius=4",
+        "--set",
+        "rules.partners=\"place\"",
+        "--set",
+        "schedule.train_max_steps=100",
+        "--set",
+        "starts.count=2",
+    ];
+    same_as_train_with("eq-16-ve", "scq", "16", "10", 1, &ve);
 }
 
 #[test]

@@ -437,6 +437,9 @@ impl Agent {
                 }
                 let elim = self.elim.as_mut().ok_or_else(|| malformed("payoffs without a phase".into()))?;
                 elim.on_factors(m, out)?;
+                if let Some(why) = elim.take_refusal() {
+                    return Err(AgentError::Config(why));
+                }
                 self.release_held(out)?;
                 self.advance(out)?;
             }
@@ -502,7 +505,6 @@ impl Agent {
                 Maximizer::Ve => {
                     let mut e = Eliminator::new(self.me, &self.topology, &p.order)
                         .map_err(|what| AgentError::Protocol(ProtocolError::Malformed { from, what }))?;
-                    e.check_size(p.lanes.len()).map_err(AgentError::Config)?;
                     if self.learn.ties == Ties::Random {
                         e.set_tie_streams(self.tie_streams(p));
                     }
@@ -695,6 +697,9 @@ impl Agent {
                     if let Some(e) = self.elim.as_mut() {
                         e.set_step_lanes(&self.lane_ids);
                         e.start(self.header, &self.acting, out);
+                        if let Some(why) = e.take_refusal() {
+                            return Err(AgentError::Config(why));
+                        }
                     }
                     if let Some(m) = self.maxplus.as_mut() {
                         m.set_step_lanes(&self.lane_ids);
