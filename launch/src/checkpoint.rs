@@ -199,6 +199,67 @@ fn parts_of(dir: &Path, runs: u16) -> (Vec<PathBuf>, bool) {
     (files, ok && covered.iter().all(|&c| c == 1))
 }
 
+/// What the newest readable checkpoint of a running or interrupted experiment in `out` says,
+/// without its configuration (for `scq progress`).
+#[derive(Debug)]
+pub struct Progress {
+    /// The checkpoint folder.
+    pub folder: PathBuf,
+    /// Where the schedule stands.
+    pub progress: ScheduleProgress,
+    /// The runs' results so far (test points, training steps), in run order.
+    pub runs: Vec<RunResult>,
+    /// Wall time of the experiment when the checkpoint was written.
+    pub wall_seconds: f64,
+    /// The configuration it was written by (JSON).
+    pub config_json: String,
+}
+
+/// The newest complete checkpoint of `out` (parts covering every run) whose parts all read
+/// back (sealed and whole), or `None` if there is none; a damaged one is skipped with a
+/// warning on stderr.
+pub fn progress(out: &Path) -> Result<Option<Progress>> {
+    for dir in checkpoints(out) {
+        let (files, _) = parts_of(&dir, u16::MAX);
+        let mut read = Vec::new();
+        for f in &files {
+            let part = std::fs::read(f)
+                .with_context(|| format!("cannot read {}", f.display()))
+                .and_then(|bytes| {
+                    let sealed = codec::open(&CHECKPOINT_FILE, &bytes)?;
+                    PartCheckpoint::from_payload(sealed.payload)
+                })
+                .with_context(|| f.display().to_string());
+            match part {
+                Ok(p) => read.push(p),
+                Err(e) => {
+                    eprintln!("warning: checkpoint {e:#}; trying an older one");
+                    break;
+                }
+            }
+        }
+        if read.is_empty() || read.len() != files.len() {
+            continue;
+        }
+        // Parts are written one per worker thread: a folder some of whose parts are not yet
+        // written is skipped for the one before.
+        let runs = serde_json::from_str::<serde_json::Value>(&read[0].config_json)
+            .ok()
+            .and_then(|c| c["schedule"]["runs"].as_u64())
+            .and_then(|r| u16::try_from(r).ok());
+        if !runs.is_some_and(|r| parts_of(&dir, r).1) {
+            continue;
+        }
+        let first = &read[0];
+        let (progress, config_json) = (first.progress, first.config_json.clone());
+        let wall_seconds = read.iter().map(|p| p.wall_seconds).fold(0.0, f64::max);
+        let mut runs: Vec<RunResult> = read.into_iter().flat_map(|p| p.runs).map(|r| r.result).collect();
+        runs.sort_by_key(|r| r.run);
+        return Ok(Some(Progress { folder: dir, progress, runs, wall_seconds, config_json }));
+    }
+    Ok(None)
+}
+
 /// Checkpoint folders of `out` (of `train` or of `launch`), newest first.
 pub fn checkpoints(out: &Path) -> Vec<PathBuf> {
     let mut dirs: Vec<PathBuf> = std::fs::read_dir(folder(out))

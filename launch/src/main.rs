@@ -59,6 +59,13 @@ enum Command {
     /// Build every agent's rules for the experiment (without training) and print how many each
     /// holds, over how many member sets, and in all.
     Rules(TrainArgs),
+    /// How far a running or interrupted `train` or `launch` has come, from the newest
+    /// checkpoint in its output folder: training episodes, wall time, and the test points so
+    /// far (capture time per run and their mean).
+    Progress {
+        /// The output folder of the run (its --out).
+        dir: std::path::PathBuf,
+    },
     /// Solve a coordination problem (rules without state) by variable elimination (exact) or
     /// max-plus (approximate, pairwise rules); prints {"actions": [...], "payoff": p}.
     Solve {
@@ -516,6 +523,40 @@ fn run() -> Result<()> {
             let total: usize = compiled.iter().map(|c| c.len()).sum();
             let instances: usize = compiled.iter().map(|c| c.instances).sum();
             println!("{:<8} {:>12} {:>12}", "all", total, instances);
+        }
+        Command::Progress { dir } => {
+            let Some(p) = launch::checkpoint::progress(&dir)? else {
+                anyhow::bail!(
+                    "{} has no checkpoint (nothing is running there, it has finished, or it checkpoints with \
+                     --checkpoint-every 0)",
+                    dir.display()
+                );
+            };
+            println!(
+                "{}: {} training episodes a run, {} test points, {:.0} s of wall time",
+                p.folder.display(),
+                p.progress.trained,
+                p.progress.point,
+                p.wall_seconds
+            );
+            let runs = p.runs.len();
+            let header: Vec<String> = (0..runs).map(|r| format!("run{r}")).collect();
+            println!(
+                "{:>10} {} {:>10}",
+                "episode",
+                header.iter().map(|h| format!("{h:>10}")).collect::<String>(),
+                "mean"
+            );
+            let points = p.runs.iter().map(|r| r.points.len()).min().unwrap_or(0);
+            for k in 0..points {
+                let times: Vec<f64> = p.runs.iter().map(|r| r.points[k].capture_time).collect();
+                println!(
+                    "{:>10} {} {:>10.2}",
+                    p.runs[0].points[k].episode,
+                    times.iter().map(|t| format!("{t:>10.2}")).collect::<String>(),
+                    times.iter().sum::<f64>() / runs.max(1) as f64
+                );
+            }
         }
         Command::Eval(a) => {
             let policy = PolicyFile::load(&a.policy)?;

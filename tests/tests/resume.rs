@@ -86,6 +86,25 @@ fn kill_at(seed: &str, out: &Path, kill: Kill, threads: &str) -> bool {
     true
 }
 
+/// `scq progress` of an interrupted run shows test points that the uninterrupted run `whole`
+/// also has (its curve.csv: point, episode, run0..run2, mean).
+fn progress_is_a_prefix_of(shown: &str, whole: &Path) {
+    let curve = std::fs::read_to_string(whole.join("curve.csv")).unwrap();
+    let curve: Vec<Vec<f64>> =
+        curve.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
+    let mut lines = shown.lines();
+    assert!(lines.next().is_some_and(|l| l.contains("training episodes a run")), "{shown}");
+    assert!(lines.next().is_some_and(|l| l.contains("run2") && l.contains("mean")), "{shown}");
+    let rows: Vec<Vec<f64>> = lines.map(|l| l.split_whitespace().map(|v| v.parse().unwrap()).collect()).collect();
+    assert!(!rows.is_empty() && rows.len() <= curve.len(), "{shown}");
+    for (row, c) in rows.iter().zip(&curve) {
+        assert_eq!(row[0], c[1], "{shown}");
+        for k in 1..5 {
+            assert!((row[k] - c[k + 1]).abs() < 0.006, "column {k}: {shown}");
+        }
+    }
+}
+
 #[test]
 fn a_train_killed_at_any_moment_resumes_to_the_same_bits() {
     let dir = scratch("resume");
@@ -112,6 +131,9 @@ fn a_train_killed_at_any_moment_resumes_to_the_same_bits() {
                 // Finished before the kill: nothing to resume; the outputs must still agree.
                 same_outputs(&whole, &cut, "unkilled");
                 continue;
+            }
+            if complete_checkpoints(&cut) > 0 {
+                progress_is_a_prefix_of(&run_ok(&["progress", cut.to_str().unwrap()]), &whole);
             }
             let resumed_threads = if threads == "2" { "1" } else { "2" };
             let mut a = args(seed, cut.to_str().unwrap());
