@@ -304,11 +304,10 @@ pub fn paper_rules(method: Method, world: &WorldConfig, rc: &RuleConfig, me: Age
         Method::Il | Method::Dvf | Method::Hybrid => states_full * NUM_ACTIONS as f64,
         Method::Mdp if me == 0 => states_full * (NUM_ACTIONS as f64).powi(n as i32),
         Method::Scq => {
-            let pairs = match rc.partners {
-                Partners::Id => (n - 1 - me) as f64,
-                Partners::Place => (me + 1 < n) as u8 as f64,
-            };
-            others * NUM_ACTIONS as f64 + pairs * scq_pairs.len() as f64 * (NUM_ACTIONS * NUM_ACTIONS) as f64
+            // Rule instances, what building them costs: with partners by place each of the
+            // owner's pair rules applies once per partner, as by id.
+            others * NUM_ACTIONS as f64
+                + (n - 1 - me) as f64 * scq_pairs.len() as f64 * (NUM_ACTIONS * NUM_ACTIONS) as f64
         }
         _ => 0.0,
     };
@@ -477,6 +476,20 @@ mod tests {
                 .enumerate()
                 .map(|(i, c)| (if i < 3 { individual + pair } else { individual }, c.1))
                 .collect::<Vec<_>>()
+        );
+        // A pair's rules hold only with the partner within 4 (within 2 of me, or of the prey
+        // within 2 of me): the reach max-plus uses to leave out pairs farther apart.
+        let w = WorldConfig { predators: 4, width: 12, height: 12, view_radius: Some(4), ..Default::default() };
+        let c = crate::rules::CompiledRules::compile(
+            0,
+            &paper_rules(Method::Scq, &w, &place, 0).unwrap(),
+            &[5; 4],
+            &w.view(),
+        )
+        .unwrap();
+        assert_eq!(
+            (c.member_sets(), c.scope_reach.clone()),
+            (vec![vec![0], vec![0, 1], vec![0, 2], vec![0, 3]], vec![0, 4, 4, 4])
         );
         let sixteen: usize = counts(16, 20, &place).iter().map(|c| c.0).sum();
         assert_eq!(sixteen, 15 * (individual + pair) + individual);

@@ -46,6 +46,41 @@ use crate::ve::{BestAction, LowestAction, TieBreak, TieStreams, Topology};
 /// The most iterations of one decision (each agent keeps its action of every iteration).
 pub const MAX_ITERATIONS: u32 = 100_000;
 
+/// Per pair of agents, the smallest toroidal Manhattan distance between them over the lanes of
+/// a step: with the reach of every member set (see [`Topology::reach`]) it says which pairs
+/// can have a rule that holds in some lane, so that only those exchange tables and histories.
+/// Every agent computes the same from its own observations (which place every predator).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct PairDistances(pub [[u16; protocol::MAX_AGENTS]; protocol::MAX_AGENTS]);
+
+impl PairDistances {
+    /// Everyone infinitely far apart (before the lanes are added).
+    pub fn far() -> PairDistances {
+        PairDistances([[u16::MAX; protocol::MAX_AGENTS]; protocol::MAX_AGENTS])
+    }
+
+    /// Adds one lane: the agents' offsets from one observer (`offsets[a]`, the observer's own
+    /// being zero) on `grid`.
+    pub fn add_lane(&mut self, grid: protocol::Grid, offsets: &[protocol::Offset]) {
+        for (a, &oa) in offsets.iter().enumerate() {
+            for (b, &ob) in offsets.iter().enumerate().skip(a + 1) {
+                let d = protocol::Grid::manhattan(grid.sub(ob, oa)).min(u16::MAX as u32) as u16;
+                let m = self.0[a][b].min(d);
+                self.0[a][b] = m;
+                self.0[b][a] = m;
+            }
+        }
+    }
+
+    /// Whether a member set with `reach` can hold in some lane.
+    fn within(d: Option<&PairDistances>, scope: &[AgentId], reach: u32) -> bool {
+        match (d, scope) {
+            (Some(d), &[a, b]) if reach != u32::MAX => u32::from(d.0[a as usize][b as usize]) <= reach,
+            _ => true,
+        }
+    }
+}
+
 /// A conditioned payoff function: a table over ascending agents (row-major, first agent
 /// slowest; the empty scope is a constant).
 #[derive(Clone, Debug, PartialEq)]
@@ -90,8 +125,14 @@ pub struct MaxPlus {
     scopes: Vec<Vec<Vec<AgentId>>>,
     /// Neighbours (agents I share a function over two agents with), ascending.
     neighbours: Vec<AgentId>,
-    /// Shares expected each step.
-    shares_due: usize,
+    /// Shares expected this step.
+    shares_due_now: usize,
+    /// The reach of each of my member sets (aligned with `my_scopes`).
+    my_reach: Vec<u32>,
+    /// Every other owner's member sets that contain me: (owner, members, reach).
+    with_me: Vec<(AgentId, Vec<AgentId>, u32)>,
+    /// This step's agents that must hear my history (a subset of `history_to`).
+    history_to_now: Vec<AgentId>,
     /// Agents that must hear my history (owners, other than me, of functions I am in).
     history_to: Vec<AgentId>,
     /// Agents whose histories my functions need.
@@ -193,6 +234,19 @@ impl MaxPlus {
         histories_due.sort_unstable();
         histories_due.dedup();
         let (parent, children) = spanning_forest(n, &topology.scopes, me);
+        let my_reach = (0..topology.scopes[me_u].len()).map(|s| topology.reach_of(me_u, s)).collect();
+        let with_me = topology
+            .scopes
+            .iter()
+            .enumerate()
+            .filter(|&(k, _)| k != me_u)
+            .flat_map(|(k, s)| {
+                s.iter()
+                    .enumerate()
+                    .filter(|(_, s)| s.contains(&me))
+                    .map(move |(i, s)| (k as AgentId, s.clone(), topology.reach_of(k, i)))
+            })
+            .collect();
         let parent = parent.map(|p| neighbours.iter().position(|&j| j == p).unwrap_or(usize::MAX));
         let k = neighbours.len();
         Ok(MaxPlus {
@@ -206,7 +260,10 @@ impl MaxPlus {
             iterations,
             my_scopes: topology.scopes[me_u].clone(),
             scopes: topology.scopes.clone(),
-            shares_due,
+            shares_due_now: shares_due,
+            my_reach,
+            with_me,
+            history_to_now: Vec::new(),
             history_to,
             got_histories: vec![false; histories_due.len()],
             histories: vec![Vec::new(); histories_due.len()],
@@ -334,7 +391,9 @@ impl MaxPlus {
     /// Starts a step with the functions given back by [`MaxPlus::put_local`], one lane per entry
     /// of `active` (inactive lanes have no functions and get no action): shares the tables of
     /// my functions with their other members.
-    pub fn start(&mut self, header: Header, active: &[bool], out: &mut Outbox) {
+    /// With `distances`, a pair whose rules cannot hold in any lane (its members farther apart
+    /// than its reach) exchanges no table and no history this step.
+    pub fn start(&mut self, header: Header, active: &[bool], distances: Option<&PairDistances>, out: &mut Outbox) {
         self.header = header;
         self.active.clear();
         self.active.extend_from_slice(active);
@@ -358,6 +417,26 @@ impl MaxPlus {
         self.got_now.iter_mut().chain(self.got_next.iter_mut()).for_each(|g| *g = false);
         self.got_histories.iter_mut().chain(self.got_payoffs.iter_mut()).for_each(|g| *g = false);
         self.shares_got = 0;
+        // This step's graph: the pairs within their rules' reach in some lane.
+        self.shares_due_now = self.with_me.iter().filter(|(_, s, r)| PairDistances::within(distances, s, *r)).count();
+        self.history_to_now.clear();
+        for &o in &self.history_to {
+            if self.with_me.iter().any(|(k, s, r)| *k == o && PairDistances::within(distances, s, *r)) {
+                self.history_to_now.push(o);
+            }
+        }
+        for (k, &a) in self.histories_due.iter().enumerate() {
+            let needed = self
+                .my_scopes
+                .iter()
+                .zip(&self.my_reach)
+                .any(|(s, &r)| s.contains(&a) && PairDistances::within(distances, s, r));
+            if !needed {
+                // None of my functions with it can hold: its actions are never read.
+                self.got_histories[k] = true;
+                self.histories[k].clear();
+            }
+        }
         self.history.clear();
         self.history.resize(lanes * t, 0);
         self.decision.clear();
@@ -372,7 +451,10 @@ impl MaxPlus {
                 self.absorb(l, scope, table);
             }
         }
-        for scope in &self.my_scopes {
+        for (si, scope) in self.my_scopes.iter().enumerate() {
+            if !PairDistances::within(distances, scope, self.my_reach[si]) {
+                continue;
+            }
             let len = self.table_len(scope);
             for &m in scope.iter().filter(|&&a| a != self.me) {
                 let mut tables: Vec<f64> = out.spares.take();
@@ -500,7 +582,7 @@ impl MaxPlus {
                 self.history[l * iters + t] as usize
             } else {
                 let k = self.histories_due.iter().position(|&x| x == a).unwrap_or(usize::MAX);
-                self.histories.get(k).map_or(0, |h| h[l * iters + t] as usize)
+                self.histories.get(k).and_then(|h| h.get(l * iters + t)).map_or(0, |&a| a as usize)
             }
         };
         let mut sum = 0.0;
@@ -519,7 +601,7 @@ impl MaxPlus {
             match self.stage {
                 Stage::Idle | Stage::Best | Stage::Done => return,
                 Stage::Shares => {
-                    if self.shares_got < self.shares_due {
+                    if self.shares_got < self.shares_due_now {
                         return;
                     }
                     self.find_active_edges();
@@ -563,7 +645,7 @@ impl MaxPlus {
                         self.send(c, MaxPlusBody::Fixed { actions }, out);
                     }
                     out.spares.give(fixed);
-                    for &o in &self.history_to {
+                    for &o in &self.history_to_now {
                         let actions = out.spares.copy_of(&self.history);
                         self.send(o, MaxPlusBody::History { actions }, out);
                     }
@@ -652,7 +734,7 @@ impl MaxPlus {
                 self.parent_action.copy_from_slice(actions);
             }
             MaxPlusBody::Share { scope, tables } => {
-                if self.stage != Stage::Shares || self.shares_got >= self.shares_due {
+                if self.stage != Stage::Shares || self.shares_got >= self.shares_due_now {
                     return Err(bad("a table after all were shared".into()));
                 }
                 let known = self.scopes[from as usize].iter().any(|s| s == scope);
@@ -783,16 +865,29 @@ mod tests {
     /// Runs max-plus for every agent of `topology` on per-agent batches; returns per lane the
     /// joint action and agent 0's payoff of it.
     fn run(topology: &Topology, batches: Vec<FactorBatch>, lanes: usize, iterations: u32) -> Vec<(Vec<u8>, f64)> {
+        run_with(topology, batches, lanes, iterations, None).0
+    }
+
+    /// [`run`] on the step graph of `distances`; also counts the messages.
+    fn run_with(
+        topology: &Topology,
+        batches: Vec<FactorBatch>,
+        lanes: usize,
+        iterations: u32,
+        distances: Option<&PairDistances>,
+    ) -> (Vec<(Vec<u8>, f64)>, usize) {
         let mut agents: Vec<MaxPlus> =
             (0..topology.agents()).map(|k| MaxPlus::new(k as AgentId, topology, iterations).unwrap()).collect();
         let mut router = Router::new();
         let active = vec![true; lanes];
+        let mut messages = 0;
         for (a, b) in agents.iter_mut().zip(batches) {
             a.put_local(b);
-            a.start(Header::new(0, 0, 0), &active, &mut router.outbox);
+            a.start(Header::new(0, 0, 0), &active, distances, &mut router.outbox);
         }
         router
             .run_until_quiet(|env, out| {
+                messages += 1;
                 let Endpoint::Agent(to) = env.to else { return Err("not an agent".to_string()) };
                 match &env.msg {
                     Message::MaxPlus(m) => agents[to as usize].on_message(m, out).map_err(|e| e.to_string()),
@@ -801,13 +896,52 @@ mod tests {
             })
             .unwrap();
         assert!(agents.iter().all(MaxPlus::decided));
-        (0..lanes).map(|l| (agents.iter().map(|a| a.greedy(l)).collect(), agents[0].best_payoff(l).unwrap())).collect()
+        let results = (0..lanes)
+            .map(|l| (agents.iter().map(|a| a.greedy(l)).collect(), agents[0].best_payoff(l).unwrap()))
+            .collect();
+        (results, messages)
+    }
+
+    #[test]
+    fn pairs_beyond_their_reach_exchange_nothing_and_change_nothing() {
+        // 0 owns f0, f01, f02; 1 owns f1, f13; 2 and 3 their own. Pair rules hold within 2.
+        let scopes =
+            vec![vec![vec![0], vec![0, 1], vec![0, 2]], vec![vec![1], vec![1, 3]], vec![vec![2]], vec![vec![3]]];
+        let reach = vec![vec![0, 2, 2], vec![0, 2], vec![0], vec![0]];
+        let topology = Topology::with_reach(vec![5; 4], scopes.clone(), reach).unwrap();
+        assert!(Topology::with_reach(vec![5; 4], scopes, vec![vec![0]]).is_err());
+        // One lane: 1 is next to 0; 2 and 3 are far from their partners, so no rule of theirs holds.
+        let grid = protocol::Grid { width: 20, height: 20 };
+        let at = |dx, dy| protocol::Offset { dx, dy };
+        let mut distances = PairDistances::far();
+        distances.add_lane(grid, &[at(0, 0), at(1, 0), at(3, 0), at(-8, 0)]);
+        assert_eq!((distances.0[0][1], distances.0[0][2], distances.0[1][3], distances.0[3][2]), (1, 3, 9, 9));
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut table = |len: usize| -> Vec<f64> { (0..len).map(|_| rng.random_range(-1.0..1.0)).collect() };
+        let batches = || {
+            let mut b: Vec<FactorBatch> = (0..4).map(|_| FactorBatch::default()).collect();
+            b.iter_mut().for_each(FactorBatch::clear);
+            b
+        };
+        let mut given = batches();
+        let (f0, f01, f1, f2, f3) = (table(5), table(25), table(5), table(5), table(5));
+        given[0].push(&[0], &f0);
+        given[0].push(&[0, 1], &f01);
+        given[1].push(&[1], &f1);
+        given[2].push(&[2], &f2);
+        given[3].push(&[3], &f3);
+        given.iter_mut().for_each(|b| b.end_lane(0.0));
+        let (everywhere, all_messages) = run_with(&topology, given.clone(), 1, 5, None);
+        let (within, fewer) = run_with(&topology, given, 1, 5, Some(&distances));
+        assert_eq!(everywhere, within);
+        // The shares to 2 (from 0) and to 3 (from 1), and the histories back, are not sent.
+        assert_eq!(all_messages - fewer, 4, "{all_messages} against {fewer}");
     }
 
     #[test]
     fn every_lane_of_a_pair_gets_its_own_optimum() {
         // Agent 0 owns f0 and f01, agent 1 owns f1 (the 2-predator SCQ shape); many lanes.
-        let topology = Topology { actions: vec![5, 5], scopes: vec![vec![vec![0], vec![0, 1]], vec![vec![1]]] };
+        let topology = Topology::new(vec![5, 5], vec![vec![vec![0], vec![0, 1]], vec![vec![1]]]);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
         let lanes = 40;
         let mut b0 = FactorBatch::default();

@@ -67,6 +67,7 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
         header: Header::new(s.run_id, 0, 0),
         from: me,
         scopes: rules.member_sets(),
+        reach: rules.scope_reach.clone(),
         rules: rules.len() as u64,
         pid: std::process::id(),
     };
@@ -75,7 +76,9 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
     let topology = loop {
         let idle = t.idle_timeout();
         match recv(&mut t, idle, "the topology from the coordinator", &mut Spares::default())? {
-            Message::Topology(info) => break Topology { actions: info.actions, scopes: info.scopes },
+            Message::Topology(info) => {
+                break Topology::with_reach(info.actions, info.scopes, info.reach)?;
+            }
             other => early.push(other),
         }
     };

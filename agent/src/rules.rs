@@ -200,6 +200,17 @@ pub struct ConditionScratch {
 /// Bucket id meaning "no bucket".
 pub const NO_BUCKET: u32 = u32::MAX;
 
+/// `rule` with [`PARTNER`] replaced by predator `j`.
+fn with_partner(rule: &ValueRule, j: AgentId) -> ValueRule {
+    let state = rule
+        .state
+        .iter()
+        .map(|&(f, v)| if f == Feature::Predator(PARTNER) { (Feature::Predator(j), v) } else { (f, v) })
+        .collect();
+    let actions = rule.actions.iter().map(|&(a, x)| (if a == PARTNER { j } else { a }, x)).collect();
+    ValueRule { state, actions, value: rule.value }
+}
+
 /// A rule instance, validated: its features sorted, its members and their actions.
 struct Norm {
     features: Vec<(Feature, u16)>,
@@ -290,6 +301,10 @@ pub struct CompiledRules {
     pub members: Vec<AgentId>,
     /// Rule instances: a rule with a [`PARTNER`] counts once per partner; any other once.
     pub instances: usize,
+    /// Per member set: how far apart (toroidal Manhattan distance) its members can be for one
+    /// of its rules to hold — for a pair of the owner and a partner whose cell every rule of
+    /// the pair names — or `u32::MAX` (unbounded); 0 for the owner alone.
+    pub scope_reach: Vec<u32>,
 }
 
 impl CompiledRules {
@@ -315,15 +330,16 @@ impl CompiledRules {
                 )));
             }
             // One instance per predator above the owner, all sharing the rule's one value.
+            if owner as usize + 1 >= agents {
+                // No partner: the rule applies nowhere, but is checked as if one existed.
+                let mut with_one = actions.to_vec();
+                with_one.push(actions.iter().copied().max().unwrap_or(0));
+                let one = with_partner(rule, agents as AgentId);
+                normalise(owner, r, &one.state, &one.actions, &with_one, view)?;
+            }
             for j in owner + 1..agents as AgentId {
-                let state: Vec<(Feature, u16)> = rule
-                    .state
-                    .iter()
-                    .map(|&(f, v)| if f == Feature::Predator(PARTNER) { (Feature::Predator(j), v) } else { (f, v) })
-                    .collect();
-                let acts: Vec<(AgentId, u8)> =
-                    rule.actions.iter().map(|&(a, x)| (if a == PARTNER { j } else { a }, x)).collect();
-                norm.push(normalise(owner, r, &state, &acts, actions, view)?);
+                let one = with_partner(rule, j);
+                norm.push(normalise(owner, r, &one.state, &one.actions, actions, view)?);
             }
         }
 
@@ -334,6 +350,17 @@ impl CompiledRules {
         let mut scopes: Vec<Scope> = Vec::new();
         // (pattern, key, scope, entry, def index)
         let mut keyed: Vec<(usize, u64, u16, u32, u32)> = Vec::with_capacity(norm.len());
+        // Per feature value of an offset: the distance of its cell (u32::MAX: a direction beyond
+        // the view); per member set: how far apart its members can be for one of its rules to hold.
+        let mut distance_of = vec![u32::MAX; view.domain() as usize];
+        let grid = view.grid();
+        for i in 0..grid.cells() as u16 {
+            let off = grid.offset_from_index(i);
+            if view.sees(off) {
+                distance_of[view.value(off) as usize] = protocol::Grid::manhattan(off);
+            }
+        }
+        let mut scope_reach: Vec<u32> = Vec::new();
         for n in &norm {
             let fs: Vec<Feature> = n.features.iter().map(|f| f.0).collect();
             let p = *pattern_of.entry(fs.clone()).or_insert_with(|| {
@@ -353,6 +380,23 @@ impl CompiledRules {
             }
             let entry = n.scope.index_of(actions, &n.joint) as u32;
             keyed.push((p, key, s, entry, n.def));
+            if scope_reach.len() < scopes.len() {
+                scope_reach.push(0);
+            }
+            let reach = match *n.scope.as_slice() {
+                [_] => 0,
+                // A pair of the owner and a partner whose cell the rule names: they are at most
+                // that far apart when it holds.
+                [a, b] if a == owner || b == owner => {
+                    let partner = if a == owner { b } else { a };
+                    n.features
+                        .iter()
+                        .find(|f| f.0 == Feature::Predator(partner))
+                        .map_or(u32::MAX, |&(_, v)| distance_of[v as usize])
+                }
+                _ => u32::MAX,
+            };
+            scope_reach[s as usize] = scope_reach[s as usize].max(reach);
         }
         keyed.sort_unstable();
 
@@ -462,6 +506,7 @@ impl CompiledRules {
             initial,
             members,
             instances,
+            scope_reach,
         })
     }
 
@@ -745,6 +790,13 @@ mod tests {
         // The highest-numbered owner has no partner: the rule keeps its value and applies nowhere.
         let last = CompiledRules::compile(3, &set_for(3), &[5; 4], &View::full(grid())).unwrap();
         assert_eq!((last.len(), last.instances), (1, 0));
+        // … and is checked all the same.
+        let mut bad = set_for(3);
+        bad.rules[0].actions[1].1 = 9;
+        assert!(CompiledRules::compile(3, &bad, &[5; 4], &View::full(grid()))
+            .unwrap_err()
+            .to_string()
+            .contains("no action 9"));
         assert_eq!(last.to_definition_order(&last.initial), vec![2.0]);
         // A rule that reads the partner's cell must name the partner in its action context.
         let bad = RuleSet {

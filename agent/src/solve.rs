@@ -157,7 +157,7 @@ impl Problem {
     pub fn solve_max_plus(&self, iterations: u32) -> Result<Solution, String> {
         let counts = self.action_counts()?;
         let compiled = self.compile(&counts)?;
-        let topology = Topology { actions: counts.clone(), scopes: compiled.iter().map(|c| c.member_sets()).collect() };
+        let topology = Topology::of(counts.clone(), &compiled);
         let header = Header::new(0, 0, 0);
         let mut agents: Vec<crate::maxplus::MaxPlus> = (0..counts.len())
             .map(|k| crate::maxplus::MaxPlus::new(k as AgentId, &topology, iterations))
@@ -165,7 +165,7 @@ impl Problem {
         let mut router = Router::new();
         for (a, batch) in agents.iter_mut().zip(Self::factors(&compiled)) {
             a.put_local(batch);
-            a.start(header, &[true], &mut router.outbox);
+            a.start(header, &[true], None, &mut router.outbox);
         }
         router.run_until_quiet(|env, out| {
             let Endpoint::Agent(to) = env.to else { return Err("message to a non-agent".to_string()) };
@@ -256,7 +256,7 @@ impl Problem {
             ));
         }
         let compiled = self.compile(&counts)?;
-        let topology = Topology { actions: counts.clone(), scopes: compiled.iter().map(|c| c.member_sets()).collect() };
+        let topology = Topology::of(counts.clone(), &compiled);
         let mut elim: Vec<Eliminator> =
             (0..n).map(|k| Eliminator::new(k as AgentId, &topology, &order)).collect::<Result<_, _>>()?;
         if let Some(seed) = seed {

@@ -37,9 +37,44 @@ pub struct Topology {
     pub actions: Vec<u8>,
     /// `scopes[k]`: the distinct member sets (ascending agents) of agent k's rules.
     pub scopes: Vec<Vec<Vec<AgentId>>>,
+    /// `reach[k][s]`: how far apart (toroidal Manhattan distance) the members of `scopes[k][s]`
+    /// can be for one of agent k's rules over them to hold (`u32::MAX`: unbounded; see
+    /// [`crate::rules::CompiledRules::scope_reach`]). Empty: every reach unbounded.
+    pub reach: Vec<Vec<u32>>,
 }
 
 impl Topology {
+    /// A topology without reaches (every member set may hold anywhere).
+    pub fn new(actions: Vec<u8>, scopes: Vec<Vec<Vec<AgentId>>>) -> Topology {
+        Topology { actions, scopes, reach: Vec::new() }
+    }
+
+    /// A topology with the reach of every member set, checked to match `scopes`.
+    pub fn with_reach(
+        actions: Vec<u8>,
+        scopes: Vec<Vec<Vec<AgentId>>>,
+        reach: Vec<Vec<u32>>,
+    ) -> Result<Topology, String> {
+        if reach.len() != scopes.len() || reach.iter().zip(&scopes).any(|(r, s)| r.len() != s.len()) {
+            return Err("the topology's reaches do not match its member sets".into());
+        }
+        Ok(Topology { actions, scopes, reach })
+    }
+
+    /// The topology of compiled rule sets, one per agent, with their reaches.
+    pub fn of<C: std::borrow::Borrow<crate::rules::CompiledRules>>(actions: Vec<u8>, compiled: &[C]) -> Topology {
+        Topology {
+            actions,
+            scopes: compiled.iter().map(|c| c.borrow().member_sets()).collect(),
+            reach: compiled.iter().map(|c| c.borrow().scope_reach.clone()).collect(),
+        }
+    }
+
+    /// The reach of agent `k`'s member set `s` (an index into `scopes[k]`).
+    pub fn reach_of(&self, k: usize, s: usize) -> u32 {
+        self.reach.get(k).and_then(|r| r.get(s)).copied().unwrap_or(u32::MAX)
+    }
+
     /// Number of agents.
     pub fn agents(&self) -> usize {
         self.actions.len()
@@ -823,7 +858,8 @@ impl Eliminator {
 
     /// Whether this step's elimination would build more than the bound: per lane, the table over
     /// my actual scope (the agents of the functions I hold there, which in a given context is
-    /// a subset of the planned scope) and myself, summed over the lanes. `Some(why)` if so.
+    /// a subset of the planned scope) kept for the backward pass, summed over the lanes, and the
+    /// largest table over that scope and me, maximised one lane at a time. `Some(why)` if so.
     fn induced_too_large(&self) -> Option<String> {
         let lanes = self.active.len();
         let (mut total, mut largest, mut largest_scope) = (0u64, 0u64, 0u32);
@@ -847,15 +883,18 @@ impl Eliminator {
             if entries > largest {
                 (largest, largest_scope) = (entries, mask & !(1u32 << self.me));
             }
-            total = total.saturating_add(entries);
+            // What stays for the backward pass: the table over the rest, per lane.
+            total = total.saturating_add(entries / self.actions[self.me as usize].max(1) as u64);
         }
+        // … and the one lane's table being maximised.
+        total = total.saturating_add(largest);
         if total <= self.max_entries {
             return None;
         }
         let scope: Vec<AgentId> = (0..MAX_AGENTS as AgentId).filter(|&a| largest_scope & (1 << a) != 0).collect();
         Some(format!(
-            "phase {} step {}: agent {} would eliminate itself over {total} joint actions in all ({} lanes; the \
-             largest, {largest}, over agents {scope:?} and itself), more than the {} allowed ({} GB). The \
+            "phase {} step {}: agent {} would eliminate itself over tables of {total} entries in all ({} lanes; the \
+             largest, {largest} joint actions, over agents {scope:?} and itself), more than the {} allowed ({} GB). The \
              coordination graph of this step is too dense for exact variable elimination: use max-plus \
              (learning.maximizer = \"max-plus\"), fewer predators, a smaller rules.coordination_radius, or \
              fewer runs or test episodes per phase",
@@ -1026,7 +1065,7 @@ mod tests {
         let n = 8u8;
         let scopes: Vec<Vec<Vec<AgentId>>> =
             (0..n).map(|i| (i + 1..n).map(|j| vec![i, j]).chain(std::iter::once(vec![i])).collect()).collect();
-        let t = Topology { actions: vec![5; n as usize], scopes };
+        let t = Topology::new(vec![5; n as usize], scopes);
         let order: Vec<AgentId> = (0..n).collect();
         let e = Eliminator::new(0, &t, &order).unwrap();
         assert_eq!(e.plan().table_entries(0, &t.actions), 5u64.pow(8));
@@ -1078,7 +1117,7 @@ mod tests {
     fn a_step_is_refused_by_its_actual_tables_not_by_the_plan() {
         // Every pair may coordinate (agent 0's planned scope is {1, 2}: 125 entries), but a
         // step in which only 0 and 1 do builds 25; with a bound of 30 that step runs and is exact.
-        let t = Topology { actions: vec![5; 3], scopes: vec![vec![vec![0, 1], vec![0, 2]], vec![vec![1, 2]], vec![]] };
+        let t = Topology::new(vec![5; 3], vec![vec![vec![0, 1], vec![0, 2]], vec![vec![1, 2]], vec![]]);
         assert_eq!(Eliminator::new(0, &t, &[0, 1, 2]).unwrap().plan().table_entries(0, &t.actions), 125);
         let pair = |best: usize| -> Vec<f64> { (0..25).map(|e| if e == best { 1.0 } else { 0.0 }).collect() };
         let sparse = vec![vec![(vec![0, 1], pair(3 * 5 + 4))], vec![], vec![(vec![2], vec![0.0, 0.0, 2.0, 0.0, 0.0])]];
@@ -1090,6 +1129,6 @@ mod tests {
             err.contains("agent 0") && err.contains("125") && err.contains("[1, 2]") && err.contains("max-plus"),
             "{err}"
         );
-        assert_eq!(one_step(&t, &dense, 125), Ok(vec![0, 0, 1]));
+        assert_eq!(one_step(&t, &dense, 150), Ok(vec![0, 0, 1]));
     }
 }

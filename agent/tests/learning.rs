@@ -31,7 +31,7 @@ impl Harness {
             .enumerate()
             .map(|(k, s)| Arc::new(CompiledRules::compile(k as AgentId, s, &counts, &world.view()).unwrap()))
             .collect();
-        let topology = Topology { actions: counts, scopes: compiled.iter().map(|c| c.member_sets()).collect() };
+        let topology = Topology::of(counts, &compiled);
         let agents = (0..n)
             .map(|k| {
                 Agent::new(
@@ -408,7 +408,7 @@ fn the_2006_updates_refuse_rules_over_three_agents() {
     let grid = Grid { width: 10, height: 10 };
     let set = RuleSet { rules: vec![rule(1, &[(0, 0), (1, 0), (2, 0)], 1.0)] };
     let compiled = Arc::new(CompiledRules::compile(0, &set, &[5, 5, 5], &protocol::View::full(grid)).unwrap());
-    let topology = Topology { actions: vec![5; 3], scopes: vec![compiled.member_sets(), vec![], vec![]] };
+    let topology = Topology::new(vec![5; 3], vec![compiled.member_sets(), vec![], vec![]]);
     let world = WorldConfig { predators: 3, ..WorldConfig::default() };
     let learn = LearnConfig { update: Update::Edge, ..LearnConfig::default() };
     let err = Agent::new(0, RUN, 7, 0, 1, world, 2, learn, Behaviour::Rules(compiled), topology).err().unwrap();

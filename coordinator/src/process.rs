@@ -100,6 +100,7 @@ pub fn run(cfg: &CoordinatorProcessConfig) -> Result<(), String> {
     // Start-up: every process says hello; agents bring the member sets of their rules.
     let mut env_ready = false;
     let mut scopes: Vec<Option<Vec<Vec<AgentId>>>> = vec![None; n];
+    let mut reach: Vec<Vec<u32>> = vec![Vec::new(); n];
     let mut rules = 0u64;
     while !env_ready || scopes.iter().any(Option::is_none) {
         let missing = || {
@@ -116,8 +117,16 @@ pub fn run(cfg: &CoordinatorProcessConfig) -> Result<(), String> {
                 match h.from {
                     Endpoint::Env => env_ready = true,
                     Endpoint::Agent(i) if (i as usize) < n => {
+                        if h.reach.len() != h.scopes.len() {
+                            return Err(format!(
+                                "hello from agent-{i}: {} reaches for {} member sets",
+                                h.reach.len(),
+                                h.scopes.len()
+                            ));
+                        }
                         rules += h.rules;
                         scopes[i as usize] = Some(h.scopes);
+                        reach[i as usize] = h.reach;
                     }
                     other => return Err(format!("hello from unexpected {other}")),
                 }
@@ -130,6 +139,7 @@ pub fn run(cfg: &CoordinatorProcessConfig) -> Result<(), String> {
         header,
         actions: vec![NUM_ACTIONS as u8; n],
         scopes: scopes.into_iter().map(Option::unwrap_or_default).collect(),
+        reach,
     };
     for i in 0..n as AgentId {
         t.send(Endpoint::Agent(i), &Message::Topology(topology.clone())).map_err(|e| e.to_string())?;

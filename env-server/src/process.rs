@@ -59,6 +59,7 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
         header: Header::new(cfg.run_id, 0, 0),
         from: Endpoint::Env,
         scopes: vec![],
+        reach: vec![],
         rules: 0,
         pid: std::process::id(),
     };

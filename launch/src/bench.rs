@@ -542,10 +542,7 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
         cfg.validate().map_err(|e| anyhow!("{e}"))?;
         let compiled = crate::experiment::compile_all(&cfg)?;
         let counts: Vec<usize> = compiled.iter().map(|c| c.len()).collect();
-        let topology = agent::ve::Topology {
-            actions: vec![NUM_ACTIONS as u8; n as usize],
-            scopes: compiled.iter().map(|c| c.member_sets()).collect(),
-        };
+        let topology = agent::ve::Topology::of(vec![NUM_ACTIONS as u8; n as usize], &compiled);
         let order: Vec<protocol::AgentId> = (0..n).collect();
         let plans = topology.plan(&order).map_err(|e| anyhow!("{e}"))?;
         let ve_table =
@@ -668,7 +665,10 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
                         launched.summary.training_steps
                     ));
                 }
-                let seconds = (launched.summary.wall_seconds - fixed).max(1e-9);
+                // A difference lost in start-up jitter would give a speed out of nothing: then the
+                // whole wall time counts (a lower bound of the speed).
+                let wall = launched.summary.wall_seconds;
+                let seconds = if wall - fixed > 0.1 * wall { wall - fixed } else { wall };
                 row.launched_steps_per_second = Some(steps as f64 / seconds);
                 println!(
                     "{n} predators, {}: launched {:.0} steps/s ({} processes; {fixed:.2} s of start-up and testing taken off)",

@@ -38,10 +38,7 @@ pub fn agent_setup(cfg: &ExperimentConfig, me: AgentId, run_id: u64, runs: usize
 
 /// The static topology (which agents' rules have which member sets).
 pub fn topology(compiled: &[Arc<CompiledRules>]) -> Topology {
-    Topology {
-        actions: compiled.first().map_or(vec![], |c| c.actions.clone()),
-        scopes: compiled.iter().map(|c| c.member_sets()).collect(),
-    }
+    Topology::of(compiled.first().map_or(vec![], |c| c.actions.clone()), compiled)
 }
 
 /// The starting configurations of the test protocol.

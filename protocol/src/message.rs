@@ -513,6 +513,9 @@ pub struct Hello {
     pub from: Endpoint,
     /// Agents: the member sets of its rules (not the rules).
     pub scopes: Vec<Vec<AgentId>>,
+    /// Agents: per member set, how far apart its members can be for one of its rules to hold
+    /// (`u32::MAX`: unbounded).
+    pub reach: Vec<u32>,
     /// Agents: number of rules.
     pub rules: u64,
     /// Process id (for logs and liveness messages).
@@ -529,6 +532,8 @@ pub struct TopologyInfo {
     pub actions: Vec<u8>,
     /// Per agent, the member sets of its rules.
     pub scopes: Vec<Vec<Vec<AgentId>>>,
+    /// Per agent and member set, how far apart its members can be for one of its rules to hold.
+    pub reach: Vec<Vec<u32>>,
 }
 
 /// agent → coordinator at the end of the run: the learned values, per run, in definition order.

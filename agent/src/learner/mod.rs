@@ -158,6 +158,10 @@ pub struct Agent {
     learn: LearnConfig,
     behaviour: Behaviour,
     topology: Topology,
+    /// Whether some pair's rules hold only within a distance (then max-plus exchanges only
+    /// over the pairs within reach in a step), and the step's distances.
+    bounded_reach: bool,
+    pair_distances: crate::maxplus::PairDistances,
     members: Vec<AgentId>,
     owners: Vec<AgentId>,
     decision_to: Vec<AgentId>,
@@ -291,6 +295,8 @@ impl Agent {
             owners,
             decision_to,
             decision_from,
+            bounded_reach: topology.reach.iter().flatten().any(|&r| r != u32::MAX),
+            pair_distances: crate::maxplus::PairDistances::far(),
             topology,
             tables,
             explore,
@@ -701,9 +707,24 @@ impl Agent {
                             return Err(AgentError::Config(why));
                         }
                     }
+                    let distances = if self.maxplus.is_some() && self.bounded_reach {
+                        // Every agent places every predator in every lane, so all compute the
+                        // same step graph.
+                        self.pair_distances = crate::maxplus::PairDistances::far();
+                        let n = self.topology.agents();
+                        let mut offsets = [protocol::Offset::default(); MAX_AGENTS];
+                        for lo in m.lanes.iter().filter(|lo| lo.act) {
+                            offsets[..n].copy_from_slice(&lo.obs.others[..n]);
+                            offsets[self.me as usize] = protocol::Offset::default();
+                            self.pair_distances.add_lane(grid, &offsets[..n]);
+                        }
+                        Some(&self.pair_distances)
+                    } else {
+                        None
+                    };
                     if let Some(m) = self.maxplus.as_mut() {
                         m.set_step_lanes(&self.lane_ids);
-                        m.start(self.header, &self.acting, out);
+                        m.start(self.header, &self.acting, distances, out);
                     }
                     self.release_held(out)?;
                 } else {
