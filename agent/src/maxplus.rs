@@ -59,6 +59,11 @@ impl PairDistances {
         PairDistances([[u16::MAX; protocol::MAX_AGENTS]; protocol::MAX_AGENTS])
     }
 
+    /// Everyone on one cell: every pair within any reach (when nothing is known).
+    pub fn near() -> PairDistances {
+        PairDistances([[0; protocol::MAX_AGENTS]; protocol::MAX_AGENTS])
+    }
+
     /// Adds one lane: the agents' offsets from one observer (`offsets[a]`, the observer's own
     /// being zero) on `grid`.
     pub fn add_lane(&mut self, grid: protocol::Grid, offsets: &[protocol::Offset]) {

@@ -158,10 +158,14 @@ pub struct Agent {
     learn: LearnConfig,
     behaviour: Behaviour,
     topology: Topology,
-    /// Whether some pair's rules hold only within a distance (then max-plus exchanges only
-    /// over the pairs within reach in a step), and the step's distances.
+    /// Whether some pair's rules hold only within a distance (then max-plus and the learning
+    /// rounds exchange only over the pairs within reach), the distances of this step (s') and
+    /// of the previous one (s; all zero after a phase start, so that nothing is left out), and
+    /// per (owner, member) the reach of the owner's rules over the member.
     bounded_reach: bool,
     pair_distances: crate::maxplus::PairDistances,
+    prev_distances: crate::maxplus::PairDistances,
+    pair_reach: Vec<[u32; MAX_AGENTS]>,
     members: Vec<AgentId>,
     owners: Vec<AgentId>,
     decision_to: Vec<AgentId>,
@@ -295,8 +299,25 @@ impl Agent {
             owners,
             decision_to,
             decision_from,
-            bounded_reach: topology.reach.iter().flatten().any(|&r| r != u32::MAX),
+            bounded_reach: topology
+                .scopes
+                .iter()
+                .enumerate()
+                .any(|(k, s)| s.iter().enumerate().any(|(i, s)| s.len() == 2 && topology.reach_of(k, i) != u32::MAX)),
             pair_distances: crate::maxplus::PairDistances::far(),
+            prev_distances: crate::maxplus::PairDistances::near(),
+            pair_reach: (0..topology.agents())
+                .map(|o| {
+                    let mut r = [0u32; MAX_AGENTS];
+                    for (i, s) in topology.scopes[o].iter().enumerate() {
+                        for &m in s {
+                            let reach = if s.len() == 2 { topology.reach_of(o, i) } else { u32::MAX };
+                            r[m as usize] = r[m as usize].max(reach);
+                        }
+                    }
+                    r
+                })
+                .collect(),
             topology,
             tables,
             explore,
@@ -505,6 +526,8 @@ impl Agent {
             }
         }
         self.elim = None;
+        // The first step's s is not known here: every pair counts as within reach.
+        self.prev_distances = crate::maxplus::PairDistances::near();
         self.maxplus = None;
         if matches!(self.behaviour, Behaviour::Rules(_)) {
             match self.learn.maximizer {
@@ -707,7 +730,8 @@ impl Agent {
                             return Err(AgentError::Config(why));
                         }
                     }
-                    let distances = if self.maxplus.is_some() && self.bounded_reach {
+                    let rounds = self.training() && !self.on_the_way;
+                    let distances = if self.bounded_reach && (self.maxplus.is_some() || rounds) {
                         // Every agent places every predator in every lane, so all compute the
                         // same step graph.
                         self.pair_distances = crate::maxplus::PairDistances::far();
@@ -722,6 +746,7 @@ impl Agent {
                     } else {
                         None
                     };
+                    let distances = distances.filter(|_| self.maxplus.is_some());
                     if let Some(m) = self.maxplus.as_mut() {
                         m.set_step_lanes(&self.lane_ids);
                         m.start(self.header, &self.acting, distances, out);
@@ -729,6 +754,7 @@ impl Agent {
                     self.release_held(out)?;
                 } else {
                     // Nothing to decide this step; keep the maximiser idle.
+                    self.pair_distances = crate::maxplus::PairDistances::far();
                     if let Some(e) = self.elim.as_mut() {
                         e.finish();
                     }
@@ -793,21 +819,27 @@ impl Agent {
                     self.stage = Stage::Decisions;
                 }
                 Stage::Decisions => {
-                    if self.got_decisions.iter().any(Option::is_none) {
+                    let expected = |(k, &j): (usize, &AgentId)| self.decision_due(j) && self.got_decisions[k].is_none();
+                    if self.decision_from.iter().enumerate().any(expected) {
                         return Ok(());
                     }
                     self.send_contributions(out);
                     self.stage = Stage::Contributions;
                 }
                 Stage::Contributions => {
-                    if self.got_contributions.iter().any(Option::is_none) {
+                    let expected = |(k, &o): (usize, &AgentId)| {
+                        self.contribution_due(o, self.me) && self.got_contributions[k].is_none()
+                    };
+                    if self.owners.iter().enumerate().any(expected) {
                         return Ok(());
                     }
                     self.send_deltas(out);
                     self.stage = Stage::Deltas;
                 }
                 Stage::Deltas => {
-                    if self.got_deltas.iter().any(Option::is_none) {
+                    let expected =
+                        |(k, &m): (usize, &AgentId)| self.delta_due(self.me, m) && self.got_deltas[k].is_none();
+                    if self.members.iter().enumerate().any(expected) {
                         return Ok(());
                     }
                     self.update();
@@ -889,7 +921,38 @@ impl Agent {
         }
     }
 
+    /// Whether owner `o`'s rules over member `m` can hold where the distances say (always
+    /// without bounded reaches).
+    fn within(&self, d: &crate::maxplus::PairDistances, o: AgentId, m: AgentId) -> bool {
+        !self.bounded_reach
+            || self.learn.target != Target::Sparse
+            || u32::from(d.0[o as usize][m as usize]) <= self.pair_reach[o as usize][m as usize]
+    }
+
+    /// Whether member `m`'s decision a*_m in s' reaches owner `o` this step: only if a rule of
+    /// `o` over `m` can hold in s'.
+    pub(super) fn decision_to_owner_due(&self, m: AgentId, o: AgentId) -> bool {
+        self.within(&self.pair_distances, o, m)
+    }
+
+    /// Whether I (an owner) wait for member `j`'s decision this step.
+    fn decision_due(&self, j: AgentId) -> bool {
+        self.learn.target != Target::Sparse || self.decision_to_owner_due(j, self.me)
+    }
+
+    /// Whether owner `o` sends member `m` its part of Q_m(s, a) and Q_m(s', a*): only if a rule
+    /// of `o` over `m` can hold in s or in s'.
+    pub(super) fn contribution_due(&self, o: AgentId, m: AgentId) -> bool {
+        self.within(&self.prev_distances, o, m) || self.within(&self.pair_distances, o, m)
+    }
+
+    /// Whether member `m` sends owner `o` its δ: only if a rule of `o` over `m` can hold in s.
+    pub(super) fn delta_due(&self, o: AgentId, m: AgentId) -> bool {
+        self.within(&self.prev_distances, o, m)
+    }
+
     fn finish_step(&mut self, out: &mut Outbox) {
+        std::mem::swap(&mut self.prev_distances, &mut self.pair_distances);
         let np = self.npat();
         for (k, &l) in self.lane_ids.iter().enumerate() {
             let l = l as usize;

@@ -64,6 +64,9 @@ impl Agent {
             value: if self.learn.target == Target::MixedValues { self.own_next_value(l) } else { 0.0 },
         }));
         for &to in &self.decision_to {
+            if self.learn.target == Target::Sparse && !self.decision_to_owner_due(self.me, to) {
+                continue;
+            }
             let lanes = out.spares.copy_of(&lanes);
             out.send(
                 Endpoint::Agent(to),
@@ -137,6 +140,9 @@ impl Agent {
             }
         }
         for &to in &self.members {
+            if !self.contribution_due(self.me, to) {
+                continue;
+            }
             let mut lanes: Vec<LaneContribution> = out.spares.take();
             lanes.extend(self.lanes.iter().enumerate().map(|(l, lane)| LaneContribution {
                 current: lane.q_current[to as usize],
@@ -190,6 +196,9 @@ impl Agent {
             deltas.push(share);
         }
         for &to in &self.owners {
+            if !self.delta_due(to, self.me) {
+                continue;
+            }
             let lanes = out.spares.copy_of(&deltas);
             out.send(Endpoint::Agent(to), Message::Deltas(Deltas { header: self.header, from: self.me, to, lanes }));
         }
