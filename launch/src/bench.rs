@@ -877,6 +877,9 @@ pub fn bench_scale_curves(scale: &Scale, episodes: u64, svg: Option<&std::path::
                     // The refusals say what they would need; keep that part.
                     let short = if let Some(k) = why.find("needs about ") {
                         why[k..].split(", more than").next().unwrap_or("").to_string()
+                    } else if let (Some(k), true) = (why.find("phase "), why.contains("too dense")) {
+                        // VE refused a step whose tables would not fit.
+                        format!("VE refused {}", why[k..].split(" in all").next().unwrap_or(""))
                     } else if let Some(k) = why.find("a table of ") {
                         format!("VE would build {}", why[k..].split(" (").next().unwrap_or(""))
                     } else {
