@@ -211,7 +211,7 @@ pub struct Progress {
     pub runs: Vec<RunResult>,
     /// Wall time of the experiment when the checkpoint was written.
     pub wall_seconds: f64,
-    /// The configuration it was written by (JSON).
+    /// The configuration it was written by (JSON; empty for a launch's).
     pub config_json: String,
 }
 
@@ -220,6 +220,33 @@ pub struct Progress {
 /// warning on stderr.
 pub fn progress(out: &Path) -> Result<Option<Progress>> {
     for dir in checkpoints(out) {
+        // A launch: the coordinator's file holds the schedule and the results.
+        let coordinator = dir.join("coordinator.ckpt");
+        if coordinator.is_file() {
+            let read = std::fs::read(&coordinator)
+                .with_context(|| format!("cannot read {}", coordinator.display()))
+                .and_then(|bytes| {
+                    let sealed = codec::open(&coordinator::process::COORDINATOR_CHECKPOINT, &bytes)?;
+                    let c: coordinator::process::CoordinatorCheckpoint =
+                        codec::decode(sealed.payload, "coordinator checkpoint")?;
+                    Ok(c)
+                });
+            match read {
+                Ok(c) => {
+                    return Ok(Some(Progress {
+                        folder: dir,
+                        progress: c.progress,
+                        runs: c.results,
+                        wall_seconds: c.wall_seconds,
+                        config_json: String::new(),
+                    }))
+                }
+                Err(e) => {
+                    eprintln!("warning: checkpoint {e:#}; trying an older one");
+                    continue;
+                }
+            }
+        }
         let (files, _) = parts_of(&dir, u16::MAX);
         let mut read = Vec::new();
         for f in &files {

@@ -59,8 +59,8 @@ enum Command {
     /// Build every agent's rules for the experiment (without training) and print how many each
     /// holds, over how many member sets, and in all.
     Rules(TrainArgs),
-    /// How far a running or interrupted `train` has come, from the newest complete
-    /// checkpoint in its output folder: training episodes, wall time, and the test points so
+    /// How far a running or interrupted `train` or `launch` has come, from the newest
+    /// complete checkpoint in its output folder: training episodes, wall time, and the test points so
     /// far (capture time per run and their mean).
     Progress {
         /// The output folder of the run (its --out).

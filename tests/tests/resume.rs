@@ -87,19 +87,22 @@ fn kill_at(seed: &str, out: &Path, kill: Kill, threads: &str) -> bool {
 }
 
 /// `scq progress` of an interrupted run shows test points that the uninterrupted run `whole`
-/// also has (its curve.csv: point, episode, run0..run2, mean).
+/// also has (its curve.csv: point, episode, run0.., mean).
 fn progress_is_a_prefix_of(shown: &str, whole: &Path) {
     let curve = std::fs::read_to_string(whole.join("curve.csv")).unwrap();
     let curve: Vec<Vec<f64>> =
         curve.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().unwrap()).collect()).collect();
     let mut lines = shown.lines();
     assert!(lines.next().is_some_and(|l| l.contains("training episodes a run")), "{shown}");
-    assert!(lines.next().is_some_and(|l| l.contains("run2") && l.contains("mean")), "{shown}");
+    let columns = curve.first().map_or(0, Vec::len);
+    let last_run = format!("run{}", columns.saturating_sub(4));
+    assert!(lines.next().is_some_and(|l| l.contains(&last_run) && l.contains("mean")), "{shown}");
     let rows: Vec<Vec<f64>> = lines.map(|l| l.split_whitespace().map(|v| v.parse().unwrap()).collect()).collect();
     assert!(!rows.is_empty() && rows.len() <= curve.len(), "{shown}");
     for (row, c) in rows.iter().zip(&curve) {
         assert_eq!(row[0], c[1], "{shown}");
-        for k in 1..5 {
+        assert_eq!(row.len(), columns - 1, "{shown}");
+        for k in 1..columns - 1 {
             assert!((row[k] - c[k + 1]).abs() < 0.006, "column {k}: {shown}");
         }
     }
@@ -300,6 +303,7 @@ fn a_launch_with_any_process_killed_resumes_to_the_same_bits() {
         }
         let stderr = String::from_utf8_lossy(&failed.stderr);
         assert!(stderr.contains(&format!("--resume {out}")), "the resume command is not shown: {stderr}");
+        progress_is_a_prefix_of(&run_ok(&["progress", &out]), &whole);
         let a = launch_args(seed, &out);
         run_ok(&[&a[..a.len() - 2], &["--resume", &out]].concat());
         same_launch_outputs(&whole, &cut, &format!("{victim} killed (case {k})"));
