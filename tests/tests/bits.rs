@@ -42,6 +42,33 @@ const CASES: &[(&str, &str, &str, &[&str])] = &[
     ("il-capped", "3", "600", &["--method", "il", "--set", "schedule.train_max_steps=1000"]),
     ("scq-random-ties", "3", "600", &["--method", "scq", "--set", "learning.ties=\"random\""]),
     ("mdp-random-ties", "3", "600", &["--method", "mdp", "--set", "learning.ties=\"random\""]),
+    // Recorded on 2026-12-18 (max-plus's bits checked equal to the build before pair reaches).
+    (
+        "scq-3-max-plus",
+        "1",
+        "300",
+        &["--method", "scq", "--predators", "3", "--set", "learning.maximizer=\"max-plus\""],
+    ),
+    (
+        "scq-4-place-view-max-plus",
+        "1",
+        "200",
+        &[
+            "--method",
+            "scq",
+            "--predators",
+            "4",
+            "--set",
+            "rules.partners=\"place\"",
+            "--set",
+            "world.view_radius=4",
+            "--set",
+            "world.prey=2",
+            "--set",
+            "learning.maximizer=\"max-plus\"",
+        ],
+    ),
+    ("scq-4-place", "1", "200", &["--method", "scq", "--predators", "4", "--set", "rules.partners=\"place\""]),
 ];
 
 /// FNV-1a, 64 bit: enough to tell two files apart, no dependency.
