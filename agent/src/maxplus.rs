@@ -80,9 +80,14 @@ impl PairDistances {
     /// Whether a member set with `reach` can hold in some lane.
     fn within(d: Option<&PairDistances>, scope: &[AgentId], reach: u32) -> bool {
         match (d, scope) {
-            (Some(d), &[a, b]) if reach != u32::MAX => u32::from(d.0[a as usize][b as usize]) <= reach,
+            (Some(d), &[a, b]) => d.pair_within(a, b, reach),
             _ => true,
         }
+    }
+
+    /// Whether agents `a` and `b` are within `reach` of each other in some lane.
+    pub fn pair_within(&self, a: AgentId, b: AgentId, reach: u32) -> bool {
+        reach == u32::MAX || u32::from(self.0[a as usize][b as usize]) <= reach
     }
 }
 

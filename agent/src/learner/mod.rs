@@ -926,7 +926,7 @@ impl Agent {
     fn within(&self, d: &crate::maxplus::PairDistances, o: AgentId, m: AgentId) -> bool {
         !self.bounded_reach
             || self.learn.target != Target::Sparse
-            || u32::from(d.0[o as usize][m as usize]) <= self.pair_reach[o as usize][m as usize]
+            || d.pair_within(o, m, self.pair_reach[o as usize][m as usize])
     }
 
     /// Whether member `m`'s decision a*_m in s' reaches owner `o` this step: only if a rule of
