@@ -9,8 +9,9 @@ use agent::learner::{Agent, Behaviour, LearnConfig};
 use agent::rules::{CompiledRules, RuleSet, ValueRule};
 use agent::ve::Topology;
 use protocol::{
-    AgentId, Endpoint, Feature, Grid, Header, LaneObservation, LaneSpec, Learn, Message, Node, Observation,
-    Observations, Offset, Outbox, PhaseKind, PhaseStart, Pos, Router, WorldConfig, MAX_AGENTS, NO_ACTION,
+    Actions, AgentId, Endpoint, Feature, Grid, Header, LaneObservation, LaneSpec, Learn, Message, Node, Observation,
+    Observations, Offset, Outbox, PhaseKind, PhaseStart, Pos, Router, WorldConfig, MAX_AGENTS, NO_ACTION, NO_AGENT,
+    NUM_ACTIONS,
 };
 
 const RUN: u64 = 42;
@@ -20,6 +21,8 @@ struct Harness {
     compiled: Vec<Arc<CompiledRules>>,
     router: Router,
     actions: Vec<Vec<u8>>,
+    /// The agents that sent the env their strategy in the last step.
+    strategies: Vec<AgentId>,
 }
 
 impl Harness {
@@ -49,7 +52,7 @@ impl Harness {
                 .unwrap()
             })
             .collect();
-        let mut h = Harness { agents, compiled, router: Router::new(), actions: vec![vec![]; n] };
+        let mut h = Harness { agents, compiled, router: Router::new(), actions: vec![vec![]; n], strategies: vec![] };
         let start = Message::PhaseStart(PhaseStart {
             header: Header::new(RUN, 0, 0),
             kind: PhaseKind::Train { episodes: 1, max_steps: 0 },
@@ -91,17 +94,41 @@ impl Harness {
                 }),
             );
         }
-        let (agents, actions) = (&mut self.agents, &mut self.actions);
+        let agents = &mut self.agents;
+        let mut sent: Vec<Option<Actions>> = vec![None; agents.len()];
         self.router
             .run_until_quiet(|e, out| {
                 match (e.to, &mut e.msg) {
                     (Endpoint::Agent(k), msg) => agents[k as usize].on(msg, out)?,
-                    (Endpoint::Env, Message::Actions(a)) => actions[a.from as usize] = a.lanes.clone(),
+                    (Endpoint::Env, Message::Actions(a)) => sent[a.from as usize] = Some(a.clone()),
                     _ => {}
                 }
                 Ok::<(), agent::learner::AgentError>(())
             })
             .unwrap();
+        // What the env-server does: resolve the strategies of the one lane.
+        let n = agents.len();
+        let (mut executed, mut greedy) = (vec![NO_ACTION; n], vec![NO_ACTION; n]);
+        let (mut depends, mut responses) = (vec![NO_AGENT; n], vec![[0u8; NUM_ACTIONS]; n]);
+        for (k, a) in sent.iter().enumerate() {
+            let Some(a) = a else { continue };
+            executed[k] = a.lanes[0];
+            if let Some(&g) = a.greedy.first() {
+                greedy[k] = g;
+            }
+            if let Some(&d) = a.depends.first() {
+                depends[k] = d;
+                if d != NO_AGENT {
+                    responses[k].copy_from_slice(&a.responses[..NUM_ACTIONS]);
+                }
+            }
+        }
+        self.strategies =
+            (0..n as AgentId).filter(|&k| sent[k as usize].as_ref().is_some_and(|a| !a.depends.is_empty())).collect();
+        if sent.iter().all(Option::is_some) {
+            protocol::resolve_lane(&mut executed, &mut greedy, &depends, &responses).unwrap();
+            self.actions = executed.iter().map(|&a| vec![a]).collect();
+        }
     }
 }
 
@@ -142,6 +169,10 @@ fn paper_figure_3_worked_example() {
     h.step(1, &at(s2), Learn::Bootstrap, &[r1, r2, r3], &[1, 1, 1]);
     // The greedy joint action in s' is a* = {a1, ā2, ā3}.
     assert_eq!(h.actions.iter().map(|a| a[0]).collect::<Vec<_>>(), vec![1, 0, 0]);
+    // Agents 0 and 1 sent their strategies to the env as soon as they had eliminated
+    // themselves (agent 0 its best response to agent 1's action; agent 1, whose rules do not
+    // hold in s', its action), before the actions came back to them.
+    assert_eq!(h.strategies, vec![0, 1]);
     let v = h.values();
     let rho1 = v1 + alpha * (r1 + gamma * v3 / 2.0 - v1 / 1.0);
     let rho5 = v5 + alpha * (r2 + gamma * v3 / 2.0 - v5 / 2.0 + r3 + gamma * v6 / 1.0 - v5 / 2.0);

@@ -19,9 +19,11 @@
 
 use std::collections::BTreeMap;
 
+use protocol::resolve_lane;
 use protocol::{
     Action, Actions, Endpoint, Envelope, Header, LaneObservation, LaneOutcome, Learn, Message, Observations, Outbox,
-    PhaseDone, PhaseKind, PhaseStart, ProtocolError, WorldConfig, MAX_AGENTS, NO_ACTION, NUM_ACTIONS,
+    PhaseDone, PhaseKind, PhaseStart, ProtocolError, WorldConfig, MAX_AGENTS, NO_ACTION, NO_AGENT, NUM_ACTIONS,
+    PENDING,
 };
 
 use crate::world::{PredatorPrey, WorldError};
@@ -127,6 +129,14 @@ pub enum EnvError {
         /// Whether the lane acts (then the value must be an action index, else [`NO_ACTION`]).
         acting: bool,
     },
+    /// A strategy (see [`Actions`]) that is malformed or cannot be resolved.
+    #[error("agent {agent}: strategy {what}")]
+    Strategy {
+        /// The sender (for an unresolved lane: the agent left without an action).
+        agent: u8,
+        /// What is wrong, and in which lane.
+        what: String,
+    },
     /// A test lane without a start configuration.
     #[error("test lane {lane} has no start configuration")]
     MissingStart {
@@ -202,8 +212,15 @@ struct Phase {
     step: u32,
     /// The lanes.
     lanes: Vec<Lane>,
-    /// Per lane, the actions received for the current step.
+    /// Per lane, the actions received for the current step ([`PENDING`] until resolved).
     joint: Vec<[u8; MAX_AGENTS]>,
+    /// Per lane, the greedy actions received, the agents they depend on and the strategies
+    /// (see [`Actions`]); only read in steps where some agent sent a strategy.
+    greedy: Vec<[u8; MAX_AGENTS]>,
+    depends: Vec<[u8; MAX_AGENTS]>,
+    responses: Vec<[[u8; NUM_ACTIONS]; MAX_AGENTS]>,
+    /// Whether some agent sent a strategy this step.
+    pending: bool,
     /// Which agents have sent their actions for the current step.
     received: [bool; MAX_AGENTS],
     /// The lanes present in the current step's observations (acting or learning), ascending.
@@ -461,6 +478,10 @@ impl EnvServer {
             step: 0,
             lanes,
             joint: vec![[NO_ACTION; MAX_AGENTS]; nlanes],
+            greedy: vec![[NO_ACTION; MAX_AGENTS]; nlanes],
+            depends: vec![[NO_AGENT; MAX_AGENTS]; nlanes],
+            responses: vec![[[0; NUM_ACTIONS]; MAX_AGENTS]; nlanes],
+            pending: false,
             received: [false; MAX_AGENTS],
             present,
         });
@@ -498,19 +519,111 @@ impl EnvServer {
                 expected: phase.present.len(),
             });
         }
-        for (&l, &value) in phase.present.iter().zip(&a.lanes) {
+        let n = phase.present.len();
+        let strategy = |what: String| EnvError::Strategy { agent, what };
+        if !(a.greedy.is_empty() || a.greedy.len() == n) || !(a.depends.is_empty() || a.depends.len() == n) {
+            return Err(strategy(format!(
+                "with {} greedy actions and {} dependencies for {n} lanes",
+                a.greedy.len(),
+                a.depends.len()
+            )));
+        }
+        if !a.depends.is_empty() && a.greedy.is_empty() {
+            return Err(strategy("without greedy actions".into()));
+        }
+        let responding = a.depends.iter().filter(|&&d| d != NO_AGENT).count();
+        if a.responses.len() != responding * NUM_ACTIONS {
+            return Err(strategy(format!("with {} responses for {responding} dependent lanes", a.responses.len())));
+        }
+        for (k, (&l, &value)) in phase.present.iter().zip(&a.lanes).enumerate() {
             let lane = &phase.lanes[l as usize];
-            let valid = if lane.acting { (value as usize) < NUM_ACTIONS } else { value == NO_ACTION };
+            let greedy = a.greedy.get(k).copied().unwrap_or(NO_ACTION);
+            let depends = a.depends.get(k).copied().unwrap_or(NO_AGENT);
+            let valid = if lane.acting {
+                (value as usize) < NUM_ACTIONS || (value == PENDING && greedy != NO_ACTION)
+            } else {
+                value == NO_ACTION
+            };
             if !valid {
                 return Err(EnvError::InvalidAction { agent, lane: l as usize, value, acting: lane.acting });
             }
+            let greedy_valid = if lane.acting {
+                (greedy as usize) < NUM_ACTIONS || greedy == NO_ACTION || (greedy == PENDING && depends != NO_AGENT)
+            } else {
+                greedy == NO_ACTION
+            };
+            if !greedy_valid {
+                return Err(strategy(format!("lane {l}: greedy action {greedy} (depending on {depends})")));
+            }
+            if depends != NO_AGENT && (greedy != PENDING || depends >= self.agents || depends == agent) {
+                return Err(strategy(format!("lane {l}: depends on agent {depends} (greedy action {greedy})")));
+            }
         }
-
-        for (&l, &value) in phase.present.iter().zip(&a.lanes) {
-            phase.joint[l as usize][agent as usize] = value;
+        if let Some(bad) = a.responses.iter().position(|&x| x as usize >= NUM_ACTIONS) {
+            return Err(strategy(format!("response {bad} is action {}", a.responses[bad])));
+        }
+        let agents = self.agents as usize;
+        let last = (0..agents).all(|k| k == agent as usize || phase.received[k]);
+        let pending = phase.pending || !a.greedy.is_empty();
+        // The last message resolves the step: tried on copies first, so that a step that
+        // cannot be resolved is refused without a change.
+        if last && pending {
+            let mut responses = a.responses.chunks_exact(NUM_ACTIONS);
+            for (k, (&l, &value)) in phase.present.iter().zip(&a.lanes).enumerate() {
+                let l = l as usize;
+                let depends = a.depends.get(k).copied().unwrap_or(NO_AGENT);
+                let response = if depends != NO_AGENT { responses.next() } else { None };
+                if !phase.lanes[l].acting {
+                    continue;
+                }
+                let (mut joint, mut greedy, mut deps, mut resp) =
+                    (phase.joint[l], phase.greedy[l], phase.depends[l], phase.responses[l]);
+                joint[agent as usize] = value;
+                greedy[agent as usize] = a.greedy.get(k).copied().unwrap_or(NO_ACTION);
+                deps[agent as usize] = depends;
+                if let Some(r) = response {
+                    resp[agent as usize].copy_from_slice(r);
+                }
+                resolve_lane(&mut joint[..agents], &mut greedy[..agents], &deps[..agents], &resp[..agents]).map_err(
+                    |(k, what)| EnvError::Strategy { agent: k, what: format!("lane {l} unresolved: {what}") },
+                )?;
+            }
+        }
+        let mut responses = a.responses.chunks_exact(NUM_ACTIONS);
+        for (k, (&l, &value)) in phase.present.iter().zip(&a.lanes).enumerate() {
+            let l = l as usize;
+            phase.joint[l][agent as usize] = value;
+            if !a.greedy.is_empty() {
+                phase.greedy[l][agent as usize] = a.greedy[k];
+                phase.pending = true;
+            }
+            let depends = a.depends.get(k).copied().unwrap_or(NO_AGENT);
+            phase.depends[l][agent as usize] = depends;
+            if depends != NO_AGENT {
+                if let Some(r) = responses.next() {
+                    phase.responses[l][agent as usize].copy_from_slice(r);
+                }
+            }
         }
         phase.received[agent as usize] = true;
-        if phase.received[..self.agents as usize].iter().all(|&r| r) {
+        if last {
+            if phase.pending {
+                for &l in &phase.present {
+                    let l = l as usize;
+                    if phase.lanes[l].acting {
+                        // Tried above: cannot fail.
+                        let _ = resolve_lane(
+                            &mut phase.joint[l][..agents],
+                            &mut phase.greedy[l][..agents],
+                            &phase.depends[l][..agents],
+                            &phase.responses[l][..agents],
+                        );
+                    }
+                    phase.greedy[l] = [NO_ACTION; MAX_AGENTS];
+                    phase.depends[l] = [NO_AGENT; MAX_AGENTS];
+                }
+                phase.pending = false;
+            }
             self.advance(out);
         }
         Ok(())
@@ -707,7 +820,7 @@ mod tests {
     }
 
     fn actions(phase: u32, step: u32, from: u8, lanes: Vec<u8>) -> Message {
-        Message::Actions(Actions { header: Header::new(RUN, phase, step), from, lanes })
+        Message::Actions(Actions::fixed(Header::new(RUN, phase, step), from, lanes))
     }
 
     /// How the scripted agents act.
@@ -924,7 +1037,7 @@ mod tests {
                 assert!(replies.is_empty(), "replies only after the last agent");
                 let lanes = respond(o, &mut rngs[o.to as usize], policy);
                 answers.push(lanes.clone());
-                let msg = Message::Actions(Actions { header: o.header, from: o.to, lanes });
+                let msg = Message::Actions(Actions::fixed(o.header, o.to, lanes));
                 replies = server.on_message(&msg).expect("actions accepted");
             }
             sent.push(answers);
@@ -1263,6 +1376,74 @@ mod tests {
         assert!(obs.iter().all(|o| o.lane_ids.is_empty() && o.lanes.is_empty()));
         rejected(&mut w, &actions(0, 1, 0, vec![]), |e| matches!(e, EnvError::NoPhase { agent: 0, step: 1, .. }));
         rejected(&mut w, &actions(0, 1, 0, vec![0, 0]), |e| matches!(e, EnvError::NoPhase { agent: 0, step: 1, .. }));
+    }
+
+    /// An agent's strategy: per lane, executed (or PENDING), greedy (or PENDING), the agent it
+    /// depends on (or NO_AGENT) and its best responses.
+    fn strategy(phase: u32, step: u32, from: u8, lanes: &[(u8, u8, u8, [u8; NUM_ACTIONS])]) -> Message {
+        let mut a = Actions::fixed(Header::new(RUN, phase, step), from, lanes.iter().map(|l| l.0).collect());
+        a.greedy = lanes.iter().map(|l| l.1).collect();
+        a.depends = lanes.iter().map(|l| l.2).collect();
+        a.responses = lanes.iter().filter(|l| l.2 != NO_AGENT).flat_map(|l| l.3).collect();
+        Message::Actions(a)
+    }
+
+    #[test]
+    fn strategies_resolve_to_the_greedy_or_the_explored_action() {
+        let c = cfg(10);
+        let mut s = server(&c, 1);
+        s.on_message(&train(0, 1, [0, 1])).unwrap();
+        // Agent 0's best response to agent 1's greedy action; in lane 1 it explores (action 2).
+        let responses = [[4, 3, 2, 1, 0], [0, 0, 0, 0, 1]];
+        let zero = strategy(0, 0, 0, &[(PENDING, PENDING, 1, responses[0]), (2, PENDING, 1, responses[1])]);
+        assert!(s.on_message(&zero).unwrap().is_empty());
+        // Agent 1 must say its greedy action, which differs from its executed one in lane 1.
+        rejected(
+            &mut s,
+            &actions(0, 0, 1, vec![3, 0]),
+            |e| matches!(e, EnvError::Strategy { agent: 0, what } if what.contains("lane 0 unresolved") && what.contains("was not sent")),
+        );
+        let mut one = actions(0, 0, 1, vec![3, 0]);
+        if let Message::Actions(a) = &mut one {
+            a.greedy = vec![3, 4];
+        }
+        let (obs, _) = split(s.on_message(&one).unwrap(), 2);
+        let joint = |l: usize| obs[0].lanes[l].joint_action[..2].to_vec();
+        // Lane 0: agent 0's greedy response to 3 is 1. Lane 1: explored 2 (its greedy, 1, is not executed).
+        assert_eq!((joint(0), joint(1)), (vec![1, 3], vec![2, 0]));
+        assert_eq!(obs[1].lanes[0].joint_action, obs[0].lanes[0].joint_action);
+
+        // Malformed strategies change nothing.
+        let r = responses[0];
+        let bad = |lanes: &[(u8, u8, u8, [u8; NUM_ACTIONS])]| strategy(0, 1, 0, lanes);
+        let is_strategy = |e: &EnvError| matches!(e, EnvError::Strategy { agent: 0, .. });
+        rejected(&mut s, &bad(&[(PENDING, PENDING, 0, r), (0, 0, NO_AGENT, r)]), is_strategy);
+        rejected(&mut s, &bad(&[(PENDING, PENDING, 2, r), (0, 0, NO_AGENT, r)]), is_strategy);
+        rejected(&mut s, &bad(&[(PENDING, PENDING, 1, [0, 0, 0, 0, 5]), (0, 0, NO_AGENT, r)]), is_strategy);
+        rejected(&mut s, &bad(&[(PENDING, 3, 1, r), (0, 0, NO_AGENT, r)]), is_strategy);
+        rejected(&mut s, &bad(&[(PENDING, PENDING, NO_AGENT, r), (0, 0, NO_AGENT, r)]), is_strategy);
+        let mut short = bad(&[(PENDING, PENDING, 1, r), (0, 0, NO_AGENT, r)]);
+        if let Message::Actions(a) = &mut short {
+            a.responses.pop();
+        }
+        rejected(&mut s, &short, is_strategy);
+        let mut pending_alone = actions(0, 1, 0, vec![PENDING, 0]);
+        rejected(&mut s, &pending_alone, |e| matches!(e, EnvError::InvalidAction { lane: 0, value: PENDING, .. }));
+        // Two strategies that wait for each other: refused with the last of them.
+        s.on_message(&bad(&[(PENDING, PENDING, 1, r), (0, 0, NO_AGENT, r)])).unwrap();
+        let cycle = strategy(0, 1, 1, &[(PENDING, PENDING, 0, r), (0, 0, NO_AGENT, r)]);
+        rejected(
+            &mut s,
+            &cycle,
+            |e| matches!(e, EnvError::Strategy { what, .. } if what.contains("lane 0 unresolved") && what.contains("pending too")),
+        );
+        if let Message::Actions(a) = &mut pending_alone {
+            a.from = 1;
+            a.lanes = vec![0, 0];
+            a.greedy = vec![0, 0];
+        }
+        let (obs, _) = split(s.on_message(&pending_alone).unwrap(), 2);
+        assert_eq!(obs[0].lanes[0].joint_action[..2], [4, 0]);
     }
 
     #[test]

@@ -426,14 +426,16 @@ pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
     drop(t);
     remove_run_files(run_id);
 
-    // Hops on a step's critical path: observations out, the elimination chain forward and
-    // back, actions in.
+    // Hops on a step's critical path: observations out, the elimination chain forward, and
+    // actions in; back along the chain too unless every agent of the chain sends its
+    // strategy to the env (possible where its scope holds at most one agent).
     let cfg = ExperimentConfig::default();
     let compiled = crate::experiment::compile_all(&cfg)?;
     let order: Vec<u8> = (0..cfg.world.predators).collect();
     let plans = crate::experiment::topology(&compiled).plan(&order).map_err(|e| anyhow!(e))?;
     let chain = plans.iter().filter(|p| p.bundle_to.is_some()).count();
-    let hops = 2 + 2 * chain;
+    let strategies = plans.iter().filter(|p| p.bundle_to.is_some()).all(|p| p.scope.len() <= 1);
+    let hops = if strategies { 2 + chain } else { 2 + 2 * chain };
     let one_way = floor / 2.0;
     println!(
         "hops on the critical path of an SCQ step with {} predators: {hops} (one-way floor {one_way:.2} µs)",

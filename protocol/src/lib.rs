@@ -33,7 +33,7 @@ pub const MAX_PREY: usize = 8;
 const _: () = assert!(MAX_AGENTS <= 32);
 
 /// Version of the message protocol; a message of another version is rejected.
-pub const PROTOCOL_VERSION: u32 = 5;
+pub const PROTOCOL_VERSION: u32 = 6;
 
 /// Index of an agent (predator), `0..predators`.
 pub type AgentId = u8;

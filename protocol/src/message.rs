@@ -13,7 +13,8 @@
 //! 3. forward pass: `oₖ` eliminates itself from the payoff functions it holds and forwards
 //!    the pending conditional payoffs to `oₖ₊₁` ([`Factors`], [`FactorRound::Bundle`]).
 //! 4. backward pass: `oₙ₋₁` fixes its action; each agent sends the growing [`Assignment`] back.
-//!    Every agent sends its executed action to the env ([`Actions`]).
+//!    Every agent sends its executed action to the env ([`Actions`]); an agent waiting for
+//!    later agents' actions may send its strategy instead, as soon as it has eliminated itself.
 //! 5. learning (Eq. 10): [`Decisions`] (greedy actions) to the owners of rules one is a member
 //!    of, [`Contributions`] (ρ_j/n_j summed per member) from owners to members, [`Deltas`]
 //!    (`R_i + γQ_i(s',a*) − Q_i(s,a)`) from members back to owners, who then write.
@@ -175,15 +176,91 @@ pub struct Observations {
 
 /// agent → env: executed actions, one per present lane of the step's [`Observations`]
 /// ([`NO_ACTION`] for lanes that only learn).
+///
+/// An agent that has eliminated itself but waits for the actions of the agents after it may
+/// send its **strategy** instead of waiting: per lane its greedy action as a function of one
+/// later agent's greedy action (its best response, [`Actions::responses`]), and its executed
+/// action if its exploration coin has already chosen another one. The env-server then resolves
+/// it from that agent's greedy action ([`resolve_lane`]), so a step's critical path skips the
+/// hop back to the earlier agent.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Actions {
     /// Header.
     pub header: Header,
     /// Sending agent.
     pub from: AgentId,
-    /// One action per lane.
+    /// One executed action per lane, or [`PENDING`]: the greedy action, once resolved.
     #[serde(with = "crate::wire::lanes")]
     pub lanes: Vec<u8>,
+    /// Empty, or one per lane: the sender's greedy action ([`PENDING`] where it follows from
+    /// `depends`), for the agents whose strategy depends on it.
+    #[serde(with = "crate::wire::lanes")]
+    pub greedy: Vec<u8>,
+    /// Empty, or one per lane: the agent whose greedy action picks the sender's ([`NO_AGENT`]
+    /// where none does).
+    #[serde(with = "crate::wire::lanes")]
+    pub depends: Vec<u8>,
+    /// For every lane with a `depends` agent, in lane order, [`NUM_ACTIONS`] entries: the
+    /// sender's greedy action for each action of that agent.
+    ///
+    /// [`NUM_ACTIONS`]: crate::NUM_ACTIONS
+    #[serde(with = "crate::wire::lanes")]
+    pub responses: Vec<u8>,
+}
+
+impl Actions {
+    /// Fixed actions, one per lane, without a strategy.
+    pub fn fixed(header: Header, from: AgentId, lanes: Vec<u8>) -> Actions {
+        Actions { header, from, lanes, greedy: Vec::new(), depends: Vec::new(), responses: Vec::new() }
+    }
+}
+
+/// In [`Actions::lanes`] and [`Actions::greedy`]: not known yet, follows from the strategy.
+pub const PENDING: u8 = u8::MAX - 1;
+
+/// In [`Actions::depends`]: no agent.
+pub const NO_AGENT: u8 = u8::MAX;
+
+/// Resolves one lane's strategies: `executed[k]` and `greedy[k]` of every agent `k`, where
+/// [`PENDING`] values follow from `depends[k]`'s greedy action through `responses[k]`; an
+/// executed [`PENDING`] is the agent's greedy action. Chains resolve in any order. An error
+/// names the agent left unresolved and why: its strategy depends on an agent that gave no
+/// greedy action, or the dependencies form a cycle.
+pub fn resolve_lane(
+    executed: &mut [u8],
+    greedy: &mut [u8],
+    depends: &[u8],
+    responses: &[[u8; crate::NUM_ACTIONS]],
+) -> Result<(), (AgentId, String)> {
+    let n = executed.len();
+    // Each pass resolves at least one agent of a chain; n passes resolve every acyclic one.
+    for _ in 0..n {
+        let mut open = false;
+        for k in 0..n {
+            if greedy[k] != PENDING {
+                continue;
+            }
+            let j = depends[k] as usize;
+            match greedy.get(j).copied() {
+                Some(g) if (g as usize) < crate::NUM_ACTIONS => greedy[k] = responses[k][g as usize],
+                _ => open = true,
+            }
+        }
+        if !open {
+            break;
+        }
+    }
+    for k in 0..n {
+        if greedy[k] == PENDING {
+            let j = depends[k];
+            let why = if (j as usize) < n && greedy[j as usize] == PENDING { "is pending too" } else { "was not sent" };
+            return Err((k as AgentId, format!("its action depends on agent {j}'s greedy action, which {why}")));
+        }
+        if executed[k] == PENDING {
+            executed[k] = greedy[k];
+        }
+    }
+    Ok(())
 }
 
 /// A payoff function's scope and where its table starts in [`FactorBatch::values`].
@@ -770,10 +847,32 @@ mod tests {
         }
         let mut h = Header::new(7, 0, 0);
         h.version = PROTOCOL_VERSION + 1;
-        let bad = Message::Actions(Actions { header: h, from: 0, lanes: vec![] });
+        let bad = Message::Actions(Actions::fixed(h, 0, vec![]));
         let err = bad.check(7).unwrap_err();
         assert!(matches!(err, ProtocolError::Version { .. }));
         assert!(err.to_string().contains("protocol version"), "{err}");
+    }
+
+    #[test]
+    fn strategies_resolve_along_a_chain() {
+        // Agent 0 responds to agent 1, agent 1 to agent 2, whose action is fixed; agent 1
+        // explores (executes 4 whatever its greedy action).
+        let mut executed = [PENDING, 4, 2];
+        let mut greedy = [PENDING, PENDING, 2];
+        let depends = [1, 2, NO_AGENT];
+        let responses = [[0, 1, 2, 3, 4], [3, 3, 1, 3, 3], [0; crate::NUM_ACTIONS]];
+        resolve_lane(&mut executed, &mut greedy, &depends, &responses).unwrap();
+        // Agent 1's greedy is 1 (its response to 2), agent 0's follows greedy 1, not executed 4.
+        assert_eq!((executed, greedy), ([1, 4, 2], [1, 1, 2]));
+        // A cycle, and a dependency on an agent that sent no greedy action, name the agent.
+        let (mut e, mut g) = ([PENDING, PENDING, 0], [PENDING, PENDING, 0]);
+        let err = resolve_lane(&mut e, &mut g, &[1, 0, NO_AGENT], &responses).unwrap_err();
+        assert_eq!(err.0, 0);
+        assert!(err.1.contains("pending too"), "{}", err.1);
+        let (mut e, mut g) = ([0, PENDING, 0], [NO_ACTION, PENDING, 0]);
+        let err = resolve_lane(&mut e, &mut g, &[NO_AGENT, 0, NO_AGENT], &responses).unwrap_err();
+        assert_eq!(err.0, 1);
+        assert!(err.1.contains("was not sent"), "{}", err.1);
     }
 
     #[test]

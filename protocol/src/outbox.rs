@@ -137,7 +137,12 @@ impl Message {
     pub fn recycle(self, spares: &mut Spares) {
         match self {
             Message::Observations(mut m) => m.recycle(spares),
-            Message::Actions(m) => spares.give(m.lanes),
+            Message::Actions(m) => {
+                spares.give(m.lanes);
+                spares.give(m.greedy);
+                spares.give(m.depends);
+                spares.give(m.responses);
+            }
             Message::Factors(m) => spares.give_factors(m),
             Message::Assignment(m) => {
                 spares.give(m.lanes);

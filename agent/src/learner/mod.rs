@@ -84,6 +84,8 @@ struct Lane {
     reward: f64,
     greedy: u8,
     executed: u8,
+    /// This step's exploratory action ([`NO_ACTION`]: the greedy one), drawn once.
+    explore: u8,
     /// Contributions of my active rules in (s, a) to each member's Q.
     q_current: [f64; MAX_AGENTS],
     /// Contributions of my active rules in (s', a*) to each member's Q.
@@ -106,6 +108,7 @@ impl Lane {
         reward: 0.0,
         greedy: NO_ACTION,
         executed: NO_ACTION,
+        explore: NO_ACTION,
         q_current: [0.0; MAX_AGENTS],
         q_next: [0.0; MAX_AGENTS],
         delta: [0.0; MAX_AGENTS],
@@ -125,6 +128,7 @@ impl Lane {
         self.reward = b.reward;
         self.greedy = b.greedy;
         self.executed = b.executed;
+        self.explore = b.explore;
         self.q_current[..agents].fill(0.0);
         self.q_next[..agents].fill(0.0);
         self.delta[..agents].fill(0.0);
@@ -219,6 +223,10 @@ pub struct Agent {
     edge_counts: Vec<[u32; MAX_AGENTS]>,
     edge_error: Vec<f64>,
     steps_done: u64,
+    /// This step's exploration is drawn; my strategy went to the env (see
+    /// [`Agent::send_strategy`]).
+    explored: bool,
+    strategy_sent: bool,
 }
 
 impl Agent {
@@ -346,6 +354,8 @@ impl Agent {
             edge_counts: Vec::new(),
             edge_error: Vec::new(),
             steps_done: 0,
+            explored: false,
+            strategy_sent: false,
         })
     }
 
@@ -468,6 +478,7 @@ impl Agent {
                     return Err(AgentError::Config(why));
                 }
                 self.release_held(out)?;
+                self.send_strategy(out);
                 self.advance(out)?;
             }
             Message::Assignment(m) => {
@@ -704,6 +715,8 @@ impl Agent {
         recycle_slots(&mut self.got_on_the_way, &mut out.spares);
         self.got_on_the_way.resize(self.owners.len(), None);
         self.own_delta_done = false;
+        self.explored = false;
+        self.strategy_sent = false;
         self.on_the_way = self.training()
             && self.learn.target == Target::Sparse
             && self.lanes.iter().any(|l| l.act)
@@ -752,6 +765,7 @@ impl Agent {
                         m.start(self.header, &self.acting, distances, out);
                     }
                     self.release_held(out)?;
+                    self.send_strategy(out);
                 } else {
                     // Nothing to decide this step; keep the maximiser idle.
                     self.pair_distances = crate::maxplus::PairDistances::far();
