@@ -596,6 +596,43 @@ impl CompiledRules {
         self.for_each_active_where(buckets, joint, |s| s.contains(member), |r, _, s| f(r, s));
     }
 
+    /// [`CompiledRules::for_each_active_with`] for many joint actions in one walk: calls
+    /// `f(k, value, scope)` for every rule with `member` among its members whose action
+    /// context holds in `joints[k]`. For each `k` the rules come in the same order as a walk
+    /// for `joints[k]` alone, so that sums built per `k` are bit for bit those of separate
+    /// walks; the buckets and groups are read once instead of once per joint action.
+    pub fn for_each_active_with_each(
+        &self,
+        buckets: &[u32],
+        joints: &[[u8; protocol::MAX_AGENTS]],
+        member: AgentId,
+        mut f: impl FnMut(usize, usize, &Scope),
+    ) {
+        for &b in buckets {
+            if b == NO_BUCKET {
+                continue;
+            }
+            for g in self.bucket_groups(b) {
+                let scope = &self.scopes[g.scope as usize];
+                if !scope.contains(member) {
+                    continue;
+                }
+                for (k, joint) in joints.iter().enumerate() {
+                    let e = scope.index_of(&self.actions, joint);
+                    if g.complete {
+                        f(k, g.start as usize + e, scope);
+                    } else {
+                        for r in g.start as usize..g.end as usize {
+                            if self.entry[r] as usize == e {
+                                f(k, r, scope);
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
     /// Calls `f(value, scope)` for every rule of `buckets` whose action context holds in `joint`
     /// (`value` indexes the rule's value).
     #[inline]

@@ -51,6 +51,10 @@ impl Harness {
                 )
                 .unwrap()
             })
+            .map(|mut a: Agent| {
+                a.set_strategies(true);
+                a
+            })
             .collect();
         let mut h = Harness { agents, compiled, router: Router::new(), actions: vec![vec![]; n], strategies: vec![] };
         let start = Message::PhaseStart(PhaseStart {
@@ -113,20 +117,21 @@ impl Harness {
         for (k, a) in sent.iter().enumerate() {
             let Some(a) = a else { continue };
             executed[k] = a.lanes[0];
-            if let Some(&g) = a.greedy.first() {
+            if let Some(&g) = a.greedy().first() {
                 greedy[k] = g;
             }
-            if let Some(&d) = a.depends.first() {
+            if let Some(&d) = a.depends().first() {
                 depends[k] = d;
                 if d != NO_AGENT {
-                    responses[k].copy_from_slice(&a.responses[..NUM_ACTIONS]);
+                    responses[k].copy_from_slice(&a.responses()[..NUM_ACTIONS]);
                 }
             }
         }
         self.strategies =
-            (0..n as AgentId).filter(|&k| sent[k as usize].as_ref().is_some_and(|a| !a.depends.is_empty())).collect();
+            (0..n as AgentId).filter(|&k| sent[k as usize].as_ref().is_some_and(|a| !a.depends().is_empty())).collect();
         if sent.iter().all(Option::is_some) {
-            protocol::resolve_lane(&mut executed, &mut greedy, &depends, &responses).unwrap();
+            let order: Vec<AgentId> = (0..n as AgentId).collect();
+            protocol::resolve_lane(&mut executed, &mut greedy, &depends, &responses, &order).unwrap();
             self.actions = executed.iter().map(|&a| vec![a]).collect();
         }
     }

@@ -132,7 +132,7 @@ pub enum EnvError {
     /// A strategy (see [`Actions`]) that is malformed or cannot be resolved.
     #[error("agent {agent}: strategy {what}")]
     Strategy {
-        /// The sender (for an unresolved lane: the agent left without an action).
+        /// The sender, or the agent that did not send the greedy actions a strategy needs.
         agent: u8,
         /// What is wrong, and in which lane.
         what: String,
@@ -219,8 +219,13 @@ struct Phase {
     greedy: Vec<[u8; MAX_AGENTS]>,
     depends: Vec<[u8; MAX_AGENTS]>,
     responses: Vec<[[u8; NUM_ACTIONS]; MAX_AGENTS]>,
-    /// Whether some agent sent a strategy this step.
-    pending: bool,
+    /// This step: the agents that sent greedy actions, and those some strategy depends on.
+    gave_greedy: u32,
+    needs_greedy: u32,
+    /// The phase's elimination order, and each agent's place in it (`u8::MAX` for agents it
+    /// does not name: they cannot be depended on).
+    order: [u8; MAX_AGENTS],
+    rank: [u8; MAX_AGENTS],
     /// Which agents have sent their actions for the current step.
     received: [bool; MAX_AGENTS],
     /// The lanes present in the current step's observations (acting or learning), ascending.
@@ -471,6 +476,13 @@ impl EnvServer {
             }
         }
         let nlanes = lanes.len();
+        let (mut order, mut rank) = ([NO_AGENT; MAX_AGENTS], [u8::MAX; MAX_AGENTS]);
+        for (i, &k) in p.order.iter().enumerate().take(MAX_AGENTS) {
+            if (k as usize) < MAX_AGENTS && rank[k as usize] == u8::MAX {
+                order[i] = k;
+                rank[k as usize] = i as u8;
+            }
+        }
         self.phase = Some(Phase {
             id,
             first_record: recording,
@@ -481,7 +493,10 @@ impl EnvServer {
             greedy: vec![[NO_ACTION; MAX_AGENTS]; nlanes],
             depends: vec![[NO_AGENT; MAX_AGENTS]; nlanes],
             responses: vec![[[0; NUM_ACTIONS]; MAX_AGENTS]; nlanes],
-            pending: false,
+            gave_greedy: 0,
+            needs_greedy: 0,
+            order,
+            rank,
             received: [false; MAX_AGENTS],
             present,
         });
@@ -521,109 +536,111 @@ impl EnvServer {
         }
         let n = phase.present.len();
         let strategy = |what: String| EnvError::Strategy { agent, what };
-        if !(a.greedy.is_empty() || a.greedy.len() == n) || !(a.depends.is_empty() || a.depends.len() == n) {
+        let (greedy, depends, responses) = (a.greedy(), a.depends(), a.responses());
+        let has_greedy = !greedy.is_empty();
+        let responding = depends.iter().filter(|&&d| d != NO_AGENT).count();
+        let whole = match a.strategy.len() {
+            0 => true,
+            len if len == n => true,
+            len => len == 2 * n + responding * NUM_ACTIONS,
+        };
+        if !whole {
             return Err(strategy(format!(
-                "with {} greedy actions and {} dependencies for {n} lanes",
-                a.greedy.len(),
-                a.depends.len()
+                "of {} bytes for {n} lanes with {responding} dependent ones",
+                a.strategy.len()
             )));
         }
-        if !a.depends.is_empty() && a.greedy.is_empty() {
-            return Err(strategy("without greedy actions".into()));
+        if let Some(bad) = responses.iter().position(|&x| x as usize >= NUM_ACTIONS) {
+            return Err(strategy(format!("response {bad} is action {}", responses[bad])));
         }
-        let responding = a.depends.iter().filter(|&&d| d != NO_AGENT).count();
-        if a.responses.len() != responding * NUM_ACTIONS {
-            return Err(strategy(format!("with {} responses for {responding} dependent lanes", a.responses.len())));
-        }
+        // Agents this message's strategy depends on (each must send its greedy actions).
+        let mut needs = 0u32;
         for (k, (&l, &value)) in phase.present.iter().zip(&a.lanes).enumerate() {
             let lane = &phase.lanes[l as usize];
-            let greedy = a.greedy.get(k).copied().unwrap_or(NO_ACTION);
-            let depends = a.depends.get(k).copied().unwrap_or(NO_AGENT);
             let valid = if lane.acting {
-                (value as usize) < NUM_ACTIONS || (value == PENDING && greedy != NO_ACTION)
+                (value as usize) < NUM_ACTIONS || (value == PENDING && has_greedy)
             } else {
                 value == NO_ACTION
             };
             if !valid {
                 return Err(EnvError::InvalidAction { agent, lane: l as usize, value, acting: lane.acting });
             }
-            let greedy_valid = if lane.acting {
-                (greedy as usize) < NUM_ACTIONS || greedy == NO_ACTION || (greedy == PENDING && depends != NO_AGENT)
-            } else {
-                greedy == NO_ACTION
+            if !has_greedy {
+                continue;
+            }
+            let (greedy, depends) = (greedy[k], depends.get(k).copied().unwrap_or(NO_AGENT));
+            let fine = match (lane.acting, depends) {
+                (false, NO_AGENT) => greedy == NO_ACTION,
+                (true, NO_AGENT) => (greedy as usize) < NUM_ACTIONS,
+                // Only on an agent after the sender in the elimination order: no cycles.
+                (true, j) => {
+                    greedy == PENDING && j < self.agents && phase.rank[j as usize] > phase.rank[agent as usize]
+                }
+                (false, _) => false,
             };
-            if !greedy_valid {
-                return Err(strategy(format!("lane {l}: greedy action {greedy} (depending on {depends})")));
+            if !fine {
+                return Err(strategy(format!(
+                    "lane {l}: greedy action {greedy} depending on {depends} (elimination order {:?})",
+                    &phase.order[..self.agents as usize]
+                )));
             }
-            if depends != NO_AGENT && (greedy != PENDING || depends >= self.agents || depends == agent) {
-                return Err(strategy(format!("lane {l}: depends on agent {depends} (greedy action {greedy})")));
+            if depends != NO_AGENT {
+                needs |= 1 << depends;
             }
-        }
-        if let Some(bad) = a.responses.iter().position(|&x| x as usize >= NUM_ACTIONS) {
-            return Err(strategy(format!("response {bad} is action {}", a.responses[bad])));
         }
         let agents = self.agents as usize;
         let last = (0..agents).all(|k| k == agent as usize || phase.received[k]);
-        let pending = phase.pending || !a.greedy.is_empty();
-        // The last message resolves the step: tried on copies first, so that a step that
-        // cannot be resolved is refused without a change.
-        if last && pending {
-            let mut responses = a.responses.chunks_exact(NUM_ACTIONS);
-            for (k, (&l, &value)) in phase.present.iter().zip(&a.lanes).enumerate() {
-                let l = l as usize;
-                let depends = a.depends.get(k).copied().unwrap_or(NO_AGENT);
-                let response = if depends != NO_AGENT { responses.next() } else { None };
-                if !phase.lanes[l].acting {
-                    continue;
-                }
-                let (mut joint, mut greedy, mut deps, mut resp) =
-                    (phase.joint[l], phase.greedy[l], phase.depends[l], phase.responses[l]);
-                joint[agent as usize] = value;
-                greedy[agent as usize] = a.greedy.get(k).copied().unwrap_or(NO_ACTION);
-                deps[agent as usize] = depends;
-                if let Some(r) = response {
-                    resp[agent as usize].copy_from_slice(r);
-                }
-                resolve_lane(&mut joint[..agents], &mut greedy[..agents], &deps[..agents], &resp[..agents]).map_err(
-                    |(k, what)| EnvError::Strategy { agent: k, what: format!("lane {l} unresolved: {what}") },
-                )?;
-            }
+        let gave = phase.gave_greedy | if has_greedy { 1 << agent } else { 0 };
+        let needs = phase.needs_greedy | needs;
+        if last && needs & !gave != 0 {
+            let j = (needs & !gave).trailing_zeros() as u8;
+            return Err(EnvError::Strategy {
+                agent: j,
+                what: "another agent's strategy depends on its greedy actions, which it did not send".into(),
+            });
         }
-        let mut responses = a.responses.chunks_exact(NUM_ACTIONS);
-        for (k, (&l, &value)) in phase.present.iter().zip(&a.lanes).enumerate() {
+
+        let mut responses = responses.chunks_exact(NUM_ACTIONS);
+        for (k, &l) in phase.present.iter().enumerate() {
             let l = l as usize;
-            phase.joint[l][agent as usize] = value;
-            if !a.greedy.is_empty() {
-                phase.greedy[l][agent as usize] = a.greedy[k];
-                phase.pending = true;
-            }
-            let depends = a.depends.get(k).copied().unwrap_or(NO_AGENT);
-            phase.depends[l][agent as usize] = depends;
-            if depends != NO_AGENT {
-                if let Some(r) = responses.next() {
-                    phase.responses[l][agent as usize].copy_from_slice(r);
+            phase.joint[l][agent as usize] = a.lanes[k];
+            if has_greedy {
+                phase.greedy[l][agent as usize] = greedy[k];
+                let depends = depends.get(k).copied().unwrap_or(NO_AGENT);
+                phase.depends[l][agent as usize] = depends;
+                if depends != NO_AGENT {
+                    if let Some(r) = responses.next() {
+                        phase.responses[l][agent as usize].copy_from_slice(r);
+                    }
                 }
             }
         }
         phase.received[agent as usize] = true;
+        phase.gave_greedy = gave;
+        phase.needs_greedy = needs;
         if last {
-            if phase.pending {
+            if gave != 0 {
+                let order = &phase.order[..agents];
                 for &l in &phase.present {
                     let l = l as usize;
                     if phase.lanes[l].acting {
-                        // Tried above: cannot fail.
-                        let _ = resolve_lane(
+                        // Validated on receipt (dependencies only on later agents, each of
+                        // which sent its greedy actions): cannot fail.
+                        resolve_lane(
                             &mut phase.joint[l][..agents],
                             &mut phase.greedy[l][..agents],
                             &phase.depends[l][..agents],
                             &phase.responses[l][..agents],
-                        );
+                            order,
+                        )
+                        .map_err(|(k, what)| EnvError::Strategy { agent: k, what: format!("lane {l}: {what}") })?;
                     }
                     phase.greedy[l] = [NO_ACTION; MAX_AGENTS];
                     phase.depends[l] = [NO_AGENT; MAX_AGENTS];
                 }
-                phase.pending = false;
             }
+            phase.gave_greedy = 0;
+            phase.needs_greedy = 0;
             self.advance(out);
         }
         Ok(())
@@ -1382,9 +1399,8 @@ mod tests {
     /// depends on (or NO_AGENT) and its best responses.
     fn strategy(phase: u32, step: u32, from: u8, lanes: &[(u8, u8, u8, [u8; NUM_ACTIONS])]) -> Message {
         let mut a = Actions::fixed(Header::new(RUN, phase, step), from, lanes.iter().map(|l| l.0).collect());
-        a.greedy = lanes.iter().map(|l| l.1).collect();
-        a.depends = lanes.iter().map(|l| l.2).collect();
-        a.responses = lanes.iter().filter(|l| l.2 != NO_AGENT).flat_map(|l| l.3).collect();
+        a.strategy = lanes.iter().map(|l| l.1).chain(lanes.iter().map(|l| l.2)).collect();
+        a.strategy.extend(lanes.iter().filter(|l| l.2 != NO_AGENT).flat_map(|l| l.3));
         Message::Actions(a)
     }
 
@@ -1401,11 +1417,11 @@ mod tests {
         rejected(
             &mut s,
             &actions(0, 0, 1, vec![3, 0]),
-            |e| matches!(e, EnvError::Strategy { agent: 0, what } if what.contains("lane 0 unresolved") && what.contains("was not sent")),
+            |e| matches!(e, EnvError::Strategy { agent: 1, what } if what.contains("did not send")),
         );
         let mut one = actions(0, 0, 1, vec![3, 0]);
         if let Message::Actions(a) = &mut one {
-            a.greedy = vec![3, 4];
+            a.strategy = vec![3, 4];
         }
         let (obs, _) = split(s.on_message(&one).unwrap(), 2);
         let joint = |l: usize| obs[0].lanes[l].joint_action[..2].to_vec();
@@ -1424,23 +1440,24 @@ mod tests {
         rejected(&mut s, &bad(&[(PENDING, PENDING, NO_AGENT, r), (0, 0, NO_AGENT, r)]), is_strategy);
         let mut short = bad(&[(PENDING, PENDING, 1, r), (0, 0, NO_AGENT, r)]);
         if let Message::Actions(a) = &mut short {
-            a.responses.pop();
+            a.strategy.pop();
         }
         rejected(&mut s, &short, is_strategy);
         let mut pending_alone = actions(0, 1, 0, vec![PENDING, 0]);
         rejected(&mut s, &pending_alone, |e| matches!(e, EnvError::InvalidAction { lane: 0, value: PENDING, .. }));
-        // Two strategies that wait for each other: refused with the last of them.
+        // A strategy may depend only on an agent after its sender in the elimination order
+        // (0, 1): no two strategies can wait for each other.
         s.on_message(&bad(&[(PENDING, PENDING, 1, r), (0, 0, NO_AGENT, r)])).unwrap();
         let cycle = strategy(0, 1, 1, &[(PENDING, PENDING, 0, r), (0, 0, NO_AGENT, r)]);
         rejected(
             &mut s,
             &cycle,
-            |e| matches!(e, EnvError::Strategy { what, .. } if what.contains("lane 0 unresolved") && what.contains("pending too")),
+            |e| matches!(e, EnvError::Strategy { agent: 1, what } if what.contains("elimination order [0, 1]")),
         );
         if let Message::Actions(a) = &mut pending_alone {
             a.from = 1;
             a.lanes = vec![0, 0];
-            a.greedy = vec![0, 0];
+            a.strategy = vec![0, 0];
         }
         let (obs, _) = split(s.on_message(&pending_alone).unwrap(), 2);
         assert_eq!(obs[0].lanes[0].joint_action[..2], [4, 0]);

@@ -192,26 +192,53 @@ pub struct Actions {
     /// One executed action per lane, or [`PENDING`]: the greedy action, once resolved.
     #[serde(with = "crate::wire::lanes")]
     pub lanes: Vec<u8>,
-    /// Empty, or one per lane: the sender's greedy action ([`PENDING`] where it follows from
-    /// `depends`), for the agents whose strategy depends on it.
-    #[serde(with = "crate::wire::lanes")]
-    pub greedy: Vec<u8>,
-    /// Empty, or one per lane: the agent whose greedy action picks the sender's ([`NO_AGENT`]
-    /// where none does).
-    #[serde(with = "crate::wire::lanes")]
-    pub depends: Vec<u8>,
-    /// For every lane with a `depends` agent, in lane order, [`NUM_ACTIONS`] entries: the
-    /// sender's greedy action for each action of that agent.
+    /// Empty; or, with `n` lanes, `n` bytes: the sender's greedy action per lane (for the agents
+    /// whose strategy depends on it); or `2n` bytes and more: the greedy actions ([`PENDING`]
+    /// where they follow from the strategy), per lane the agent whose greedy action picks the
+    /// sender's ([`NO_AGENT`] where none does), and for every lane with such an agent, in lane
+    /// order, [`NUM_ACTIONS`] entries: the sender's greedy action for each of its actions. One
+    /// array, so that the message stays as small as the others; read it with
+    /// [`Actions::greedy`], [`Actions::depends`] and [`Actions::responses`].
     ///
     /// [`NUM_ACTIONS`]: crate::NUM_ACTIONS
     #[serde(with = "crate::wire::lanes")]
-    pub responses: Vec<u8>,
+    pub strategy: Vec<u8>,
 }
 
 impl Actions {
     /// Fixed actions, one per lane, without a strategy.
     pub fn fixed(header: Header, from: AgentId, lanes: Vec<u8>) -> Actions {
-        Actions { header, from, lanes, greedy: Vec::new(), depends: Vec::new(), responses: Vec::new() }
+        Actions { header, from, lanes, strategy: Vec::new() }
+    }
+
+    /// The greedy actions, one per lane, or none.
+    pub fn greedy(&self) -> &[u8] {
+        let n = self.lanes.len();
+        if n > 0 && self.strategy.len() >= n {
+            &self.strategy[..n]
+        } else {
+            &[]
+        }
+    }
+
+    /// The agents the sender's greedy actions depend on, one per lane, or none.
+    pub fn depends(&self) -> &[u8] {
+        let n = self.lanes.len();
+        if n > 0 && self.strategy.len() >= 2 * n {
+            &self.strategy[n..2 * n]
+        } else {
+            &[]
+        }
+    }
+
+    /// The best responses of the lanes with a dependency, [`crate::NUM_ACTIONS`] each.
+    pub fn responses(&self) -> &[u8] {
+        let n = self.lanes.len();
+        if n > 0 && self.strategy.len() >= 2 * n {
+            &self.strategy[2 * n..]
+        } else {
+            &[]
+        }
     }
 }
 
@@ -223,38 +250,38 @@ pub const NO_AGENT: u8 = u8::MAX;
 
 /// Resolves one lane's strategies: `executed[k]` and `greedy[k]` of every agent `k`, where
 /// [`PENDING`] values follow from `depends[k]`'s greedy action through `responses[k]`; an
-/// executed [`PENDING`] is the agent's greedy action. Chains resolve in any order. An error
-/// names the agent left unresolved and why: its strategy depends on an agent that gave no
-/// greedy action, or the dependencies form a cycle.
+/// executed [`PENDING`] is the agent's greedy action. An agent depends only on agents after
+/// it in the elimination `order`, so one pass in reverse order resolves every chain. An error
+/// names the agent left unresolved and why (it depends on an agent that gave no greedy action,
+/// or on one not after it in the order).
 pub fn resolve_lane(
     executed: &mut [u8],
     greedy: &mut [u8],
     depends: &[u8],
     responses: &[[u8; crate::NUM_ACTIONS]],
+    order: &[AgentId],
 ) -> Result<(), (AgentId, String)> {
-    let n = executed.len();
-    // Each pass resolves at least one agent of a chain; n passes resolve every acyclic one.
-    for _ in 0..n {
-        let mut open = false;
-        for k in 0..n {
-            if greedy[k] != PENDING {
-                continue;
-            }
-            let j = depends[k] as usize;
-            match greedy.get(j).copied() {
-                Some(g) if (g as usize) < crate::NUM_ACTIONS => greedy[k] = responses[k][g as usize],
-                _ => open = true,
-            }
-        }
-        if !open {
-            break;
-        }
-    }
-    for k in 0..n {
+    for &k in order.iter().rev() {
+        let k = k as usize;
         if greedy[k] == PENDING {
             let j = depends[k];
-            let why = if (j as usize) < n && greedy[j as usize] == PENDING { "is pending too" } else { "was not sent" };
-            return Err((k as AgentId, format!("its action depends on agent {j}'s greedy action, which {why}")));
+            match greedy.get(j as usize).copied() {
+                Some(g) if (g as usize) < crate::NUM_ACTIONS => greedy[k] = responses[k][g as usize],
+                Some(PENDING) => {
+                    return Err((
+                        k as AgentId,
+                        format!(
+                            "its action depends on agent {j}, which is not after it in the elimination order {order:?}"
+                        ),
+                    ))
+                }
+                _ => {
+                    return Err((
+                        k as AgentId,
+                        format!("its action depends on agent {j}'s greedy action, which was not sent"),
+                    ))
+                }
+            }
         }
         if executed[k] == PENDING {
             executed[k] = greedy[k];
@@ -861,16 +888,22 @@ mod tests {
         let mut greedy = [PENDING, PENDING, 2];
         let depends = [1, 2, NO_AGENT];
         let responses = [[0, 1, 2, 3, 4], [3, 3, 1, 3, 3], [0; crate::NUM_ACTIONS]];
-        resolve_lane(&mut executed, &mut greedy, &depends, &responses).unwrap();
+        resolve_lane(&mut executed, &mut greedy, &depends, &responses, &[0, 1, 2]).unwrap();
         // Agent 1's greedy is 1 (its response to 2), agent 0's follows greedy 1, not executed 4.
         assert_eq!((executed, greedy), ([1, 4, 2], [1, 1, 2]));
-        // A cycle, and a dependency on an agent that sent no greedy action, name the agent.
+        // The same chain in another elimination order: agent 2 first, then 0, then 1.
+        let mut executed = [PENDING, 2, PENDING];
+        let mut greedy = [PENDING, 2, PENDING];
+        let depends = [1, NO_AGENT, 0];
+        resolve_lane(&mut executed, &mut greedy, &depends, &responses, &[2, 0, 1]).unwrap();
+        assert_eq!((executed, greedy), ([2, 2, 0], [2, 2, 0]));
+        // A dependency on an earlier agent, and on one that sent no greedy action, name the agent.
         let (mut e, mut g) = ([PENDING, PENDING, 0], [PENDING, PENDING, 0]);
-        let err = resolve_lane(&mut e, &mut g, &[1, 0, NO_AGENT], &responses).unwrap_err();
-        assert_eq!(err.0, 0);
-        assert!(err.1.contains("pending too"), "{}", err.1);
+        let err = resolve_lane(&mut e, &mut g, &[1, 0, NO_AGENT], &responses, &[0, 1, 2]).unwrap_err();
+        assert_eq!(err.0, 1);
+        assert!(err.1.contains("not after it"), "{}", err.1);
         let (mut e, mut g) = ([0, PENDING, 0], [NO_ACTION, PENDING, 0]);
-        let err = resolve_lane(&mut e, &mut g, &[NO_AGENT, 0, NO_AGENT], &responses).unwrap_err();
+        let err = resolve_lane(&mut e, &mut g, &[NO_AGENT, 0, NO_AGENT], &responses, &[0, 1, 2]).unwrap_err();
         assert_eq!(err.0, 1);
         assert!(err.1.contains("was not sent"), "{}", err.1);
     }

@@ -139,9 +139,7 @@ impl Message {
             Message::Observations(mut m) => m.recycle(spares),
             Message::Actions(m) => {
                 spares.give(m.lanes);
-                spares.give(m.greedy);
-                spares.give(m.depends);
-                spares.give(m.responses);
+                spares.give(m.strategy);
             }
             Message::Factors(m) => spares.give_factors(m),
             Message::Assignment(m) => {

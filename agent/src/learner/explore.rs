@@ -9,10 +9,14 @@ impl Agent {
     /// Draws this step's exploration coin (and random action) of every acting lane, once per
     /// step and in lane order, whether the greedy action is known yet or not: the draws do not
     /// depend on it, so drawing early or late gives the same streams.
+    #[inline]
     fn draw_exploration(&mut self) {
-        if self.explored {
-            return;
+        if !self.explored {
+            self.draw_exploration_now();
         }
+    }
+
+    fn draw_exploration_now(&mut self) {
         self.explored = true;
         let eps = self.learn.epsilon;
         if !self.training() || eps <= 0.0 {
@@ -61,12 +65,11 @@ impl Agent {
         }
         let mut actions: Vec<u8> = out.spares.take();
         actions.extend(self.lanes.iter().map(|l| l.executed));
-        let mut greedy: Vec<u8> = out.spares.take();
-        if self.elim.as_ref().is_some_and(|e| !e.plan().actions_to.is_empty()) {
-            greedy.extend(self.lanes.iter().map(|l| if l.act { l.greedy } else { NO_ACTION }));
-        }
         let mut msg = Actions::fixed(self.header, self.me, actions);
-        msg.greedy = greedy;
+        if self.strategies && self.elim.as_ref().is_some_and(|e| !e.plan().actions_to.is_empty()) {
+            msg.strategy = out.spares.take();
+            msg.strategy.extend(self.lanes.iter().map(|l| if l.act { l.greedy } else { NO_ACTION }));
+        }
         out.send(Endpoint::Env, Message::Actions(msg));
     }
 
@@ -75,51 +78,57 @@ impl Agent {
     /// actions), sends it to the env as my
     /// strategy (see [`Actions`]) with my exploration drawn, so that the env need not wait for
     /// the backward pass to reach me. The backward pass still comes, for learning.
+    #[inline]
     pub(super) fn send_strategy(&mut self, out: &mut Outbox) {
+        if self.strategies && !self.strategy_sent {
+            self.send_strategy_now(out);
+        }
+    }
+
+    fn send_strategy_now(&mut self, out: &mut Outbox) {
         let Some(e) = self.elim.as_ref() else { return };
-        if self.strategy_sent || e.state() != VeState::Eliminated {
+        if e.state() != VeState::Eliminated || !self.lanes.iter().any(|l| l.act) {
             return;
         }
-        let fits = self.lanes.iter().enumerate().filter(|(_, lane)| lane.act).all(|(l, _)| {
-            let (scope, best) = e.strategy(l);
-            scope.len == 0 || (scope.len == 1 && best.len() <= NUM_ACTIONS)
-        });
-        if !fits || !self.lanes.iter().any(|l| l.act) {
-            return;
-        }
-        self.draw_exploration();
-        let Some(e) = self.elim.as_ref() else { return };
-        let (mut actions, mut greedy, mut depends, mut responses): (Vec<u8>, Vec<u8>, Vec<u8>, Vec<u8>) =
-            (out.spares.take(), out.spares.take(), out.spares.take(), out.spares.take());
+        // Greedy actions, dependencies, then the responses (see `Actions::strategy`).
+        let n = self.lanes.len();
+        let mut strategy: Vec<u8> = out.spares.take();
+        strategy.resize(2 * n, NO_ACTION);
         for (l, lane) in self.lanes.iter().enumerate() {
+            strategy[n + l] = NO_AGENT;
             if !lane.act {
-                actions.push(NO_ACTION);
-                greedy.push(NO_ACTION);
-                depends.push(NO_AGENT);
                 continue;
             }
             let (scope, best) = e.strategy(l);
-            let g = match scope.as_slice() {
-                [] => {
-                    depends.push(NO_AGENT);
-                    best[0]
-                }
-                [j] => {
-                    depends.push(*j);
-                    responses.extend_from_slice(best);
+            match scope.as_slice() {
+                [] => strategy[l] = best[0],
+                [j] if best.len() <= NUM_ACTIONS => {
+                    strategy[l] = PENDING;
+                    strategy[n + l] = *j;
+                    strategy.extend_from_slice(best);
                     // Padding for an agent with fewer actions: never read.
-                    responses.extend(std::iter::repeat_n(best[0], NUM_ACTIONS - best.len()));
-                    PENDING
+                    strategy.extend(std::iter::repeat_n(best[0], NUM_ACTIONS - best.len()));
                 }
-                _ => unreachable!("checked above: at most one agent"),
-            };
-            greedy.push(g);
-            actions.push(if lane.explore != NO_ACTION { lane.explore } else { g });
+                _ => {
+                    // A best response to several agents: the actions go when they are known.
+                    out.spares.give(strategy);
+                    return;
+                }
+            }
         }
+        self.draw_exploration();
+        let mut actions: Vec<u8> = out.spares.take();
+        actions.extend(self.lanes.iter().zip(&strategy).map(|(lane, &g)| {
+            if !lane.act {
+                NO_ACTION
+            } else if lane.explore != NO_ACTION {
+                lane.explore
+            } else {
+                g
+            }
+        }));
         let mut msg = Actions::fixed(self.header, self.me, actions);
-        msg.greedy = greedy;
-        msg.depends = depends;
-        msg.responses = responses;
+        msg.strategy = strategy;
         out.send(Endpoint::Env, Message::Actions(msg));
         self.strategy_sent = true;
     }

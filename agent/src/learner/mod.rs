@@ -213,8 +213,9 @@ pub struct Agent {
     acting: Vec<bool>,
     /// The eliminator's held messages while learning is added to them.
     held: Vec<Envelope>,
-    /// A contribution table being built.
+    /// A contribution table being built, and the joint actions of its entries.
     table_scratch: Vec<f64>,
+    joint_scratch: Vec<[u8; MAX_AGENTS]>,
     /// Edge-based update: per present lane and member set of my rules, the summed values of
     /// its rules active in (s', a*).
     edge_next: Vec<f64>,
@@ -227,6 +228,8 @@ pub struct Agent {
     /// [`Agent::send_strategy`]).
     explored: bool,
     strategy_sent: bool,
+    /// Whether to send strategies at all (see [`Agent::set_strategies`]).
+    strategies: bool,
 }
 
 impl Agent {
@@ -350,13 +353,24 @@ impl Agent {
             acting: Vec::new(),
             held: Vec::new(),
             table_scratch: Vec::new(),
+            joint_scratch: Vec::new(),
             edge_next: Vec::new(),
             edge_counts: Vec::new(),
             edge_error: Vec::new(),
             steps_done: 0,
             explored: false,
             strategy_sent: false,
+            strategies: false,
         })
+    }
+
+    /// With `on`, an agent that has eliminated itself sends its strategy to the env at once
+    /// (see [`protocol::Actions`]) instead of its actions after the backward pass: a step's
+    /// critical path loses the hops back along the elimination chain. Worth it between
+    /// processes, where every hop is a wake-up; in one process a hop costs nothing and the
+    /// strategy only work, so it is off by default. The results are the same bits either way.
+    pub fn set_strategies(&mut self, on: bool) {
+        self.strategies = on;
     }
 
     /// This agent's id.

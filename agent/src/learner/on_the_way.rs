@@ -41,14 +41,17 @@ impl Agent {
         let np = rules.patterns();
         let actions = &self.topology.actions;
         let table = &mut self.table_scratch;
+        let joints = &mut self.joint_scratch;
         for (l, lane) in self.lanes.iter().enumerate() {
             table.clear();
             let (scope, best) = e.strategy(l);
             if lane.learn == Learn::Bootstrap && lane.act {
                 let values = &self.tables[lane.run as usize];
                 let buckets = &self.cur_buckets[l * np..(l + 1) * np];
-                let mut joint = [0u8; MAX_AGENTS];
+                // Every joint action of my scope with my best response to it.
+                joints.clear();
                 for (x, &b) in best.iter().enumerate() {
+                    let mut joint = [0u8; MAX_AGENTS];
                     let mut rest = x;
                     for &a in scope.as_slice().iter().rev() {
                         let n = actions[a as usize] as usize;
@@ -56,10 +59,10 @@ impl Agent {
                         rest /= n;
                     }
                     joint[self.me as usize] = b;
-                    let mut q = 0.0;
-                    rules.for_each_active_with(buckets, &joint, to, |r, s| q += values[r] / s.len as f64);
-                    table.push(q);
+                    joints.push(joint);
                 }
+                table.resize(best.len(), 0.0);
+                rules.for_each_active_with_each(buckets, joints, to, |k, r, s| table[k] += values[r] / s.len as f64);
                 batch.push(scope.as_slice(), table);
             } else {
                 batch.push(&[], &[0.0]);
