@@ -9,14 +9,10 @@ impl Agent {
     /// Draws this step's exploration coin (and random action) of every acting lane, once per
     /// step and in lane order, whether the greedy action is known yet or not: the draws do not
     /// depend on it, so drawing early or late gives the same streams.
-    #[inline]
     fn draw_exploration(&mut self) {
-        if !self.explored {
-            self.draw_exploration_now();
+        if self.explored {
+            return;
         }
-    }
-
-    fn draw_exploration_now(&mut self) {
         self.explored = true;
         let eps = self.learn.epsilon;
         if !self.training() || eps <= 0.0 {
@@ -78,14 +74,10 @@ impl Agent {
     /// actions), sends it to the env as my
     /// strategy (see [`Actions`]) with my exploration drawn, so that the env need not wait for
     /// the backward pass to reach me. The backward pass still comes, for learning.
-    #[inline]
     pub(super) fn send_strategy(&mut self, out: &mut Outbox) {
-        if self.strategies && !self.strategy_sent {
-            self.send_strategy_now(out);
+        if !self.strategies || self.strategy_sent {
+            return;
         }
-    }
-
-    fn send_strategy_now(&mut self, out: &mut Outbox) {
         let Some(e) = self.elim.as_ref() else { return };
         if e.state() != VeState::Eliminated || !self.lanes.iter().any(|l| l.act) {
             return;
