@@ -104,7 +104,9 @@ impl Router {
     }
 
     fn recycle(batch: &mut Vec<Envelope>, outbox: &mut Outbox) {
-        for envelope in batch.drain(..) {
+        // Last first: popping costs less than a drain, and which spare buffer a later message
+        // gets changes only its capacity, never its contents.
+        while let Some(envelope) = batch.pop() {
             envelope.msg.recycle(&mut outbox.spares);
         }
     }

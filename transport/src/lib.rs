@@ -562,15 +562,19 @@ impl Transport {
         let started = Instant::now();
         let yield_for = Duration::from_micros(self.wait.yield_micros);
         if self.yields.may_yield() {
-            while started.elapsed() < yield_for {
+            // One clock read per yield: it times the yield and the whole wait at once (three
+            // reads made the clock a tenth of a waiting agent's time).
+            let mut before = started;
+            while before - started < yield_for {
                 if let Some(m) = attempt(self)? {
                     return Ok(m);
                 }
-                let before = Instant::now();
                 std::thread::yield_now();
-                if !self.yields.yielded(before.elapsed()) {
+                let after = Instant::now();
+                if !self.yields.yielded(after - before) {
                     break;
                 }
+                before = after;
             }
         }
         let slice = Duration::from_millis(self.wait.block_slice_ms.max(1)).min(timeout.max(Duration::from_millis(1)));
