@@ -77,6 +77,23 @@ impl PairDistances {
         }
     }
 
+    /// Adds one lane for the pairs of the observer `me` only (`offsets[me]` is zero): the
+    /// distances an agent reads when every pair it looks up has it as a member — O(n) a lane
+    /// instead of [`PairDistances::add_lane`]'s O(n²), which with 16 predators was a seventh of
+    /// a step's work. The pairs it writes get exactly `add_lane`'s values.
+    pub fn add_lane_of(&mut self, grid: protocol::Grid, me: AgentId, offsets: &[protocol::Offset]) {
+        let a = me as usize;
+        for (b, &ob) in offsets.iter().enumerate() {
+            if b == a {
+                continue;
+            }
+            let d = protocol::Grid::manhattan(grid.sub(ob, offsets[a])).min(u16::MAX as u32) as u16;
+            let m = self.0[a][b].min(d);
+            self.0[a][b] = m;
+            self.0[b][a] = m;
+        }
+    }
+
     /// Whether a member set with `reach` can hold in some lane.
     fn within(d: Option<&PairDistances>, scope: &[AgentId], reach: u32) -> bool {
         match (d, scope) {

@@ -682,9 +682,9 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
             rows.push(row);
         }
     }
-    let (size, seen, flag) = (scale.size, scale.seen(), scale.flags());
+    let (torus, seen, flag) = (scale.torus(), scale.seen(), scale.flags());
     let mut md = format!(
-        "SCQ on a {size}×{size} torus{seen}, one lane in one process, {episodes} training episodes capped at \
+        "SCQ on {torus}{seen}, one lane in one process, {episodes} training episodes capped at \
          {max_steps} steps (`scq bench --scale{flag}`){}:\n\n| predators | rules per agent (min–max) | rules in all | maximiser | largest \
          table a lane (VE: planned) | training steps/s | messages / step | bytes / step |{}\n|---:|---:|---:|---|---:|---:|---:|---:|{}\n",
         if scale.launched { "; launched: the same as processes, one per agent with the env-server and the coordinator, and µs per step round" } else { "" },
@@ -737,6 +737,9 @@ pub struct Scale {
     pub predators: Vec<u8>,
     /// Grid side.
     pub size: u16,
+    /// Instead of `size`: a grid per predator count with about this many cells per predator
+    /// (a fixed neighbourhood; see [`Scale::side`]).
+    pub cells_per_predator: Option<u32>,
     /// `world.view_radius` (absent: full observation).
     pub view_radius: Option<u32>,
     /// One prey per this many predators (at least one prey); 0: always one prey.
@@ -755,12 +758,46 @@ impl Scale {
         n.checked_div(self.predators_per_prey).map_or(1, |k| k.clamp(1, protocol::MAX_PREY as u8))
     }
 
-    /// `n` in the study's tables, with the prey when there are several.
+    /// The grid side with `n` predators: `size`, or with a fixed number of cells per predator
+    /// the least side whose square holds that many cells for each.
+    pub fn side(&self, n: u8) -> u16 {
+        match self.cells_per_predator {
+            None => self.size,
+            Some(c) => {
+                let cells = c as u64 * n as u64;
+                let mut side = (cells as f64).sqrt().floor() as u64;
+                while side * side < cells {
+                    side += 1;
+                }
+                // Beyond the largest grid, the world's validation says so.
+                side.min(u16::MAX as u64) as u16
+            }
+        }
+    }
+
+    /// The torus of the study's headline: one side, or the sides per predator count.
+    fn torus(&self) -> String {
+        match self.cells_per_predator {
+            None => format!("a {0}×{0} torus", self.size),
+            Some(c) => {
+                let sides: Vec<String> =
+                    self.predators.iter().map(|&n| format!("{0}×{0} for {n}", self.side(n))).collect();
+                format!("tori of about {c} cells per predator ({})", sides.join(", "))
+            }
+        }
+    }
+
+    /// `n` in the study's tables, with the prey when there are several (and the grid, when it
+    /// changes with `n`).
     fn label(&self, n: u8) -> String {
-        match self.prey(n) {
+        let mut s = match self.prey(n) {
             1 => n.to_string(),
             k => format!("{n} ({k} prey)"),
+        };
+        if self.cells_per_predator.is_some() {
+            s += &format!(", {0}×{0}", self.side(n));
         }
+        s
     }
 
     /// What the predators see and hunt, for the study's headline.
@@ -781,6 +818,11 @@ impl Scale {
     /// The options of `scq bench --scale` that give this study.
     fn flags(&self) -> String {
         let mut s = String::new();
+        match self.cells_per_predator {
+            Some(c) => s += &format!(" --cells-per-predator {c}"),
+            None if self.size != 20 => s += &format!(" --size {}", self.size),
+            None => {}
+        }
         if let Some(r) = self.view_radius {
             s += &format!(" --view-radius {r}");
         }
@@ -801,8 +843,8 @@ impl Scale {
         let mut cfg = ExperimentConfig { method: method.into(), seed: 1, ..ExperimentConfig::default() };
         cfg.world.predators = n;
         cfg.world.prey = self.prey(n);
-        cfg.world.width = self.size;
-        cfg.world.height = self.size;
+        cfg.world.width = self.side(n);
+        cfg.world.height = self.side(n);
         cfg.world.view_radius = self.view_radius;
         cfg.rules.partners = self.partners;
         cfg
@@ -897,9 +939,9 @@ pub fn bench_scale_curves(scale: &Scale, episodes: u64, svg: Option<&std::path::
         panels.push((format!("{n} predators"), series));
     }
     let _ = std::fs::remove_dir_all(&scratch);
-    let (size, flag) = (scale.size, scale.flags());
+    let (torus, flag) = (scale.torus(), scale.flags());
     let mut md = format!(
-        "\nLearning on the same {size}×{size} torus: one run (seed 1) of {episodes} training episodes capped at \
+        "\nLearning on the same {torus}: one run (seed 1) of {episodes} training episodes capped at \
          {max_steps} steps, the greedy policy tested on 50 starts capped at 500 steps (`scq bench --scale{flag} \
          --curves {episodes}`):\n\n| predators | method | rules in all | final capture time | capped test episodes | \
          training steps | wall s |\n|---:|---|---:|---:|---:|---:|---:|\n"
@@ -925,7 +967,10 @@ pub fn bench_scale_curves(scale: &Scale, episodes: u64, svg: Option<&std::path::
         }
     }
     if let Some(path) = svg {
-        let title = format!("Capture time while learning, {size}×{size}, by number of predators");
+        let title = match scale.cells_per_predator {
+            None => format!("Capture time while learning, {0}×{0}, by number of predators", scale.size),
+            Some(c) => format!("Capture time while learning, {c} cells per predator, by number of predators"),
+        };
         let figure = coordinator::plot::panels_svg(&title, &panels, 2, &coordinator::plot::PlotOptions::default())?;
         std::fs::write(path, figure).map_err(|e| anyhow!("{}: {e}", path.display()))?;
         println!("figure: {}", path.display());

@@ -323,6 +323,11 @@ struct BenchArgs {
     /// Grid side for --scale.
     #[arg(long, default_value_t = 20)]
     size: u16,
+    /// A fixed neighbourhood for --scale: instead of one --size, a grid per predator count
+    /// with about this many cells per predator (side ⌈√(cells × predators)⌉: with 50, 10×10
+    /// for 2 predators and 28×28 for 16), so that the density of predators stays the same.
+    #[arg(long)]
+    cells_per_predator: Option<u32>,
     /// Training step cap for --scale (untrained episodes with many predators run long).
     #[arg(long, default_value_t = 200)]
     max_steps: u32,
@@ -590,6 +595,7 @@ fn run() -> Result<()> {
             let scale = launch::bench::Scale {
                 predators: a.predators.clone(),
                 size: a.size,
+                cells_per_predator: a.cells_per_predator,
                 view_radius: a.view_radius,
                 predators_per_prey: a.predators_per_prey,
                 max_steps: a.max_steps,

@@ -230,9 +230,11 @@ impl Observation {
     fn nearest_by(&self, distance: impl Fn(Offset) -> u32) -> Offset {
         let mut best = self.prey[0];
         if self.prey_count > 1 {
+            let mut best_d = distance(best);
             for &p in self.prey().iter().skip(1) {
-                if distance(p) < distance(best) {
-                    best = p;
+                let d = distance(p);
+                if d < best_d {
+                    (best, best_d) = (p, d);
                 }
             }
         }
@@ -282,7 +284,32 @@ impl Observation {
 
     /// Whether the observer is coordinated with any other predator.
     pub fn coordinated(&self, grid: Grid, radius: u32) -> bool {
-        (0..self.predators).any(|j| j != self.me && self.pair_coordinated(grid, self.me, j, radius))
+        // [`Observation::pair_coordinated`] for every pair with me, sharing its work: a pair
+        // coordinated by a prey needs that prey within `radius` of me, so without any such
+        // prey only the pairs' own distances count; and the pairs with higher-numbered
+        // predators all judge by the prey nearest to me. Every pair gets the same answer.
+        let me = self.me;
+        let pm = self.others[me as usize];
+        let near = |p: Offset| Grid::manhattan(grid.sub(p, pm)) <= radius;
+        let some_prey_near = self.prey().iter().any(|&p| near(p));
+        let my_prey = if some_prey_near { self.nearest_prey_to(grid, me) } else { pm };
+        let my_prey_near = some_prey_near && near(my_prey);
+        (0..self.predators).filter(|&j| j != me).any(|j| {
+            let pj = self.others[j as usize];
+            if Grid::manhattan(grid.sub(pj, pm)) <= radius {
+                return true;
+            }
+            if !some_prey_near {
+                return false;
+            }
+            let (prey_near_me, prey) = if j > me {
+                (my_prey_near, my_prey)
+            } else {
+                let prey = self.nearest_prey_to(grid, j);
+                (near(prey), prey)
+            };
+            prey_near_me && Grid::manhattan(grid.sub(prey, pj)) <= radius
+        })
     }
 
     /// The feature vector rules condition on, with full observation.
@@ -316,6 +343,47 @@ mod tests {
 
     fn off(dx: i16, dy: i16) -> Offset {
         Offset { dx, dy }
+    }
+
+    /// The shared-work `coordinated` answers as the pairwise definition does, on random
+    /// observations with 2–16 predators, 1–4 prey and several radii and grids.
+    #[test]
+    fn coordinated_is_any_pair_coordinated() {
+        let mut x = 0x9E37_79B9_7F4A_7C15u64;
+        let mut next = |n: u32| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x % n as u64) as i32
+        };
+        let (mut yes, mut no) = (0, 0);
+        for _ in 0..20_000 {
+            let side = [5, 10, 20][next(3) as usize];
+            let g = Grid { width: side, height: side };
+            let n = 2 + next(15) as u8;
+            let mut o = Observation {
+                me: next(n as u32) as u8,
+                predators: n,
+                prey_count: 1 + next(4) as u8,
+                ..Default::default()
+            };
+            let cell = |k: i32| g.offset_from_index(k as u16);
+            for p in o.prey.iter_mut().take(o.prey_count as usize) {
+                *p = cell(next(side as u32 * side as u32));
+            }
+            for (j, q) in o.others.iter_mut().take(n as usize).enumerate() {
+                *q = if j == o.me as usize { Offset::default() } else { cell(next(side as u32 * side as u32)) };
+            }
+            let radius = next(4) as u32;
+            let pairwise = (0..n).any(|j| j != o.me && o.pair_coordinated(g, o.me, j, radius));
+            assert_eq!(o.coordinated(g, radius), pairwise, "{o:?} radius {radius}");
+            if pairwise {
+                yes += 1
+            } else {
+                no += 1
+            }
+        }
+        assert!(yes > 1000 && no > 1000, "both answers are exercised: {yes} coordinated, {no} not");
     }
 
     #[test]

@@ -172,6 +172,9 @@ pub struct Agent {
     pair_distances: Box<crate::maxplus::PairDistances>,
     prev_distances: Box<crate::maxplus::PairDistances>,
     pair_reach: Vec<[u32; MAX_AGENTS]>,
+    /// Whether every pair whose distance I read has me as a member (then only my own
+    /// distances are computed): true unless one of my rules is over a pair without me.
+    distances_of_me_only: bool,
     members: Vec<AgentId>,
     owners: Vec<AgentId>,
     decision_to: Vec<AgentId>,
@@ -319,6 +322,12 @@ impl Agent {
                 .any(|(k, s)| s.iter().enumerate().any(|(i, s)| s.len() == 2 && topology.reach_of(k, i) != u32::MAX)),
             pair_distances: Box::new(crate::maxplus::PairDistances::far()),
             prev_distances: Box::new(crate::maxplus::PairDistances::near()),
+            // The learning rounds look up pairs (owner, member) with me as one of them, and
+            // max-plus the pairs of the member sets that contain me and of my own rules.
+            distances_of_me_only: topology
+                .scopes
+                .get(me as usize)
+                .is_none_or(|sets| sets.iter().all(|s| s.len() != 2 || s.contains(&me))),
             pair_reach: (0..topology.agents())
                 .map(|o| {
                     let mut r = [0u32; MAX_AGENTS];
@@ -769,7 +778,11 @@ impl Agent {
                         for lo in m.lanes.iter().filter(|lo| lo.act) {
                             offsets[..n].copy_from_slice(&lo.obs.others[..n]);
                             offsets[self.me as usize] = protocol::Offset::default();
-                            self.pair_distances.add_lane(grid, &offsets[..n]);
+                            if self.distances_of_me_only {
+                                self.pair_distances.add_lane_of(grid, self.me, &offsets[..n]);
+                            } else {
+                                self.pair_distances.add_lane(grid, &offsets[..n]);
+                            }
                         }
                         Some(&*self.pair_distances)
                     } else {
