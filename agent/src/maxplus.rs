@@ -189,6 +189,12 @@ pub struct MaxPlus {
     /// zero in some lane (else no messages are exchanged with it this step).
     edge_active: Vec<Vec<bool>>,
     edge_any: Vec<bool>,
+    /// The neighbours with `edge_any`, ascending: the only μ that are not zero this step, so
+    /// the only ones the beliefs sum (a zero added changes no value; summing every possible
+    /// neighbour made a step's cost grow with the square of the agents).
+    edges_now: Vec<usize>,
+    /// Per agent, its index in `histories_due` (`usize::MAX`: none).
+    history_slot: [usize; protocol::MAX_AGENTS],
     /// Per lane, my action after every iteration, then my decoded action.
     history: Vec<u8>,
     /// Per lane, the parent's decoded action, once it came.
@@ -260,6 +266,12 @@ impl MaxPlus {
             topology.scopes[me_u].iter().flatten().copied().filter(|&a| a != me).collect();
         histories_due.sort_unstable();
         histories_due.dedup();
+        let mut history_slot = [usize::MAX; protocol::MAX_AGENTS];
+        for (k, &a) in histories_due.iter().enumerate() {
+            if let Some(slot) = history_slot.get_mut(a as usize) {
+                *slot = k;
+            }
+        }
         let (parent, children) = spanning_forest(n, &topology.scopes, me);
         let my_reach = (0..topology.scopes[me_u].len()).map(|s| topology.reach_of(me_u, s)).collect();
         let with_me = topology
@@ -308,6 +320,8 @@ impl MaxPlus {
             got_next: vec![false; k],
             edge_active: vec![Vec::new(); k],
             edge_any: vec![false; k],
+            edges_now: Vec::with_capacity(k),
+            history_slot,
             neighbours,
             history: Vec::new(),
             payoffs: vec![Vec::new(); n],
@@ -513,9 +527,9 @@ impl MaxPlus {
         self.belief.clear();
         self.belief.extend_from_slice(&self.unary[l * ni..(l + 1) * ni]);
         if with_mu {
-            for (m, mu) in self.mu_now.iter().enumerate() {
+            for &m in &self.edges_now {
                 if m != k {
-                    self.belief.iter_mut().zip(&mu[l * ni..(l + 1) * ni]).for_each(|(b, x)| *b += x);
+                    self.belief.iter_mut().zip(&self.mu_now[m][l * ni..(l + 1) * ni]).for_each(|(b, x)| *b += x);
                 }
             }
         }
@@ -532,6 +546,7 @@ impl MaxPlus {
     fn find_active_edges(&mut self) {
         let lanes = self.lanes();
         let ni = self.n_me();
+        self.edges_now.clear();
         for k in 0..self.neighbours.len() {
             let len = ni * self.actions[self.neighbours[k] as usize] as usize;
             let pair = &self.pair[k];
@@ -539,7 +554,9 @@ impl MaxPlus {
             active.clear();
             active.extend((0..lanes).map(|l| pair[l * len..(l + 1) * len].iter().any(|&v| v != 0.0)));
             self.edge_any[k] = active.iter().any(|&a| a);
-            if !self.edge_any[k] {
+            if self.edge_any[k] {
+                self.edges_now.push(k);
+            } else {
                 self.got_now[k] = true;
                 self.got_next[k] = true;
             }
@@ -570,8 +587,8 @@ impl MaxPlus {
         let ni = self.n_me();
         self.belief.clear();
         self.belief.extend_from_slice(&self.unary[l * ni..(l + 1) * ni]);
-        for mu in &self.mu_now {
-            self.belief.iter_mut().zip(&mu[l * ni..(l + 1) * ni]).for_each(|(b, x)| *b += x);
+        for &k in &self.edges_now {
+            self.belief.iter_mut().zip(&self.mu_now[k][l * ni..(l + 1) * ni]).for_each(|(b, x)| *b += x);
         }
         match self.ties.of_lane(l) {
             Some(stream) => argmax(&self.belief, stream),
@@ -586,6 +603,10 @@ impl MaxPlus {
         self.belief.clear();
         self.belief.extend_from_slice(&self.unary[l * ni..(l + 1) * ni]);
         for (k, mu) in self.mu_now.iter().enumerate() {
+            if Some(k) != self.parent && !self.edge_any[k] {
+                // Its μ is zero this step.
+                continue;
+            }
             if Some(k) == self.parent {
                 let nj = self.actions[self.neighbours[k] as usize] as usize;
                 let ap = self.parent_action[l] as usize;
@@ -608,7 +629,7 @@ impl MaxPlus {
             if a == self.me {
                 self.history[l * iters + t] as usize
             } else {
-                let k = self.histories_due.iter().position(|&x| x == a).unwrap_or(usize::MAX);
+                let k = self.history_slot.get(a as usize).copied().unwrap_or(usize::MAX);
                 self.histories.get(k).and_then(|h| h.get(l * iters + t)).map_or(0, |&a| a as usize)
             }
         };
