@@ -977,3 +977,31 @@ pub fn bench_scale_curves(scale: &Scale, episodes: u64, svg: Option<&std::path::
     }
     Ok(md)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A fixed neighbourhood: the least side whose square holds the cells for every predator.
+    #[test]
+    fn cells_per_predator_give_the_least_side_that_holds_them() {
+        let scale = |cells| Scale {
+            predators: vec![2, 4, 8, 16],
+            size: 20,
+            cells_per_predator: cells,
+            view_radius: Some(4),
+            predators_per_prey: 4,
+            max_steps: 200,
+            partners: agent::generators::Partners::Place,
+            launched: false,
+        };
+        let fixed = scale(Some(50));
+        let sides: Vec<u16> = fixed.predators.iter().map(|&n| fixed.side(n)).collect();
+        assert_eq!(sides, vec![10, 15, 20, 29]);
+        assert_eq!(fixed.config("scq", 16).world.width, 29);
+        assert!(fixed.flags().contains("--cells-per-predator 50"));
+        let one = scale(None);
+        assert!(one.predators.iter().all(|&n| one.side(n) == 20));
+        assert_eq!(one.config("scq", 16).world.height, 20);
+    }
+}

@@ -325,8 +325,8 @@ struct BenchArgs {
     size: u16,
     /// A fixed neighbourhood for --scale: instead of one --size, a grid per predator count
     /// with about this many cells per predator (side ⌈√(cells × predators)⌉: with 50, 10×10
-    /// for 2 predators and 28×28 for 16), so that the density of predators stays the same.
-    #[arg(long)]
+    /// for 2 predators and 29×29 for 16), so that the density of predators stays the same.
+    #[arg(long, conflicts_with = "size", value_parser = clap::value_parser!(u32).range(1..))]
     cells_per_predator: Option<u32>,
     /// Training step cap for --scale (untrained episodes with many predators run long).
     #[arg(long, default_value_t = 200)]
