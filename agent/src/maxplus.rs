@@ -69,10 +69,7 @@ impl PairDistances {
     pub fn add_lane(&mut self, grid: protocol::Grid, offsets: &[protocol::Offset]) {
         for (a, &oa) in offsets.iter().enumerate() {
             for (b, &ob) in offsets.iter().enumerate().skip(a + 1) {
-                let d = protocol::Grid::manhattan(grid.sub(ob, oa)).min(u16::MAX as u32) as u16;
-                let m = self.0[a][b].min(d);
-                self.0[a][b] = m;
-                self.0[b][a] = m;
+                self.add_pair(grid, (a, oa), (b, ob));
             }
         }
     }
@@ -84,14 +81,24 @@ impl PairDistances {
     pub fn add_lane_of(&mut self, grid: protocol::Grid, me: AgentId, offsets: &[protocol::Offset]) {
         let a = me as usize;
         for (b, &ob) in offsets.iter().enumerate() {
-            if b == a {
-                continue;
+            if b != a {
+                self.add_pair(grid, (a, offsets[a]), (b, ob));
             }
-            let d = protocol::Grid::manhattan(grid.sub(ob, offsets[a])).min(u16::MAX as u32) as u16;
-            let m = self.0[a][b].min(d);
-            self.0[a][b] = m;
-            self.0[b][a] = m;
         }
+    }
+
+    /// Keeps the lesser of the pair's distance so far and its distance in this lane.
+    #[inline]
+    fn add_pair(
+        &mut self,
+        grid: protocol::Grid,
+        (a, oa): (usize, protocol::Offset),
+        (b, ob): (usize, protocol::Offset),
+    ) {
+        let d = protocol::Grid::manhattan(grid.sub(ob, oa)).min(u16::MAX as u32) as u16;
+        let m = self.0[a][b].min(d);
+        self.0[a][b] = m;
+        self.0[b][a] = m;
     }
 
     /// Whether a member set with `reach` can hold in some lane.
