@@ -7,6 +7,11 @@ use std::time::{Duration, Instant};
 
 use scq_tests::{alive, run_ok, scq, scratch, SHORT_PROTOCOL};
 
+/// A cap on training episodes: untrained independent and MDP learners wander for thousands of
+/// steps an episode (6.4 M steps for 2 × 400 IL episodes uncapped), which made these tests most
+/// of CI's time without testing more. Capped episodes are a path of their own to compare.
+const TRAINING_CAP: [&str; 2] = ["--set", "schedule.train_max_steps=200"];
+
 /// Runs `train` and `launch` with the same flags and compares the policy files and the curve
 /// byte for byte.
 fn same_as_train(name: &str, method: &str, predators: &str, episodes: &str, runs: usize) {
@@ -19,6 +24,7 @@ fn same_as_train_with(name: &str, method: &str, predators: &str, episodes: &str,
     let mut flags =
         vec!["--method", method, "--predators", predators, "--episodes", episodes, "--seed", "11", "--quiet"];
     flags.extend(SHORT_PROTOCOL);
+    flags.extend(TRAINING_CAP);
     flags.extend(more);
     let runs = runs.to_string();
     let mut results = Vec::new();
@@ -250,7 +256,6 @@ fn two_launches_at_once_do_not_cross() {
         Command::new(scq())
             .args(["launch", "--runs", "2", "--episodes", "600", "--seed", seed, "--quiet", "--set", "starts.count=10"])
             .args(["--set", "ipc.step_timeout_ms=20000"])
-            .args(["--set", "ipc.step_timeout_ms=20000"])
             .arg("--out")
             .arg(dir.join(name))
             .stdout(Stdio::null())
@@ -307,6 +312,8 @@ fn agent_processes_allocate_nothing_per_training_step() {
             "schedule.test_interval=100",
             "--set",
             "schedule.test_repeats=1",
+            "--set",
+            "schedule.train_max_steps=200",
             "--set",
             "starts.count=2",
             "--out",
