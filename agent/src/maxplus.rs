@@ -165,10 +165,9 @@ pub struct MaxPlus {
     my_reach: Vec<u32>,
     /// Every other owner's member sets that contain me: (owner, members, reach).
     with_me: Vec<(AgentId, Vec<AgentId>, u32)>,
-    /// This step's agents that must hear my history (a subset of `history_to`).
+    /// This step's agents that must hear my history: the owners, other than me, of functions
+    /// I am in that can hold this step.
     history_to_now: Vec<AgentId>,
-    /// Agents that must hear my history (owners, other than me, of functions I am in).
-    history_to: Vec<AgentId>,
     /// Agents whose histories my functions need.
     histories_due: Vec<AgentId>,
     /// My parent in the BFS spanning forest of the graph (an index into `neighbours`), and my
@@ -192,6 +191,19 @@ pub struct MaxPlus {
     mu_next: Vec<Vec<f64>>,
     got_now: Vec<bool>,
     got_next: Vec<bool>,
+    /// How many of this step's edges have not sent the current iteration's μ, and the next's
+    /// (counted, not searched for, on every message).
+    missing_now: usize,
+    missing_next: usize,
+    /// Per agent, its index in `neighbours` (`usize::MAX`: not a neighbour).
+    neighbour_slot: [usize; protocol::MAX_AGENTS],
+    /// The neighbours whose pairwise table got a function this step, ascending once the tables
+    /// are in: the only pairs that can be active, and the only tables to clear for the next
+    /// step (scanning and clearing every possible neighbour's made a step's cost grow with the
+    /// square of the agents).
+    touched: Vec<usize>,
+    /// Lanes of the previous step (the per-neighbour arrays have that length).
+    lanes_before: usize,
     /// Per neighbour, per lane: whether the pair's table is not zero; and whether it is not
     /// zero in some lane (else no messages are exchanged with it this step).
     edge_active: Vec<Vec<bool>>,
@@ -261,14 +273,6 @@ impl MaxPlus {
             .filter(|&(k, _)| k != me_u)
             .map(|(_, s)| s.iter().filter(|s| s.contains(&me)).count())
             .sum();
-        let mut history_to: Vec<AgentId> = topology
-            .scopes
-            .iter()
-            .enumerate()
-            .filter(|&(k, s)| k != me_u && s.iter().any(|s| s.contains(&me)))
-            .map(|(k, _)| k as AgentId)
-            .collect();
-        history_to.sort_unstable();
         let mut histories_due: Vec<AgentId> =
             topology.scopes[me_u].iter().flatten().copied().filter(|&a| a != me).collect();
         histories_due.sort_unstable();
@@ -294,6 +298,12 @@ impl MaxPlus {
             })
             .collect();
         let parent = parent.map(|p| neighbours.iter().position(|&j| j == p).unwrap_or(usize::MAX));
+        let mut neighbour_slot = [usize::MAX; protocol::MAX_AGENTS];
+        for (k, &j) in neighbours.iter().enumerate() {
+            if let Some(slot) = neighbour_slot.get_mut(j as usize) {
+                *slot = k;
+            }
+        }
         let k = neighbours.len();
         Ok(MaxPlus {
             parent,
@@ -310,7 +320,6 @@ impl MaxPlus {
             my_reach,
             with_me,
             history_to_now: Vec::new(),
-            history_to,
             got_histories: vec![false; histories_due.len()],
             histories: vec![Vec::new(); histories_due.len()],
             histories_due,
@@ -325,6 +334,11 @@ impl MaxPlus {
             mu_next: vec![Vec::new(); k],
             got_now: vec![false; k],
             got_next: vec![false; k],
+            missing_now: 0,
+            missing_next: 0,
+            neighbour_slot,
+            touched: Vec::with_capacity(k),
+            lanes_before: usize::MAX,
             edge_active: vec![Vec::new(); k],
             edge_any: vec![false; k],
             edges_now: Vec::with_capacity(k),
@@ -417,7 +431,13 @@ impl MaxPlus {
             }
             [a, b] if a == me || b == me => {
                 let j = if a == me { b } else { a };
-                let Some(k) = self.neighbours.iter().position(|&x| x == j) else { return };
+                let k = self.neighbour_slot.get(j as usize).copied().unwrap_or(usize::MAX);
+                if k == usize::MAX {
+                    return;
+                }
+                if !self.touched.contains(&k) {
+                    self.touched.push(k);
+                }
                 let nj = self.actions[j as usize] as usize;
                 let p = &mut self.pair[k][l * ni * nj..(l + 1) * ni * nj];
                 for ai in 0..ni {
@@ -453,36 +473,55 @@ impl MaxPlus {
         self.parent_action.resize(lanes, 0);
         self.unary.clear();
         self.unary.resize(lanes * ni, 0.0);
-        for k in 0..self.neighbours.len() {
-            let len = lanes * ni * self.actions[self.neighbours[k] as usize] as usize;
-            for v in [&mut self.pair[k], &mut self.mu_now[k], &mut self.mu_next[k]] {
-                v.clear();
+        if lanes == self.lanes_before {
+            // Only the tables that got a function last step are not zero. (A μ is read only
+            // over this step's edges, after it came: stale ones stay unread.)
+            for &k in &self.touched {
+                self.pair[k].iter_mut().for_each(|v| *v = 0.0);
             }
-            self.pair[k].resize(len, 0.0);
-            self.mu_now[k].resize(lanes * ni, 0.0);
-            self.mu_next[k].resize(lanes * ni, 0.0);
+        } else {
+            for k in 0..self.neighbours.len() {
+                let len = lanes * ni * self.actions[self.neighbours[k] as usize] as usize;
+                for v in [&mut self.pair[k], &mut self.mu_now[k], &mut self.mu_next[k]] {
+                    v.clear();
+                }
+                self.pair[k].resize(len, 0.0);
+                self.mu_now[k].resize(lanes * ni, 0.0);
+                self.mu_next[k].resize(lanes * ni, 0.0);
+            }
+            self.lanes_before = lanes;
         }
+        self.touched.clear();
         self.got_now.iter_mut().chain(self.got_next.iter_mut()).for_each(|g| *g = false);
-        self.got_histories.iter_mut().chain(self.got_payoffs.iter_mut()).for_each(|g| *g = false);
+        self.got_payoffs.iter_mut().for_each(|g| *g = false);
         self.shares_got = 0;
         // This step's graph: the pairs within their rules' reach in some lane.
-        self.shares_due_now = self.with_me.iter().filter(|(_, s, r)| PairDistances::within(distances, s, *r)).count();
+        // One pass over each list (they are per agent, so a search per entry made a step's
+        // cost grow with the square of the agents): `with_me` is in owner order, so the owners
+        // come out ascending.
+        self.shares_due_now = 0;
         self.history_to_now.clear();
-        for &o in &self.history_to {
-            if self.with_me.iter().any(|(k, s, r)| *k == o && PairDistances::within(distances, s, *r)) {
-                self.history_to_now.push(o);
+        for (o, s, r) in &self.with_me {
+            if PairDistances::within(distances, s, *r) {
+                self.shares_due_now += 1;
+                if self.history_to_now.last() != Some(o) {
+                    self.history_to_now.push(*o);
+                }
             }
         }
-        for (k, &a) in self.histories_due.iter().enumerate() {
-            let needed = self
-                .my_scopes
-                .iter()
-                .zip(&self.my_reach)
-                .any(|(s, &r)| s.contains(&a) && PairDistances::within(distances, s, r));
-            if !needed {
-                // None of my functions with it can hold: its actions are never read.
-                self.got_histories[k] = true;
-                self.histories[k].clear();
+        // A history is needed if one of my functions with its agent can hold; the others'
+        // actions are never read.
+        self.got_histories.iter_mut().for_each(|g| *g = true);
+        for (s, &r) in self.my_scopes.iter().zip(&self.my_reach) {
+            if PairDistances::within(distances, s, r) {
+                for &a in s.iter().filter(|&&a| a != self.me) {
+                    self.got_histories[self.history_slot[a as usize]] = false;
+                }
+            }
+        }
+        for (got, history) in self.got_histories.iter().zip(self.histories.iter_mut()) {
+            if *got {
+                history.clear();
             }
         }
         self.history.clear();
@@ -554,7 +593,10 @@ impl MaxPlus {
         let lanes = self.lanes();
         let ni = self.n_me();
         self.edges_now.clear();
-        for k in 0..self.neighbours.len() {
+        // A pair no function came for is zero in every lane: no edge.
+        self.edge_any.iter_mut().for_each(|a| *a = false);
+        self.touched.sort_unstable();
+        for &k in &self.touched {
             let len = ni * self.actions[self.neighbours[k] as usize] as usize;
             let pair = &self.pair[k];
             let active = &mut self.edge_active[k];
@@ -563,11 +605,17 @@ impl MaxPlus {
             self.edge_any[k] = active.iter().any(|&a| a);
             if self.edge_any[k] {
                 self.edges_now.push(k);
-            } else {
-                self.got_now[k] = true;
-                self.got_next[k] = true;
             }
         }
+        self.missing_now = 0;
+        for (k, (now, next)) in self.got_now.iter_mut().zip(self.got_next.iter_mut()).enumerate() {
+            if self.edge_any[k] {
+                self.missing_now += usize::from(!*now);
+            } else {
+                (*now, *next) = (true, true);
+            }
+        }
+        self.missing_next = self.edges_now.len();
     }
 
     /// Sends iteration `t`'s messages to every neighbour it has an active pair with.
@@ -664,7 +712,7 @@ impl MaxPlus {
                     self.stage = Stage::Iterate(1);
                 }
                 Stage::Iterate(t) => {
-                    if self.got_now.iter().any(|&g| !g) {
+                    if self.missing_now > 0 {
                         return;
                     }
                     for l in 0..lanes {
@@ -680,6 +728,8 @@ impl MaxPlus {
                         for (g, &any) in self.got_next.iter_mut().zip(&self.edge_any) {
                             *g = !any;
                         }
+                        self.missing_now = self.missing_next;
+                        self.missing_next = self.edges_now.len();
                         self.stage = Stage::Iterate(t + 1);
                     } else {
                         self.stage = Stage::Decode;
@@ -806,23 +856,32 @@ impl MaxPlus {
                 self.shares_got += 1;
             }
             MaxPlusBody::Mu { iteration, values } => {
-                let Some(k) = self.neighbours.iter().position(|&j| j == from) else {
+                let k = self.neighbour_slot[from as usize];
+                if k == usize::MAX {
                     return Err(bad("not a neighbour".into()));
-                };
+                }
                 if self.stage != Stage::Shares && !self.edge_any[k] {
                     return Err(bad("a message over a pair without an active rule".into()));
                 }
                 if values.len() != lanes * ni || values.iter().any(|v| !v.is_finite()) {
                     return Err(bad(format!("a message of {} values for {lanes} lanes of {ni}", values.len())));
                 }
-                let (slot, got) = match self.stage {
-                    Stage::Shares if *iteration == 1 => (&mut self.mu_now[k], &mut self.got_now[k]),
-                    Stage::Iterate(t) if *iteration == t => (&mut self.mu_now[k], &mut self.got_now[k]),
-                    Stage::Iterate(t) if *iteration == t + 1 => (&mut self.mu_next[k], &mut self.got_next[k]),
+                // Before the tables are in, nothing is counted yet (`find_active_edges` counts).
+                let (slot, got, missing) = match self.stage {
+                    Stage::Shares if *iteration == 1 => (&mut self.mu_now[k], &mut self.got_now[k], None),
+                    Stage::Iterate(t) if *iteration == t => {
+                        (&mut self.mu_now[k], &mut self.got_now[k], Some(&mut self.missing_now))
+                    }
+                    Stage::Iterate(t) if *iteration == t + 1 => {
+                        (&mut self.mu_next[k], &mut self.got_next[k], Some(&mut self.missing_next))
+                    }
                     _ => return Err(bad(format!("iteration {iteration} at {:?}", self.stage))),
                 };
                 if std::mem::replace(got, true) {
                     return Err(bad(format!("iteration {iteration} twice")));
+                }
+                if let Some(m) = missing {
+                    *m -= 1;
                 }
                 slot.copy_from_slice(values);
             }
