@@ -165,10 +165,28 @@ impl Topology {
             let members = self.members_of(k as AgentId);
             members.len() <= 1 && members.iter().all(|&m| pos[m as usize] > pos[k] && plans[k].bundle_to == Some(m))
         });
+        // The backward pass: an agent's message carries every action it knows, so my action
+        // need not go to an agent j that hears it from another agent i that gets it from me and
+        // whose action j waits for (i decides after me and before j). With a dense possible
+        // graph this turns the n(n−1)/2 messages of a step into a chain of n−1. (Learning on
+        // the way adds each member's δ to the message to its owner: every message stays.)
+        if !on_the_way {
+            let scope_mask: Vec<u32> = plans.iter().map(|p| mask(&p.scope)).collect();
+            for p in plans.iter_mut() {
+                let to = mask(&p.actions_to);
+                p.actions_to.retain(|&j| to & scope_mask[j as usize] == 0);
+            }
+        }
+        for k in 0..n {
+            for j in plans[k].actions_to.clone() {
+                plans[j as usize].actions_from.push(k as AgentId);
+            }
+        }
         for p in plans.iter_mut() {
             p.local_from.sort();
             p.bundle_from.sort();
             p.actions_to.sort();
+            p.actions_from.sort();
             p.learning_on_the_way = on_the_way;
         }
         Ok(plans)
@@ -186,10 +204,14 @@ pub struct AgentPlan {
     pub bundle_from: Vec<AgentId>,
     /// The next agent in my (possible) scope, which gets my conditional payoff.
     pub bundle_to: Option<AgentId>,
-    /// My possible scope after eliminating me: the agents whose actions I wait for.
+    /// My possible scope after eliminating me: the agents whose actions I need.
     pub scope: Vec<AgentId>,
-    /// Agents whose scope contains me: they get my action.
+    /// Agents that get the actions I know once I have decided: those whose scope contains me,
+    /// less those that hear my action from another of them (see [`Topology::plan`]).
     pub actions_to: Vec<AgentId>,
+    /// Agents whose actions message I wait for (their `actions_to` has me): together they
+    /// know every action of my scope.
+    pub actions_from: Vec<AgentId>,
     /// Whether learning can ride on the elimination messages (the same for every agent): every
     /// owner comes before the other members of its rules in the order and sends its conditional
     /// payoff to the one other member there is. Then contributions travel with the forward pass
@@ -532,7 +554,7 @@ impl Eliminator {
             order: order.to_vec(),
             received_local: vec![None; plan.local_from.len()],
             received_bundle: vec![None; plan.bundle_from.len()],
-            received_actions: vec![false; plan.scope.len()],
+            received_actions: vec![false; plan.actions_from.len()],
             local_to: plan.local_to.clone(),
             local_from: plan.local_from.clone(),
             plan,
@@ -1005,10 +1027,10 @@ impl Eliminator {
         let bad = |what: String| ProtocolError::Malformed { from, what };
         let k = self
             .plan
-            .scope
+            .actions_from
             .iter()
             .position(|&a| a == m.from)
-            .ok_or_else(|| bad(format!("agent {} does not wait for the action of agent {}", self.me, m.from)))?;
+            .ok_or_else(|| bad(format!("agent {} does not wait for the actions of agent {}", self.me, m.from)))?;
         if !matches!(self.state, VeState::Collecting | VeState::Eliminated) {
             return Err(bad(format!("unexpected action for agent {} ({:?})", self.me, self.state)));
         }
@@ -1019,11 +1041,23 @@ impl Eliminator {
             return Err(bad("action sent twice in one step".into()));
         }
         let j = m.from as usize;
+        let n = self.actions.len();
         for (l, joint) in m.lanes.iter().enumerate() {
-            if self.active[l] && joint[j] >= self.actions[j] {
+            if !self.active[l] {
+                continue;
+            }
+            if joint[j] >= self.actions[j] {
                 return Err(bad(format!("lane {l}: action of agent {j} missing or out of range")));
             }
-            self.assignment[l][j] = joint[j];
+            // Every action the sender knows, which I may pass on (see `Topology::plan`).
+            for (a, (&x, known)) in joint.iter().zip(self.assignment[l].iter_mut()).enumerate().take(n) {
+                if x != NO_ACTION {
+                    if x >= self.actions[a] {
+                        return Err(bad(format!("lane {l}: action {x} of agent {a} is out of range")));
+                    }
+                    *known = x;
+                }
+            }
         }
         self.try_decide(out);
         Ok(())
@@ -1074,6 +1108,52 @@ mod tests {
         assert!(err.contains("390625") && err.contains("max-plus"), "{err}");
         // The last agent to be eliminated has nobody left: a table over itself only.
         assert!(Eliminator::new(7, &t, &order).unwrap().check_size(1_000_000).is_ok());
+    }
+
+    #[test]
+    fn the_backward_pass_relays_actions_along_a_chain() {
+        // Every pair of 6 agents coordinates: each agent's scope is every later agent, which
+        // used to get n(n−1)/2 action messages a step; relayed, agent k hears only k + 1.
+        let n = 6u8;
+        let scopes: Vec<Vec<Vec<AgentId>>> =
+            (0..n).map(|i| (i + 1..n).map(|j| vec![i, j]).chain(std::iter::once(vec![i])).collect()).collect();
+        let t = Topology::new(vec![3; n as usize], scopes.clone());
+        let order: Vec<AgentId> = (0..n).collect();
+        let plans = t.plan(&order).unwrap();
+        for (k, p) in plans.iter().enumerate() {
+            let k = k as AgentId;
+            assert_eq!(p.scope, (k + 1..n).collect::<Vec<_>>());
+            assert_eq!(p.actions_to, if k == 0 { vec![] } else { vec![k - 1] }, "agent {k}");
+            assert_eq!(p.actions_from, if k + 1 == n { vec![] } else { vec![k + 1] }, "agent {k}");
+        }
+        // … and the joint action is still the maximiser, on random tables.
+        use rand::SeedableRng;
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for _ in 0..20 {
+            let factors: Vec<Vec<(Vec<AgentId>, Vec<f64>)>> = scopes
+                .iter()
+                .map(|own| {
+                    own.iter()
+                        .map(|s| (s.clone(), (0..3usize.pow(s.len() as u32)).map(|_| rng.random::<f64>()).collect()))
+                        .collect()
+                })
+                .collect();
+            let total = |joint: &[u8]| -> f64 {
+                factors
+                    .iter()
+                    .flatten()
+                    .map(|(s, table)| table[s.iter().fold(0, |i, &a| i * 3 + joint[a as usize] as usize)])
+                    .sum()
+            };
+            let got = one_step(&t, &factors, MAX_ELIMINATION_ENTRIES).unwrap();
+            let best = (0..3usize.pow(n as u32))
+                .map(|x| {
+                    let joint: Vec<u8> = (0..n).map(|a| (x / 3usize.pow((n - 1 - a) as u32) % 3) as u8).collect();
+                    total(&joint)
+                })
+                .fold(f64::NEG_INFINITY, f64::max);
+            assert!((total(&got) - best).abs() < 1e-9, "{got:?}: {} against {best}", total(&got));
+        }
     }
 
     /// Runs one step of VE over `factors` (per agent: the functions it holds) with the plan of
