@@ -1,42 +1,31 @@
 //! The shared vocabulary of scq.
 //!
-//! Everything two of the other crates must agree on lives here and nowhere else: agent and
-//! run ids, the grid geometry and the world's configuration, what a predator observes and how
-//! it is turned into rule features, the messages of the variable-elimination and learning
-//! protocol (each carrying many *lanes*), and the one codec module.
+//! Everything two of the other crates must agree on to talk lives here and nowhere else: run
+//! ids and headers, the messages of the variable-elimination and learning protocol (each
+//! carrying many *lanes*), their fixed layout and the one codec module, the outbox and the
+//! in-process router with the one node shape. The world's types the messages carry (grid,
+//! observations, the world's configuration) come from the `world` crate and are re-exported.
 
 pub mod alloc_count;
 pub mod codec;
-pub mod config;
-pub mod grid;
 pub mod message;
-pub mod observation;
 pub mod outbox;
 pub mod router;
 pub mod wire;
 
-pub use config::{CaptureSupport, ConfigError, PenaltyReplacement, WorldConfig};
-pub use grid::{Action, Grid, Offset, Pos, NUM_ACTIONS};
+// The world's types travel in the messages; they live in the `world` crate and are named here
+// too, so that a node needs one vocabulary.
 pub use message::*;
-pub use observation::{Feature, FeatureVec, Observation, View, FEATURE_SLOTS, NO_VALUE, VIEW_DIRECTIONS};
 pub use outbox::{Outbox, Spare, Spares};
 pub use router::{Flow, Node, RouteError, Router};
-
-/// Largest number of predators (agents) the protocol carries. Fixed so that per-lane records
-/// are plain fixed-size data that can later be sent without serialisation.
-pub const MAX_AGENTS: usize = 16;
-
-/// Largest number of prey in one world (`world.prey`).
-pub const MAX_PREY: usize = 8;
-
-// Sets of agents are handled as bit masks of a `u32` in places (VE's planning and scopes).
-const _: () = assert!(MAX_AGENTS <= 32);
+pub use world::{config, grid, observation};
+pub use world::{
+    Action, AgentId, CaptureSupport, ConfigError, Feature, FeatureVec, Grid, Observation, Offset, PenaltyReplacement,
+    Pos, StartConfig, View, WorldConfig, FEATURE_SLOTS, MAX_AGENTS, MAX_PREY, NO_VALUE, NUM_ACTIONS, VIEW_DIRECTIONS,
+};
 
 /// Version of the message protocol; a message of another version is rejected.
 pub const PROTOCOL_VERSION: u32 = 6;
-
-/// Index of an agent (predator), `0..predators`.
-pub type AgentId = u8;
 
 /// Derives a seed for one purpose (`a`, `b`) from a run seed: splitmix64 of a mix. Portable,
 /// so every process derives the same streams from the same run seed.

@@ -22,7 +22,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::observation::Observation;
-use crate::{AgentId, MAX_AGENTS, PROTOCOL_VERSION};
+use crate::{AgentId, StartConfig, MAX_AGENTS, PROTOCOL_VERSION};
 
 /// "No action" marker in per-lane action arrays.
 pub const NO_ACTION: u8 = u8::MAX;
@@ -526,33 +526,6 @@ pub enum PhaseKind {
         /// Step cap of an episode (a capped episode counts as its cap).
         max_steps: u32,
     },
-}
-
-/// The initial positions of a test episode: prey, then predators.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[repr(C)]
-pub struct StartConfig {
-    /// The prey's cells (first `world.prey` used).
-    pub prey: [crate::grid::Pos; crate::MAX_PREY],
-    /// The predators' cells (first `predators` used).
-    pub predators: [crate::grid::Pos; MAX_AGENTS],
-}
-
-impl StartConfig {
-    /// The start with these prey and predators (the rest of each array at (0, 0)).
-    ///
-    /// # Panics
-    ///
-    /// If there are more than [`crate::MAX_PREY`] prey or [`MAX_AGENTS`] predators.
-    pub fn new(prey: &[crate::grid::Pos], predators: &[crate::grid::Pos]) -> StartConfig {
-        let mut s = StartConfig {
-            prey: [crate::grid::Pos::default(); crate::MAX_PREY],
-            predators: [crate::grid::Pos::default(); MAX_AGENTS],
-        };
-        s.prey[..prey.len()].copy_from_slice(prey);
-        s.predators[..predators.len()].copy_from_slice(predators);
-        s
-    }
 }
 
 /// One lane of a phase.

@@ -47,8 +47,8 @@
 
 use std::fmt;
 
-use protocol::config::MoveOrder;
-use protocol::{
+use crate::config::MoveOrder;
+use crate::{
     Action, CaptureSupport, ConfigError, Grid, Observation, PenaltyReplacement, Pos, StartConfig, WorldConfig,
     MAX_AGENTS, MAX_PREY,
 };
@@ -510,7 +510,7 @@ fn random_free_cell(rng: &mut ChaCha8Rng, grid: Grid, prey: &[Pos], taken: &[Pos
 #[cfg(test)]
 mod tests {
     use super::*;
-    use protocol::Offset;
+    use crate::Offset;
     use std::collections::HashSet;
     use Action::{East, None as Stay, North, South, West};
 
@@ -960,7 +960,7 @@ mod tests {
 
     #[test]
     fn invalid_config_is_an_error() {
-        let c = WorldConfig { predators: protocol::MAX_AGENTS as u8 + 1, ..WorldConfig::default() };
+        let c = WorldConfig { predators: crate::MAX_AGENTS as u8 + 1, ..WorldConfig::default() };
         assert!(matches!(PredatorPrey::try_new(&c, 0), Err(WorldError::Config(_))));
     }
 
