@@ -648,9 +648,8 @@ pub struct ControlMsg {
     pub control: Control,
 }
 
-/// env-server → coordinator during a phase, every [`heartbeat_ms`]: still stepping.
-///
-/// [`heartbeat_ms`]: crate::transport::WaitConfig::heartbeat_ms
+/// env-server → coordinator during a phase, every `ipc.heartbeat_ms` (the transport's
+/// `WaitConfig`): still stepping.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Heartbeat {
     /// Header (the current phase and step).

@@ -165,7 +165,7 @@ impl Message {
 }
 
 impl Message {
-    /// Moves the message out, leaving an empty one in its place (an empty [`Deltas`] with the
+    /// Moves the message out, leaving an empty one in its place (an empty [`Deltas`](crate::message::Deltas) with the
     /// same header, which nothing acts on): how a receiver keeps a message that arrived early
     /// without copying it.
     pub fn take(&mut self) -> Message {
