@@ -74,15 +74,22 @@ impl PairDistances {
         }
     }
 
-    /// Adds one lane for the pairs of the observer `me` only (`offsets[me]` is zero): the
-    /// distances an agent reads when every pair it looks up has it as a member — O(n) a lane
-    /// instead of [`PairDistances::add_lane`]'s O(n²), which with 16 predators was a seventh of
-    /// a step's work. The pairs it writes get exactly `add_lane`'s values.
+    /// Adds one lane for the pairs of the observer `me` only (`offsets[me]` is zero, and every
+    /// offset is centred, as a validated observation's are): the distances an agent reads when
+    /// every pair it looks up has it as a member — O(n) a lane instead of
+    /// [`PairDistances::add_lane`]'s O(n²), which with 16 predators was a seventh of a step's
+    /// work. The pairs it writes get exactly `add_lane`'s values: a centred offset from the
+    /// observer needs no re-centring, its length is the distance (which with 16 predators
+    /// saves most of this loop's work).
     pub fn add_lane_of(&mut self, grid: protocol::Grid, me: AgentId, offsets: &[protocol::Offset]) {
         let a = me as usize;
+        debug_assert!(offsets[a] == protocol::Offset::default() && offsets.iter().all(|&o| grid.is_offset(o)));
         for (b, &ob) in offsets.iter().enumerate() {
             if b != a {
-                self.add_pair(grid, (a, offsets[a]), (b, ob));
+                let d = protocol::Grid::manhattan(ob).min(u16::MAX as u32) as u16;
+                let m = self.0[a][b].min(d);
+                self.0[a][b] = m;
+                self.0[b][a] = m;
             }
         }
     }
@@ -1014,6 +1021,31 @@ mod tests {
             .map(|l| (agents.iter().map(|a| a.greedy(l)).collect(), agents[0].best_payoff(l).unwrap()))
             .collect();
         (results, messages)
+    }
+
+    #[test]
+    fn the_observers_distances_are_those_of_all_pairs() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        for _ in 0..2_000 {
+            let grid = protocol::Grid { width: rng.random_range(3..=64), height: rng.random_range(3..=64) };
+            let n = rng.random_range(2..=protocol::MAX_AGENTS);
+            let me = rng.random_range(0..n);
+            let lanes = rng.random_range(1..=3);
+            let (mut all, mut mine) = (PairDistances::far(), PairDistances::far());
+            for _ in 0..lanes {
+                let cell = |rng: &mut rand_chacha::ChaCha8Rng| protocol::Pos {
+                    x: rng.random_range(0..grid.width),
+                    y: rng.random_range(0..grid.height),
+                };
+                let cells: Vec<protocol::Pos> = (0..n).map(|_| cell(&mut rng)).collect();
+                let offsets: Vec<protocol::Offset> = cells.iter().map(|&c| grid.offset(cells[me], c)).collect();
+                all.add_lane(grid, &offsets);
+                mine.add_lane_of(grid, me as AgentId, &offsets);
+            }
+            for b in 0..n {
+                assert_eq!((mine.0[me][b], mine.0[b][me]), (all.0[me][b], all.0[b][me]), "{grid:?} {me} {b}");
+            }
+        }
     }
 
     #[test]
