@@ -86,10 +86,7 @@ impl PairDistances {
         debug_assert!(offsets[a] == protocol::Offset::default() && offsets.iter().all(|&o| grid.is_offset(o)));
         for (b, &ob) in offsets.iter().enumerate() {
             if b != a {
-                let d = protocol::Grid::manhattan(ob).min(u16::MAX as u32) as u16;
-                let m = self.0[a][b].min(d);
-                self.0[a][b] = m;
-                self.0[b][a] = m;
+                self.keep(a, b, protocol::Grid::manhattan(ob));
             }
         }
     }
@@ -102,8 +99,13 @@ impl PairDistances {
         (a, oa): (usize, protocol::Offset),
         (b, ob): (usize, protocol::Offset),
     ) {
-        let d = protocol::Grid::manhattan(grid.sub(ob, oa)).min(u16::MAX as u32) as u16;
-        let m = self.0[a][b].min(d);
+        self.keep(a, b, protocol::Grid::manhattan(grid.sub(ob, oa)));
+    }
+
+    /// Keeps the lesser of pair (a, b)'s distance so far and `d`, both ways.
+    #[inline]
+    fn keep(&mut self, a: usize, b: usize, d: u32) {
+        let m = self.0[a][b].min(d.min(u16::MAX as u32) as u16);
         self.0[a][b] = m;
         self.0[b][a] = m;
     }
