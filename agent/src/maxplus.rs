@@ -74,6 +74,30 @@ impl PairDistances {
         }
     }
 
+    /// [`PairDistances::add_lane`] for offsets that are centred, as a validated observation's
+    /// are: each axis of a pair's difference is at most a lap away, so its toroidal length is
+    /// `min(|d|, n − |d|)`, without the division re-centring takes. A step's elimination plan
+    /// reads every pair, in every agent, every step.
+    pub fn add_lane_centred(&mut self, grid: protocol::Grid, offsets: &[protocol::Offset]) {
+        debug_assert!(offsets.iter().all(|&o| grid.is_offset(o)));
+        let (w, h) = (grid.width as u32, grid.height as u32);
+        let n = offsets.len().min(protocol::MAX_AGENTS);
+        for a in 0..n {
+            let oa = offsets[a];
+            for b in a + 1..n {
+                let ob = offsets[b];
+                let dx = (oa.dx as i32 - ob.dx as i32).unsigned_abs();
+                let dy = (oa.dy as i32 - ob.dy as i32).unsigned_abs();
+                let d = (dx.min(w - dx) + dy.min(h - dy)).min(u16::MAX as u32) as u16;
+                let row = &mut self.0[a];
+                if d < row[b] {
+                    row[b] = d;
+                    self.0[b][a] = d;
+                }
+            }
+        }
+    }
+
     /// Adds one lane for the pairs of the observer `me` only (`offsets[me]` is zero, and every
     /// offset is centred, as a validated observation's are): the distances an agent reads when
     /// every pair it looks up has it as a member — O(n) a lane instead of
@@ -1026,7 +1050,7 @@ mod tests {
     }
 
     #[test]
-    fn the_observers_distances_are_those_of_all_pairs() {
+    fn the_observers_and_the_centred_distances_are_those_of_all_pairs() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
         for _ in 0..2_000 {
             let grid = protocol::Grid { width: rng.random_range(3..=64), height: rng.random_range(3..=64) };
@@ -1034,6 +1058,7 @@ mod tests {
             let me = rng.random_range(0..n);
             let lanes = rng.random_range(1..=3);
             let (mut all, mut mine) = (PairDistances::far(), PairDistances::far());
+            let mut centred = PairDistances::far();
             for _ in 0..lanes {
                 let cell = |rng: &mut rand_chacha::ChaCha8Rng| protocol::Pos {
                     x: rng.random_range(0..grid.width),
@@ -1043,10 +1068,12 @@ mod tests {
                 let offsets: Vec<protocol::Offset> = cells.iter().map(|&c| grid.offset(cells[me], c)).collect();
                 all.add_lane(grid, &offsets);
                 mine.add_lane_of(grid, me as AgentId, &offsets);
+                centred.add_lane_centred(grid, &offsets);
             }
             for b in 0..n {
                 assert_eq!((mine.0[me][b], mine.0[b][me]), (all.0[me][b], all.0[b][me]), "{grid:?} {me} {b}");
             }
+            assert_eq!(centred.0, all.0, "{grid:?}");
         }
     }
 

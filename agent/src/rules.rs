@@ -707,7 +707,12 @@ impl CompiledRules {
                         batch.values.resize(off + len, 0.0);
                         let mut s = [0; protocol::MAX_AGENTS];
                         s[..scope.len as usize].copy_from_slice(scope.as_slice());
-                        batch.factors.push(protocol::FactorHeader { scope: s, len: scope.len, offset: off as u32 });
+                        batch.factors.push(protocol::FactorHeader {
+                            scope: s,
+                            len: scope.len,
+                            origin: protocol::NO_ORIGIN,
+                            offset: off as u32,
+                        });
                         slot[g.scope as usize] = off as u32;
                         scratch.touched.push(g.scope);
                         off

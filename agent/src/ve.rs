@@ -21,12 +21,13 @@
 
 use protocol::{
     AgentId, Assignment, Endpoint, Envelope, FactorBatch, FactorRound, Factors, Header, Message, Outbox, ProtocolError,
-    MAX_AGENTS, NO_ACTION,
+    MAX_AGENTS, NO_ACTION, NO_ORIGIN,
 };
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use smallvec::SmallVec;
 
+use crate::maxplus::PairDistances;
 use crate::rules::Scope;
 
 /// The static shape of the coordination problem: action counts and the member sets of every
@@ -108,35 +109,92 @@ impl Topology {
         if order.len() != n {
             return Err(format!("elimination order {order:?} is not a permutation of 0..{n}"));
         }
-        let mut pos = vec![0usize; n];
+        let mut scratch = PlanScratch::default();
+        let sets = self.scopes.iter().enumerate().flat_map(|(k, scopes)| scopes.iter().map(move |s| (k, mask(s))));
+        self.plan_into(order, sets, None, &mut scratch);
+        Ok(scratch.plans)
+    }
+
+    /// The plan of one step (or of any subset of the rules): as [`Topology::plan`], but only
+    /// over the member sets in `sets` (pairs of an owner and a member set, a bit per agent) —
+    /// those that can hold somewhere in this step — so that agents that do not coordinate in
+    /// it exchange nothing and a conditional payoff goes to the agent that eliminates it, not
+    /// along a chain planned for every state at once. `order` must be a valid order (see
+    /// [`Topology::plan`]); learning on the way is taken as `on_the_way` (decided once, from
+    /// the whole plan). Writes `scratch.plans`; allocates nothing once the buffers are warm.
+    pub fn plan_step(
+        &self,
+        order: &[AgentId],
+        sets: impl IntoIterator<Item = (usize, u32)>,
+        on_the_way: bool,
+        scratch: &mut PlanScratch,
+    ) {
+        self.plan_into(order, sets, Some(on_the_way), scratch);
+    }
+
+    /// The planning of [`Topology::plan`] and [`Topology::plan_step`]: symbolic elimination of
+    /// `sets`; `on_the_way` `None` decides learning on the way here.
+    fn plan_into(
+        &self,
+        order: &[AgentId],
+        sets: impl IntoIterator<Item = (usize, u32)>,
+        on_the_way: Option<bool>,
+        scratch: &mut PlanScratch,
+    ) {
+        let n = self.agents();
+        let PlanScratch { pos, held, plans, forwards } = scratch;
+        pos.clear();
+        pos.resize(n, 0);
         for (p, &a) in order.iter().enumerate() {
             pos[a as usize] = p;
         }
-        let mask = |s: &[AgentId]| s.iter().fold(0u32, |m, &a| m | 1 << a);
-        let first = |m: u32| (0..n).filter(|&a| m & (1 << a) != 0).min_by_key(|&a| pos[a]);
-        let mut plans = vec![AgentPlan::default(); n];
-        let mut held: Vec<Vec<u32>> = vec![Vec::new(); n];
-        for k in 0..n {
-            for s in &self.scopes[k] {
-                let m = mask(s);
-                let Some(f) = first(m) else { continue };
-                if pos[f] < pos[k] {
-                    if !plans[k].local_to.contains(&(f as AgentId)) {
-                        plans[k].local_to.push(f as AgentId);
-                        plans[f].local_from.push(k as AgentId);
-                    }
-                    held[f].push(m);
-                } else {
-                    held[k].push(m);
+        let pos = &pos[..];
+        // Member sets are masks over positions in the order, so that a set's first member is
+        // its lowest bit (this runs every step, in every agent).
+        let first = |m: u32| order[m.trailing_zeros() as usize] as usize;
+        let agents_of = |mut m: u32| {
+            let mut agents = 0u32;
+            while m != 0 {
+                agents |= 1 << order[m.trailing_zeros() as usize];
+                m &= m - 1;
+            }
+            agents
+        };
+        plans.resize_with(n, AgentPlan::default);
+        for p in plans.iter_mut() {
+            p.clear();
+        }
+        held.resize_with(n, Vec::new);
+        for h in held.iter_mut() {
+            h.clear();
+        }
+        for (k, set) in sets {
+            let mut m = 0u32;
+            let mut agents = set;
+            while agents != 0 {
+                m |= 1 << pos[agents.trailing_zeros() as usize];
+                agents &= agents - 1;
+            }
+            if m == 0 {
+                continue;
+            }
+            let f = first(m);
+            if pos[f] < pos[k] {
+                if !plans[k].local_to.contains(&(f as AgentId)) {
+                    plans[k].local_to.push(f as AgentId);
+                    plans[f].local_from.push(k as AgentId);
                 }
+                held[f].push(m);
+            } else {
+                held[k].push(m);
             }
         }
-        for &k in order {
+        for (p, &k) in order.iter().enumerate() {
             let k = k as usize;
-            let me = 1u32 << k;
+            let me = 1u32 << p;
             let mut scope = 0u32;
             let mut outgoing = 0u32;
-            let mut forwards = Vec::new();
+            forwards.clear();
             for &m in &held[k] {
                 if m & me != 0 {
                     scope |= m;
@@ -146,24 +204,29 @@ impl Topology {
                 }
             }
             scope &= !me;
-            plans[k].scope = (0..n as AgentId).filter(|&a| scope & (1 << a) != 0).collect();
             if scope != 0 {
                 forwards.push(scope);
                 outgoing |= scope;
             }
-            if let Some(t) = first(outgoing) {
+            if outgoing != 0 {
+                let t = first(outgoing);
                 plans[k].bundle_to = Some(t as AgentId);
                 plans[t].bundle_from.push(k as AgentId);
-                let moved = std::mem::take(&mut forwards);
-                held[t].extend(moved);
+                held[t].extend_from_slice(forwards);
             }
-            for &j in &plans[k].scope.clone() {
-                plans[j as usize].actions_to.push(k as AgentId);
+            let mut scope_agents = agents_of(scope);
+            while scope_agents != 0 {
+                let j = scope_agents.trailing_zeros() as usize;
+                plans[k].scope.push(j as AgentId);
+                plans[j].actions_to.push(k as AgentId);
+                scope_agents &= scope_agents - 1;
             }
         }
-        let on_the_way = (0..n).all(|k| {
-            let members = self.members_of(k as AgentId);
-            members.len() <= 1 && members.iter().all(|&m| pos[m as usize] > pos[k] && plans[k].bundle_to == Some(m))
+        let on_the_way = on_the_way.unwrap_or_else(|| {
+            (0..n).all(|k| {
+                let members = self.members_of(k as AgentId);
+                members.len() <= 1 && members.iter().all(|&m| pos[m as usize] > pos[k] && plans[k].bundle_to == Some(m))
+            })
         });
         // The backward pass: an agent's message carries every action it knows, so my action
         // need not go to an agent j that hears it from another agent i that gets it from me and
@@ -171,26 +234,51 @@ impl Topology {
         // graph this turns the n(n−1)/2 messages of a step into a chain of n−1. (Learning on
         // the way adds each member's δ to the message to its owner: every message stays.)
         if !on_the_way {
-            let scope_mask: Vec<u32> = plans.iter().map(|p| mask(&p.scope)).collect();
+            forwards.clear();
+            forwards.extend(plans.iter().map(|p| mask(&p.scope)));
             for p in plans.iter_mut() {
                 let to = mask(&p.actions_to);
-                p.actions_to.retain(|&j| to & scope_mask[j as usize] == 0);
+                p.actions_to.retain(|&j| to & forwards[j as usize] == 0);
             }
         }
         for k in 0..n {
-            for j in plans[k].actions_to.clone() {
+            for i in 0..plans[k].actions_to.len() {
+                let j = plans[k].actions_to[i];
                 plans[j as usize].actions_from.push(k as AgentId);
             }
         }
         for p in plans.iter_mut() {
-            p.local_from.sort();
-            p.bundle_from.sort();
-            p.actions_to.sort();
-            p.actions_from.sort();
+            p.local_from.sort_unstable();
+            p.bundle_from.sort_unstable();
+            p.actions_to.sort_unstable();
+            p.actions_from.sort_unstable();
             p.learning_on_the_way = on_the_way;
         }
-        Ok(plans)
     }
+}
+
+/// A payoff function: its scope and its table.
+type Payoff<'a> = (&'a [AgentId], &'a [f64]);
+
+/// A set of agents as a bit per agent.
+fn mask(s: &[AgentId]) -> u32 {
+    s.iter().fold(0u32, |m, &a| m | 1 << a)
+}
+
+/// The topology's member sets as a step's plan reads them (see [`Eliminator::plan_step`]):
+/// (owner, members as a bit per agent, and for a pair whose rules hold only within a
+/// distance, the pair and that reach; `u32::MAX`: the set can hold anywhere).
+type StepSet = (usize, u32, (AgentId, AgentId, u32));
+
+/// Buffers for planning, kept from step to step so that planning every step allocates
+/// nothing once they are warm (see [`Topology::plan_step`]).
+#[derive(Clone, Debug, Default)]
+pub struct PlanScratch {
+    pos: Vec<usize>,
+    held: Vec<Vec<u32>>,
+    /// Every agent's part of the last plan made.
+    pub plans: Vec<AgentPlan>,
+    forwards: Vec<u32>,
 }
 
 /// One agent's part of the elimination plan.
@@ -225,6 +313,28 @@ pub struct AgentPlan {
 pub const MAX_ELIMINATION_ENTRIES: u64 = 1 << 27;
 
 impl AgentPlan {
+    /// Empties the plan, keeping its buffers.
+    fn clear(&mut self) {
+        self.local_to.clear();
+        self.local_from.clear();
+        self.bundle_from.clear();
+        self.bundle_to = None;
+        self.scope.clear();
+        self.actions_to.clear();
+        self.actions_from.clear();
+        self.learning_on_the_way = false;
+    }
+
+    /// Whether the plan exchanges nothing: no rule of mine is shared and none of others has me.
+    fn exchanges_nothing(&self) -> bool {
+        self.local_to.is_empty()
+            && self.local_from.is_empty()
+            && self.bundle_from.is_empty()
+            && self.bundle_to.is_none()
+            && self.scope.is_empty()
+            && self.actions_to.is_empty()
+    }
+
     /// Entries of the table agent `me` maximises over when it eliminates itself, per lane: its
     /// possible scope and itself.
     pub fn table_entries(&self, me: AgentId, actions: &[u8]) -> u64 {
@@ -535,19 +645,29 @@ pub struct Eliminator {
     refusal: Option<String>,
     /// The most table entries a step may build (all lanes together).
     max_entries: u64,
+    /// Buffers for the plan of each step (see [`Eliminator::plan_step`]).
+    planning: PlanScratch,
+    /// Every member set of the topology, as a step's plan reads them (built at the first).
+    step_sets: Vec<StepSet>,
+    /// Each agent's position in the order.
+    pos: Vec<u8>,
 }
 
 impl Eliminator {
     /// An eliminator for agent `me` with elimination `order` (a permutation of all agents).
     pub fn new(me: AgentId, topology: &Topology, order: &[AgentId]) -> Result<Eliminator, String> {
         let plan = topology.plan(order)?.swap_remove(me as usize);
-        let alone = plan.local_to.is_empty()
-            && plan.local_from.is_empty()
-            && plan.bundle_from.is_empty()
-            && plan.bundle_to.is_none()
-            && plan.scope.is_empty()
-            && plan.actions_to.is_empty();
+        let alone = plan.exchanges_nothing();
         Ok(Eliminator {
+            planning: PlanScratch::default(),
+            step_sets: Vec::new(),
+            pos: {
+                let mut pos = vec![0u8; order.len()];
+                for (p, &a) in order.iter().enumerate() {
+                    pos[a as usize] = p as u8;
+                }
+                pos
+            },
             alone,
             me,
             actions: topology.actions.clone(),
@@ -608,6 +728,52 @@ impl Eliminator {
             ));
         }
         Ok(())
+    }
+
+    /// Plans the next step over the member sets that can hold in it — those of more than two
+    /// agents, and the pairs within their reach of each other in some lane of `distances` —
+    /// instead of every possible one (see [`Topology::plan_step`]); every agent plans the step
+    /// from the same distances, so all make the same plan. Called before
+    /// [`Eliminator::start`], with the topology this eliminator was made with. Learning on the
+    /// way stays as planned for the phase.
+    pub fn plan_step(&mut self, topology: &Topology, distances: &PairDistances, out: &mut Outbox) {
+        self.recycle_received(out);
+        if self.step_sets.is_empty() {
+            for (k, scopes) in topology.scopes.iter().enumerate() {
+                for (i, scope) in scopes.iter().enumerate() {
+                    let reach = topology.reach_of(k, i);
+                    let pair = match scope.as_slice() {
+                        &[a, b] => (a, b, reach),
+                        _ => (0, 0, u32::MAX),
+                    };
+                    self.step_sets.push((k, mask(scope), pair));
+                }
+            }
+        }
+        let sets = self.step_sets.iter().filter(|(_, _, (a, b, reach))| distances.pair_within(*a, *b, *reach));
+        topology.plan_step(
+            &self.order,
+            sets.map(|&(k, m, _)| (k, m)),
+            self.plan.learning_on_the_way,
+            &mut self.planning,
+        );
+        let Some(plan) = self.planning.plans.get(self.me as usize) else { return };
+        self.plan.clone_from(plan);
+        self.local_to.clone_from(&plan.local_to);
+        self.local_from.clone_from(&plan.local_from);
+        self.received_local.resize(plan.local_from.len(), None);
+        self.received_bundle.resize(plan.bundle_from.len(), None);
+        self.received_actions.resize(plan.actions_from.len(), false);
+        self.alone = plan.exchanges_nothing();
+    }
+
+    /// Gives the payoffs received in the last step back to `out.spares`.
+    fn recycle_received(&mut self, out: &mut Outbox) {
+        for r in self.received_local.iter_mut().chain(self.received_bundle.iter_mut()) {
+            if let Some(b) = r.take() {
+                out.spares.give(b);
+            }
+        }
     }
 
     /// This agent's part of the message plan.
@@ -674,11 +840,7 @@ impl Eliminator {
         self.assignment.resize(lanes, [NO_ACTION; MAX_AGENTS]);
         self.payoff.clear();
         self.payoff.resize(lanes, 0.0);
-        for r in self.received_local.iter_mut().chain(self.received_bundle.iter_mut()) {
-            if let Some(b) = r.take() {
-                out.spares.give(b);
-            }
-        }
+        self.recycle_received(out);
         for r in self.received_actions.iter_mut() {
             *r = false;
         }
@@ -806,14 +968,18 @@ impl Eliminator {
             }
             let mut constant = self.own.constants[l];
             let mut mine: SmallVec<[(&[AgentId], &[f64]); 16]> = SmallVec::new();
+            // The conditional payoffs sent to me, with the position of their origin: they are
+            // summed in that order, whatever path they took (the order a chain delivers them in).
+            let mut sent: SmallVec<[(u8, Payoff<'_>); 16]> = SmallVec::new();
+            let n_local = self.received_local.len();
             let sources = std::iter::once(&self.own)
                 .chain(self.received_local.iter().flatten())
                 .chain(self.received_bundle.iter().flatten());
-            for batch in sources {
+            for (i, batch) in sources.enumerate() {
                 if batch.lanes() == 0 {
                     continue;
                 }
-                if !std::ptr::eq(batch, &self.own) {
+                if i > 0 {
                     constant += batch.constants[l];
                 }
                 for h in batch.lane(l) {
@@ -821,14 +987,23 @@ impl Eliminator {
                     let len: usize = scope.iter().map(|&a| self.actions[a as usize] as usize).product();
                     let table = batch.table(h, len);
                     if scope.contains(&self.me) {
-                        mine.push((scope, table));
+                        if i > n_local {
+                            let at = self.pos.get(h.origin as usize).copied().unwrap_or(u8::MAX);
+                            // Insertion keeps equal origins in the order they came.
+                            let k = sent.iter().rposition(|e| e.0 <= at).map_or(0, |k| k + 1);
+                            sent.insert(k, (at, (scope, table)));
+                        } else {
+                            mine.push((scope, table));
+                        }
                     } else if scope.is_empty() {
                         constant += table[0];
                     } else {
-                        forward.push(scope, table);
+                        let origin = if h.origin == NO_ORIGIN { self.me } else { h.origin };
+                        forward.push_from(origin, scope, table);
                     }
                 }
             }
+            mine.extend(sent.into_iter().map(|(_, payoff)| payoff));
             self.scratch_values.clear();
             let rest = match self.ties.of_lane(l) {
                 Some(stream) => {
@@ -847,7 +1022,7 @@ impl Eliminator {
             if rest.len == 0 {
                 constant += self.scratch_values[0];
             } else {
-                forward.push(rest.as_slice(), &self.scratch_values);
+                forward.push_from(self.me, rest.as_slice(), &self.scratch_values);
             }
             forward.end_lane(constant);
             // A constant goes along with the conditional payoff; where none is sent, it stays.
@@ -873,6 +1048,14 @@ impl Eliminator {
                 out.push(env);
             }
         } else {
+            if !forward.factors.is_empty() {
+                // A plan that holds every factor's scope never gets here (see `plan_step`).
+                self.refusal = Some(format!(
+                    "phase {} step {}: agent {} holds conditional payoffs over other agents, but its plan for \
+                     this step sends none: the step's plan left out a member set that holds",
+                    self.header.phase, self.header.step, self.me
+                ));
+            }
             out.spares.give(forward);
         }
         self.try_decide(out);
@@ -1154,6 +1337,105 @@ mod tests {
                 .fold(f64::NEG_INFINITY, f64::max);
             assert!((total(&got) - best).abs() < 1e-9, "{got:?}: {} against {best}", total(&got));
         }
+    }
+
+    /// [`one_step`] with every agent planning the step over the pairs within reach in
+    /// `distances` (`None`: the plan made once): the joint action and the messages sent.
+    fn one_planned_step(
+        topology: &Topology,
+        factors: &[Vec<(Vec<AgentId>, Vec<f64>)>],
+        distances: Option<&PairDistances>,
+    ) -> (Vec<u8>, Vec<Vec<u8>>, usize) {
+        let n = topology.agents();
+        let order: Vec<AgentId> = (0..n as AgentId).collect();
+        let mut elim: Vec<Eliminator> =
+            (0..n).map(|k| Eliminator::new(k as AgentId, topology, &order).unwrap()).collect();
+        let mut router = protocol::Router::new();
+        for (k, e) in elim.iter_mut().enumerate() {
+            if let Some(d) = distances {
+                e.plan_step(topology, d, &mut router.outbox);
+            }
+            let batch = e.local_mut();
+            for (scope, table) in &factors[k] {
+                batch.push(scope, table);
+            }
+            batch.end_lane(0.0);
+            e.start(Header::new(0, 0, 0), &[true], &mut router.outbox);
+            assert_eq!(e.take_refusal(), None);
+        }
+        let mut messages = 0;
+        router
+            .run_until_quiet(|env, out| {
+                messages += 1;
+                let Endpoint::Agent(to) = env.to else { return Err("message to a non-agent".to_string()) };
+                let e = &mut elim[to as usize];
+                match &mut env.msg {
+                    Message::Factors(m) => e.on_factors(m, out).map_err(|e| e.to_string())?,
+                    Message::Assignment(m) => e.on_assignment(m, out).map_err(|e| e.to_string())?,
+                    _ => return Err("unexpected message".into()),
+                }
+                e.take_refusal().map_or(Ok(()), Err)
+            })
+            .unwrap();
+        // Every agent's conditional strategy: its best action in each row of its table.
+        let strategies = elim.iter().map(|e| e.strategy(0).1.to_vec()).collect();
+        (elim.iter().map(|e| e.greedy(0)).collect(), strategies, messages)
+    }
+
+    #[test]
+    fn a_step_planned_over_its_own_graph_gives_the_same_actions_with_fewer_messages() {
+        use rand::SeedableRng;
+        let mut rng = ChaCha8Rng::seed_from_u64(23);
+        let grid = protocol::Grid { width: 9, height: 9 };
+        const STEPS: usize = 2_000;
+        let (mut fewer, mut planned_once, mut per_step) = (0, 0, 0);
+        for _ in 0..STEPS {
+            // Each agent owns its own table and pairs with some later agents, within a reach.
+            let n = rng.random_range(3..=8usize);
+            let mut scopes = vec![Vec::new(); n];
+            let mut reach = vec![Vec::new(); n];
+            for k in 0..n {
+                scopes[k].push(vec![k as AgentId]);
+                reach[k].push(u32::MAX);
+                for j in k + 1..n {
+                    if rng.random_bool(0.6) {
+                        scopes[k].push(vec![k as AgentId, j as AgentId]);
+                        reach[k].push(rng.random_range(1..=4));
+                    }
+                }
+            }
+            let topology = Topology::with_reach(vec![3; n], scopes.clone(), reach.clone()).unwrap();
+            let cells: Vec<protocol::Pos> = (0..n)
+                .map(|_| protocol::Pos { x: rng.random_range(0..grid.width), y: rng.random_range(0..grid.height) })
+                .collect();
+            let offsets: Vec<protocol::Offset> = cells.iter().map(|&c| grid.offset(cells[0], c)).collect();
+            let mut distances = PairDistances::far();
+            distances.add_lane_centred(grid, &offsets);
+            // The rules of a pair beyond its reach do not hold: no payoff over it; within it,
+            // some hold (then payoffs are relayed past agents they do not involve). Tables of
+            // tenths, so that equal payoffs summed in another order could differ in the last bit.
+            let mut factors: Vec<Vec<(Vec<AgentId>, Vec<f64>)>> = vec![Vec::new(); n];
+            for k in 0..n {
+                for (s, &r) in scopes[k].iter().zip(&reach[k]) {
+                    if s.len() == 1 || (distances.pair_within(s[0], s[1], r) && rng.random_bool(0.6)) {
+                        let table = (0..3usize.pow(s.len() as u32)).map(|_| rng.random_range(1..=3) as f64 / 10.0);
+                        factors[k].push((s.clone(), table.collect()));
+                    }
+                }
+            }
+            let (once, strategies_once, m_once) = one_planned_step(&topology, &factors, None);
+            let (step, strategies_step, m_step) = one_planned_step(&topology, &factors, Some(&distances));
+            assert_eq!(once, step, "{scopes:?} {reach:?} {cells:?}");
+            // The same sums in the same order: the same best action in every row, ties included.
+            assert_eq!(strategies_once, strategies_step, "{scopes:?} {reach:?} {cells:?}");
+            assert!(m_step <= m_once, "{m_step} messages per step's graph against {m_once}");
+            fewer += usize::from(m_step < m_once);
+            (planned_once, per_step) = (planned_once + m_once, per_step + m_step);
+        }
+        assert!(
+            fewer > STEPS / 3,
+            "fewer messages in only {fewer} of {STEPS} steps ({per_step} against {planned_once})"
+        );
     }
 
     /// Runs one step of VE over `factors` (per agent: the functions it holds) with the plan of

@@ -298,9 +298,17 @@ pub struct FactorHeader {
     pub scope: [AgentId; MAX_AGENTS],
     /// Number of agents in the scope.
     pub len: u8,
+    /// The agent whose elimination made this payoff function (or that sent it on from its own
+    /// rules), [`NO_ORIGIN`] for a conditioned rule table. A receiver sums the payoffs it is
+    /// sent in the order of their origins, so that the sum does not depend on the path they
+    /// took (see `agent::ve`).
+    pub origin: AgentId,
     /// Offset of the table in `values`.
     pub offset: u32,
 }
+
+/// [`FactorHeader::origin`] of a payoff function no elimination made.
+pub const NO_ORIGIN: AgentId = AgentId::MAX;
 
 impl FactorHeader {
     /// The scope's agents.
@@ -352,11 +360,16 @@ impl FactorBatch {
         &self.values[h.offset as usize..h.offset as usize + len]
     }
 
-    /// Appends a factor to the lane being built.
+    /// Appends a factor no elimination made ([`NO_ORIGIN`]) to the lane being built.
     pub fn push(&mut self, scope: &[AgentId], table: &[f64]) {
+        self.push_from(NO_ORIGIN, scope, table);
+    }
+
+    /// Appends a factor made by `origin`'s elimination to the lane being built.
+    pub fn push_from(&mut self, origin: AgentId, scope: &[AgentId], table: &[f64]) {
         let mut s = [0; MAX_AGENTS];
         s[..scope.len()].copy_from_slice(scope);
-        self.factors.push(FactorHeader { scope: s, len: scope.len() as u8, offset: self.values.len() as u32 });
+        self.factors.push(FactorHeader { scope: s, len: scope.len() as u8, origin, offset: self.values.len() as u32 });
         self.values.extend_from_slice(table);
     }
 
@@ -381,6 +394,9 @@ impl FactorBatch {
             let scope = h.agents();
             if scope.windows(2).any(|w| w[0] >= w[1]) {
                 return Err("factor scope is not ascending".into());
+            }
+            if h.origin != NO_ORIGIN && h.origin as usize >= actions.len() {
+                return Err(format!("factor made by unknown agent {}", h.origin));
             }
             let mut len = 1usize;
             for &a in scope {

@@ -147,10 +147,11 @@ impl Wire for LaneContribution {
 }
 
 impl Wire for FactorHeader {
-    const SIZE: usize = MAX_AGENTS + 1 + 4;
+    const SIZE: usize = MAX_AGENTS + 2 + 4;
     fn put(&self, out: &mut Vec<u8>) {
         out.extend_from_slice(&self.scope);
         out.push(self.len);
+        out.push(self.origin);
         self.offset.put(out);
     }
     fn get(b: &[u8]) -> Result<Self, String> {
@@ -158,7 +159,12 @@ impl Wire for FactorHeader {
         if len as usize > MAX_AGENTS {
             return Err(format!("factor scope of {len} agents, at most {MAX_AGENTS} exist"));
         }
-        Ok(FactorHeader { scope: <[u8; MAX_AGENTS]>::get(b)?, len, offset: u32::get(&b[MAX_AGENTS + 1..])? })
+        Ok(FactorHeader {
+            scope: <[u8; MAX_AGENTS]>::get(b)?,
+            len,
+            origin: b[MAX_AGENTS + 1],
+            offset: u32::get(&b[MAX_AGENTS + 2..])?,
+        })
     }
 }
 

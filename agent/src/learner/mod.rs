@@ -235,6 +235,9 @@ pub struct Agent {
     strategy_sent: bool,
     /// Whether to send strategies at all (see [`Agent::set_strategies`]).
     strategies: bool,
+    /// Whether VE plans every step over its own coordination graph (see
+    /// [`Agent::set_step_plans`]).
+    step_plans: bool,
 }
 
 impl Agent {
@@ -372,6 +375,7 @@ impl Agent {
             explored: false,
             strategy_sent: false,
             strategies: false,
+            step_plans: false,
         })
     }
 
@@ -382,6 +386,18 @@ impl Agent {
     /// strategy only work, so it is off by default. The results are the same bits either way.
     pub fn set_strategies(&mut self, on: bool) {
         self.strategies = on;
+    }
+
+    /// With `on`, VE plans every step over the member sets within reach in it (see
+    /// [`Eliminator::plan_step`]) instead of once over every possible one: agents that do not
+    /// coordinate in a step exchange nothing, and a conditional payoff goes to the agent that
+    /// eliminates it instead of along a chain through every agent. Worth it between
+    /// processes, where every hop is a wake-up (16 predators: a step round about 1.7× faster);
+    /// in one process a hop costs nothing, while planning costs every agent O(n²) every step
+    /// (16 predators: 63% more instructions), so it is off by default. The results are the
+    /// same bits either way: a receiver sums payoffs in the order of their origins.
+    pub fn set_step_plans(&mut self, on: bool) {
+        self.step_plans = on;
     }
 
     /// This agent's id.
@@ -761,15 +777,13 @@ impl Agent {
                 self.acting.clear();
                 self.acting.extend(m.lanes.iter().map(|lo| lo.act));
                 if self.acting.iter().any(|&a| a) {
-                    if let Some(e) = self.elim.as_mut() {
-                        e.set_step_lanes(&self.lane_ids);
-                        e.start(self.header, &self.acting, out);
-                        if let Some(why) = e.take_refusal() {
-                            return Err(AgentError::Config(why));
-                        }
-                    }
                     let rounds = self.training() && !self.on_the_way;
-                    let distances = if self.bounded_reach && (self.maxplus.is_some() || rounds) {
+                    // VE plans each step over the member sets within reach in it, unless
+                    // learning rides on a plan made once for the phase.
+                    let step_plan = self.step_plans
+                        && self.bounded_reach
+                        && self.elim.as_ref().is_some_and(|e| !e.plan().learning_on_the_way);
+                    let distances = if self.bounded_reach && (self.maxplus.is_some() || rounds || step_plan) {
                         // Every agent places every predator in every lane, so all compute the
                         // same step graph.
                         *self.pair_distances = crate::maxplus::PairDistances::far();
@@ -778,16 +792,27 @@ impl Agent {
                         for lo in m.lanes.iter().filter(|lo| lo.act) {
                             offsets[..n].copy_from_slice(&lo.obs.others[..n]);
                             offsets[self.me as usize] = protocol::Offset::default();
-                            if self.distances_of_me_only {
+                            // A step's plan needs every pair; otherwise my own pairs will do.
+                            if self.distances_of_me_only && !step_plan {
                                 self.pair_distances.add_lane_of(grid, self.me, &offsets[..n]);
                             } else {
-                                self.pair_distances.add_lane(grid, &offsets[..n]);
+                                self.pair_distances.add_lane_centred(grid, &offsets[..n]);
                             }
                         }
                         Some(&*self.pair_distances)
                     } else {
                         None
                     };
+                    if let Some(e) = self.elim.as_mut() {
+                        if let (true, Some(d)) = (step_plan, distances) {
+                            e.plan_step(&self.topology, d, out);
+                        }
+                        e.set_step_lanes(&self.lane_ids);
+                        e.start(self.header, &self.acting, out);
+                        if let Some(why) = e.take_refusal() {
+                            return Err(AgentError::Config(why));
+                        }
+                    }
                     let distances = distances.filter(|_| self.maxplus.is_some());
                     if let Some(m) = self.maxplus.as_mut() {
                         m.set_step_lanes(&self.lane_ids);
