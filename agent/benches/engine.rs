@@ -7,7 +7,8 @@ use std::hint::black_box;
 use agent::generators::{paper_rules, Method, RuleConfig};
 use agent::rules::{CompiledRules, ConditionScratch, NO_BUCKET};
 use agent::ve::{eliminate, LowestAction};
-use protocol::{FactorBatch, Observation, Offset, WorldConfig};
+use protocol::FactorBatch;
+use world::{Observation, Offset, WorldConfig};
 
 fn scq_rules(me: u8) -> CompiledRules {
     let world = WorldConfig::default();

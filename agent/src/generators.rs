@@ -10,8 +10,8 @@
 //! Joint rules of a pair are owned by its lower-numbered predator; with more than two
 //! predators `scq` has them for every pair.
 
-use protocol::{AgentId, Feature, Grid, Observation, Offset, View, WorldConfig, NUM_ACTIONS};
 use serde::{Deserialize, Serialize};
+use world::{AgentId, Feature, Grid, Observation, Offset, View, WorldConfig, NUM_ACTIONS};
 
 use crate::rules::{RuleSet, ValueRule};
 

@@ -10,7 +10,7 @@
 //! lowest-numbered adjacent one moves in while the other adjacent ones stay (so a move onto the
 //! prey is always supported). Under the default move order it is never penalised.
 
-use protocol::{Action, Grid, Observation, Pos, MAX_AGENTS, NUM_ACTIONS};
+use world::{Action, Grid, Observation, Pos, MAX_AGENTS, NUM_ACTIONS};
 
 /// Shortest-path distances to `target` avoiding `blocked` cells (`u32::MAX`: unreachable).
 fn distances_to(grid: Grid, target: Pos, blocked: &[Pos]) -> Vec<u32> {
@@ -63,7 +63,7 @@ fn hunting_groups(grid: Grid, pos: &[Pos], prey: &[Pos]) -> [usize; MAX_AGENTS] 
 
 /// The joint manual action for the state seen in `obs`; entry `i` is predator i's action.
 ///
-/// The predators are split into hunting groups, one per prey ([`hunting_groups`]; with one
+/// The predators are split into hunting groups, one per prey (`hunting_groups`; with one
 /// prey, all of them). In each group: when two members are adjacent to their prey, the
 /// lowest-numbered adjacent one moves in and the rest of the group stays (a supported
 /// capture). Otherwise the prey's free neighbour cells are assigned to the members (the

@@ -36,10 +36,9 @@
 //! Each agent holds only its own rules: the owner of a function over two agents shares its
 //! conditioned table with the other one, never its rules.
 
-use protocol::{
-    AgentId, Endpoint, FactorBatch, Header, MaxPlusBody, MaxPlusMsg, Message, Outbox, ProtocolError, NO_ACTION,
-};
+use protocol::{Endpoint, FactorBatch, Header, MaxPlusBody, MaxPlusMsg, Message, Outbox, ProtocolError, NO_ACTION};
 use rand_chacha::ChaCha8Rng;
+use world::AgentId;
 
 use crate::ve::{BestAction, LowestAction, TieBreak, TieStreams, Topology};
 
@@ -51,22 +50,22 @@ pub const MAX_ITERATIONS: u32 = 100_000;
 /// can have a rule that holds in some lane, so that only those exchange tables and histories.
 /// Every agent computes the same from its own observations (which place every predator).
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct PairDistances(pub [[u16; protocol::MAX_AGENTS]; protocol::MAX_AGENTS]);
+pub struct PairDistances(pub [[u16; world::MAX_AGENTS]; world::MAX_AGENTS]);
 
 impl PairDistances {
     /// Everyone infinitely far apart (before the lanes are added).
     pub fn far() -> PairDistances {
-        PairDistances([[u16::MAX; protocol::MAX_AGENTS]; protocol::MAX_AGENTS])
+        PairDistances([[u16::MAX; world::MAX_AGENTS]; world::MAX_AGENTS])
     }
 
     /// Everyone on one cell: every pair within any reach (when nothing is known).
     pub fn near() -> PairDistances {
-        PairDistances([[0; protocol::MAX_AGENTS]; protocol::MAX_AGENTS])
+        PairDistances([[0; world::MAX_AGENTS]; world::MAX_AGENTS])
     }
 
     /// Adds one lane: the agents' offsets from one observer (`offsets[a]`, the observer's own
     /// being zero) on `grid`.
-    pub fn add_lane(&mut self, grid: protocol::Grid, offsets: &[protocol::Offset]) {
+    pub fn add_lane(&mut self, grid: world::Grid, offsets: &[world::Offset]) {
         for (a, &oa) in offsets.iter().enumerate() {
             for (b, &ob) in offsets.iter().enumerate().skip(a + 1) {
                 self.add_pair(grid, (a, oa), (b, ob));
@@ -78,10 +77,10 @@ impl PairDistances {
     /// are: each axis of a pair's difference is at most a lap away, so its toroidal length is
     /// `min(|d|, n − |d|)`, without the division re-centring takes. A step's elimination plan
     /// reads every pair, in every agent, every step.
-    pub fn add_lane_centred(&mut self, grid: protocol::Grid, offsets: &[protocol::Offset]) {
+    pub fn add_lane_centred(&mut self, grid: world::Grid, offsets: &[world::Offset]) {
         debug_assert!(offsets.iter().all(|&o| grid.is_offset(o)));
         let (w, h) = (grid.width as u32, grid.height as u32);
-        let n = offsets.len().min(protocol::MAX_AGENTS);
+        let n = offsets.len().min(world::MAX_AGENTS);
         for a in 0..n {
             let oa = offsets[a];
             for b in a + 1..n {
@@ -105,25 +104,20 @@ impl PairDistances {
     /// work. The pairs it writes get exactly `add_lane`'s values: a centred offset from the
     /// observer needs no re-centring, its length is the distance (which with 16 predators
     /// saves most of this loop's work).
-    pub fn add_lane_of(&mut self, grid: protocol::Grid, me: AgentId, offsets: &[protocol::Offset]) {
+    pub fn add_lane_of(&mut self, grid: world::Grid, me: AgentId, offsets: &[world::Offset]) {
         let a = me as usize;
-        debug_assert!(offsets[a] == protocol::Offset::default() && offsets.iter().all(|&o| grid.is_offset(o)));
+        debug_assert!(offsets[a] == world::Offset::default() && offsets.iter().all(|&o| grid.is_offset(o)));
         for (b, &ob) in offsets.iter().enumerate() {
             if b != a {
-                self.keep(a, b, protocol::Grid::manhattan(ob));
+                self.keep(a, b, world::Grid::manhattan(ob));
             }
         }
     }
 
     /// Keeps the lesser of the pair's distance so far and its distance in this lane.
     #[inline]
-    fn add_pair(
-        &mut self,
-        grid: protocol::Grid,
-        (a, oa): (usize, protocol::Offset),
-        (b, ob): (usize, protocol::Offset),
-    ) {
-        self.keep(a, b, protocol::Grid::manhattan(grid.sub(ob, oa)));
+    fn add_pair(&mut self, grid: world::Grid, (a, oa): (usize, world::Offset), (b, ob): (usize, world::Offset)) {
+        self.keep(a, b, world::Grid::manhattan(grid.sub(ob, oa)));
     }
 
     /// Keeps the lesser of pair (a, b)'s distance so far and `d`, both ways.
@@ -229,7 +223,7 @@ pub struct MaxPlus {
     missing_now: usize,
     missing_next: usize,
     /// Per agent, its index in `neighbours` (`usize::MAX`: not a neighbour).
-    neighbour_slot: [usize; protocol::MAX_AGENTS],
+    neighbour_slot: [usize; world::MAX_AGENTS],
     /// The neighbours whose pairwise table got a function this step, ascending once the tables
     /// are in: the only pairs that can be active, and the only tables to clear for the next
     /// step (scanning and clearing every possible neighbour's made a step's cost grow with the
@@ -246,7 +240,7 @@ pub struct MaxPlus {
     /// neighbour made a step's cost grow with the square of the agents).
     edges_now: Vec<usize>,
     /// Per agent, its index in `histories_due` (`usize::MAX`: none).
-    history_slot: [usize; protocol::MAX_AGENTS],
+    history_slot: [usize; world::MAX_AGENTS],
     /// Per lane, my action after every iteration, then my decoded action.
     history: Vec<u8>,
     /// Per lane, the parent's decoded action, once it came.
@@ -310,7 +304,7 @@ impl MaxPlus {
             topology.scopes[me_u].iter().flatten().copied().filter(|&a| a != me).collect();
         histories_due.sort_unstable();
         histories_due.dedup();
-        let mut history_slot = [usize::MAX; protocol::MAX_AGENTS];
+        let mut history_slot = [usize::MAX; world::MAX_AGENTS];
         for (k, &a) in histories_due.iter().enumerate() {
             if let Some(slot) = history_slot.get_mut(a as usize) {
                 *slot = k;
@@ -331,7 +325,7 @@ impl MaxPlus {
             })
             .collect();
         let parent = parent.map(|p| neighbours.iter().position(|&j| j == p).unwrap_or(usize::MAX));
-        let mut neighbour_slot = [usize::MAX; protocol::MAX_AGENTS];
+        let mut neighbour_slot = [usize::MAX; world::MAX_AGENTS];
         for (k, &j) in neighbours.iter().enumerate() {
             if let Some(slot) = neighbour_slot.get_mut(j as usize) {
                 *slot = k;
@@ -1053,19 +1047,19 @@ mod tests {
     fn the_observers_and_the_centred_distances_are_those_of_all_pairs() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
         for _ in 0..2_000 {
-            let grid = protocol::Grid { width: rng.random_range(3..=64), height: rng.random_range(3..=64) };
-            let n = rng.random_range(2..=protocol::MAX_AGENTS);
+            let grid = world::Grid { width: rng.random_range(3..=64), height: rng.random_range(3..=64) };
+            let n = rng.random_range(2..=world::MAX_AGENTS);
             let me = rng.random_range(0..n);
             let lanes = rng.random_range(1..=3);
             let (mut all, mut mine) = (PairDistances::far(), PairDistances::far());
             let mut centred = PairDistances::far();
             for _ in 0..lanes {
-                let cell = |rng: &mut rand_chacha::ChaCha8Rng| protocol::Pos {
+                let cell = |rng: &mut rand_chacha::ChaCha8Rng| world::Pos {
                     x: rng.random_range(0..grid.width),
                     y: rng.random_range(0..grid.height),
                 };
-                let cells: Vec<protocol::Pos> = (0..n).map(|_| cell(&mut rng)).collect();
-                let offsets: Vec<protocol::Offset> = cells.iter().map(|&c| grid.offset(cells[me], c)).collect();
+                let cells: Vec<world::Pos> = (0..n).map(|_| cell(&mut rng)).collect();
+                let offsets: Vec<world::Offset> = cells.iter().map(|&c| grid.offset(cells[me], c)).collect();
                 all.add_lane(grid, &offsets);
                 mine.add_lane_of(grid, me as AgentId, &offsets);
                 centred.add_lane_centred(grid, &offsets);
@@ -1086,8 +1080,8 @@ mod tests {
         let topology = Topology::with_reach(vec![5; 4], scopes.clone(), reach).unwrap();
         assert!(Topology::with_reach(vec![5; 4], scopes, vec![vec![0]]).is_err());
         // One lane: 1 is next to 0; 2 and 3 are far from their partners, so no rule of theirs holds.
-        let grid = protocol::Grid { width: 20, height: 20 };
-        let at = |dx, dy| protocol::Offset { dx, dy };
+        let grid = world::Grid { width: 20, height: 20 };
+        let at = |dx, dy| world::Offset { dx, dy };
         let mut distances = PairDistances::far();
         distances.add_lane(grid, &[at(0, 0), at(1, 0), at(3, 0), at(-8, 0)]);
         assert_eq!((distances.0[0][1], distances.0[0][2], distances.0[1][3], distances.0[3][2]), (1, 3, 9, 9));

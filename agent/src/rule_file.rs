@@ -13,8 +13,8 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use protocol::{Action, AgentId, Feature, Grid, Offset, WorldConfig};
 use serde::{Deserialize, Serialize};
+use world::{Action, AgentId, Feature, Grid, Offset, WorldConfig};
 
 use crate::rules::{RuleSet, ValueRule};
 
@@ -118,7 +118,7 @@ pub fn rule_sets(file: &RuleFile, world: &WorldConfig) -> Result<Vec<RuleSet>, S
                     if !grid.is_offset(off) {
                         // Offsets are seen centred: on a torus [dx, dy] and [dx ± w, dy ± h] are one cell.
                         let centred =
-                            grid.offset(protocol::Pos { x: 0, y: 0 }, grid.apply(protocol::Pos { x: 0, y: 0 }, off));
+                            grid.offset(world::Pos { x: 0, y: 0 }, grid.apply(world::Pos { x: 0, y: 0 }, off));
                         return Err(format!(
                             "rules[{r}]: offset [{dx}, {dy}] of `{name}` is never observed: on the {w}×{h} torus \
                              it is the cell [{}, {}], write that",

@@ -13,8 +13,9 @@
 
 use std::collections::HashMap;
 
-use protocol::{AgentId, FactorBatch, Feature, FeatureVec, View, NO_VALUE};
+use protocol::FactorBatch;
 use serde::{Deserialize, Serialize};
+use world::{AgentId, Feature, FeatureVec, View, NO_VALUE};
 
 /// A problem in a rule set; says which rule and what.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -123,7 +124,7 @@ impl RuleSet {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
 pub struct Scope {
     /// The agents (first `len`).
-    pub agents: [AgentId; protocol::MAX_AGENTS],
+    pub agents: [AgentId; world::MAX_AGENTS],
     /// How many.
     pub len: u8,
 }
@@ -215,7 +216,7 @@ fn with_partner(rule: &ValueRule, j: AgentId) -> ValueRule {
 struct Norm {
     features: Vec<(Feature, u16)>,
     scope: Scope,
-    joint: [u8; protocol::MAX_AGENTS],
+    joint: [u8; world::MAX_AGENTS],
     /// Its rule in the definition (instances of a `PARTNER` rule share it, and its value).
     def: u32,
 }
@@ -254,7 +255,7 @@ fn normalise(
     let mut acts = rule_actions.to_vec();
     acts.sort();
     acts.dedup();
-    let mut joint = [0u8; protocol::MAX_AGENTS];
+    let mut joint = [0u8; world::MAX_AGENTS];
     let mut members = Vec::with_capacity(acts.len());
     for &(a, act) in &acts {
         if a as usize >= agents {
@@ -357,7 +358,7 @@ impl CompiledRules {
         for i in 0..grid.cells() as u16 {
             let off = grid.offset_from_index(i);
             if view.sees(off) {
-                distance_of[view.value(off) as usize] = protocol::Grid::manhattan(off);
+                distance_of[view.value(off) as usize] = world::Grid::manhattan(off);
             }
         }
         let mut scope_reach: Vec<u32> = Vec::new();
@@ -604,7 +605,7 @@ impl CompiledRules {
     pub fn for_each_active_with_each(
         &self,
         buckets: &[u32],
-        joints: &[[u8; protocol::MAX_AGENTS]],
+        joints: &[[u8; world::MAX_AGENTS]],
         member: AgentId,
         mut f: impl FnMut(usize, usize, &Scope),
     ) {
@@ -705,7 +706,7 @@ impl CompiledRules {
                     u32::MAX => {
                         let off = batch.values.len();
                         batch.values.resize(off + len, 0.0);
-                        let mut s = [0; protocol::MAX_AGENTS];
+                        let mut s = [0; world::MAX_AGENTS];
                         s[..scope.len as usize].copy_from_slice(scope.as_slice());
                         batch.factors.push(protocol::FactorHeader {
                             scope: s,
@@ -755,10 +756,10 @@ impl CompiledRules {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use protocol::FEATURE_SLOTS;
+    use world::FEATURE_SLOTS;
 
-    fn grid() -> protocol::Grid {
-        protocol::Grid { width: 10, height: 10 }
+    fn grid() -> world::Grid {
+        world::Grid { width: 10, height: 10 }
     }
 
     #[test]

@@ -5,8 +5,8 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use protocol::{AgentId, WorldConfig, NUM_ACTIONS};
 use serde::{Deserialize, Serialize};
+use world::{AgentId, WorldConfig, NUM_ACTIONS};
 
 use crate::generators::{paper_rules, Method, RuleConfig};
 use crate::learner::{Agent, AgentError, Behaviour, LearnConfig, Target};

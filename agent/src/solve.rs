@@ -1,8 +1,9 @@
 //! Coordination problems without state context: the input of `scq solve`, solved by the
 //! distributed [`Eliminator`]s with an in-process message queue, and by brute force (for tests).
 
-use protocol::{AgentId, Endpoint, Grid, Header, Message, Router, FEATURE_SLOTS, MAX_AGENTS, NO_VALUE};
+use protocol::{Endpoint, Header, Message, Router};
 use serde::{Deserialize, Serialize};
+use world::{AgentId, Grid, FEATURE_SLOTS, MAX_AGENTS, NO_VALUE};
 
 use crate::rules::{CompiledRules, ConditionScratch, RuleSet, ValueRule};
 use crate::ve::{Eliminator, Topology};
@@ -127,7 +128,7 @@ impl Problem {
         sets.iter()
             .enumerate()
             .map(|(k, s)| {
-                CompiledRules::compile(k as AgentId, s, counts, &protocol::View::full(grid))
+                CompiledRules::compile(k as AgentId, s, counts, &world::View::full(grid))
                     .map_err(|e| format!("agent {k}: {e}"))
             })
             .collect()

@@ -20,12 +20,13 @@
 //! same answer, and any tied choice keeps the joint action a maximiser.
 
 use protocol::{
-    AgentId, Assignment, Endpoint, Envelope, FactorBatch, FactorRound, Factors, Header, Message, Outbox, ProtocolError,
-    MAX_AGENTS, NO_ACTION, NO_ORIGIN,
+    Assignment, Endpoint, Envelope, FactorBatch, FactorRound, Factors, Header, Message, Outbox, ProtocolError,
+    NO_ACTION, NO_ORIGIN,
 };
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use smallvec::SmallVec;
+use world::{AgentId, MAX_AGENTS};
 
 use crate::maxplus::PairDistances;
 use crate::rules::Scope;
@@ -781,7 +782,7 @@ impl Eliminator {
         &self.plan
     }
 
-    /// With `hold`, the forward and backward messages are kept for [`Eliminator::take_held`]
+    /// With `hold`, the forward and backward messages are kept for [`Eliminator::take_held_into`]
     /// instead of being sent, so that the caller can add learning to them first.
     pub fn set_hold(&mut self, hold: bool) {
         self.hold = hold;
@@ -1386,7 +1387,7 @@ mod tests {
     fn a_step_planned_over_its_own_graph_gives_the_same_actions_with_fewer_messages() {
         use rand::SeedableRng;
         let mut rng = ChaCha8Rng::seed_from_u64(23);
-        let grid = protocol::Grid { width: 9, height: 9 };
+        let grid = world::Grid { width: 9, height: 9 };
         const STEPS: usize = 2_000;
         let (mut fewer, mut planned_once, mut per_step) = (0, 0, 0);
         for _ in 0..STEPS {
@@ -1405,10 +1406,10 @@ mod tests {
                 }
             }
             let topology = Topology::with_reach(vec![3; n], scopes.clone(), reach.clone()).unwrap();
-            let cells: Vec<protocol::Pos> = (0..n)
-                .map(|_| protocol::Pos { x: rng.random_range(0..grid.width), y: rng.random_range(0..grid.height) })
+            let cells: Vec<world::Pos> = (0..n)
+                .map(|_| world::Pos { x: rng.random_range(0..grid.width), y: rng.random_range(0..grid.height) })
                 .collect();
-            let offsets: Vec<protocol::Offset> = cells.iter().map(|&c| grid.offset(cells[0], c)).collect();
+            let offsets: Vec<world::Offset> = cells.iter().map(|&c| grid.offset(cells[0], c)).collect();
             let mut distances = PairDistances::far();
             distances.add_lane_centred(grid, &offsets);
             // The rules of a pair beyond its reach do not hold: no payoff over it; within it,

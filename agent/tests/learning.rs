@@ -9,10 +9,10 @@ use agent::learner::{Agent, Behaviour, LearnConfig};
 use agent::rules::{CompiledRules, RuleSet, ValueRule};
 use agent::ve::Topology;
 use protocol::{
-    Actions, AgentId, Endpoint, Feature, Grid, Header, LaneObservation, LaneSpec, Learn, Message, Node, Observation,
-    Observations, Offset, Outbox, PhaseKind, PhaseStart, Pos, Router, WorldConfig, MAX_AGENTS, NO_ACTION, NO_AGENT,
-    NUM_ACTIONS,
+    Actions, Endpoint, Header, LaneObservation, LaneSpec, Learn, Message, Node, Observations, Outbox, PhaseKind,
+    PhaseStart, Router, NO_ACTION, NO_AGENT,
 };
+use world::{AgentId, Feature, Grid, Observation, Offset, Pos, WorldConfig, MAX_AGENTS, NUM_ACTIONS};
 
 const RUN: u64 = 42;
 
@@ -443,7 +443,7 @@ fn the_2006_updates_refuse_rules_over_three_agents() {
     use agent::learner::Update;
     let grid = Grid { width: 10, height: 10 };
     let set = RuleSet { rules: vec![rule(1, &[(0, 0), (1, 0), (2, 0)], 1.0)] };
-    let compiled = Arc::new(CompiledRules::compile(0, &set, &[5, 5, 5], &protocol::View::full(grid)).unwrap());
+    let compiled = Arc::new(CompiledRules::compile(0, &set, &[5, 5, 5], &world::View::full(grid)).unwrap());
     let topology = Topology::new(vec![5; 3], vec![compiled.member_sets(), vec![], vec![]]);
     let world = WorldConfig { predators: 3, ..WorldConfig::default() };
     let learn = LearnConfig { update: Update::Edge, ..LearnConfig::default() };

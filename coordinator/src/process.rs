@@ -5,10 +5,11 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use protocol::{AgentId, Control, ControlMsg, Endpoint, Header, Message, StartConfig, TopologyInfo, NUM_ACTIONS};
+use protocol::{Control, ControlMsg, Endpoint, Header, Message, TopologyInfo};
 use serde::{Deserialize, Serialize};
 use tracing::{error, info};
 use transport::{Transport, WaitConfig};
+use world::{AgentId, StartConfig, NUM_ACTIONS};
 
 use crate::outputs::{write_outputs, Outputs};
 use crate::schedule::{Schedule, ScheduleConfig};

@@ -7,11 +7,9 @@
 //! lanes of the same messages: in training one lane per run, in testing one lane per run,
 //! start and repeat.
 
-use protocol::{
-    derive_seed, AgentId, Endpoint, Header, LaneSpec, Message, PhaseDone, PhaseKind, PhaseStart, ProtocolError,
-    StartConfig,
-};
+use protocol::{derive_seed, Endpoint, Header, LaneSpec, Message, PhaseDone, PhaseKind, PhaseStart, ProtocolError};
 use serde::{Deserialize, Serialize};
+use world::{AgentId, StartConfig};
 
 use crate::results::{RunResult, TestPoint};
 
@@ -59,8 +57,8 @@ impl Default for ScheduleConfig {
 
 impl ScheduleConfig {
     /// Checks ranges; the error names the key (prefixed by `prefix`).
-    pub fn validate(&self, prefix: &str, agents: usize) -> Result<(), protocol::ConfigError> {
-        let err = |k: &str, m: String| Err(protocol::ConfigError::new(format!("{prefix}{k}"), m));
+    pub fn validate(&self, prefix: &str, agents: usize) -> Result<(), world::ConfigError> {
+        let err = |k: &str, m: String| Err(world::ConfigError::new(format!("{prefix}{k}"), m));
         if self.runs == 0 || self.runs > 1000 {
             return err("runs", format!("{} is not in 1..=1000", self.runs));
         }
@@ -95,10 +93,10 @@ pub const MAX_TEST_LANES: u64 = 1_000_000;
 impl ScheduleConfig {
     /// Checks that a test phase over `starts` starting configurations stays within
     /// [`MAX_TEST_LANES`]; the error names the keys (prefixed by `prefix`).
-    pub fn check_test_lanes(&self, prefix: &str, starts: usize) -> Result<(), protocol::ConfigError> {
+    pub fn check_test_lanes(&self, prefix: &str, starts: usize) -> Result<(), world::ConfigError> {
         let lanes = self.runs as u64 * starts as u64 * self.test_repeats as u64;
         if lanes > MAX_TEST_LANES {
-            return Err(protocol::ConfigError::new(
+            return Err(world::ConfigError::new(
                 format!("{prefix}test_repeats"),
                 format!(
                     "{} runs × {starts} starting configurations × {} repeats = {lanes} test lanes, more \

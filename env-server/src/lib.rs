@@ -7,7 +7,7 @@
 //! * [`starts`]: the start configurations of the test protocol — random generation and a
 //!   small CSV format.
 //! * The world itself ([`PredatorPrey`]: one instance of the paper's §7 world with every
-//!   semantic option of [`WorldConfig`](protocol::WorldConfig)) is the `world` crate's,
+//!   semantic option of [`WorldConfig`](::world::WorldConfig)) is the `world` crate's,
 //!   re-exported here as [`world`].
 
 #![warn(missing_docs)]
@@ -16,7 +16,7 @@ pub mod process;
 pub mod server;
 pub mod starts;
 
-/// The world's dynamics (the `world` crate's [`world::dynamics`]).
+/// The world's dynamics (the `world` crate's [`::world::dynamics`]).
 pub use ::world::dynamics as world;
 pub use ::world::{PredatorPrey, StepOutcome, WorldError, WorldSnapshot};
 pub use server::{EnvError, EnvServer, EpisodeRecord, RecordedStep};

@@ -2,7 +2,8 @@
 
 use std::path::PathBuf;
 
-use protocol::{Control, Endpoint, Header, Heartbeat, Hello, Message, WorldConfig};
+use ::world::WorldConfig;
+use protocol::{Control, Endpoint, Header, Heartbeat, Hello, Message};
 use serde::{Deserialize, Serialize};
 use tracing::info;
 use transport::{Transport, WaitConfig};

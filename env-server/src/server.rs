@@ -19,11 +19,11 @@
 
 use std::collections::BTreeMap;
 
+use ::world::{Action, WorldConfig, MAX_AGENTS, NUM_ACTIONS};
 use protocol::resolve_lane;
 use protocol::{
-    Action, Actions, Endpoint, Envelope, Header, LaneObservation, LaneOutcome, Learn, Message, Observations, Outbox,
-    PhaseDone, PhaseKind, PhaseStart, ProtocolError, WorldConfig, MAX_AGENTS, NO_ACTION, NO_AGENT, NUM_ACTIONS,
-    PENDING,
+    Actions, Endpoint, Envelope, Header, LaneObservation, LaneOutcome, Learn, Message, Observations, Outbox, PhaseDone,
+    PhaseKind, PhaseStart, ProtocolError, NO_ACTION, NO_AGENT, PENDING,
 };
 
 use crate::world::{PredatorPrey, WorldError};
@@ -258,9 +258,9 @@ pub struct RecordedStep {
     /// Each predator's reward for it.
     pub rewards: Vec<f64>,
     /// The cells of the prey still on the grid after the step.
-    pub prey: Vec<protocol::Pos>,
+    pub prey: Vec<::world::Pos>,
     /// The predators' cells after the step.
-    pub predators: Vec<protocol::Pos>,
+    pub predators: Vec<::world::Pos>,
     /// Whether the step captured a prey.
     pub captured: bool,
     /// Whether some predator was penalised.
@@ -271,7 +271,7 @@ pub struct RecordedStep {
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct EpisodeRecord {
     /// The lane's start (absolute cells).
-    pub start: protocol::StartConfig,
+    pub start: ::world::StartConfig,
     /// The steps, in order.
     pub steps: Vec<RecordedStep>,
 }
@@ -805,7 +805,8 @@ impl EnvServer {
 
 #[cfg(test)]
 mod tests {
-    use protocol::{LaneSpec, Pos, StartConfig};
+    use ::world::{Pos, StartConfig};
+    use protocol::LaneSpec;
     use rand::{RngExt, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 

@@ -10,7 +10,7 @@ use std::fmt::Write as _;
 use std::io::{self, Write};
 use std::path::Path;
 
-use protocol::{Pos, StartConfig, WorldConfig, MAX_AGENTS, MAX_PREY};
+use ::world::{Pos, StartConfig, WorldConfig, MAX_AGENTS, MAX_PREY};
 
 use crate::world::{validate_start, PredatorPrey, WorldError};
 

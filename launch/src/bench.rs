@@ -7,9 +7,10 @@ use std::time::Instant;
 use anyhow::{anyhow, Result};
 use coordinator::schedule::ScheduleConfig;
 use env_server::PredatorPrey;
-use protocol::{Action, Grid, PhaseKind, WorldConfig, NUM_ACTIONS};
+use protocol::PhaseKind;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use world::{Action, Grid, WorldConfig, NUM_ACTIONS};
 
 use crate::config::ExperimentConfig;
 use crate::experiment::InProcess;
@@ -170,7 +171,8 @@ pub fn table_baseline(joint: bool, episodes: u64, seed: u64) -> Throughput {
 /// over the joint actions. What the engine's SCQ costs above this is the engine.
 pub fn scq_baseline(episodes: u64, seed: u64) -> Result<Throughput> {
     use agent::rules::{ConditionScratch, NO_BUCKET};
-    use protocol::{FactorBatch, MAX_AGENTS};
+    use protocol::FactorBatch;
+    use world::MAX_AGENTS;
     let cfg = ExperimentConfig { method: "scq".into(), ..ExperimentConfig::default() };
     let compiled = crate::experiment::compile_all(&cfg)?;
     if compiled.len() != 2 {
@@ -545,7 +547,7 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
         let compiled = crate::experiment::compile_all(&cfg)?;
         let counts: Vec<usize> = compiled.iter().map(|c| c.len()).collect();
         let topology = agent::ve::Topology::of(vec![NUM_ACTIONS as u8; n as usize], &compiled);
-        let order: Vec<protocol::AgentId> = (0..n).collect();
+        let order: Vec<world::AgentId> = (0..n).collect();
         let plans = topology.plan(&order).map_err(|e| anyhow!("{e}"))?;
         let ve_table =
             plans.iter().enumerate().map(|(k, p)| p.table_entries(k as u8, &topology.actions)).max().unwrap_or(1);
@@ -755,7 +757,7 @@ pub struct Scale {
 impl Scale {
     /// The number of prey with `n` predators.
     pub fn prey(&self, n: u8) -> u8 {
-        n.checked_div(self.predators_per_prey).map_or(1, |k| k.clamp(1, protocol::MAX_PREY as u8))
+        n.checked_div(self.predators_per_prey).map_or(1, |k| k.clamp(1, world::MAX_PREY as u8))
     }
 
     /// The grid side with `n` predators: `size`, or with a fixed number of cells per predator

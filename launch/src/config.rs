@@ -9,9 +9,9 @@ use std::path::{Path, PathBuf};
 use agent::generators::{Method, RuleConfig};
 use agent::learner::LearnConfig;
 use coordinator::schedule::ScheduleConfig;
-use protocol::WorldConfig;
 use serde::{Deserialize, Serialize};
 use transport::WaitConfig;
+use world::WorldConfig;
 
 /// Where the test protocol's starting configurations come from.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -96,15 +96,15 @@ pub enum ConfigFileError {
         /// File or flags.
         origin: String,
         /// Names the key.
-        source: protocol::ConfigError,
+        source: world::ConfigError,
     },
 }
 
 impl ExperimentConfig {
     /// The method.
-    pub fn method(&self) -> Result<Method, protocol::ConfigError> {
+    pub fn method(&self) -> Result<Method, world::ConfigError> {
         Method::parse(&self.method).ok_or_else(|| {
-            protocol::ConfigError::new(
+            world::ConfigError::new(
                 "method",
                 format!("`{}` is not one of scq, il, mdp, hybrid, dvf, manual", self.method),
             )
@@ -112,7 +112,7 @@ impl ExperimentConfig {
     }
 
     /// Checks every range.
-    pub fn validate(&self) -> Result<(), protocol::ConfigError> {
+    pub fn validate(&self) -> Result<(), world::ConfigError> {
         let method = self.method()?;
         self.world.validate("world.")?;
         self.ipc.validate("ipc.")?;
@@ -123,7 +123,7 @@ impl ExperimentConfig {
             && self.learning.epsilon == 0.0
             && self.schedule.train_max_steps == 0
         {
-            return Err(protocol::ConfigError::new(
+            return Err(world::ConfigError::new(
                 "learning.epsilon",
                 "0 together with learning.alpha = 0: nothing learns and nothing explores, so the greedy \
                  policy never changes and a training episode it does not capture never ends; set \
@@ -135,20 +135,20 @@ impl ExperimentConfig {
             self.schedule.check_test_lanes("schedule.", self.starts.count)?;
         }
         if !self.rules.initial_value.is_finite() {
-            return Err(protocol::ConfigError::new("rules.initial_value", "must be a finite number"));
+            return Err(world::ConfigError::new("rules.initial_value", "must be a finite number"));
         }
         if self.rules.coordination_radius > 64 {
-            return Err(protocol::ConfigError::new("rules.coordination_radius", "must be at most 64"));
+            return Err(world::ConfigError::new("rules.coordination_radius", "must be at most 64"));
         }
         if let Some(view) = self.world.view_radius {
             if method == Method::Hybrid {
-                return Err(protocol::ConfigError::new(
+                return Err(world::ConfigError::new(
                     "world.view_radius",
                     "the §4 hybrid needs full observation; leave world.view_radius out",
                 ));
             }
             if method == Method::Scq && view < 2 * self.rules.coordination_radius {
-                return Err(protocol::ConfigError::new(
+                return Err(world::ConfigError::new(
                     "world.view_radius",
                     format!(
                         "{view} is less than twice rules.coordination_radius ({}): whether two predators are \
@@ -159,14 +159,14 @@ impl ExperimentConfig {
                 ));
             }
             if self.rule_file.is_some() {
-                return Err(protocol::ConfigError::new(
+                return Err(world::ConfigError::new(
                     "world.view_radius",
                     "rule files give exact offsets; with a view radius use the generated rules",
                 ));
             }
         }
         if self.starts.file.is_none() && self.starts.count == 0 {
-            return Err(protocol::ConfigError::new("starts.count", "must be at least 1"));
+            return Err(world::ConfigError::new("starts.count", "must be at least 1"));
         }
         Ok(())
     }
@@ -283,7 +283,7 @@ mod tests {
         let e = load(&[("world.view_radius", "4"), ("rule_file", "\"rules.json\"")]).unwrap_err().to_string();
         assert!(e.contains("rule files"), "{e}");
         let ok = load(&[("world.view_radius", "4")]).unwrap();
-        assert_eq!(ok.world.view().domain(), 41 + protocol::VIEW_DIRECTIONS);
+        assert_eq!(ok.world.view().domain(), 41 + world::VIEW_DIRECTIONS);
         // Independent learners do not judge coordination: any radius of at least 1 will do.
         assert!(load(&[("world.view_radius", "1"), ("method", "\"il\"")]).is_ok());
         // Without it, the written configuration reads as before the option existed.

@@ -15,7 +15,8 @@ use anyhow::{anyhow, bail, Context, Result};
 use coordinator::results::{RunResult, Summary};
 use coordinator::schedule::{Schedule, ScheduleConfig, ScheduleState};
 use env_server::EnvServer;
-use protocol::{AgentId, Endpoint, Flow, Message, Node, RouteError, Router, StartConfig};
+use protocol::{Endpoint, Flow, Message, Node, RouteError, Router};
+use world::{AgentId, StartConfig};
 
 use crate::config::ExperimentConfig;
 use coordinator::policy::PolicyFile;

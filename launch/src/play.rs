@@ -9,9 +9,9 @@ use anyhow::{anyhow, bail, Context, Result};
 use coordinator::policy::PolicyFile;
 use coordinator::schedule::ScheduleConfig;
 use env_server::{EpisodeRecord, PredatorPrey, WorldSnapshot};
-use protocol::{Pos, StartConfig};
 use rand::SeedableRng;
 use viz::{Episode, Frame};
+use world::{Pos, StartConfig};
 
 use crate::config::ExperimentConfig;
 use crate::experiment::{self, InProcess};

@@ -187,7 +187,7 @@ pub const READINGS: &[Reading] = &[
         key: "capture_support",
         label: "world.capture_support = adjacent_before (support counted before the moves)",
         apply: |c| {
-            c.world.capture_support = protocol::CaptureSupport::AdjacentBefore;
+            c.world.capture_support = world::CaptureSupport::AdjacentBefore;
             Ok(())
         },
         affects: every_method,
@@ -227,7 +227,7 @@ pub const READINGS: &[Reading] = &[
         key: "penalty_replacement",
         label: "world.penalty_replacement = all_predators (every predator re-placed after a penalty)",
         apply: |c| {
-            c.world.penalty_replacement = protocol::PenaltyReplacement::AllPredators;
+            c.world.penalty_replacement = world::PenaltyReplacement::AllPredators;
             Ok(())
         },
         affects: every_method,
@@ -245,7 +245,7 @@ pub const READINGS: &[Reading] = &[
         key: "move_order",
         label: "world.move_order = prey_first (the prey moves before the predators)",
         apply: |c| {
-            c.world.move_order = protocol::config::MoveOrder::PreyFirst;
+            c.world.move_order = world::config::MoveOrder::PreyFirst;
             Ok(())
         },
         affects: every_method,

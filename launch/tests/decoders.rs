@@ -15,7 +15,8 @@ use launch::checkpoint::PartCheckpoint;
 use launch::config::ExperimentConfig;
 use launch::experiment::InProcess;
 use proptest::prelude::*;
-use protocol::{codec, Message, WorldConfig};
+use protocol::{codec, Message};
+use world::WorldConfig;
 
 /// A damage: (kind, position fraction, byte).
 fn damages() -> impl Strategy<Value = Vec<(u8, f64, u8)>> {

@@ -3,7 +3,7 @@
 
 use agent::manual::manual_joint_action;
 use env_server::PredatorPrey;
-use protocol::{Action, WorldConfig};
+use world::{Action, WorldConfig};
 
 #[test]
 fn manual_policy_is_never_penalised_and_always_captures() {

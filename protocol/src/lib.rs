@@ -4,7 +4,7 @@
 //! ids and headers, the messages of the variable-elimination and learning protocol (each
 //! carrying many *lanes*), their fixed layout and the one codec module, the outbox and the
 //! in-process router with the one node shape. The world's types the messages carry (grid,
-//! observations, the world's configuration) come from the `world` crate and are re-exported.
+//! observations, the world's configuration) come from the `world` crate: import them from there.
 
 pub mod alloc_count;
 pub mod codec;
@@ -13,16 +13,11 @@ pub mod outbox;
 pub mod router;
 pub mod wire;
 
-// The world's types travel in the messages; they live in the `world` crate and are named here
-// too, so that a node needs one vocabulary.
 pub use message::*;
 pub use outbox::{Outbox, Spare, Spares};
 pub use router::{Flow, Node, RouteError, Router};
-pub use world::{config, grid, observation};
-pub use world::{
-    Action, AgentId, CaptureSupport, ConfigError, Feature, FeatureVec, Grid, Observation, Offset, PenaltyReplacement,
-    Pos, StartConfig, View, WorldConfig, FEATURE_SLOTS, MAX_AGENTS, MAX_PREY, NO_VALUE, NUM_ACTIONS, VIEW_DIRECTIONS,
-};
+// The world's types the messages carry (import them from `world`, which owns them).
+use world::{AgentId, StartConfig, MAX_AGENTS};
 
 /// Version of the message protocol; a message of another version is rejected.
 pub const PROTOCOL_VERSION: u32 = 7;

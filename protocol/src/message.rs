@@ -21,8 +21,8 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::observation::Observation;
 use crate::{AgentId, StartConfig, MAX_AGENTS, PROTOCOL_VERSION};
+use world::observation::Observation;
 
 /// "No action" marker in per-lane action arrays.
 pub const NO_ACTION: u8 = u8::MAX;
@@ -200,7 +200,7 @@ pub struct Actions {
     /// array, so that the message stays as small as the others; read it with
     /// [`Actions::greedy`], [`Actions::depends`] and [`Actions::responses`].
     ///
-    /// [`NUM_ACTIONS`]: crate::NUM_ACTIONS
+    /// [`NUM_ACTIONS`]: world::NUM_ACTIONS
     #[serde(with = "crate::wire::lanes")]
     pub strategy: Vec<u8>,
 }
@@ -231,7 +231,7 @@ impl Actions {
         }
     }
 
-    /// The best responses of the lanes with a dependency, [`crate::NUM_ACTIONS`] each.
+    /// The best responses of the lanes with a dependency, [`world::NUM_ACTIONS`] each.
     pub fn responses(&self) -> &[u8] {
         let n = self.lanes.len();
         if n > 0 && self.strategy.len() >= 2 * n {
@@ -258,7 +258,7 @@ pub fn resolve_lane(
     executed: &mut [u8],
     greedy: &mut [u8],
     depends: &[u8],
-    responses: &[[u8; crate::NUM_ACTIONS]],
+    responses: &[[u8; world::NUM_ACTIONS]],
     order: &[AgentId],
 ) -> Result<(), (AgentId, String)> {
     for &k in order.iter().rev() {
@@ -266,7 +266,7 @@ pub fn resolve_lane(
         if greedy[k] == PENDING {
             let j = depends[k];
             match greedy.get(j as usize).copied() {
-                Some(g) if (g as usize) < crate::NUM_ACTIONS => greedy[k] = responses[k][g as usize],
+                Some(g) if (g as usize) < world::NUM_ACTIONS => greedy[k] = responses[k][g as usize],
                 Some(PENDING) => {
                     return Err((
                         k as AgentId,
@@ -875,7 +875,7 @@ mod tests {
         let mut executed = [PENDING, 4, 2];
         let mut greedy = [PENDING, PENDING, 2];
         let depends = [1, 2, NO_AGENT];
-        let responses = [[0, 1, 2, 3, 4], [3, 3, 1, 3, 3], [0; crate::NUM_ACTIONS]];
+        let responses = [[0, 1, 2, 3, 4], [3, 3, 1, 3, 3], [0; world::NUM_ACTIONS]];
         resolve_lane(&mut executed, &mut greedy, &depends, &responses, &[0, 1, 2]).unwrap();
         // Agent 1's greedy is 1 (its response to 2), agent 0's follows greedy 1, not executed 4.
         assert_eq!((executed, greedy), ([1, 4, 2], [1, 1, 2]));

@@ -9,10 +9,10 @@
 use serde::de::{Error as _, SeqAccess, Visitor};
 use serde::{Deserializer, Serializer};
 
-use crate::grid::Offset;
 use crate::message::{FactorHeader, LaneContribution, LaneDecision, LaneObservation, Learn};
-use crate::observation::Observation;
-use crate::{MAX_AGENTS, MAX_PREY};
+use world::grid::Offset;
+use world::observation::Observation;
+use world::{MAX_AGENTS, MAX_PREY};
 
 /// A fixed-size record with a little-endian byte form.
 pub trait Wire: Sized {

@@ -2,7 +2,7 @@
 //!
 //! Every endpoint (coordinator, env-server, agent i) has one **inbox**: a publish-subscribe
 //! service of byte slices that every other process publishes into, and a **wake-up** event
-//! service. A message is encoded by the [`codec`](protocol::codec), written into a loaned shared
+//! service. A message is encoded by the [`codec`], written into a loaned shared
 //! memory slice, sent, and the receiver's listener is notified. Each run has its own iceoryx2
 //! prefix, so two runs never see each other's services.
 //!
@@ -79,8 +79,8 @@ impl Default for WaitConfig {
 impl WaitConfig {
     /// Checks the settings before any process starts; the error names the key (prefixed by
     /// `prefix`).
-    pub fn validate(&self, prefix: &str) -> Result<(), protocol::ConfigError> {
-        let err = |k: &str, m: String| Err(protocol::ConfigError::new(format!("{prefix}{k}"), m));
+    pub fn validate(&self, prefix: &str) -> Result<(), world::ConfigError> {
+        let err = |k: &str, m: String| Err(world::ConfigError::new(format!("{prefix}{k}"), m));
         if self.block_slice_ms == 0 || self.block_slice_ms > 10_000 {
             return err("block_slice_ms", format!("{} is not in 1..=10000", self.block_slice_ms));
         }

@@ -20,8 +20,8 @@ pub mod svg;
 pub mod terminal;
 pub mod text;
 
-use protocol::{Action, Pos};
 use serde::{Deserialize, Serialize};
+use world::{Action, Pos};
 
 /// One state of an episode, with what happened around it.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

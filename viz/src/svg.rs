@@ -235,7 +235,7 @@ mod tests {
     #[test]
     fn wrapped_edges_are_drawn_from_both_ends() {
         let mut ep = sample();
-        ep.frames[0].predators = vec![protocol::Pos { x: 0, y: 0 }, protocol::Pos { x: 5, y: 0 }];
+        ep.frames[0].predators = vec![world::Pos { x: 0, y: 0 }, world::Pos { x: 5, y: 0 }];
         ep.frames[0].edges = vec![(0, 1)];
         let svg = animate(&[ep], Timing::default()).expect("svg");
         let doc = roxmltree::Document::parse(&svg).expect("xml");

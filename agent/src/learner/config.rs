@@ -140,17 +140,17 @@ impl LearnConfig {
     }
 
     /// Checks ranges; the error names the key (prefixed by `prefix`).
-    pub fn validate(&self, prefix: &str) -> Result<(), protocol::ConfigError> {
+    pub fn validate(&self, prefix: &str) -> Result<(), world::ConfigError> {
         for (k, v, lo, hi) in
             [("alpha", self.alpha, 0.0, 1.0), ("gamma", self.gamma, 0.0, 1.0), ("epsilon", self.epsilon, 0.0, 1.0)]
         {
             if !(lo..=hi).contains(&v) {
-                return Err(protocol::ConfigError::new(format!("{prefix}{k}"), format!("{v} is not in [{lo}, {hi}]")));
+                return Err(world::ConfigError::new(format!("{prefix}{k}"), format!("{v} is not in [{lo}, {hi}]")));
             }
         }
         let max = crate::maxplus::MAX_ITERATIONS;
         if !(1..=max).contains(&self.max_plus_iterations) {
-            return Err(protocol::ConfigError::new(
+            return Err(world::ConfigError::new(
                 format!("{prefix}max_plus_iterations"),
                 format!("{} is not in 1..={max}", self.max_plus_iterations),
             ));

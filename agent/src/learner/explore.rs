@@ -1,7 +1,8 @@
 //! ε-greedy exploration: per agent, or jointly from identically seeded streams; and sending
 //! the executed actions, or the strategy they follow from, to the env.
 
-use protocol::{NO_AGENT, NUM_ACTIONS, PENDING};
+use protocol::{NO_AGENT, PENDING};
+use world::NUM_ACTIONS;
 
 use super::*;
 

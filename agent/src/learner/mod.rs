@@ -23,13 +23,13 @@ use std::mem::take;
 use std::sync::Arc;
 
 use protocol::{
-    Actions, AgentDone, AgentId, Contributions, Decisions, Deltas, Endpoint, Envelope, FactorBatch, Header,
-    LaneContribution, LaneDecision, Learn, Message, Observations, Outbox, PhaseKind, PhaseStart, ProtocolError, Spare,
-    Spares, WorldConfig, MAX_AGENTS, NO_ACTION,
+    Actions, AgentDone, Contributions, Decisions, Deltas, Endpoint, Envelope, FactorBatch, Header, LaneContribution,
+    LaneDecision, Learn, Message, Observations, Outbox, PhaseKind, PhaseStart, ProtocolError, Spare, Spares, NO_ACTION,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
+use world::{AgentId, WorldConfig, MAX_AGENTS};
 
 use crate::manual::manual_joint_action;
 use crate::maxplus::MaxPlus;
@@ -156,8 +156,8 @@ pub struct Agent {
     run_id: u64,
     world: WorldConfig,
     /// What my rules see of the world (`world.view_radius`).
-    view: protocol::View,
-    /// The coordination radius, if some rule reads [`protocol::Feature::Coordinated`].
+    view: world::View,
+    /// The coordination radius, if some rule reads [`world::Feature::Coordinated`].
     radius: Option<u32>,
     learn: LearnConfig,
     behaviour: Behaviour,
@@ -306,7 +306,7 @@ impl Agent {
             view: world.view(),
             world,
             radius: match &behaviour {
-                Behaviour::Rules(c) if c.reads(protocol::Feature::Coordinated) => Some(radius),
+                Behaviour::Rules(c) if c.reads(world::Feature::Coordinated) => Some(radius),
                 _ => None,
             },
             learn,
@@ -788,10 +788,10 @@ impl Agent {
                         // same step graph.
                         *self.pair_distances = crate::maxplus::PairDistances::far();
                         let n = self.topology.agents();
-                        let mut offsets = [protocol::Offset::default(); MAX_AGENTS];
+                        let mut offsets = [world::Offset::default(); MAX_AGENTS];
                         for lo in m.lanes.iter().filter(|lo| lo.act) {
                             offsets[..n].copy_from_slice(&lo.obs.others[..n]);
-                            offsets[self.me as usize] = protocol::Offset::default();
+                            offsets[self.me as usize] = world::Offset::default();
                             // A step's plan needs every pair; otherwise my own pairs will do.
                             if self.distances_of_me_only && !step_plan {
                                 self.pair_distances.add_lane_of(grid, self.me, &offsets[..n]);
