@@ -606,8 +606,14 @@ impl Transport {
             if let Some(m) = attempt(self)? {
                 return Ok(m);
             }
-            self.check_liveness(false)?;
+            // Only a wait that lasts looks for dead processes: listing the run's nodes opens
+            // and locks a file per process, and with 18 processes on 2 cores listings every
+            // LIVENESS_EVERY in each process's short waits were about 7% of a launch's CPU.
+            // A dead peer makes some wait last, so it is still found within two intervals.
             let waited = started.elapsed();
+            if waited >= LIVENESS_EVERY {
+                self.check_liveness(false)?;
+            }
             if waited >= timeout {
                 return Err(TransportError::Stalled {
                     who: me,
@@ -619,9 +625,10 @@ impl Transport {
     }
 
     /// Fails if a process of this run has died (its iceoryx2 node is dead). Cheap enough to call
-    /// every few hundred milliseconds; `force` checks now.
+    /// every few hundred milliseconds (at most every [`LIVENESS_EVERY`] unless `force`, which
+    /// checks now).
     pub fn check_liveness(&mut self, force: bool) -> Result<(), TransportError> {
-        if !force && self.last_liveness.elapsed() < Duration::from_millis(200) {
+        if !force && self.last_liveness.elapsed() < LIVENESS_EVERY {
             return Ok(());
         }
         self.last_liveness = Instant::now();
@@ -648,6 +655,10 @@ impl Transport {
         Ok(())
     }
 }
+
+/// How often a waiting process looks for dead processes of its run, and how long a wait lasts
+/// before it starts to.
+pub const LIVENESS_EVERY: Duration = Duration::from_millis(200);
 
 /// Pins the calling process to `cpu` (used with [`WaitConfig::pin_cpu`]).
 pub fn pin_to_cpu(cpu: usize) -> Result<(), String> {
