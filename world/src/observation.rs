@@ -296,10 +296,13 @@ impl Observation {
         let my_prey_near = some_prey_near && near(my_prey);
         (0..self.predators).filter(|&j| j != me).any(|j| {
             let pj = self.others[j as usize];
-            if Grid::manhattan(grid.sub(pj, pm)) <= radius {
+            let d = Grid::manhattan(grid.sub(pj, pm));
+            if d <= radius {
                 return true;
             }
-            if !some_prey_near {
+            // A prey within `radius` of both is at most 2 × `radius` from each (the torus's
+            // Manhattan distance is a metric), so a pair farther apart needs no prey search.
+            if !some_prey_near || d > 2 * radius {
                 return false;
             }
             let (prey_near_me, prey) = if j > me {
