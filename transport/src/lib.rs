@@ -607,8 +607,8 @@ impl Transport {
                 return Ok(m);
             }
             // Only a wait that lasts looks for dead processes: listing the run's nodes opens
-            // and locks a file per process, and with 18 processes on 2 cores listings every
-            // LIVENESS_EVERY in each process's short waits were about 7% of a launch's CPU.
+            // and locks a file per process, and with 18 processes on 2 cores each listing
+            // every LIVENESS_EVERY of short waits cost about a third of a launch's wall time.
             // A dead peer makes some wait last, so it is still found within two intervals.
             let waited = started.elapsed();
             if waited >= LIVENESS_EVERY {
