@@ -517,6 +517,31 @@ pub struct ScaleRow {
     /// Training steps/s of the same experiment under `scq launch` (one process per agent, the
     /// env-server and the coordinator), when measured.
     pub launched_steps_per_second: Option<f64>,
+    /// Messages a training step under `scq launch` (all processes, start-up and testing taken
+    /// off), when measured.
+    pub launched_messages_per_step: Option<f64>,
+}
+
+/// Messages sent by every process of a launch, from the `sent=` of each log's last line that
+/// has one (each process logs its count when it shuts down).
+fn messages_sent(logs: &std::path::Path) -> Result<u64> {
+    let mut total = 0u64;
+    let entries = std::fs::read_dir(logs).map_err(|e| anyhow!("{}: {e}", logs.display()))?;
+    for entry in entries {
+        let path = entry.map_err(|e| anyhow!("{}: {e}", logs.display()))?.path();
+        let text = std::fs::read_to_string(&path).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+        let count = text
+            .lines()
+            .rev()
+            .find_map(|line| {
+                let at = line.find(" sent=")? + " sent=".len();
+                let digits: String = line[at..].chars().take_while(char::is_ascii_digit).collect();
+                digits.parse::<u64>().ok()
+            })
+            .ok_or_else(|| anyhow!("{}: no line with the messages sent (sent=N)", path.display()))?;
+        total += count;
+    }
+    Ok(total)
 }
 
 /// `scq bench --scale`: SCQ (the paper's pairwise rules for every pair) with 2, 4, 8, … predators
@@ -567,6 +592,7 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
                 messages_per_step: 0.0,
                 bytes_per_step: 0.0,
                 launched_steps_per_second: None,
+                launched_messages_per_step: None,
             };
             let starts = env_server::random_starts(&cfg.world, 1, 1);
             // Timed, counting messages only.
@@ -654,14 +680,19 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
                         cfg,
                         &dir,
                         &crate::multiprocess::LaunchOptions { checkpoint_every: 0, ..Default::default() },
-                    );
+                    )
+                    .and_then(|l| Ok((messages_sent(&dir.join("logs"))?, l)));
                     let _ = std::fs::remove_dir_all(&dir);
                     launched
                 };
                 let mut idle = cfg.clone();
                 idle.schedule.episodes = 0;
-                let fixed = run(&idle, "fixed")?.summary.wall_seconds;
-                let launched = run(&cfg, "train")?;
+                let (fixed_messages, fixed) = run(&idle, "fixed")?;
+                let fixed = fixed.summary.wall_seconds;
+                let (messages, launched) = run(&cfg, "train")?;
+                // What the processes sent beyond start-up and testing: with VE they plan each
+                // step over its own graph, so this differs from the in-process count.
+                row.launched_messages_per_step = Some(messages.saturating_sub(fixed_messages) as f64 / steps as f64);
                 if launched.summary.training_steps != steps {
                     return Err(anyhow!(
                         "{n} predators, {}: launch took {} training steps where train took {steps}",
@@ -675,9 +706,10 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
                 let seconds = if wall - fixed > 0.1 * wall { wall - fixed } else { wall };
                 row.launched_steps_per_second = Some(steps as f64 / seconds);
                 println!(
-                    "{n} predators, {}: launched {:.0} steps/s ({} processes; {fixed:.2} s of start-up and testing taken off)",
+                    "{n} predators, {}: launched {:.0} steps/s, {:.1} messages a step ({} processes; {fixed:.2} s of start-up and testing taken off)",
                     row.maximizer,
                     steps as f64 / seconds,
+                    row.launched_messages_per_step.unwrap_or(0.0),
                     n as usize + 2
                 );
             }
@@ -690,8 +722,8 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
          {max_steps} steps (`scq bench --scale{flag}`){}:\n\n| predators | rules per agent (min–max) | rules in all | maximiser | largest \
          table a lane (VE: planned) | training steps/s | messages / step | bytes / step |{}\n|---:|---:|---:|---|---:|---:|---:|---:|{}\n",
         if scale.launched { "; launched: the same as processes, one per agent with the env-server and the coordinator, and µs per step round" } else { "" },
-        if scale.launched { " launched steps/s | train / launch | µs per step launched |" } else { "" },
-        if scale.launched { "---:|---:|---:|" } else { "" },
+        if scale.launched { " launched steps/s | train / launch | µs per step launched | messages / step launched |" } else { "" },
+        if scale.launched { "---:|---:|---:|---:|" } else { "" },
     );
     for r in &rows {
         let measured = |v: String| if r.refused.is_some() { "–".to_string() } else { v };
@@ -712,9 +744,9 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
         ));
         if scale.launched {
             md.pop();
-            md.push_str(&match r.launched_steps_per_second {
-                Some(l) => format!(" {l:.0} | {:.1} | {:.0} |\n", r.steps_per_second / l, 1e6 / l),
-                None => " – | – | – |\n".to_string(),
+            md.push_str(&match (r.launched_steps_per_second, r.launched_messages_per_step) {
+                (Some(l), Some(m)) => format!(" {l:.0} | {:.1} | {:.0} | {m:.1} |\n", r.steps_per_second / l, 1e6 / l),
+                _ => " – | – | – | – |\n".to_string(),
             });
         }
     }
@@ -983,6 +1015,24 @@ pub fn bench_scale_curves(scale: &Scale, episodes: u64, svg: Option<&std::path::
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The launched message count sums every process's last logged `sent=`, and a log without
+    /// one is an error that names it.
+    #[test]
+    fn messages_sent_sums_the_last_count_of_every_log() -> Result<()> {
+        let dir = std::env::temp_dir().join(format!("scq-bench-messages-sent-{}", std::process::id()));
+        std::fs::create_dir_all(&dir)?;
+        std::fs::write(dir.join("agent-0.log"), "INFO phase sent=3 x\nINFO shutdown phases=2 sent=120 received=7\n")?;
+        std::fs::write(dir.join("env-server.log"), "INFO shutdown sent=45\n")?;
+        let summed = messages_sent(&dir);
+        std::fs::write(dir.join("coordinator.log"), "INFO started\n")?;
+        let missing = messages_sent(&dir);
+        std::fs::remove_dir_all(&dir)?;
+        assert_eq!(summed?, 165);
+        let e = missing.expect_err("a log without a count must be refused").to_string();
+        assert!(e.contains("coordinator.log") && e.contains("sent=N"), "{e}");
+        Ok(())
+    }
 
     /// A fixed neighbourhood: the least side whose square holds the cells for every predator.
     #[test]

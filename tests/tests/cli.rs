@@ -136,10 +136,20 @@ fn the_scaling_study_measures_every_row_in_one_process_and_as_processes() {
         .collect();
     assert_eq!(rows.len(), 4, "{text}");
     for r in &rows {
-        assert_eq!(r.len(), 11, "{r:?}");
-        for c in [5, 6, 7, 8, 9, 10] {
+        assert_eq!(r.len(), 12, "{r:?}");
+        for c in [5, 6, 7, 8, 9, 10, 11] {
             let v: f64 = r[c].parse().unwrap_or_else(|_| panic!("column {c} of {r:?}"));
             assert!(v > 0.0, "{r:?}");
+        }
+        // The processes' own count of what they sent: max-plus sends what it sends in one
+        // process (up to the test phases, whose iterations depend on the values learned). VE
+        // between processes also sends strategies to the env-server (a few more with 2
+        // predators) but plans each step over its own graph, which with 3 sends fewer.
+        let (inside, launched): (f64, f64) = (r[6].parse().unwrap(), r[11].parse().unwrap());
+        match (r[0], r[3]) {
+            (_, "max-plus") => assert!((launched - inside).abs() <= 0.02 * inside, "{r:?}"),
+            ("2", _) => assert!((launched - inside).abs() <= 0.1 * inside, "{r:?}"),
+            _ => assert!(launched < inside, "{r:?}"),
         }
     }
     // Partners by place: the third predator adds one agent's rules, not a pair's.
