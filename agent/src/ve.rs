@@ -635,6 +635,8 @@ pub struct Eliminator {
     assignment: Vec<[u8; MAX_AGENTS]>,
     payoff: Vec<f64>,
     scratch_values: Vec<f64>,
+    /// The most entries of one lane's table maximised over so far (see `largest_table`).
+    largest_table: u64,
     hold: bool,
     held: Vec<Envelope>,
     /// Per lane, the stream that breaks ties (none: ties go to the lowest action).
@@ -689,6 +691,7 @@ impl Eliminator {
             assignment: Vec::new(),
             payoff: Vec::new(),
             scratch_values: Vec::new(),
+            largest_table: 0,
             hold: false,
             held: Vec::new(),
             ties: TieStreams::default(),
@@ -801,6 +804,13 @@ impl Eliminator {
         let start = self.strategy_offset[l] as usize;
         let len = if self.active[l] { scope.table_len(&self.actions) } else { 1 };
         (scope, &self.best[start..start + len])
+    }
+
+    /// The most entries of one lane's table this eliminator has maximised over since its phase
+    /// began (the joint actions of its step scope and itself): what VE actually built, where
+    /// [`AgentPlan::table_entries`] is what the plan allows.
+    pub fn largest_table(&self) -> u64 {
+        self.largest_table
     }
 
     /// Current state.
@@ -1020,6 +1030,8 @@ impl Eliminator {
                 ),
             };
             self.strategy_scope.push(rest);
+            let maximised = self.scratch_values.len() as u64 * self.actions[self.me as usize] as u64;
+            self.largest_table = self.largest_table.max(maximised);
             if rest.len == 0 {
                 constant += self.scratch_values[0];
             } else {
@@ -1140,6 +1152,7 @@ impl Eliminator {
         self.strategy_scope.clear();
         self.strategy_offset.clear();
         self.best.clear();
+        self.largest_table = self.largest_table.max(n_me as u64);
         for l in 0..self.active.len() {
             self.strategy_offset.push(self.best.len() as u32);
             self.strategy_scope.push(Scope::default());

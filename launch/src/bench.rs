@@ -520,6 +520,9 @@ pub struct ScaleRow {
     /// Messages a training step under `scq launch` (all processes, start-up and testing taken
     /// off), when measured.
     pub launched_messages_per_step: Option<f64>,
+    /// With VE: the most entries of one lane's table an agent maximised over in the training
+    /// phases (what the steps' graphs needed, where `largest_table` is what the plan allows).
+    pub largest_built: Option<u64>,
 }
 
 /// Messages sent by every process of a launch, from the `sent=` of each log's last line that
@@ -593,6 +596,7 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
                 bytes_per_step: 0.0,
                 launched_steps_per_second: None,
                 launched_messages_per_step: None,
+                largest_built: None,
             };
             let starts = env_server::random_starts(&cfg.world, 1, 1);
             // Timed, counting messages only.
@@ -623,6 +627,8 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
                     seconds += t.elapsed().as_secs_f64();
                     messages += m;
                     training |= ip.training_steps() > s0;
+                    let built = ip.agents.iter().filter_map(|a| a.largest_ve_table()).max();
+                    row.largest_built = row.largest_built.max(built);
                 }
             }
             if let Some(why) = &row.refused {
@@ -720,7 +726,7 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
     let mut md = format!(
         "SCQ on {torus}{seen}, one lane in one process, {episodes} training episodes capped at \
          {max_steps} steps (`scq bench --scale{flag}`){}:\n\n| predators | rules per agent (min–max) | rules in all | maximiser | largest \
-         table a lane (VE: planned) | training steps/s | messages / step | bytes / step |{}\n|---:|---:|---:|---|---:|---:|---:|---:|{}\n",
+         table a lane (VE: planned / built) | training steps/s | messages / step | bytes / step |{}\n|---:|---:|---:|---|---:|---:|---:|---:|{}\n",
         if scale.launched { "; launched: the same as processes, one per agent with the env-server and the coordinator, and µs per step round" } else { "" },
         if scale.launched { " launched steps/s | train / launch | µs per step launched | messages / step launched |" } else { "" },
         if scale.launched { "---:|---:|---:|---:|" } else { "" },
@@ -734,9 +740,10 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
             r.rules_max,
             r.rules_total,
             r.maximizer,
-            match &r.refused {
-                Some(why) => format!("{} (refused: {why})", r.largest_table),
-                None => r.largest_table.to_string(),
+            match (&r.refused, r.largest_built) {
+                (Some(why), _) => format!("{} (refused: {why})", r.largest_table),
+                (None, Some(built)) => format!("{} / {built}", r.largest_table),
+                (None, None) => r.largest_table.to_string(),
             },
             measured(format!("{:.0}", r.steps_per_second)),
             measured(format!("{:.1}", r.messages_per_step)),

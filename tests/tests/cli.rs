@@ -145,6 +145,12 @@ fn the_scaling_study_measures_every_row_in_one_process_and_as_processes() {
         // process (up to the test phases, whose iterations depend on the values learned). VE
         // between processes also sends strategies to the env-server (a few more with 2
         // predators) but plans each step over its own graph, which with 3 sends fewer.
+        // VE: the largest table a lane its plan allows, and the largest one its steps built.
+        if r[3] == "ve" {
+            let (planned, built) = r[4].split_once(" / ").unwrap_or_else(|| panic!("planned / built in {r:?}"));
+            let (planned, built): (u64, u64) = (planned.parse().unwrap(), built.parse().unwrap());
+            assert!((5..=planned).contains(&built), "{r:?}");
+        }
         let (inside, launched): (f64, f64) = (r[6].parse().unwrap(), r[11].parse().unwrap());
         match (r[0], r[3]) {
             (_, "max-plus") => assert!((launched - inside).abs() <= 0.02 * inside, "{r:?}"),

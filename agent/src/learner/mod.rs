@@ -405,6 +405,12 @@ impl Agent {
         self.me
     }
 
+    /// With VE: the most entries of one lane's table it has maximised over in the current
+    /// phase ([`Eliminator::largest_table`]); `None` with another maximiser or before a phase.
+    pub fn largest_ve_table(&self) -> Option<u64> {
+        self.elim.as_ref().map(Eliminator::largest_table)
+    }
+
     /// The value table of `run`, in compiled order.
     pub fn table(&self, run: usize) -> &[f64] {
         &self.tables[run]
