@@ -517,8 +517,9 @@ pub struct ScaleRow {
     /// Training steps/s of the same experiment under `scq launch` (one process per agent, the
     /// env-server and the coordinator), when measured.
     pub launched_steps_per_second: Option<f64>,
-    /// Messages a training step under `scq launch` (all processes, start-up and testing taken
-    /// off), when measured.
+    /// Messages a training step under `scq launch` (all processes, less those of the same
+    /// launch without training: start-up and one test phase; the trained launch has one test
+    /// phase more, a few dozen messages), when measured.
     pub launched_messages_per_step: Option<f64>,
     /// With VE: the most entries of one lane's table an agent maximised over in the training
     /// phases (what the steps' graphs needed, where `largest_table` is what the plan allows).
@@ -696,8 +697,9 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
                 let (fixed_messages, fixed) = run(&idle, "fixed")?;
                 let fixed = fixed.summary.wall_seconds;
                 let (messages, launched) = run(&cfg, "train")?;
-                // What the processes sent beyond start-up and testing: with VE they plan each
-                // step over its own graph, so this differs from the in-process count.
+                // What the processes sent beyond the launch without training (start-up and one
+                // test phase; the trained launch tests once more, a few dozen messages): with VE
+                // they plan each step over its own graph, so this differs from the in-process count.
                 row.launched_messages_per_step = Some(messages.saturating_sub(fixed_messages) as f64 / steps as f64);
                 if launched.summary.training_steps != steps {
                     return Err(anyhow!(
