@@ -85,24 +85,30 @@ pub struct Offset {
     pub dy: i16,
 }
 
-/// `v mod n` for `v` in `(-2n, 2n)` (all the grid ever needs), without a division.
+/// `v mod n` for `v` in `[-n, 2n)`, without a division. Every sum or difference the grid forms
+/// is in that range, because a [`Pos`] is on the grid and an [`Offset`] is centred: a cell and
+/// a move, a cell and an offset, two cells, two offsets. Two comparisons where the wider range
+/// `(-2n, 2n)` took four; with 16 predators those were about a fifteenth of a training step.
 #[inline]
 fn wrap(v: i32, n: i32) -> i32 {
-    let v = if v < 0 { v + n } else { v };
-    let v = if v < 0 { v + n } else { v };
-    let v = if v >= n { v - n } else { v };
-    if v >= n {
+    debug_assert!(-n <= v && v < 2 * n, "{v} is outside [-{n}, 2 × {n})");
+    if v < 0 {
+        v + n
+    } else if v >= n {
         v - n
     } else {
         v
     }
 }
 
-/// The centred representative of `d mod n`: in `[-n/2, n - n/2)`.
+/// The centred representative of `d mod n`, in `[-n/2, n - n/2)`, for `d` in `(-n, n)`: the
+/// difference of two cells or of two centred offsets.
 #[inline]
 fn centre(d: i32, n: i32) -> i32 {
-    let d = wrap(d, n);
-    if d >= n - n / 2 {
+    debug_assert!(-n < d && d < n, "{d} is outside (-{n}, {n})");
+    if d < -(n / 2) {
+        d + n
+    } else if d >= n - n / 2 {
         d - n
     } else {
         d
@@ -213,6 +219,23 @@ mod tests {
         assert_eq!(g.distance(Pos { x: 0, y: 0 }, Pos { x: 5, y: 5 }), 10);
         for a in Action::ALL {
             assert_eq!(Action::parse(a.name()), Some(a));
+        }
+    }
+
+    /// `wrap` and `centre` against the definition by Euclidean remainder, over the whole range
+    /// each is for, on every grid side up to 70.
+    #[test]
+    fn wrap_and_centre_are_the_remainders_they_stand_for() {
+        for n in 1..=70i32 {
+            for v in -n..2 * n {
+                assert_eq!(wrap(v, n), v.rem_euclid(n), "wrap({v}, {n})");
+            }
+            for d in -n + 1..n {
+                let r = d.rem_euclid(n);
+                let want = if r >= n - n / 2 { r - n } else { r };
+                assert_eq!(centre(d, n), want, "centre({d}, {n})");
+                assert!(-(n / 2) <= want && want < n - n / 2);
+            }
         }
     }
 }

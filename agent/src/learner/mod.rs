@@ -44,7 +44,7 @@ mod rounds;
 mod snapshot;
 
 pub use config::{Exploration, LearnConfig, Maximizer, Target, Ties, Update, DEFAULT_MAX_PLUS_ITERATIONS};
-use rounds::{recycle_slots, store_once};
+use rounds::{recycle_slots, slots_due, still_pending, store_once};
 pub use snapshot::AgentRunSnapshot;
 
 /// How an agent chooses actions.
@@ -190,6 +190,11 @@ pub struct Agent {
     // Step.
     header: Header,
     stage: Stage,
+    /// In a learning round, the slots (bits, by position among the round's senders) of the
+    /// messages it waits for that have not been seen to come: worked out once as the round
+    /// starts, so that each message that comes costs a look at what is still due, not a pass
+    /// over every possible sender (with 16 predators the passes were a tenth of a step).
+    pending: u32,
     /// Per phase lane: its run.
     lane_runs: Vec<u16>,
     /// Per phase lane: the buckets its last observed state matched (`patterns` each).
@@ -352,6 +357,7 @@ impl Agent {
             maxplus: None,
             header: Header::new(run_id, 0, 0),
             stage: Stage::Idle,
+            pending: 0,
             lane_runs: Vec::new(),
             buckets: Vec::new(),
             lane_ids: Vec::new(),
@@ -891,29 +897,26 @@ impl Agent {
                     }
                     self.send_decisions(out);
                     self.stage = Stage::Decisions;
+                    self.pending = slots_due(&self.decision_from, |j| self.decision_due(j));
                 }
                 Stage::Decisions => {
-                    let expected = |(k, &j): (usize, &AgentId)| self.decision_due(j) && self.got_decisions[k].is_none();
-                    if self.decision_from.iter().enumerate().any(expected) {
+                    if still_pending(&mut self.pending, &self.got_decisions) {
                         return Ok(());
                     }
                     self.send_contributions(out);
                     self.stage = Stage::Contributions;
+                    self.pending = slots_due(&self.owners, |o| self.contribution_due(o, self.me));
                 }
                 Stage::Contributions => {
-                    let expected = |(k, &o): (usize, &AgentId)| {
-                        self.contribution_due(o, self.me) && self.got_contributions[k].is_none()
-                    };
-                    if self.owners.iter().enumerate().any(expected) {
+                    if still_pending(&mut self.pending, &self.got_contributions) {
                         return Ok(());
                     }
                     self.send_deltas(out);
                     self.stage = Stage::Deltas;
+                    self.pending = slots_due(&self.members, |m| self.delta_due(self.me, m));
                 }
                 Stage::Deltas => {
-                    let expected =
-                        |(k, &m): (usize, &AgentId)| self.delta_due(self.me, m) && self.got_deltas[k].is_none();
-                    if self.members.iter().enumerate().any(expected) {
+                    if still_pending(&mut self.pending, &self.got_deltas) {
                         return Ok(());
                     }
                     self.update();

@@ -34,6 +34,26 @@ pub(super) fn recycle_slots<T: Spare>(slots: &mut [Option<T>], spares: &mut Spar
     }
 }
 
+/// The slots of a round's `senders` whose message is `due` this step, as bits (a sender list
+/// names each agent at most once, so it has fewer than [`MAX_AGENTS`] entries).
+pub(super) fn slots_due(senders: &[AgentId], due: impl Fn(AgentId) -> bool) -> u32 {
+    senders.iter().enumerate().filter(|&(_, &a)| due(a)).fold(0, |bits, (k, _)| bits | 1 << k)
+}
+
+/// Drops from `pending` the slots whose message has come, and says whether any is still due.
+/// Slots only fill during a round, so what left `pending` stays done.
+pub(super) fn still_pending<T>(pending: &mut u32, slots: &[Option<T>]) -> bool {
+    let mut bits = *pending;
+    while bits != 0 {
+        let k = bits.trailing_zeros();
+        bits &= bits - 1;
+        if slots[k as usize].is_some() {
+            *pending &= !(1 << k);
+        }
+    }
+    *pending != 0
+}
+
 impl Agent {
     /// The own rules' part of Q_me(s', a*) — used by the mixed-values target, where the own rules
     /// are all of Q_me.
