@@ -1014,7 +1014,7 @@ impl Eliminator {
                     }
                 }
             }
-            mine.extend(sent.into_iter().map(|(_, payoff)| payoff));
+            mine.extend(sent.iter().map(|&(_, payoff)| payoff));
             self.scratch_values.clear();
             let rest = match self.ties.of_lane(l) {
                 Some(stream) => {
