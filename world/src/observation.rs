@@ -255,6 +255,10 @@ impl Observation {
         if let Some(off) = all.into_iter().find(|o| !grid.is_offset(**o)) {
             return Err(format!("offset ({}, {}) is not on the {}×{} grid", off.dx, off.dy, grid.width, grid.height));
         }
+        let own = self.others[self.me as usize];
+        if own != Offset::default() {
+            return Err(format!("the observer's own offset is ({}, {}), not (0, 0)", own.dx, own.dy));
+        }
         Ok(())
     }
 
@@ -282,21 +286,23 @@ impl Observation {
         Grid::manhattan(grid.sub(prey, pi)) <= radius && Grid::manhattan(grid.sub(prey, pj)) <= radius
     }
 
-    /// Whether the observer is coordinated with any other predator.
+    /// Whether the observer is coordinated with any other predator. For an observation that
+    /// [`Observation::validate`] accepts (every one the world makes): its offsets are centred and
+    /// its own is (0, 0), so an offset's length is the distance from the observer.
     pub fn coordinated(&self, grid: Grid, radius: u32) -> bool {
         // [`Observation::pair_coordinated`] for every pair with me, sharing its work: a pair
         // coordinated by a prey needs that prey within `radius` of me, so without any such
         // prey only the pairs' own distances count; and the pairs with higher-numbered
         // predators all judge by the prey nearest to me. Every pair gets the same answer.
+        debug_assert!(self.validate(grid).is_ok(), "{:?}", self.validate(grid));
         let me = self.me;
-        let pm = self.others[me as usize];
-        let near = |p: Offset| Grid::manhattan(grid.sub(p, pm)) <= radius;
+        let near = |p: Offset| Grid::manhattan(p) <= radius;
         let some_prey_near = self.prey().iter().any(|&p| near(p));
-        let my_prey = if some_prey_near { self.nearest_prey_to(grid, me) } else { pm };
+        let my_prey = if some_prey_near { self.nearest_prey_to(grid, me) } else { Offset::default() };
         let my_prey_near = some_prey_near && near(my_prey);
         (0..self.predators).filter(|&j| j != me).any(|j| {
             let pj = self.others[j as usize];
-            let d = Grid::manhattan(grid.sub(pj, pm));
+            let d = Grid::manhattan(pj);
             if d <= radius {
                 return true;
             }
@@ -462,6 +468,10 @@ mod tests {
         assert!(o.validate(g).is_ok());
         o.prey_count = 0;
         assert!(o.validate(g).unwrap_err().contains("prey"));
+        // The observer stands at (0, 0) of its own view.
+        o.prey_count = 1;
+        o.others[1] = off(1, 0);
+        assert!(o.validate(g).unwrap_err().contains("own offset is (1, 0)"));
     }
 
     #[test]
