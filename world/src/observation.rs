@@ -298,7 +298,7 @@ impl Observation {
         let me = self.me;
         let near = |p: Offset| Grid::manhattan(p) <= radius;
         let some_prey_near = self.prey().iter().any(|&p| near(p));
-        let my_prey = if some_prey_near { self.nearest_prey_to(grid, me) } else { Offset::default() };
+        let my_prey = if some_prey_near { self.nearest_prey() } else { Offset::default() };
         let my_prey_near = some_prey_near && near(my_prey);
         (0..self.predators).filter(|&j| j != me).any(|j| {
             let pj = self.others[j as usize];
