@@ -294,7 +294,7 @@ impl Observation {
         // coordinated by a prey needs that prey within `radius` of me, so without any such
         // prey only the pairs' own distances count; and the pairs with higher-numbered
         // predators all judge by the prey nearest to me. Every pair gets the same answer.
-        debug_assert!(self.validate(grid).is_ok(), "{:?}", self.validate(grid));
+        debug_assert_eq!(self.validate(grid), Ok(()));
         let me = self.me;
         let near = |p: Offset| Grid::manhattan(p) <= radius;
         let some_prey_near = self.prey().iter().any(|&p| near(p));
