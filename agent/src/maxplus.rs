@@ -79,14 +79,26 @@ impl PairDistances {
     /// reads every pair, in every agent, every step.
     pub fn add_lane_centred(&mut self, grid: world::Grid, offsets: &[world::Offset]) {
         debug_assert!(offsets.iter().all(|&o| grid.is_offset(o)));
+        self.add_lane_within_a_lap(grid, offsets.iter().map(|o| (o.dx as i32, o.dy as i32)));
+    }
+
+    /// Adds one lane from points whose pairwise differences are within a lap on each axis (the
+    /// cells on the grid, or centred offsets from one observer): an axis's toroidal length is
+    /// then `min(|d|, n − |d|)`.
+    #[inline]
+    fn add_lane_within_a_lap(&mut self, grid: world::Grid, points: impl ExactSizeIterator<Item = (i32, i32)>) {
         let (w, h) = (grid.width as u32, grid.height as u32);
-        let n = offsets.len().min(world::MAX_AGENTS);
+        let mut xy = [(0i32, 0i32); world::MAX_AGENTS];
+        let n = points.len().min(world::MAX_AGENTS);
+        for (slot, p) in xy.iter_mut().zip(points) {
+            *slot = p;
+        }
         for a in 0..n {
-            let oa = offsets[a];
+            let (xa, ya) = xy[a];
             for b in a + 1..n {
-                let ob = offsets[b];
-                let dx = (oa.dx as i32 - ob.dx as i32).unsigned_abs();
-                let dy = (oa.dy as i32 - ob.dy as i32).unsigned_abs();
+                let (xb, yb) = xy[b];
+                let dx = (xa - xb).unsigned_abs();
+                let dy = (ya - yb).unsigned_abs();
                 let d = (dx.min(w - dx) + dy.min(h - dy)).min(u16::MAX as u32) as u16;
                 let row = &mut self.0[a];
                 if d < row[b] {
@@ -112,6 +124,14 @@ impl PairDistances {
                 self.keep(a, b, world::Grid::manhattan(ob));
             }
         }
+    }
+
+    /// Adds one lane from the agents' cells (`cells[a]`: agent a's), as the env-server sees
+    /// them: the same distances [`PairDistances::add_lane_centred`] reads off one agent's
+    /// offsets to the others.
+    pub fn add_lane_cells(&mut self, grid: world::Grid, cells: &[world::Pos]) {
+        debug_assert!(cells.iter().all(|p| p.x < grid.width && p.y < grid.height));
+        self.add_lane_within_a_lap(grid, cells.iter().map(|p| (p.x as i32, p.y as i32)));
     }
 
     /// Keeps the lesser of the pair's distance so far and its distance in this lane.
@@ -1044,7 +1064,7 @@ mod tests {
     }
 
     #[test]
-    fn the_observers_and_the_centred_distances_are_those_of_all_pairs() {
+    fn the_observers_the_centred_and_the_cells_distances_are_those_of_all_pairs() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
         for _ in 0..2_000 {
             let grid = world::Grid { width: rng.random_range(3..=64), height: rng.random_range(3..=64) };
@@ -1052,7 +1072,7 @@ mod tests {
             let me = rng.random_range(0..n);
             let lanes = rng.random_range(1..=3);
             let (mut all, mut mine) = (PairDistances::far(), PairDistances::far());
-            let mut centred = PairDistances::far();
+            let (mut centred, mut from_cells) = (PairDistances::far(), PairDistances::far());
             for _ in 0..lanes {
                 let cell = |rng: &mut rand_chacha::ChaCha8Rng| world::Pos {
                     x: rng.random_range(0..grid.width),
@@ -1063,11 +1083,14 @@ mod tests {
                 all.add_lane(grid, &offsets);
                 mine.add_lane_of(grid, me as AgentId, &offsets);
                 centred.add_lane_centred(grid, &offsets);
+                from_cells.add_lane_cells(grid, &cells);
             }
             for b in 0..n {
                 assert_eq!((mine.0[me][b], mine.0[b][me]), (all.0[me][b], all.0[b][me]), "{grid:?} {me} {b}");
             }
             assert_eq!(centred.0, all.0, "{grid:?}");
+            // The env-server's view (cells) plans the same step as the agents' (offsets).
+            assert_eq!(from_cells.0, all.0, "{grid:?}");
         }
     }
 

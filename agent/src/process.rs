@@ -86,8 +86,6 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
     // Between processes a hop costs a wake-up: the env gets my strategy without waiting for
     // the backward pass.
     agent.set_strategies(true);
-    // … and VE's messages follow each step's coordination graph.
-    agent.set_step_plans(true);
     info!(members = ?agent.rules().map(|r| r.members.clone()), "topology received");
     let name = format!("agent-{}", s.me);
     if let Some(path) = cfg.checkpoint.resume_path(&name) {

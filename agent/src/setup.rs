@@ -69,6 +69,14 @@ impl AgentSetup {
         Ok(l)
     }
 
+    /// Whether the agent decides by variable elimination over rules (not the manual policy
+    /// and not max-plus): then the env-server plans its steps (see
+    /// `env_server::EnvServer::plan_steps`).
+    pub fn eliminates_by_ve(&self) -> Result<bool, AgentError> {
+        let manual = self.method()? == Method::Manual && self.rule_file.is_none();
+        Ok(!manual && self.learning.maximizer == crate::learner::Maximizer::Ve)
+    }
+
     /// The agent state machine, given its compiled rules and the topology of all agents.
     pub fn build(&self, rules: Arc<CompiledRules>, topology: Topology) -> Result<Agent, AgentError> {
         let behaviour = if self.method()? == Method::Manual && self.rule_file.is_none() {

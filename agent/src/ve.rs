@@ -97,6 +97,15 @@ impl Topology {
             .collect()
     }
 
+    /// Whether some pair's rules hold only within a distance, so that a step's coordination
+    /// graph can be smaller than the possible one.
+    pub fn bounded_reach(&self) -> bool {
+        self.scopes
+            .iter()
+            .enumerate()
+            .any(|(k, s)| s.iter().enumerate().any(|(i, s)| s.len() == 2 && self.reach_of(k, i) != u32::MAX))
+    }
+
     /// Plans the messages of variable elimination in `order` by eliminating the possible
     /// scopes symbolically.
     pub fn plan(&self, order: &[AgentId]) -> Result<Vec<AgentPlan>, String> {
@@ -261,6 +270,76 @@ impl Topology {
 /// A payoff function: its scope and its table.
 type Payoff<'a> = (&'a [AgentId], &'a [f64]);
 
+/// Plans steps over their own coordination graph: each step, only the member sets that can
+/// hold in it — those of more than two agents, and the pairs within their reach of each other
+/// in some lane — instead of every possible one (see [`Topology::plan_step`]). The env-server
+/// runs one for all agents (it knows every lane's world) and sends each agent its part; an
+/// [`Eliminator`] can also plan its own steps from its observations
+/// ([`Eliminator::plan_step`], for `solve` and the tests). Allocates nothing once warm.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StepPlanner {
+    topology: Topology,
+    /// Every member set of the topology, as a step's plan reads them.
+    sets: Vec<StepSet>,
+    scratch: PlanScratch,
+    distances: PairDistances,
+}
+
+impl StepPlanner {
+    /// A planner for `topology`.
+    pub fn new(topology: Topology) -> StepPlanner {
+        let mut sets = Vec::new();
+        for (k, scopes) in topology.scopes.iter().enumerate() {
+            for (i, scope) in scopes.iter().enumerate() {
+                let reach = topology.reach_of(k, i);
+                let pair = match scope.as_slice() {
+                    &[a, b] => (a, b, reach),
+                    _ => (0, 0, u32::MAX),
+                };
+                sets.push((k, mask(scope), pair));
+            }
+        }
+        StepPlanner { topology, sets, scratch: PlanScratch::default(), distances: PairDistances::far() }
+    }
+
+    /// Whether the steps of a phase with elimination `order` are worth planning one by one: some
+    /// pair's rules hold only within a distance, and learning does not ride on the phase's
+    /// plan (which then must stay as it is; see [`AgentPlan::learning_on_the_way`]). Errors if
+    /// `order` is not a permutation of the agents.
+    pub fn plans_phase(&self, order: &[AgentId]) -> Result<bool, String> {
+        if !self.topology.bounded_reach() {
+            return Ok(false);
+        }
+        let plans = self.topology.plan(order)?;
+        Ok(!plans.first().is_some_and(|p| p.learning_on_the_way))
+    }
+
+    /// Starts a step: no lane added yet.
+    pub fn clear_lanes(&mut self) {
+        self.distances = PairDistances::far();
+    }
+
+    /// Adds one lane: the cells of the agents (`cells[a]`: agent a's) on `grid`.
+    pub fn add_lane_cells(&mut self, grid: world::Grid, cells: &[world::Pos]) {
+        self.distances.add_lane_cells(grid, cells);
+    }
+
+    /// Plans the step in `order` (a valid order, see [`Topology::plan`]) over the lanes added
+    /// since [`StepPlanner::clear_lanes`] and returns every agent's part.
+    pub fn plan(&mut self, order: &[AgentId]) -> &[AgentPlan] {
+        self.plan_with(order, None, false)
+    }
+
+    /// [`StepPlanner::plan`] over `distances` (`None`: the lanes added) with learning on the
+    /// way taken as `on_the_way`.
+    fn plan_with(&mut self, order: &[AgentId], distances: Option<&PairDistances>, on_the_way: bool) -> &[AgentPlan] {
+        let d = distances.unwrap_or(&self.distances);
+        let sets = self.sets.iter().filter(|(_, _, (a, b, reach))| d.pair_within(*a, *b, *reach));
+        self.topology.plan_step(order, sets.map(|&(k, m, _)| (k, m)), on_the_way, &mut self.scratch);
+        &self.scratch.plans
+    }
+}
+
 /// A set of agents as a bit per agent.
 fn mask(s: &[AgentId]) -> u32 {
     s.iter().fold(0u32, |m, &a| m | 1 << a)
@@ -273,7 +352,7 @@ type StepSet = (usize, u32, (AgentId, AgentId, u32));
 
 /// Buffers for planning, kept from step to step so that planning every step allocates
 /// nothing once they are warm (see [`Topology::plan_step`]).
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug, Default, PartialEq)]
 pub struct PlanScratch {
     pos: Vec<usize>,
     held: Vec<Vec<u32>>,
@@ -324,6 +403,38 @@ impl AgentPlan {
         self.actions_to.clear();
         self.actions_from.clear();
         self.learning_on_the_way = false;
+    }
+
+    /// The plan as sets of agents (for the wire: see [`protocol::PlanPart`]).
+    pub fn part(&self) -> protocol::PlanPart {
+        protocol::PlanPart {
+            local_to: mask(&self.local_to),
+            local_from: mask(&self.local_from),
+            bundle_from: mask(&self.bundle_from),
+            bundle_to: self.bundle_to.unwrap_or(protocol::NO_AGENT),
+            scope: mask(&self.scope),
+            actions_to: mask(&self.actions_to),
+            actions_from: mask(&self.actions_from),
+        }
+    }
+
+    /// Becomes the plan `part` describes (its lists ascending), keeping `learning_on_the_way`
+    /// and the buffers.
+    fn set_part(&mut self, part: &protocol::PlanPart) {
+        fn fill(list: &mut Vec<AgentId>, mut set: u32) {
+            list.clear();
+            while set != 0 {
+                list.push(set.trailing_zeros() as AgentId);
+                set &= set - 1;
+            }
+        }
+        fill(&mut self.local_to, part.local_to);
+        fill(&mut self.local_from, part.local_from);
+        fill(&mut self.bundle_from, part.bundle_from);
+        self.bundle_to = (part.bundle_to != protocol::NO_AGENT).then_some(part.bundle_to);
+        fill(&mut self.scope, part.scope);
+        fill(&mut self.actions_to, part.actions_to);
+        fill(&mut self.actions_from, part.actions_from);
     }
 
     /// Whether the plan exchanges nothing: no rule of mine is shared and none of others has me.
@@ -648,10 +759,13 @@ pub struct Eliminator {
     refusal: Option<String>,
     /// The most table entries a step may build (all lanes together).
     max_entries: u64,
-    /// Buffers for the plan of each step (see [`Eliminator::plan_step`]).
-    planning: PlanScratch,
-    /// Every member set of the topology, as a step's plan reads them (built at the first).
-    step_sets: Vec<StepSet>,
+    /// Plans this eliminator's own steps (see [`Eliminator::plan_step`]; built at the first).
+    planner: Option<Box<StepPlanner>>,
+    /// The plan made once for the phase, whether a step's plan has replaced it, and the part
+    /// that the last plan from the env-server was made from.
+    phase_plan: AgentPlan,
+    step_planned: bool,
+    step_part: protocol::PlanPart,
     /// Each agent's position in the order.
     pos: Vec<u8>,
 }
@@ -662,8 +776,10 @@ impl Eliminator {
         let plan = topology.plan(order)?.swap_remove(me as usize);
         let alone = plan.exchanges_nothing();
         Ok(Eliminator {
-            planning: PlanScratch::default(),
-            step_sets: Vec::new(),
+            planner: None,
+            phase_plan: plan.clone(),
+            step_planned: false,
+            step_part: protocol::PlanPart::default(),
             pos: {
                 let mut pos = vec![0u8; order.len()];
                 for (p, &a) in order.iter().enumerate() {
@@ -736,33 +852,56 @@ impl Eliminator {
 
     /// Plans the next step over the member sets that can hold in it — those of more than two
     /// agents, and the pairs within their reach of each other in some lane of `distances` —
-    /// instead of every possible one (see [`Topology::plan_step`]); every agent plans the step
-    /// from the same distances, so all make the same plan. Called before
-    /// [`Eliminator::start`], with the topology this eliminator was made with. Learning on the
-    /// way stays as planned for the phase.
+    /// instead of every possible one (see [`StepPlanner`]); every agent plans the step from the
+    /// same distances, so all make the same plan. Called before [`Eliminator::start`], with the
+    /// topology this eliminator was made with. Learning on the way stays as planned for the
+    /// phase. (Training and launched runs get their step plans from the env-server instead:
+    /// [`Eliminator::use_step_plan`].)
     pub fn plan_step(&mut self, topology: &Topology, distances: &PairDistances, out: &mut Outbox) {
-        self.recycle_received(out);
-        if self.step_sets.is_empty() {
-            for (k, scopes) in topology.scopes.iter().enumerate() {
-                for (i, scope) in scopes.iter().enumerate() {
-                    let reach = topology.reach_of(k, i);
-                    let pair = match scope.as_slice() {
-                        &[a, b] => (a, b, reach),
-                        _ => (0, 0, u32::MAX),
-                    };
-                    self.step_sets.push((k, mask(scope), pair));
-                }
-            }
-        }
-        let sets = self.step_sets.iter().filter(|(_, _, (a, b, reach))| distances.pair_within(*a, *b, *reach));
-        topology.plan_step(
-            &self.order,
-            sets.map(|&(k, m, _)| (k, m)),
-            self.plan.learning_on_the_way,
-            &mut self.planning,
-        );
-        let Some(plan) = self.planning.plans.get(self.me as usize) else { return };
+        let planner = self.planner.get_or_insert_with(|| Box::new(StepPlanner::new(topology.clone())));
+        let on_the_way = self.plan.learning_on_the_way;
+        let Some(plan) = planner.plan_with(&self.order, Some(distances), on_the_way).get(self.me as usize) else {
+            return;
+        };
         self.plan.clone_from(plan);
+        self.adopt_plan(out);
+        self.step_planned = true;
+        self.step_part = self.plan.part();
+    }
+
+    /// Follows `part` in the next step: this agent's part of the step's plan, made by the
+    /// env-server over the step's own coordination graph (a [`StepPlanner`] there). Called
+    /// before [`Eliminator::start`]. Errors if the part names agents that do not exist, or if
+    /// learning rides on the phase's plan (which a step's plan must not replace).
+    pub fn use_step_plan(&mut self, part: &protocol::PlanPart, out: &mut Outbox) -> Result<(), String> {
+        if self.step_planned && *part == self.step_part {
+            // The same graph as the last step's (predators move a cell a step): nothing to do.
+            return Ok(());
+        }
+        part.validate(self.me, self.order.len())?;
+        if self.phase_plan.learning_on_the_way {
+            return Err(format!("agent {} got a step plan, but its learning rides on the phase's plan", self.me));
+        }
+        self.plan.set_part(part);
+        self.adopt_plan(out);
+        self.step_planned = true;
+        self.step_part = *part;
+        Ok(())
+    }
+
+    /// Follows the plan made once for the phase in the next step (after steps planned one by
+    /// one: a step whose observations carry no plan).
+    pub fn use_phase_plan(&mut self, out: &mut Outbox) {
+        if std::mem::take(&mut self.step_planned) {
+            self.plan.clone_from(&self.phase_plan);
+            self.adopt_plan(out);
+        }
+    }
+
+    /// Makes `self.plan` the plan of the next step.
+    fn adopt_plan(&mut self, out: &mut Outbox) {
+        self.recycle_received(out);
+        let plan = &self.plan;
         self.local_to.clone_from(&plan.local_to);
         self.local_from.clone_from(&plan.local_from);
         self.received_local.resize(plan.local_from.len(), None);

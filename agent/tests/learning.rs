@@ -95,6 +95,7 @@ impl Harness {
                     to: k as AgentId,
                     lane_ids: vec![0],
                     lanes: vec![lane],
+                    plan: None,
                 }),
             );
         }

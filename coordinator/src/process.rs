@@ -145,6 +145,8 @@ pub fn run(cfg: &CoordinatorProcessConfig) -> Result<(), String> {
     for i in 0..n as AgentId {
         t.send(Endpoint::Agent(i), &Message::Topology(topology.clone())).map_err(|e| e.to_string())?;
     }
+    // The env-server plans each step's elimination from it (when the agents eliminate by VE).
+    t.send(Endpoint::Env, &Message::Topology(topology.clone())).map_err(|e| e.to_string())?;
     let mut schedule = Schedule::new(cfg.run_id, cfg.seed, n, cfg.schedule.clone(), cfg.starts.clone());
     schedule.set_default_order(crate::schedule::min_degree_order(&topology.scopes));
     info!(order = ?schedule.order(), "elimination order");

@@ -8,6 +8,8 @@ use serde::{Deserialize, Serialize};
 use tracing::info;
 use transport::{Transport, WaitConfig};
 
+use agent::ve::Topology;
+
 use crate::EnvServer;
 
 /// The env-server process's configuration (written by `scq launch`).
@@ -30,6 +32,11 @@ pub struct EnvProcessConfig {
     /// Where checkpoints go and where to resume from.
     #[serde(default)]
     pub checkpoint: transport::checkpoint::CheckpointPlan,
+    /// Whether to plan each step's variable elimination for the agents (see
+    /// [`EnvServer::plan_steps`]), from the topology the coordinator sends: on for agents that
+    /// eliminate by VE.
+    #[serde(default)]
+    pub plan_steps: bool,
 }
 
 /// The env-server's checkpoint file: per run, its training world.
@@ -106,6 +113,15 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
                     info!(trained, "checkpoint written");
                 }
                 Control::Export => {}
+            }
+            continue;
+        }
+        if let Message::Topology(info) = &msg {
+            if cfg.plan_steps {
+                let topology = Topology::with_reach(info.actions.clone(), info.scopes.clone(), info.reach.clone())
+                    .map_err(|e| format!("the topology from the coordinator: {e}"))?;
+                env.plan_steps(topology).map_err(|e| format!("env-server: {e}"))?;
+                info!("planning each step's elimination for the agents");
             }
             continue;
         }

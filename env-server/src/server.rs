@@ -20,6 +20,7 @@
 use std::collections::BTreeMap;
 
 use ::world::{Action, WorldConfig, MAX_AGENTS, NUM_ACTIONS};
+use agent::ve::{AgentPlan, StepPlanner, Topology};
 use protocol::resolve_lane;
 use protocol::{
     Actions, Endpoint, Envelope, Header, LaneObservation, LaneOutcome, Learn, Message, Observations, Outbox, PhaseDone,
@@ -167,6 +168,10 @@ pub enum EnvError {
     /// A test phase with a step cap of 0.
     #[error("a test phase needs max_steps ≥ 1")]
     ZeroStepCap,
+    /// Step planning cannot start: a topology of another size, or a phase's elimination order
+    /// that is not a permutation of the agents.
+    #[error("step plans: {0}")]
+    Plan(String),
 }
 
 /// Purpose tag of the training worlds' seeds in [`protocol::derive_seed`].
@@ -230,6 +235,8 @@ struct Phase {
     received: [bool; MAX_AGENTS],
     /// The lanes present in the current step's observations (acting or learning), ascending.
     present: Vec<u32>,
+    /// Whether each step's observations carry the agents' parts of its elimination plan.
+    plans_steps: bool,
     /// Index of lane 0's [`EpisodeRecord`] when recording a test phase.
     first_record: usize,
 }
@@ -248,6 +255,9 @@ pub struct EnvServer {
     phase: Option<Phase>,
     /// When set ([`EnvServer::record_tests`]): every test lane's episode, step by step.
     recorder: Option<Vec<EpisodeRecord>>,
+    /// When set ([`EnvServer::plan_steps`]): plans each step's variable elimination for all
+    /// agents.
+    planner: Option<Box<StepPlanner>>,
 }
 
 /// What happened in one step of a recorded test episode, as the world saw it.
@@ -312,6 +322,7 @@ impl EnvServer {
             run_worlds: BTreeMap::new(),
             phase: None,
             recorder: None,
+            planner: None,
         })
     }
 
@@ -394,6 +405,10 @@ impl EnvServer {
             return Err(EnvError::PhaseRunning { running: running.id, requested: id });
         }
         // Validate everything before touching the persistent worlds.
+        let plans_steps = match &self.planner {
+            Some(planner) => planner.plans_phase(&p.order).map_err(EnvError::Plan)?,
+            None => false,
+        };
         let mut test_worlds = Vec::new();
         match p.kind {
             PhaseKind::Train { .. } => {
@@ -499,6 +514,7 @@ impl EnvServer {
             rank,
             received: [false; MAX_AGENTS],
             present,
+            plans_steps,
         });
         self.send(&mut per_agent, out);
         // A phase without acting lanes (no lanes, or zero episodes) ends at once.
@@ -766,19 +782,64 @@ impl EnvServer {
         self.finish_if_idle(out);
     }
 
-    /// Wraps per-agent lane observations into messages for the current phase and step.
-    fn send(&self, per_agent: &mut [Vec<LaneObservation>; MAX_AGENTS], out: &mut Outbox) {
+    /// Wraps per-agent lane observations into messages for the current phase and step, each
+    /// with the receiver's part of the step's elimination plan when the phase plans its steps.
+    fn send(&mut self, per_agent: &mut [Vec<LaneObservation>; MAX_AGENTS], out: &mut Outbox) {
         let (phase, step) = self.current_step().unwrap_or_default();
         let header = Header::new(self.run_id, phase, step);
+        let agents = self.agents as usize;
+        let mut plans = None;
+        if let (Some(p), Some(planner)) = (self.phase.as_ref().filter(|p| p.plans_steps), self.planner.as_mut()) {
+            // The lanes whose agents act in this step, as the agents see them: every agent
+            // places every predator, so the pairs within reach are the same from here.
+            planner.clear_lanes();
+            let grid = self.cfg.grid();
+            let mut acting = false;
+            for &l in &p.present {
+                let lane = &p.lanes[l as usize];
+                if lane.acting {
+                    planner.add_lane_cells(grid, &lane.world.predators()[..agents]);
+                    acting = true;
+                }
+            }
+            if acting {
+                plans = Some(planner.plan(&p.order[..agents]));
+            }
+        }
         let present = self.phase.as_ref().map_or(&[][..], |p| &p.present[..]);
-        for (i, lanes) in per_agent[..self.agents as usize].iter_mut().enumerate() {
+        for (i, lanes) in per_agent[..agents].iter_mut().enumerate() {
             let lanes = std::mem::take(lanes);
             let lane_ids = out.spares.copy_of(present);
+            let plan = plans.and_then(|p| p.get(i)).map(AgentPlan::part);
             out.send(
                 Endpoint::Agent(i as u8),
-                Message::Observations(Observations { header, to: i as u8, lane_ids, lanes }),
+                Message::Observations(Observations { header, to: i as u8, lane_ids, lanes, plan }),
             );
         }
+    }
+
+    /// Plans every step's variable elimination over the pairs within reach in it, for the
+    /// agents of `topology` (those of this server), and sends each agent its part with its
+    /// observations, instead of every agent planning the same step from its own. Only phases
+    /// where it pays are planned step by step (see [`StepPlanner::plans_phase`]); the others
+    /// follow the plan the agents made for the phase. For agents that eliminate by VE; leave
+    /// it off for max-plus.
+    pub fn plan_steps(&mut self, topology: Topology) -> Result<(), EnvError> {
+        if topology.agents() != self.agents as usize {
+            return Err(EnvError::Plan(format!(
+                "a topology of {} agents for a server of {}",
+                topology.agents(),
+                self.agents
+            )));
+        }
+        self.planner = Some(Box::new(StepPlanner::new(topology)));
+        Ok(())
+    }
+
+    /// Stops planning steps from the next phase on: the agents follow the plan made once for
+    /// each phase (the same results, more messages; for comparisons).
+    pub fn stop_planning_steps(&mut self) {
+        self.planner = None;
     }
 
     /// Ends the phase if no lane acts any more: returns the training worlds to their runs and
@@ -1563,6 +1624,71 @@ mod tests {
             done.lanes,
             [LaneOutcome { episodes: 1, steps: 1, capped: 0 }, LaneOutcome { episodes: 1, steps: 10, capped: 1 }]
         );
+    }
+
+    /// 4 predators, each owning its own rules and pair rules with every later one that hold
+    /// within `reach` (`u32::MAX`: anywhere).
+    fn pair_topology(reach: u32) -> Topology {
+        let n = 4;
+        let scopes = (0..n).map(|k| (k..n).map(|j| if j == k { vec![k] } else { vec![k, j] }).collect()).collect();
+        let reaches = (0..n).map(|k| (k..n).map(|j| if j == k { u32::MAX } else { reach }).collect()).collect();
+        Topology::with_reach(vec![NUM_ACTIONS as u8; n as usize], scopes, reaches).expect("topology")
+    }
+
+    #[test]
+    fn planned_steps_give_each_agent_the_part_it_would_plan_itself() {
+        let cfg = WorldConfig { predators: 4, ..cfg(9) };
+        let topology = pair_topology(3);
+        let mut s = server(&cfg, 5);
+        s.plan_steps(topology.clone()).expect("a topology of 4 agents");
+        let order = vec![2, 0, 3, 1];
+        let Message::PhaseStart(mut p) = train(0, 6, 0..3) else { unreachable!() };
+        p.order = order.clone();
+        let start = Message::PhaseStart(p);
+        let trace = drive(&mut s, &start, Policy::Random(3));
+        let (mut planned, mut differ) = (0, 0);
+        for step in &trace.steps {
+            let acting = step[0].lanes.iter().any(|l| l.act);
+            for o in step {
+                let Some(part) = o.plan else {
+                    assert!(!acting, "step {} has acting lanes but no plan", o.header.step);
+                    continue;
+                };
+                // What agent o.to plans from its own observations (offsets to the others).
+                let mut distances = agent::maxplus::PairDistances::far();
+                for l in o.lanes.iter().filter(|l| l.act) {
+                    distances.add_lane_centred(cfg.grid(), &l.obs.others[..4]);
+                }
+                let mut e = agent::ve::Eliminator::new(o.to, &topology, &order).expect("eliminator");
+                let phase_part = e.plan().part();
+                e.plan_step(&topology, &distances, &mut Outbox::new());
+                assert_eq!(part, e.plan().part(), "agent {} step {}", o.to, o.header.step);
+                planned += 1;
+                differ += usize::from(part != phase_part);
+            }
+        }
+        assert!(planned > 100, "{planned} planned parts");
+        // Predators far apart exchange less than the plan for every possible pair.
+        assert!(differ > planned / 4, "{differ} of {planned} parts differ from the phase's plan");
+
+        // Unbounded pairs: nothing to gain, the agents keep the phase's plan.
+        let mut s = server(&cfg, 5);
+        s.plan_steps(pair_topology(u32::MAX)).expect("a topology of 4 agents");
+        let trace = drive(&mut s, &start, Policy::Random(3));
+        assert!(trace.steps.iter().flatten().all(|o| o.plan.is_none()));
+    }
+
+    #[test]
+    fn step_plans_need_a_matching_topology_and_order() {
+        let cfg = WorldConfig { predators: 4, ..cfg(9) };
+        let mut s = server(&cfg, 5);
+        let three =
+            Topology::with_reach(vec![5; 3], vec![vec![vec![0, 1]], vec![], vec![]], vec![vec![2], vec![], vec![]]);
+        assert!(matches!(s.plan_steps(three.expect("topology")), Err(EnvError::Plan(_))));
+        s.plan_steps(pair_topology(3)).expect("a topology of 4 agents");
+        let Message::PhaseStart(mut p) = train(0, 6, 0..1) else { unreachable!() };
+        p.order = vec![0, 1, 1, 3];
+        rejected(&mut s, &Message::PhaseStart(p), |e| matches!(e, EnvError::Plan(w) if w.contains("permutation")));
     }
 
     #[test]

@@ -101,7 +101,11 @@ impl InProcess {
                 s.build(c.clone(), topo.clone()).map_err(|e| anyhow!("agent {i}: {e}"))
             })
             .collect::<Result<Vec<_>>>()?;
-        let env = EnvServer::try_new(id, cfg.world.clone(), cfg.seed, cfg.world.predators)?.with_first_run(first_run);
+        let mut env =
+            EnvServer::try_new(id, cfg.world.clone(), cfg.seed, cfg.world.predators)?.with_first_run(first_run);
+        if agent_setup(cfg, 0, id, runs).eliminates_by_ve()? {
+            env.plan_steps(topo.clone())?;
+        }
         let mut schedule = Schedule::new_part(id, cfg.seed, cfg.world.predators as usize, schedule, starts, first_run);
         schedule.set_default_order(coordinator::schedule::min_degree_order(&topo.scopes));
         Ok(InProcess { env, agents, schedule, compiled, router: Router::new() })

@@ -417,6 +417,7 @@ pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> 
         log: logs.join("env-server.log"),
         runs: cfg.schedule.runs,
         checkpoint: plan.clone(),
+        plan_steps: agent_setup(cfg, 0, run_id, cfg.schedule.runs as usize).eliminates_by_ve()?,
     };
     write_json(&run_dir.join("env-server.json"), &env)?;
     for i in 0..n {

@@ -1,5 +1,5 @@
-//! VE planned every step over that step's coordination graph (`Agent::set_step_plans`, what
-//! the agent processes do) gives the same bits as the plan made once over every possible
+//! VE planned every step over that step's coordination graph (by the env-server, which sends
+//! each agent its part: `EnvServer::plan_steps`, on by default) gives the same bits as the plan made once over every possible
 //! member set, with fewer messages: agents that do not coordinate in a step exchange nothing,
 //! and a conditional payoff goes straight to the agent that eliminates it.
 
@@ -13,8 +13,8 @@ use protocol::{Endpoint, Message};
 fn run(cfg: &ExperimentConfig, step_plans: bool) -> (Vec<Vec<Vec<f64>>>, String, u64, u64) {
     let starts = launch::experiment::starts(cfg).expect("starts");
     let mut ip = InProcess::new(cfg, cfg.schedule.clone(), starts).expect("in-process experiment");
-    for a in ip.agents.iter_mut() {
-        a.set_step_plans(step_plans);
+    if !step_plans {
+        ip.env.stop_planning_steps();
     }
     let mut between_agents = 0u64;
     while ip

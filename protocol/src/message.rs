@@ -172,6 +172,61 @@ pub struct Observations {
     /// One record per present lane.
     #[serde(with = "crate::wire::lanes")]
     pub lanes: Vec<LaneObservation>,
+    /// The receiver's part of this step's elimination plan, when the env-server plans each
+    /// step over the pairs within reach in it (see [`PlanPart`]); `None`: the receiver follows
+    /// the plan made once for the phase.
+    pub plan: Option<PlanPart>,
+}
+
+/// One agent's part of a step's variable-elimination plan, as sets of agents (a bit per
+/// agent). The env-server knows every lane's world, so it plans each step once for all agents
+/// instead of every agent planning the same from its own observations. The agents' lists are
+/// these sets in ascending order.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct PlanPart {
+    /// Earlier agents that get some of my local payoff functions (pre-round).
+    pub local_to: u32,
+    /// Later agents that send me some of theirs.
+    pub local_from: u32,
+    /// Agents that send me conditional payoffs.
+    pub bundle_from: u32,
+    /// The agent that gets my conditional payoff ([`NO_AGENT`]: none).
+    pub bundle_to: AgentId,
+    /// My scope after eliminating me: the agents whose actions I need.
+    pub scope: u32,
+    /// Agents that get the actions I know once I have decided.
+    pub actions_to: u32,
+    /// Agents whose actions message I wait for.
+    pub actions_from: u32,
+}
+
+impl PlanPart {
+    /// Checks that the part names only agents below `agents` other than `me`, so that a
+    /// corrupt plan is an error, never a wait for a message no one sends.
+    pub fn validate(&self, me: AgentId, agents: usize) -> Result<(), String> {
+        let all = if agents >= 32 { u32::MAX } else { (1u32 << agents) - 1 };
+        let allowed = all & !(1u32 << (me as u32 % 32));
+        let sets = [
+            ("local_to", self.local_to),
+            ("local_from", self.local_from),
+            ("bundle_from", self.bundle_from),
+            ("scope", self.scope),
+            ("actions_to", self.actions_to),
+            ("actions_from", self.actions_from),
+        ];
+        for (name, set) in sets {
+            if set & !allowed != 0 {
+                return Err(format!(
+                    "step plan for agent {me}: {name} {set:#b} names an agent that is not one of the other {} agents",
+                    agents.saturating_sub(1)
+                ));
+            }
+        }
+        if self.bundle_to != NO_AGENT && (self.bundle_to as usize >= agents || self.bundle_to == me) {
+            return Err(format!("step plan for agent {me}: bundle_to {} is not another agent", self.bundle_to));
+        }
+        Ok(())
+    }
 }
 
 /// agent → env: executed actions, one per present lane of the step's [`Observations`]
@@ -245,7 +300,7 @@ impl Actions {
 /// In [`Actions::lanes`] and [`Actions::greedy`]: not known yet, follows from the strategy.
 pub const PENDING: u8 = u8::MAX - 1;
 
-/// In [`Actions::depends`]: no agent.
+/// In [`Actions::depends`] and [`PlanPart::bundle_to`]: no agent.
 pub const NO_AGENT: u8 = u8::MAX;
 
 /// Resolves one lane's strategies: `executed[k]` and `greedy[k]` of every agent `k`, where

@@ -279,6 +279,14 @@ mod tests {
             to: 1,
             lane_ids: vec![3, 7],
             lanes: vec![lo, LaneObservation::idle()],
+            plan: Some(crate::PlanPart {
+                local_to: 0b1,
+                bundle_from: 0b1100,
+                bundle_to: 0,
+                scope: 0b1001,
+                actions_from: 0b1000,
+                ..crate::PlanPart::default()
+            }),
         });
         let bytes = crate::codec::encode(&msg, "test").unwrap();
         let back: Message = crate::codec::decode(&bytes, "test").unwrap();

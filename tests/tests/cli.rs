@@ -143,8 +143,8 @@ fn the_scaling_study_measures_every_row_in_one_process_and_as_processes() {
         }
         // The processes' own count of what they sent: max-plus sends what it sends in one
         // process (up to the test phases, whose iterations depend on the values learned). VE
-        // between processes also sends strategies to the env-server (a few more with 2
-        // predators) but plans each step over its own graph, which with 3 sends fewer.
+        // follows the env-server's step plans in both; between processes it also sends
+        // strategies to the env-server (a few more messages).
         // VE: the largest table a lane its plan allows, and the largest one its steps built.
         if r[3] == "ve" {
             let (planned, built) = r[4].split_once(" / ").unwrap_or_else(|| panic!("planned / built in {r:?}"));
@@ -154,8 +154,7 @@ fn the_scaling_study_measures_every_row_in_one_process_and_as_processes() {
         let (inside, launched): (f64, f64) = (r[6].parse().unwrap(), r[11].parse().unwrap());
         match (r[0], r[3]) {
             (_, "max-plus") => assert!((launched - inside).abs() <= 0.02 * inside, "{r:?}"),
-            ("2", _) => assert!((launched - inside).abs() <= 0.1 * inside, "{r:?}"),
-            _ => assert!(launched < inside, "{r:?}"),
+            _ => assert!((launched - inside).abs() <= 0.1 * inside, "{r:?}"),
         }
     }
     // Partners by place: the third predator adds one agent's rules, not a pair's.

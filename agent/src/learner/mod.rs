@@ -240,9 +240,6 @@ pub struct Agent {
     strategy_sent: bool,
     /// Whether to send strategies at all (see [`Agent::set_strategies`]).
     strategies: bool,
-    /// Whether VE plans every step over its own coordination graph (see
-    /// [`Agent::set_step_plans`]).
-    step_plans: bool,
 }
 
 impl Agent {
@@ -323,11 +320,7 @@ impl Agent {
             owners,
             decision_to,
             decision_from,
-            bounded_reach: topology
-                .scopes
-                .iter()
-                .enumerate()
-                .any(|(k, s)| s.iter().enumerate().any(|(i, s)| s.len() == 2 && topology.reach_of(k, i) != u32::MAX)),
+            bounded_reach: topology.bounded_reach(),
             pair_distances: Box::new(crate::maxplus::PairDistances::far()),
             prev_distances: Box::new(crate::maxplus::PairDistances::near()),
             // The learning rounds look up pairs (owner, member) with me as one of them, and
@@ -381,7 +374,6 @@ impl Agent {
             explored: false,
             strategy_sent: false,
             strategies: false,
-            step_plans: false,
         })
     }
 
@@ -392,18 +384,6 @@ impl Agent {
     /// strategy only work, so it is off by default. The results are the same bits either way.
     pub fn set_strategies(&mut self, on: bool) {
         self.strategies = on;
-    }
-
-    /// With `on`, VE plans every step over the member sets within reach in it (see
-    /// [`Eliminator::plan_step`]) instead of once over every possible one: agents that do not
-    /// coordinate in a step exchange nothing, and a conditional payoff goes to the agent that
-    /// eliminates it instead of along a chain through every agent. Worth it between
-    /// processes, where every hop is a wake-up (16 predators: a step round about 1.7× faster);
-    /// in one process a hop costs nothing, while planning costs every agent O(n²) every step
-    /// (16 predators: 63% more instructions), so it is off by default. The results are the
-    /// same bits either way: a receiver sums payoffs in the order of their origins.
-    pub fn set_step_plans(&mut self, on: bool) {
-        self.step_plans = on;
     }
 
     /// This agent's id.
@@ -790,12 +770,7 @@ impl Agent {
                 self.acting.extend(m.lanes.iter().map(|lo| lo.act));
                 if self.acting.iter().any(|&a| a) {
                     let rounds = self.training() && !self.on_the_way;
-                    // VE plans each step over the member sets within reach in it, unless
-                    // learning rides on a plan made once for the phase.
-                    let step_plan = self.step_plans
-                        && self.bounded_reach
-                        && self.elim.as_ref().is_some_and(|e| !e.plan().learning_on_the_way);
-                    let distances = if self.bounded_reach && (self.maxplus.is_some() || rounds || step_plan) {
+                    let distances = if self.bounded_reach && (self.maxplus.is_some() || rounds) {
                         // Every agent places every predator in every lane, so all compute the
                         // same step graph.
                         *self.pair_distances = crate::maxplus::PairDistances::far();
@@ -804,8 +779,7 @@ impl Agent {
                         for lo in m.lanes.iter().filter(|lo| lo.act) {
                             offsets[..n].copy_from_slice(&lo.obs.others[..n]);
                             offsets[self.me as usize] = world::Offset::default();
-                            // A step's plan needs every pair; otherwise my own pairs will do.
-                            if self.distances_of_me_only && !step_plan {
+                            if self.distances_of_me_only {
                                 self.pair_distances.add_lane_of(grid, self.me, &offsets[..n]);
                             } else {
                                 self.pair_distances.add_lane_centred(grid, &offsets[..n]);
@@ -816,8 +790,13 @@ impl Agent {
                         None
                     };
                     if let Some(e) = self.elim.as_mut() {
-                        if let (true, Some(d)) = (step_plan, distances) {
-                            e.plan_step(&self.topology, d, out);
+                        // The env-server plans each step over the pairs within reach in it,
+                        // unless learning rides on the plan made once for the phase.
+                        match &m.plan {
+                            Some(part) => e.use_step_plan(part, out).map_err(|what| {
+                                AgentError::Protocol(ProtocolError::Malformed { from: Endpoint::Env, what })
+                            })?,
+                            None => e.use_phase_plan(out),
                         }
                         e.set_step_lanes(&self.lane_ids);
                         e.start(self.header, &self.acting, out);
