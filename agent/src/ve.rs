@@ -407,21 +407,23 @@ impl AgentPlan {
 
     /// The plan as sets of agents (for the wire: see [`protocol::PlanPart`]).
     pub fn part(&self) -> protocol::PlanPart {
+        // Agent ids are below MAX_AGENTS, which an AgentSet holds (asserted in protocol).
+        let set = |s: &[AgentId]| mask(s) as protocol::AgentSet;
         protocol::PlanPart {
-            local_to: mask(&self.local_to),
-            local_from: mask(&self.local_from),
-            bundle_from: mask(&self.bundle_from),
+            local_to: set(&self.local_to),
+            local_from: set(&self.local_from),
+            bundle_from: set(&self.bundle_from),
             bundle_to: self.bundle_to.unwrap_or(protocol::NO_AGENT),
-            scope: mask(&self.scope),
-            actions_to: mask(&self.actions_to),
-            actions_from: mask(&self.actions_from),
+            scope: set(&self.scope),
+            actions_to: set(&self.actions_to),
+            actions_from: set(&self.actions_from),
         }
     }
 
     /// Becomes the plan `part` describes (its lists ascending), keeping `learning_on_the_way`
     /// and the buffers.
     fn set_part(&mut self, part: &protocol::PlanPart) {
-        fn fill(list: &mut Vec<AgentId>, mut set: u32) {
+        fn fill(list: &mut Vec<AgentId>, mut set: protocol::AgentSet) {
             list.clear();
             while set != 0 {
                 list.push(set.trailing_zeros() as AgentId);

@@ -178,34 +178,38 @@ pub struct Observations {
     pub plan: Option<PlanPart>,
 }
 
-/// One agent's part of a step's variable-elimination plan, as sets of agents (a bit per
-/// agent). The env-server knows every lane's world, so it plans each step once for all agents
-/// instead of every agent planning the same from its own observations. The agents' lists are
-/// these sets in ascending order.
+/// A set of agents, a bit per agent (every agent id is below [`MAX_AGENTS`]).
+pub type AgentSet = u16;
+const _: () = assert!(MAX_AGENTS <= AgentSet::BITS as usize);
+
+/// One agent's part of a step's variable-elimination plan, as sets of agents. The env-server
+/// knows every lane's world, so it plans each step once for all agents instead of every agent
+/// planning the same from its own observations. The agents' lists are these sets in ascending
+/// order. (Sixteen-bit sets keep [`Observations`], the largest message, at its old size.)
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct PlanPart {
     /// Earlier agents that get some of my local payoff functions (pre-round).
-    pub local_to: u32,
+    pub local_to: AgentSet,
     /// Later agents that send me some of theirs.
-    pub local_from: u32,
+    pub local_from: AgentSet,
     /// Agents that send me conditional payoffs.
-    pub bundle_from: u32,
+    pub bundle_from: AgentSet,
     /// The agent that gets my conditional payoff ([`NO_AGENT`]: none).
     pub bundle_to: AgentId,
     /// My scope after eliminating me: the agents whose actions I need.
-    pub scope: u32,
+    pub scope: AgentSet,
     /// Agents that get the actions I know once I have decided.
-    pub actions_to: u32,
+    pub actions_to: AgentSet,
     /// Agents whose actions message I wait for.
-    pub actions_from: u32,
+    pub actions_from: AgentSet,
 }
 
 impl PlanPart {
     /// Checks that the part names only agents below `agents` other than `me`, so that a
     /// corrupt plan is an error, never a wait for a message no one sends.
     pub fn validate(&self, me: AgentId, agents: usize) -> Result<(), String> {
-        let all = if agents >= 32 { u32::MAX } else { (1u32 << agents) - 1 };
-        let allowed = all & !(1u32 << (me as u32 % 32));
+        let all = if agents >= AgentSet::BITS as usize { AgentSet::MAX } else { (1 << agents) - 1 };
+        let allowed = all & !(1 << (me as u32 % AgentSet::BITS));
         let sets = [
             ("local_to", self.local_to),
             ("local_from", self.local_from),

@@ -171,6 +171,10 @@ pub struct Agent {
     /// was 2% of a step's instructions).
     pair_distances: Box<crate::maxplus::PairDistances>,
     prev_distances: Box<crate::maxplus::PairDistances>,
+    /// The peers within reach in those distances (s' and s), as bits: the learning rounds
+    /// test a bit per peer instead of looking a distance and a reach up.
+    near: PeersNear,
+    prev_near: PeersNear,
     pair_reach: Vec<[u32; MAX_AGENTS]>,
     /// Whether every pair whose distance I read has me as a member (then only my own
     /// distances are computed): true unless one of my rules is over a pair without me.
@@ -242,6 +246,19 @@ pub struct Agent {
     strategies: bool,
 }
 
+/// One step's peers within reach of an agent, a bit per agent: `as_owner` bit j when a rule of
+/// the agent's over j can hold, `as_member` bit j when a rule of j's over the agent can.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+struct PeersNear {
+    as_owner: u32,
+    as_member: u32,
+}
+
+impl PeersNear {
+    /// Everyone within reach.
+    const ALL: PeersNear = PeersNear { as_owner: u32::MAX, as_member: u32::MAX };
+}
+
 impl Agent {
     /// A new agent `me` of run `run_id` with `runs` value tables, all seeded from `seed`; its
     /// table `r` belongs to run `first_run + r` of the experiment (exploration stream included).
@@ -300,7 +317,7 @@ impl Agent {
                 ChaCha8Rng::seed_from_u64(derive_seed(seed, 0xE8_0000 + first_run as u64 + r as u64, stream))
             })
             .collect();
-        Ok(Agent {
+        let mut agent = Agent {
             me,
             seed,
             first_run,
@@ -323,6 +340,8 @@ impl Agent {
             bounded_reach: topology.bounded_reach(),
             pair_distances: Box::new(crate::maxplus::PairDistances::far()),
             prev_distances: Box::new(crate::maxplus::PairDistances::near()),
+            near: PeersNear::ALL,
+            prev_near: PeersNear::ALL,
             // The learning rounds look up pairs (owner, member) with me as one of them, and
             // max-plus the pairs of the member sets that contain me and of my own rules.
             distances_of_me_only: topology
@@ -374,7 +393,10 @@ impl Agent {
             explored: false,
             strategy_sent: false,
             strategies: false,
-        })
+        };
+        agent.near = agent.peers_near(&agent.pair_distances);
+        agent.prev_near = agent.peers_near(&agent.prev_distances);
+        Ok(agent)
     }
 
     /// With `on`, an agent that has eliminated itself sends its strategy to the env at once
@@ -572,6 +594,7 @@ impl Agent {
         self.elim = None;
         // The first step's s is not known here: every pair counts as within reach.
         *self.prev_distances = crate::maxplus::PairDistances::near();
+        self.prev_near = self.peers_near(&self.prev_distances);
         self.maxplus = None;
         if matches!(self.behaviour, Behaviour::Rules(_)) {
             match self.learn.maximizer {
@@ -785,6 +808,7 @@ impl Agent {
                                 self.pair_distances.add_lane_centred(grid, &offsets[..n]);
                             }
                         }
+                        self.near = self.peers_near(&self.pair_distances);
                         Some(&*self.pair_distances)
                     } else {
                         None
@@ -814,6 +838,7 @@ impl Agent {
                 } else {
                     // Nothing to decide this step; keep the maximiser idle.
                     *self.pair_distances = crate::maxplus::PairDistances::far();
+                    self.near = self.peers_near(&self.pair_distances);
                     if let Some(e) = self.elim.as_mut() {
                         e.finish();
                     }
@@ -884,7 +909,7 @@ impl Agent {
                     }
                     self.send_contributions(out);
                     self.stage = Stage::Contributions;
-                    self.pending = slots_due(&self.owners, |o| self.contribution_due(o, self.me));
+                    self.pending = slots_due(&self.owners, |o| self.contribution_from_due(o));
                 }
                 Stage::Contributions => {
                     if still_pending(&mut self.pending, &self.got_contributions) {
@@ -892,7 +917,7 @@ impl Agent {
                     }
                     self.send_deltas(out);
                     self.stage = Stage::Deltas;
-                    self.pending = slots_due(&self.members, |m| self.delta_due(self.me, m));
+                    self.pending = slots_due(&self.members, |m| self.delta_from_due(m));
                 }
                 Stage::Deltas => {
                     if still_pending(&mut self.pending, &self.got_deltas) {
@@ -985,30 +1010,61 @@ impl Agent {
             || d.pair_within(o, m, self.pair_reach[o as usize][m as usize])
     }
 
-    /// Whether member `m`'s decision a*_m in s' reaches owner `o` this step: only if a rule of
-    /// `o` over `m` can hold in s'.
-    pub(super) fn decision_to_owner_due(&self, m: AgentId, o: AgentId) -> bool {
-        self.within(&self.pair_distances, o, m)
+    /// Which peers are within reach of me in `d`, for my rules over them and for theirs over
+    /// me (see [`PeersNear`]): worked out once a step, O(n).
+    fn peers_near(&self, d: &crate::maxplus::PairDistances) -> PeersNear {
+        if !self.bounded_reach || self.learn.target != Target::Sparse {
+            return PeersNear::ALL;
+        }
+        // `within` unrolled: a distance (at most u16::MAX) is within an unbounded reach too.
+        let me = self.me as usize;
+        let mut near = PeersNear { as_owner: 0, as_member: 0 };
+        for j in 0..self.topology.agents() {
+            near.as_owner |= u32::from(u32::from(d.0[me][j]) <= self.pair_reach[me][j]) << j;
+            near.as_member |= u32::from(u32::from(d.0[j][me]) <= self.pair_reach[j][me]) << j;
+        }
+        debug_assert!((0..self.topology.agents() as AgentId).all(|j| {
+            (near.as_owner >> j & 1 != 0) == self.within(d, self.me, j)
+                && (near.as_member >> j & 1 != 0) == self.within(d, j, self.me)
+        }));
+        near
+    }
+
+    /// Whether my decision a*_me in s' reaches owner `o` this step: only if a rule of `o` over
+    /// me can hold in s'.
+    pub(super) fn decision_to_owner_due(&self, o: AgentId) -> bool {
+        self.near.as_member >> o & 1 != 0
     }
 
     /// Whether I (an owner) wait for member `j`'s decision this step.
     fn decision_due(&self, j: AgentId) -> bool {
-        self.learn.target != Target::Sparse || self.decision_to_owner_due(j, self.me)
+        self.learn.target != Target::Sparse || self.near.as_owner >> j & 1 != 0
     }
 
-    /// Whether owner `o` sends member `m` its part of Q_m(s, a) and Q_m(s', a*): only if a rule
-    /// of `o` over `m` can hold in s or in s'.
-    pub(super) fn contribution_due(&self, o: AgentId, m: AgentId) -> bool {
-        self.within(&self.prev_distances, o, m) || self.within(&self.pair_distances, o, m)
+    /// Whether I (an owner) send member `m` my part of Q_m(s, a) and Q_m(s', a*): only if a
+    /// rule of mine over `m` can hold in s or in s'.
+    pub(super) fn contribution_to_due(&self, m: AgentId) -> bool {
+        (self.prev_near.as_owner | self.near.as_owner) >> m & 1 != 0
     }
 
-    /// Whether member `m` sends owner `o` its δ: only if a rule of `o` over `m` can hold in s.
-    pub(super) fn delta_due(&self, o: AgentId, m: AgentId) -> bool {
-        self.within(&self.prev_distances, o, m)
+    /// Whether I (a member) wait for owner `o`'s contributions this step.
+    fn contribution_from_due(&self, o: AgentId) -> bool {
+        (self.prev_near.as_member | self.near.as_member) >> o & 1 != 0
+    }
+
+    /// Whether I (a member) send owner `o` my δ: only if a rule of `o` over me can hold in s.
+    pub(super) fn delta_to_due(&self, o: AgentId) -> bool {
+        self.prev_near.as_member >> o & 1 != 0
+    }
+
+    /// Whether I (an owner) wait for member `m`'s δ this step.
+    fn delta_from_due(&self, m: AgentId) -> bool {
+        self.prev_near.as_owner >> m & 1 != 0
     }
 
     fn finish_step(&mut self, out: &mut Outbox) {
         std::mem::swap(&mut self.prev_distances, &mut self.pair_distances);
+        std::mem::swap(&mut self.prev_near, &mut self.near);
         let np = self.npat();
         for (k, &l) in self.lane_ids.iter().enumerate() {
             let l = l as usize;

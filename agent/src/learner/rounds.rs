@@ -84,7 +84,7 @@ impl Agent {
             value: if self.learn.target == Target::MixedValues { self.own_next_value(l) } else { 0.0 },
         }));
         for &to in &self.decision_to {
-            if self.learn.target == Target::Sparse && !self.decision_to_owner_due(self.me, to) {
+            if self.learn.target == Target::Sparse && !self.decision_to_owner_due(to) {
                 continue;
             }
             let lanes = out.spares.copy_of(&lanes);
@@ -160,7 +160,7 @@ impl Agent {
             }
         }
         for &to in &self.members {
-            if !self.contribution_due(self.me, to) {
+            if !self.contribution_to_due(to) {
                 continue;
             }
             let mut lanes: Vec<LaneContribution> = out.spares.take();
@@ -216,7 +216,7 @@ impl Agent {
             deltas.push(share);
         }
         for &to in &self.owners {
-            if !self.delta_due(to, self.me) {
+            if !self.delta_to_due(to) {
                 continue;
             }
             let lanes = out.spares.copy_of(&deltas);
