@@ -44,7 +44,7 @@ mod rounds;
 mod snapshot;
 
 pub use config::{Exploration, LearnConfig, Maximizer, Target, Ties, Update, DEFAULT_MAX_PLUS_ITERATIONS};
-use rounds::{recycle_slots, slots_due, still_pending, store_once};
+use rounds::{recycle_slots, slots_due, Slots};
 pub use snapshot::AgentRunSnapshot;
 
 /// How an agent chooses actions.
@@ -210,9 +210,9 @@ pub struct Agent {
     cur_buckets: Vec<u32>,
     /// The rules active in (s, a) of every lane: (value, member set).
     active_rules: Vec<(u32, u16)>,
-    got_decisions: Vec<Option<Vec<LaneDecision>>>,
-    got_contributions: Vec<Option<Vec<LaneContribution>>>,
-    got_deltas: Vec<Option<Vec<f64>>>,
+    got_decisions: Slots<Vec<LaneDecision>>,
+    got_contributions: Slots<Vec<LaneContribution>>,
+    got_deltas: Slots<Vec<f64>>,
     deferred: VecDeque<Message>,
     phase_over: bool,
     /// This step's learning rides on the elimination messages (see [`AgentPlan`]).
@@ -330,9 +330,9 @@ impl Agent {
             },
             learn,
             behaviour,
-            got_decisions: vec![None; decision_from.len()],
-            got_contributions: vec![None; owners.len()],
-            got_deltas: vec![None; members.len()],
+            got_decisions: Slots::new(decision_from.len()),
+            got_contributions: Slots::new(owners.len()),
+            got_deltas: Slots::new(members.len()),
             members,
             owners,
             decision_to,
@@ -560,19 +560,25 @@ impl Agent {
             }
             Message::Decisions(m) => {
                 let n = self.lanes.len();
-                store_once(&mut self.got_decisions, &self.decision_from, m.from, take(&mut m.lanes), n, "decisions")
+                let len = m.lanes.len();
+                self.got_decisions
+                    .store_once(&self.decision_from, m.from, take(&mut m.lanes), len, n, "decisions")
                     .map_err(malformed)?;
                 self.advance(out)?;
             }
             Message::Contributions(m) => {
                 let n = self.lanes.len();
-                store_once(&mut self.got_contributions, &self.owners, m.from, take(&mut m.lanes), n, "contributions")
+                let len = m.lanes.len();
+                self.got_contributions
+                    .store_once(&self.owners, m.from, take(&mut m.lanes), len, n, "contributions")
                     .map_err(malformed)?;
                 self.advance(out)?;
             }
             Message::Deltas(m) => {
                 let n = self.lanes.len();
-                store_once(&mut self.got_deltas, &self.members, m.from, take(&mut m.lanes), n, "deltas")
+                let len = m.lanes.len();
+                self.got_deltas
+                    .store_once(&self.members, m.from, take(&mut m.lanes), len, n, "deltas")
                     .map_err(malformed)?;
                 self.advance(out)?;
             }
@@ -765,9 +771,9 @@ impl Agent {
             (None, Some(m)) => m.put_local(local),
             (None, None) => out.spares.give(local),
         }
-        recycle_slots(&mut self.got_decisions, &mut out.spares);
-        recycle_slots(&mut self.got_contributions, &mut out.spares);
-        recycle_slots(&mut self.got_deltas, &mut out.spares);
+        self.got_decisions.recycle(&mut out.spares);
+        self.got_contributions.recycle(&mut out.spares);
+        self.got_deltas.recycle(&mut out.spares);
         recycle_slots(&mut self.got_on_the_way, &mut out.spares);
         self.got_on_the_way.resize(self.owners.len(), None);
         self.own_delta_done = false;
@@ -793,7 +799,11 @@ impl Agent {
                 self.acting.extend(m.lanes.iter().map(|lo| lo.act));
                 if self.acting.iter().any(|&a| a) {
                     let rounds = self.training() && !self.on_the_way;
-                    let distances = if self.bounded_reach && (self.maxplus.is_some() || rounds) {
+                    if self.bounded_reach && rounds && self.maxplus.is_none() {
+                        // The rounds need only my own pairs' reach: read off my offsets.
+                        self.near = self.peers_near_in(&m.lanes);
+                    }
+                    let distances = if self.bounded_reach && self.maxplus.is_some() {
                         // Every agent places every predator in every lane, so all compute the
                         // same step graph.
                         *self.pair_distances = crate::maxplus::PairDistances::far();
@@ -904,7 +914,7 @@ impl Agent {
                     self.pending = slots_due(&self.decision_from, |j| self.decision_due(j));
                 }
                 Stage::Decisions => {
-                    if still_pending(&mut self.pending, &self.got_decisions) {
+                    if self.got_decisions.still_pending(&mut self.pending) {
                         return Ok(());
                     }
                     self.send_contributions(out);
@@ -912,7 +922,7 @@ impl Agent {
                     self.pending = slots_due(&self.owners, |o| self.contribution_from_due(o));
                 }
                 Stage::Contributions => {
-                    if still_pending(&mut self.pending, &self.got_contributions) {
+                    if self.got_contributions.still_pending(&mut self.pending) {
                         return Ok(());
                     }
                     self.send_deltas(out);
@@ -920,7 +930,7 @@ impl Agent {
                     self.pending = slots_due(&self.members, |m| self.delta_from_due(m));
                 }
                 Stage::Deltas => {
-                    if still_pending(&mut self.pending, &self.got_deltas) {
+                    if self.got_deltas.still_pending(&mut self.pending) {
                         return Ok(());
                     }
                     self.update();
@@ -938,7 +948,7 @@ impl Agent {
         let nscopes = rules.scopes.len();
         for l in 0..self.lanes.len() {
             for (k, &m) in self.members.iter().enumerate() {
-                if let Some(d) = &self.got_deltas[k] {
+                if let Some(d) = self.got_deltas.get(k) {
                     self.lanes[l].delta[m as usize] = d[l];
                 }
             }
@@ -1027,6 +1037,41 @@ impl Agent {
             (near.as_owner >> j & 1 != 0) == self.within(d, self.me, j)
                 && (near.as_member >> j & 1 != 0) == self.within(d, j, self.me)
         }));
+        near
+    }
+
+    /// [`Agent::peers_near`] of the acting lanes' distances, read straight off my offsets to
+    /// the others (a validated observation's are centred, so an offset's length is the
+    /// distance): what the learning rounds need when no max-plus needs every pair's distance.
+    /// A pair is within reach in some lane when it is in one of them.
+    fn peers_near_in(&self, lanes: &[protocol::LaneObservation]) -> PeersNear {
+        if !self.bounded_reach || self.learn.target != Target::Sparse {
+            return PeersNear::ALL;
+        }
+        let (me, n) = (self.me as usize, self.topology.agents());
+        // No lane says how far I am from myself: as far as can be (as `PairDistances::far`).
+        let far = u32::from(u16::MAX);
+        let mut near = PeersNear {
+            as_owner: u32::from(far <= self.pair_reach[me][me]) << me,
+            as_member: u32::from(far <= self.pair_reach[me][me]) << me,
+        };
+        for lo in lanes.iter().filter(|lo| lo.act) {
+            for (j, &o) in lo.obs.others[..n].iter().enumerate() {
+                if j != me {
+                    let d = world::Grid::manhattan(o).min(far);
+                    near.as_owner |= u32::from(d <= self.pair_reach[me][j]) << j;
+                    near.as_member |= u32::from(d <= self.pair_reach[j][me]) << j;
+                }
+            }
+        }
+        debug_assert_eq!(near, {
+            let mut d = crate::maxplus::PairDistances::far();
+            let grid = self.world.grid();
+            for lo in lanes.iter().filter(|lo| lo.act) {
+                d.add_lane_centred(grid, &lo.obs.others[..n]);
+            }
+            self.peers_near(&d)
+        });
         near
     }
 

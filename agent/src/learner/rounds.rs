@@ -4,25 +4,85 @@
 
 use super::*;
 
-/// Keeps one learning message's lanes in the slot of its sender, which must be one of
-/// `senders`, send once per step, and carry `lanes` lanes.
-pub(super) fn store_once<T>(
-    slots: &mut [Option<Vec<T>>],
-    senders: &[AgentId],
-    from: AgentId,
-    data: Vec<T>,
-    lanes: usize,
-    what: &str,
-) -> Result<(), String> {
-    let k =
-        senders.iter().position(|&a| a == from).ok_or_else(|| format!("no {what} are expected from agent {from}"))?;
-    if data.len() != lanes {
-        return Err(format!("{what} for {} lanes, the step has {lanes}", data.len()));
+/// One learning round's messages of a step: a slot per possible sender (in the order of the
+/// round's sender list), and which slots are filled as bits, so that waiting, reading and
+/// emptying them visit only the filled ones (with 16 predators a round has 15 possible
+/// senders, most of them out of reach in a given step).
+#[derive(Clone, Debug)]
+pub(super) struct Slots<T> {
+    slots: Vec<Option<T>>,
+    filled: u32,
+}
+
+impl<T> Slots<T> {
+    /// Empty slots for `senders` senders (fewer than [`MAX_AGENTS`]).
+    pub(super) fn new(senders: usize) -> Slots<T> {
+        debug_assert!(senders < MAX_AGENTS);
+        Slots { slots: (0..senders).map(|_| None).collect(), filled: 0 }
     }
-    if slots[k].replace(data).is_some() {
-        return Err(format!("{what} sent twice in one step"));
+
+    /// Keeps one learning message's lanes in the slot of its sender, which must be one of
+    /// `senders`, send once per step, and carry `lanes` lanes.
+    pub(super) fn store_once(
+        &mut self,
+        senders: &[AgentId],
+        from: AgentId,
+        data: T,
+        len: usize,
+        lanes: usize,
+        what: &str,
+    ) -> Result<(), String> {
+        let k = senders
+            .iter()
+            .position(|&a| a == from)
+            .ok_or_else(|| format!("no {what} are expected from agent {from}"))?;
+        if len != lanes {
+            return Err(format!("{what} for {len} lanes, the step has {lanes}"));
+        }
+        if self.slots[k].replace(data).is_some() {
+            return Err(format!("{what} sent twice in one step"));
+        }
+        self.filled |= 1 << k;
+        Ok(())
     }
-    Ok(())
+
+    /// Drops from `pending` the slots whose message has come, and says whether any is still
+    /// due.
+    pub(super) fn still_pending(&self, pending: &mut u32) -> bool {
+        *pending &= !self.filled;
+        *pending != 0
+    }
+
+    /// Slot `k`'s message, if it has come.
+    pub(super) fn get(&self, k: usize) -> Option<&T> {
+        self.slots.get(k).and_then(Option::as_ref)
+    }
+
+    /// The messages that have come, in slot order.
+    pub(super) fn iter(&self) -> impl Iterator<Item = &T> {
+        let mut bits = self.filled;
+        std::iter::from_fn(move || {
+            if bits == 0 {
+                return None;
+            }
+            let k = bits.trailing_zeros() as usize;
+            bits &= bits - 1;
+            self.slots[k].as_ref()
+        })
+    }
+}
+
+impl<T: Spare> Slots<T> {
+    /// Empties the filled slots, handing what they held to `spares`.
+    pub(super) fn recycle(&mut self, spares: &mut Spares) {
+        while self.filled != 0 {
+            let k = self.filled.trailing_zeros() as usize;
+            self.filled &= self.filled - 1;
+            if let Some(v) = self.slots[k].take() {
+                spares.give(v);
+            }
+        }
+    }
 }
 
 /// Empties every slot, handing what they held to `spares`.
@@ -38,20 +98,6 @@ pub(super) fn recycle_slots<T: Spare>(slots: &mut [Option<T>], spares: &mut Spar
 /// names each agent at most once, so it has fewer than [`MAX_AGENTS`] entries).
 pub(super) fn slots_due(senders: &[AgentId], due: impl Fn(AgentId) -> bool) -> u32 {
     senders.iter().enumerate().filter(|&(_, &a)| due(a)).fold(0, |bits, (k, _)| bits | 1 << k)
-}
-
-/// Drops from `pending` the slots whose message has come, and says whether any is still due.
-/// Slots only fill during a round, so what left `pending` stays done.
-pub(super) fn still_pending<T>(pending: &mut u32, slots: &[Option<T>]) -> bool {
-    let mut bits = *pending;
-    while bits != 0 {
-        let k = bits.trailing_zeros();
-        bits &= bits - 1;
-        if slots[k as usize].is_some() {
-            *pending &= !(1 << k);
-        }
-    }
-    *pending != 0
 }
 
 impl Agent {
@@ -114,7 +160,7 @@ impl Agent {
             let mut joint = [0u8; MAX_AGENTS];
             joint[self.me as usize] = lane.greedy;
             for (k, &j) in self.decision_from.iter().enumerate() {
-                if let Some(d) = &self.got_decisions[k] {
+                if let Some(d) = self.got_decisions.get(k) {
                     joint[j as usize] = d[l].greedy;
                 }
             }
@@ -186,7 +232,7 @@ impl Agent {
             let mut q = lane.q_current[me];
             let mut q_next = lane.q_next[me];
             let mut edges = lane.own_edges;
-            for c in self.got_contributions.iter().flatten() {
+            for c in self.got_contributions.iter() {
                 q += c[l].current;
                 q_next += c[l].next;
                 edges += c[l].edges;
@@ -194,7 +240,7 @@ impl Agent {
             if self.learn.target == Target::MixedValues {
                 // f(i, j) = 1/n for every agent j, including i.
                 let mut sum = self.own_next_value(l);
-                for d in self.got_decisions.iter().flatten() {
+                for d in self.got_decisions.iter() {
                     sum += d[l].value;
                 }
                 q_next = sum / n;
