@@ -6,7 +6,7 @@ use ::world::WorldConfig;
 use protocol::{Control, Endpoint, Header, Heartbeat, Hello, Message};
 use serde::{Deserialize, Serialize};
 use tracing::info;
-use transport::{Transport, WaitConfig};
+use transport::{Transport, TransportError, WaitConfig};
 
 use agent::ve::Topology;
 
@@ -79,19 +79,43 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
     loop {
         let in_phase = env.current_step().is_some();
         if in_phase && last_beat.elapsed() >= heartbeat {
-            let (phase, step) = env.current_step().unwrap_or_default();
-            let beat = Heartbeat { header: Header::new(cfg.run_id, phase, step), from: Endpoint::Env };
-            t.send(Endpoint::Coordinator, &Message::Heartbeat(beat)).map_err(|e| e.to_string())?;
+            send_heartbeat(&mut t, cfg.run_id, &env)?;
             last_beat = std::time::Instant::now();
         }
-        let timeout = if in_phase { t.step_timeout() } else { t.idle_timeout() };
-        let msg = t
-            .recv_valid(
-                timeout,
+        let msg = if in_phase {
+            // Within a phase, wait in heartbeat-long slices and beat between them, so that the
+            // coordinator hears from us while the agents work on a long step (many lanes,
+            // large tables, a loaded machine): silence then means we are stuck or gone. We
+            // give up, as before, after step_timeout_ms without a message.
+            // (No clock is read here on the way to a message that comes in time.)
+            let mut waited = std::time::Duration::ZERO;
+            loop {
+                let slice = heartbeat.min(t.step_timeout().saturating_sub(waited)).max(MIN_SLICE);
+                match t.recv_valid(
+                    slice,
+                    &|| format!("the agents' actions or the next phase ({:?})", env.current_step()),
+                    &mut out.spares,
+                ) {
+                    Err(TransportError::Stalled { who, seconds, waiting_for }) => {
+                        waited += std::time::Duration::from_secs_f64(seconds);
+                        if waited >= t.step_timeout() {
+                            let seconds = waited.as_secs_f64();
+                            return Err(TransportError::Stalled { who, seconds, waiting_for }.to_string());
+                        }
+                        send_heartbeat(&mut t, cfg.run_id, &env)?;
+                        last_beat = std::time::Instant::now();
+                    }
+                    other => break other.map_err(|e| e.to_string())?,
+                }
+            }
+        } else {
+            t.recv_valid(
+                t.idle_timeout(),
                 &|| format!("the agents' actions or the next phase ({:?})", env.current_step()),
                 &mut out.spares,
             )
-            .map_err(|e| e.to_string())?;
+            .map_err(|e| e.to_string())?
+        };
         if let Message::Control(c) = &msg {
             match c.control {
                 Control::Shutdown => {
@@ -137,6 +161,16 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
         }
         t.send_all(&mut out).map_err(|e| e.to_string())?;
     }
+}
+
+/// The shortest wait slice between heartbeats (a slice of zero would not wait at all).
+const MIN_SLICE: std::time::Duration = std::time::Duration::from_millis(1);
+
+/// Tells the coordinator that the env-server is alive, at its current phase and step.
+fn send_heartbeat(t: &mut Transport, run_id: u64, env: &EnvServer) -> Result<(), String> {
+    let (phase, step) = env.current_step().unwrap_or_default();
+    let beat = Heartbeat { header: Header::new(run_id, phase, step), from: Endpoint::Env };
+    t.send(Endpoint::Coordinator, &Message::Heartbeat(beat)).map_err(|e| e.to_string())
 }
 
 impl transport::process::HasProcessCommon for EnvProcessConfig {
