@@ -176,6 +176,8 @@ pub struct Agent {
     near: PeersNear,
     prev_near: PeersNear,
     pair_reach: Vec<[u32; MAX_AGENTS]>,
+    /// `pair_reach[j][me]` for every j: the reach of the others' rules over me, in a row.
+    reach_over_me: [u32; MAX_AGENTS],
     /// Whether every pair whose distance I read has me as a member (then only my own
     /// distances are computed): true unless one of my rules is over a pair without me.
     distances_of_me_only: bool,
@@ -342,6 +344,7 @@ impl Agent {
             prev_distances: Box::new(crate::maxplus::PairDistances::near()),
             near: PeersNear::ALL,
             prev_near: PeersNear::ALL,
+            reach_over_me: [0; MAX_AGENTS],
             // The learning rounds look up pairs (owner, member) with me as one of them, and
             // max-plus the pairs of the member sets that contain me and of my own rules.
             distances_of_me_only: topology
@@ -394,6 +397,9 @@ impl Agent {
             strategy_sent: false,
             strategies: false,
         };
+        for (j, r) in agent.pair_reach.iter().enumerate() {
+            agent.reach_over_me[j] = r[me as usize];
+        }
         agent.near = agent.peers_near(&agent.pair_distances);
         agent.prev_near = agent.peers_near(&agent.prev_distances);
         Ok(agent)
@@ -1051,19 +1057,20 @@ impl Agent {
         let (me, n) = (self.me as usize, self.topology.agents());
         // No lane says how far I am from myself: as far as can be (as `PairDistances::far`).
         let far = u32::from(u16::MAX);
-        let mut near = PeersNear {
-            as_owner: u32::from(far <= self.pair_reach[me][me]) << me,
-            as_member: u32::from(far <= self.pair_reach[me][me]) << me,
-        };
+        let (mine, over_me) = (&self.pair_reach[me], &self.reach_over_me);
+        let (mut as_owner, mut as_member) = (0u32, 0u32);
         for lo in lanes.iter().filter(|lo| lo.act) {
-            for (j, &o) in lo.obs.others[..n].iter().enumerate() {
-                if j != me {
-                    let d = world::Grid::manhattan(o).min(far);
-                    near.as_owner |= u32::from(d <= self.pair_reach[me][j]) << j;
-                    near.as_member |= u32::from(d <= self.pair_reach[j][me]) << j;
-                }
+            let others = lo.obs.others[..n].iter().zip(mine).zip(over_me);
+            for (j, ((&o, &r_mine), &r_over_me)) in others.enumerate() {
+                let d = world::Grid::manhattan(o).min(far);
+                as_owner |= u32::from(d <= r_mine) << j;
+                as_member |= u32::from(d <= r_over_me) << j;
             }
         }
+        // My own offset (zero) is no distance from me: my bit is that of `far`.
+        let me_bit = 1u32 << me;
+        let me_near = if far <= mine[me] { me_bit } else { 0 };
+        let near = PeersNear { as_owner: as_owner & !me_bit | me_near, as_member: as_member & !me_bit | me_near };
         debug_assert_eq!(near, {
             let mut d = crate::maxplus::PairDistances::far();
             let grid = self.world.grid();
