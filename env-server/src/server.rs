@@ -836,8 +836,8 @@ impl EnvServer {
         Ok(())
     }
 
-    /// Stops planning steps from the next phase on: the agents follow the plan made once for
-    /// each phase (the same results, more messages; for comparisons).
+    /// Stops planning steps: from the next step on the agents follow the plan made once for
+    /// the phase (the same results, more messages; for comparisons).
     pub fn stop_planning_steps(&mut self) {
         self.planner = None;
     }

@@ -566,25 +566,22 @@ impl Agent {
             }
             Message::Decisions(m) => {
                 let n = self.lanes.len();
-                let len = m.lanes.len();
                 self.got_decisions
-                    .store_once(&self.decision_from, m.from, take(&mut m.lanes), len, n, "decisions")
+                    .store_once(&self.decision_from, m.from, take(&mut m.lanes), n, "decisions")
                     .map_err(malformed)?;
                 self.advance(out)?;
             }
             Message::Contributions(m) => {
                 let n = self.lanes.len();
-                let len = m.lanes.len();
                 self.got_contributions
-                    .store_once(&self.owners, m.from, take(&mut m.lanes), len, n, "contributions")
+                    .store_once(&self.owners, m.from, take(&mut m.lanes), n, "contributions")
                     .map_err(malformed)?;
                 self.advance(out)?;
             }
             Message::Deltas(m) => {
                 let n = self.lanes.len();
-                let len = m.lanes.len();
                 self.got_deltas
-                    .store_once(&self.members, m.from, take(&mut m.lanes), len, n, "deltas")
+                    .store_once(&self.members, m.from, take(&mut m.lanes), n, "deltas")
                     .map_err(malformed)?;
                 self.advance(out)?;
             }

@@ -21,31 +21,6 @@ impl<T> Slots<T> {
         Slots { slots: (0..senders).map(|_| None).collect(), filled: 0 }
     }
 
-    /// Keeps one learning message's lanes in the slot of its sender, which must be one of
-    /// `senders`, send once per step, and carry `lanes` lanes.
-    pub(super) fn store_once(
-        &mut self,
-        senders: &[AgentId],
-        from: AgentId,
-        data: T,
-        len: usize,
-        lanes: usize,
-        what: &str,
-    ) -> Result<(), String> {
-        let k = senders
-            .iter()
-            .position(|&a| a == from)
-            .ok_or_else(|| format!("no {what} are expected from agent {from}"))?;
-        if len != lanes {
-            return Err(format!("{what} for {len} lanes, the step has {lanes}"));
-        }
-        if self.slots[k].replace(data).is_some() {
-            return Err(format!("{what} sent twice in one step"));
-        }
-        self.filled |= 1 << k;
-        Ok(())
-    }
-
     /// Drops from `pending` the slots whose message has come, and says whether any is still
     /// due.
     pub(super) fn still_pending(&self, pending: &mut u32) -> bool {
@@ -69,6 +44,32 @@ impl<T> Slots<T> {
             bits &= bits - 1;
             self.slots[k].as_ref()
         })
+    }
+}
+
+impl<U> Slots<Vec<U>> {
+    /// Keeps one learning message's lanes in the slot of its sender, which must be one of
+    /// `senders`, send once per step, and carry `lanes` lanes.
+    pub(super) fn store_once(
+        &mut self,
+        senders: &[AgentId],
+        from: AgentId,
+        data: Vec<U>,
+        lanes: usize,
+        what: &str,
+    ) -> Result<(), String> {
+        let k = senders
+            .iter()
+            .position(|&a| a == from)
+            .ok_or_else(|| format!("no {what} are expected from agent {from}"))?;
+        if data.len() != lanes {
+            return Err(format!("{what} for {} lanes, the step has {lanes}", data.len()));
+        }
+        if self.slots[k].replace(data).is_some() {
+            return Err(format!("{what} sent twice in one step"));
+        }
+        self.filled |= 1 << k;
+        Ok(())
     }
 }
 
