@@ -178,7 +178,10 @@ pub enum TransportError {
         dead: String,
     },
     /// Nothing arrived for too long.
-    #[error("{who}: no message for {seconds:.1} s while waiting for {waiting_for}")]
+    #[error(
+        "{who}: no message for {seconds:.1} s while waiting for {waiting_for} (no process of the run was found \
+         dead: a lost message, or a step or start-up slower than ipc.step_timeout_ms or ipc.idle_timeout_s allow)"
+    )]
     Stalled {
         /// This endpoint.
         who: Endpoint,
