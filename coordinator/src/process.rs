@@ -44,6 +44,15 @@ pub struct CoordinatorProcessConfig {
     /// When to checkpoint, where, and where to resume from.
     #[serde(default)]
     pub checkpoint: transport::checkpoint::CheckpointPlan,
+    /// The experiment's index of this schedule's run 0 (`scq launch --groups`: each group of
+    /// processes runs its own runs, with their seeds and test seeds; see
+    /// [`Schedule::new_part`]).
+    #[serde(default)]
+    pub first_run: u16,
+    /// Where to write every run's results as well (JSON, for `scq launch --groups` to merge
+    /// the groups' outputs); none by default.
+    #[serde(default)]
+    pub results: Option<PathBuf>,
 }
 
 /// The coordinator's checkpoint file: the schedule's position and the results so far.
@@ -60,6 +69,25 @@ pub struct CoordinatorCheckpoint {
     /// Wall time of the experiment so far.
     pub wall_seconds: f64,
 }
+
+/// What the coordinator of one group of `scq launch --groups` writes instead of the outputs:
+/// its runs' results and learned tables, which the launcher merges with the other groups'
+/// into the outputs `scq train` writes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GroupResults {
+    /// The group's runs (their `run` fields are the experiment's run indices).
+    pub runs: Vec<crate::results::RunResult>,
+    /// Per run, per agent: learned values in definition order.
+    pub tables: Vec<Vec<Vec<f64>>>,
+    /// Number of rules (Q-values) of the method.
+    pub q_values: u64,
+    /// Wall time of the group so far (resumed time included).
+    pub wall_seconds: f64,
+}
+
+/// The file kind of [`GroupResults`].
+pub const GROUP_RESULTS: protocol::codec::FileKind =
+    protocol::codec::FileKind { magic: *b"SCQGROUP", version: 1, name: "launch group results" };
 
 impl transport::process::HasProcessCommon for CoordinatorProcessConfig {
     fn log(&self) -> &std::path::Path {
@@ -147,7 +175,8 @@ pub fn run(cfg: &CoordinatorProcessConfig) -> Result<(), String> {
     }
     // The env-server plans each step's elimination from it (when the agents eliminate by VE).
     t.send(Endpoint::Env, &Message::Topology(topology.clone())).map_err(|e| e.to_string())?;
-    let mut schedule = Schedule::new(cfg.run_id, cfg.seed, n, cfg.schedule.clone(), cfg.starts.clone());
+    let mut schedule =
+        Schedule::new_part(cfg.run_id, cfg.seed, n, cfg.schedule.clone(), cfg.starts.clone(), cfg.first_run);
     schedule.set_default_order(crate::schedule::min_degree_order(&topology.scopes));
     info!(order = ?schedule.order(), "elimination order");
     let mut wall_before = 0.0;
@@ -225,20 +254,28 @@ pub fn run(cfg: &CoordinatorProcessConfig) -> Result<(), String> {
     let tables: Vec<Vec<Vec<f64>>> =
         (0..cfg.schedule.runs as usize).map(|r| per_agent.iter().map(|t| t[r].clone()).collect()).collect();
     let q_values = if cfg.method == "manual" { 0 } else { rules };
-    let summary = write_outputs(
-        &cfg.out,
-        &Outputs {
-            method: &cfg.method,
-            config: &cfg.config,
-            runs: schedule.results(),
-            tables: &tables,
-            q_values,
-            wall_seconds: wall_before + started.elapsed().as_secs_f64(),
-            final_window: cfg.schedule.final_window,
-        },
-    )
-    .map_err(|e| e.to_string())?;
-    info!(capture_time = summary.final_capture_time_mean, sd = summary.final_capture_time_sd, "results written");
+    let wall_seconds = wall_before + started.elapsed().as_secs_f64();
+    if let Some(path) = &cfg.results {
+        // One group of several: the launcher merges the groups' results into the outputs.
+        let group = GroupResults { runs: schedule.results().to_vec(), tables, q_values, wall_seconds };
+        transport::checkpoint::write(path, &GROUP_RESULTS, cfg.checkpoint.config_crc, &group)?;
+        info!(runs = group.runs.len(), path = %path.display(), "group results written");
+    } else {
+        let summary = write_outputs(
+            &cfg.out,
+            &Outputs {
+                method: &cfg.method,
+                config: &cfg.config,
+                runs: schedule.results(),
+                tables: &tables,
+                q_values,
+                wall_seconds,
+                final_window: cfg.schedule.final_window,
+            },
+        )
+        .map_err(|e| e.to_string())?;
+        info!(capture_time = summary.final_capture_time_mean, sd = summary.final_capture_time_sd, "results written");
+    }
     let bye = Message::Control(ControlMsg { header, control: Control::Shutdown });
     t.send(Endpoint::Env, &bye).map_err(|e| e.to_string())?;
     for i in 0..n as AgentId {

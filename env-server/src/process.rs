@@ -37,6 +37,11 @@ pub struct EnvProcessConfig {
     /// eliminate by VE.
     #[serde(default)]
     pub plan_steps: bool,
+    /// The experiment's index of this process's run 0: `scq launch --groups` gives each group
+    /// of processes its own runs, with their own seeds and worlds (see
+    /// [`EnvServer::with_first_run`]).
+    #[serde(default)]
+    pub first_run: u16,
 }
 
 /// The env-server's checkpoint file: per run, its training world.
@@ -46,8 +51,9 @@ pub const ENV_CHECKPOINT: protocol::codec::FileKind =
 /// Runs the env-server until the coordinator says shut down.
 pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
     let agents = cfg.world.predators as usize;
-    let mut env =
-        EnvServer::try_new(cfg.run_id, cfg.world.clone(), cfg.seed, cfg.world.predators).map_err(|e| e.to_string())?;
+    let mut env = EnvServer::try_new(cfg.run_id, cfg.world.clone(), cfg.seed, cfg.world.predators)
+        .map_err(|e| e.to_string())?
+        .with_first_run(cfg.first_run);
     let mut t = Transport::open(Endpoint::Env, cfg.run_id, agents, cfg.wait.clone()).map_err(|e| e.to_string())?;
     info!(run_id = format!("{:#x}", cfg.run_id), agents, "env-server started");
     if let Some(path) = cfg.checkpoint.resume_path("env-server") {

@@ -219,6 +219,9 @@ pub struct Progress {
 /// back (sealed and whole), or `None` if there is none; a damaged one is skipped with a
 /// warning on stderr.
 pub fn progress(out: &Path) -> Result<Option<Progress>> {
+    if let Some(groups) = launch_groups(out) {
+        return groups_progress(&groups);
+    }
     for dir in checkpoints(out) {
         // A launch: the coordinator's file holds the schedule and the results.
         let coordinator = dir.join("coordinator.ckpt");
@@ -285,6 +288,47 @@ pub fn progress(out: &Path) -> Result<Option<Progress>> {
         return Ok(Some(Progress { folder: dir, progress, runs, wall_seconds, config_json }));
     }
     Ok(None)
+}
+
+/// The group folders of a launch in groups (`scq launch --groups`) in `out`, in group order, if
+/// `out` holds such a launch (one split: the newest folder's count).
+fn launch_groups(out: &Path) -> Option<Vec<PathBuf>> {
+    let mut found: Vec<(usize, usize, PathBuf, std::time::SystemTime)> = std::fs::read_dir(out.join("groups"))
+        .ok()?
+        .flatten()
+        .filter_map(|e| {
+            let name = e.file_name().to_string_lossy().to_string();
+            let (k, of) = name.split_once("-of-")?;
+            let modified = e.metadata().and_then(|m| m.modified()).ok()?;
+            Some((of.parse().ok()?, k.parse().ok()?, e.path(), modified))
+        })
+        .collect();
+    let newest = found.iter().max_by_key(|g| g.3)?.0;
+    found.retain(|g| g.0 == newest);
+    found.sort_by_key(|g| g.1);
+    (found.len() == newest).then(|| found.into_iter().map(|g| g.2).collect())
+}
+
+/// The progress of a launch in groups: every group's newest checkpoint, cut to the test points
+/// of the group that has come least far (the groups advance alike, but checkpoint apart).
+fn groups_progress(groups: &[PathBuf]) -> Result<Option<Progress>> {
+    let mut parts = Vec::new();
+    for g in groups {
+        match progress(g)? {
+            Some(p) => parts.push(p),
+            None => return Ok(None),
+        }
+    }
+    let Some(least) = parts.iter().min_by_key(|p| p.progress.trained).map(|p| (p.progress, p.folder.clone())) else {
+        return Ok(None);
+    };
+    let wall_seconds = parts.iter().map(|p| p.wall_seconds).fold(0.0, f64::max);
+    let mut runs: Vec<RunResult> = parts.into_iter().flat_map(|p| p.runs).collect();
+    for r in &mut runs {
+        r.points.truncate(least.0.point as usize);
+    }
+    runs.sort_by_key(|r| r.run);
+    Ok(Some(Progress { folder: least.1, progress: least.0, runs, wall_seconds, config_json: String::new() }))
 }
 
 /// Checkpoint folders of `out` (of `train` or of `launch`), newest first.

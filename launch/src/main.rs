@@ -115,7 +115,8 @@ struct ExperimentArgs {
     #[arg(long)]
     quiet: bool,
     /// Worker threads for in-process training (train, reproduce); the runs are spread over
-    /// them and the results are the same for any number [default: every core].
+    /// them and the results are the same for any number [default: every core]. `reproduce
+    /// --launch` runs as many groups of processes (see `launch --groups`).
     #[arg(long)]
     threads: Option<usize>,
 }
@@ -161,6 +162,11 @@ struct TrainArgs {
     /// launch: after a process crashes, resume from the newest checkpoint up to N times.
     #[arg(long, value_name = "N", default_value_t = 0)]
     restart_on_crash: u32,
+    /// launch: split the runs into N groups of processes (each its own env-server, agents and
+    /// coordinator) that run side by side, at most one per run; the results are the same bits
+    /// for any N. A resume takes the N of the interrupted launch.
+    #[arg(long, value_name = "N", default_value_t = 1)]
+    groups: usize,
     #[command(flatten)]
     exp: ExperimentArgs,
 }
@@ -457,6 +463,9 @@ fn run() -> Result<()> {
             if a.restart_on_crash > 0 {
                 anyhow::bail!("--restart-on-crash is for launch; resume a train with --resume");
             }
+            if a.groups != 1 {
+                anyhow::bail!("--groups is for launch; train spreads its runs over --threads");
+            }
             let cfg = a.exp.load(a.method.as_deref())?;
             let dir = a.out("results/train")?;
             let opts = experiment::TrainOptions {
@@ -481,7 +490,11 @@ fn run() -> Result<()> {
                 checkpoint_every: a.checkpoint_every,
                 resume: a.resume.is_some(),
                 restart_on_crash: a.restart_on_crash,
+                groups: a.groups,
             };
+            if a.groups == 0 {
+                anyhow::bail!("--groups 0: a launch needs at least one group of processes");
+            }
             let out = launch::multiprocess::launch(&cfg, &dir, &opts)?;
             let place = format!("outputs in {}, logs in {}", dir.display(), dir.join("logs").display());
             print_summary(&out.summary, &format!("{} processes", out.processes.len()), &place);
@@ -507,8 +520,10 @@ fn run() -> Result<()> {
             }
         }
         Command::Rules(a) => {
-            if a.resume.is_some() || a.restart_on_crash > 0 || a.out.is_some() {
-                anyhow::bail!("scq rules trains nothing: --out, --resume and --restart-on-crash do not apply");
+            if a.resume.is_some() || a.restart_on_crash > 0 || a.out.is_some() || a.groups != 1 {
+                anyhow::bail!(
+                    "scq rules trains nothing: --out, --resume, --restart-on-crash and --groups do not apply"
+                );
             }
             let cfg = a.exp.load(a.method.as_deref())?;
             let compiled = experiment::compile_all(&cfg)?;

@@ -23,8 +23,11 @@ use crate::experiment::{agent_setup, starts};
 
 /// One child process of the run.
 pub struct Process {
-    /// Its name (`coordinator`, `env-server`, `agent-0`, …).
+    /// Its name (`coordinator`, `env-server`, `agent-0`, …; with several groups,
+    /// `group-1/agent-0`, …).
     pub name: String,
+    /// Whether it is a coordinator (its group is done when it ends well).
+    pub coordinator: bool,
     /// The child.
     pub child: Child,
     /// Its log file.
@@ -80,7 +83,7 @@ fn spawn(name: &str, bin: &str, config: &Path, log: &Path, session: u64) -> Resu
         .stderr(file)
         .spawn()
         .with_context(|| format!("cannot start {name}"))?;
-    Ok(Process { name: name.into(), child, log: log.into(), status: None })
+    Ok(Process { name: name.into(), coordinator: bin == "scq-coordinator", child, log: log.into(), status: None })
 }
 
 /// The last error a process wrote into its log (its own last words on stderr, or its last
@@ -233,6 +236,11 @@ pub struct LaunchOptions {
     pub resume: bool,
     /// After a crash, resume from the newest complete checkpoint up to this many times.
     pub restart_on_crash: u32,
+    /// Groups of processes side by side, each with its own env-server, agents and
+    /// coordinator and its own share of the runs (at most one group per run): on a machine
+    /// with a core per group, while one group's env-server steps another's agents decide.
+    /// The runs are independent, so the results are the same bits for any number.
+    pub groups: usize,
 }
 
 impl Default for LaunchOptions {
@@ -242,6 +250,7 @@ impl Default for LaunchOptions {
             checkpoint_every: crate::checkpoint::DEFAULT_EVERY,
             resume: false,
             restart_on_crash: 0,
+            groups: 1,
         }
     }
 }
@@ -322,6 +331,61 @@ fn newest_launch_checkpoint(out: &Path, n: u8, config_crc: u32) -> Result<PathBu
     bail!("no usable checkpoint in {}: {}", crate::checkpoint::folder(out).display(), refusals.join("; "))
 }
 
+/// One group of processes of a launch: its share of the runs and where it keeps its files.
+struct Group {
+    /// The experiment's index of the group's first run.
+    first_run: u16,
+    /// Its runs.
+    runs: u16,
+    /// Its folder: configurations, checkpoints, progress (the output folder itself when there
+    /// is one group).
+    dir: PathBuf,
+    /// Its processes' logs.
+    logs: PathBuf,
+    /// Prefix of its process names (empty when there is one group).
+    prefix: String,
+}
+
+/// The groups of a launch of `runs` runs in (at most) `groups` groups. One group keeps
+/// everything in `out` as it always did; several have a folder each under `out/groups/`, named
+/// by their number and the count (`1-of-2`), so that a resume with another count finds no
+/// checkpoint of its own instead of a group of another split.
+fn groups_of(out: &Path, runs: u16, groups: usize) -> Vec<Group> {
+    let parts = crate::experiment::split_runs(runs, groups);
+    let k_all = parts.len();
+    parts
+        .into_iter()
+        .enumerate()
+        .map(|(k, (first_run, runs))| {
+            if k_all == 1 {
+                Group { first_run, runs, dir: out.to_path_buf(), logs: out.join("logs"), prefix: String::new() }
+            } else {
+                Group {
+                    first_run,
+                    runs,
+                    dir: out.join("groups").join(format!("{}-of-{k_all}", k + 1)),
+                    logs: out.join("logs").join(format!("group-{}", k + 1)),
+                    prefix: format!("group-{}/", k + 1),
+                }
+            }
+        })
+        .collect()
+}
+
+/// The number of groups an interrupted launch in `out` ran in, if it is not `groups` (from the
+/// checkpoints it left).
+fn split_there(out: &Path, groups: usize) -> Option<usize> {
+    if groups > 1 && !crate::checkpoint::checkpoints(out).is_empty() {
+        return Some(1);
+    }
+    std::fs::read_dir(out.join("groups")).ok()?.flatten().find_map(|e| {
+        let name = e.file_name().to_string_lossy().to_string();
+        let of: usize = name.split_once("-of-")?.1.parse().ok()?;
+        let has_checkpoints = !crate::checkpoint::checkpoints(&e.path()).is_empty();
+        (of != groups && has_checkpoints).then_some(of)
+    })
+}
+
 /// `scq launch`: [`launch_once`], resumed from its newest checkpoint after a crash up to
 /// `opts.restart_on_crash` times.
 pub fn launch(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> Result<LaunchOutput> {
@@ -332,7 +396,8 @@ pub fn launch(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> Resul
             Ok(o) => return Ok(o),
             Err(e) if restarts < opts.restart_on_crash && !e.to_string().starts_with("interrupted") => {
                 let crc = protocol::codec::config_crc(&cfg.to_json().to_string());
-                if newest_launch_checkpoint(out, cfg.world.predators, crc).is_err() {
+                let groups = groups_of(out, cfg.schedule.runs, opts.groups);
+                if groups.iter().any(|g| newest_launch_checkpoint(&g.dir, cfg.world.predators, crc).is_err()) {
                     return Err(e.context("no checkpoint to restart from"));
                 }
                 restarts += 1;
@@ -348,11 +413,14 @@ pub fn launch(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> Resul
     }
 }
 
-/// Runs the experiment as processes and waits for it; outputs and `logs/` go into `out`.
+/// Runs the experiment as processes and waits for it; outputs and `logs/` go into `out`. With
+/// `opts.groups` above one, the runs are split into groups of processes that run side by side
+/// and whose results are merged into the outputs one group would write.
 pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> Result<LaunchOutput> {
     let progress = opts.progress;
     let method = cfg.method()?;
     let n = cfg.world.predators;
+    let started = Instant::now();
     // Before any work: the folder is writable and no other run writes into it.
     let _lock = coordinator::outputs::lock_out_dir(out)?;
     let stale = transport::remove_stale_runs();
@@ -363,12 +431,15 @@ pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> 
             "removed the shared-memory files of earlier runs whose processes are all dead"
         );
     }
-    let logs = out.join("logs");
-    let run_dir = out.join("run");
-    std::fs::create_dir_all(&logs).with_context(|| format!("cannot create {}", logs.display()))?;
-    std::fs::create_dir_all(&run_dir)?;
+    let groups = groups_of(out, cfg.schedule.runs, opts.groups);
+    let several = groups.len() > 1;
     for stale in ["summary.json", "progress.json"] {
         let _ = std::fs::remove_file(out.join(stale));
+    }
+    if !opts.resume {
+        // A fresh launch: no checkpoint of an earlier one, however it was split, stays behind.
+        let _ = std::fs::remove_dir_all(out.join("groups"));
+        let _ = std::fs::remove_dir_all(crate::checkpoint::folder(out));
     }
     // What would stop a child at start-up is reported here, before any process starts: a rule
     // file is read and checked (and dropped: each agent builds only its own rules).
@@ -376,58 +447,88 @@ pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> 
         agent::rule_file::load_rule_file(f, &cfg.world).map_err(|e| anyhow!(e))?;
     }
     let config_crc = protocol::codec::config_crc(&cfg.to_json().to_string());
-    let resume_from = if opts.resume {
-        Some(newest_launch_checkpoint(out, n, config_crc)?)
-    } else {
-        let _ = std::fs::remove_dir_all(crate::checkpoint::folder(out));
-        None
-    };
-    let plan = transport::checkpoint::CheckpointPlan {
-        root: crate::checkpoint::folder(out),
-        config_crc,
-        every: opts.checkpoint_every,
-        resume_from: resume_from.clone(),
-    };
-    let run_id = unique_run_id(cfg);
-    transport::write_run_owners(run_id, &[std::process::id()]).context("cannot record the run's owner in /dev/shm")?;
+    let mut resume_from = Vec::new();
+    for g in &groups {
+        resume_from.push(if opts.resume {
+            Some(newest_launch_checkpoint(&g.dir, n, config_crc).map_err(|e| match split_there(out, groups.len()) {
+                Some(k) => {
+                    e.context(format!("the interrupted launch ran in {k} group(s): resume it with --groups {k}"))
+                }
+                None => e,
+            })?)
+        } else {
+            let _ = std::fs::remove_dir_all(crate::checkpoint::folder(&g.dir));
+            None
+        });
+    }
+    for g in &groups {
+        std::fs::create_dir_all(&g.logs).with_context(|| format!("cannot create {}", g.logs.display()))?;
+        std::fs::create_dir_all(g.dir.join("run"))
+            .with_context(|| format!("cannot create {}", g.dir.join("run").display()))?;
+    }
+    let base_run_id = unique_run_id(cfg);
+    let run_ids: Vec<u64> = (0..groups.len())
+        .map(|k| if k == 0 { base_run_id } else { protocol::derive_seed(base_run_id, 0x6E0, k as u64) })
+        .collect();
+    for &run_id in &run_ids {
+        transport::write_run_owners(run_id, &[std::process::id()])
+            .context("cannot record the run's owner in /dev/shm")?;
+    }
     let wait = cfg.ipc.clone();
-    let progress_file = out.join("progress.json");
+    let all_starts = starts(cfg)?;
+    let plan_steps = agent_setup(cfg, 0, base_run_id, cfg.schedule.runs as usize).eliminates_by_ve()?;
 
     // One configuration file per process: each gets what it needs, no agent another's rules.
-    let coord = CoordinatorProcessConfig {
-        run_id,
-        seed: cfg.seed,
-        agents: n,
-        method: method.key().into(),
-        schedule: cfg.schedule.clone(),
-        starts: starts(cfg)?,
-        config: cfg.to_json(),
-        out: out.to_path_buf(),
-        progress: progress_file.clone(),
-        wait: wait.clone(),
-        log: logs.join("coordinator.log"),
-        checkpoint: plan.clone(),
-    };
-    write_json(&run_dir.join("coordinator.json"), &coord)?;
-    let env = EnvProcessConfig {
-        run_id,
-        seed: cfg.seed,
-        world: cfg.world.clone(),
-        wait: wait.clone(),
-        log: logs.join("env-server.log"),
-        runs: cfg.schedule.runs,
-        checkpoint: plan.clone(),
-        plan_steps: agent_setup(cfg, 0, run_id, cfg.schedule.runs as usize).eliminates_by_ve()?,
-    };
-    write_json(&run_dir.join("env-server.json"), &env)?;
-    for i in 0..n {
-        let a = AgentProcessConfig {
-            setup: agent_setup(cfg, i, run_id, cfg.schedule.runs as usize),
-            wait: wait.clone(),
-            log: logs.join(format!("agent-{i}.log")),
-            checkpoint: plan.clone(),
+    for ((g, &run_id), resume_from) in groups.iter().zip(&run_ids).zip(&resume_from) {
+        let run_dir = g.dir.join("run");
+        let plan = transport::checkpoint::CheckpointPlan {
+            root: crate::checkpoint::folder(&g.dir),
+            config_crc,
+            every: opts.checkpoint_every,
+            resume_from: resume_from.clone(),
         };
-        write_json(&run_dir.join(format!("agent-{i}.json")), &a)?;
+        let schedule = coordinator::schedule::ScheduleConfig { runs: g.runs, ..cfg.schedule.clone() };
+        let coord = CoordinatorProcessConfig {
+            run_id,
+            seed: cfg.seed,
+            agents: n,
+            method: method.key().into(),
+            schedule,
+            starts: all_starts.clone(),
+            config: cfg.to_json(),
+            out: out.to_path_buf(),
+            progress: g.dir.join("progress.json"),
+            wait: wait.clone(),
+            log: g.logs.join("coordinator.log"),
+            checkpoint: plan.clone(),
+            first_run: g.first_run,
+            results: several.then(|| g.dir.join("results.bin")),
+        };
+        write_json(&run_dir.join("coordinator.json"), &coord)?;
+        let env = EnvProcessConfig {
+            run_id,
+            seed: cfg.seed,
+            world: cfg.world.clone(),
+            wait: wait.clone(),
+            log: g.logs.join("env-server.log"),
+            runs: g.runs,
+            checkpoint: plan.clone(),
+            plan_steps,
+            first_run: g.first_run,
+        };
+        write_json(&run_dir.join("env-server.json"), &env)?;
+        for i in 0..n {
+            let a = AgentProcessConfig {
+                setup: agent::setup::AgentSetup {
+                    first_run: g.first_run,
+                    ..agent_setup(cfg, i, run_id, g.runs as usize)
+                },
+                wait: wait.clone(),
+                log: g.logs.join(format!("agent-{i}.log")),
+                checkpoint: plan.clone(),
+            };
+            write_json(&run_dir.join(format!("agent-{i}.json")), &a)?;
+        }
     }
 
     let stop = Arc::new(AtomicBool::new(false));
@@ -436,67 +537,69 @@ pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> 
     }
     let session = transport::new_session_token().context("cannot draw the run's session token")?;
     let mut procs: Vec<Process> = Vec::new();
+    // Each group's processes, in the order they start (coordinator first).
+    let mut members: Vec<std::ops::Range<usize>> = Vec::new();
     let mut spawn_all = || -> Result<()> {
-        procs.push(spawn(
-            "coordinator",
-            "scq-coordinator",
-            &run_dir.join("coordinator.json"),
-            &logs.join("coordinator.log"),
-            session,
-        )?);
-        procs.push(spawn(
-            "env-server",
-            "scq-env-server",
-            &run_dir.join("env-server.json"),
-            &logs.join("env-server.log"),
-            session,
-        )?);
-        for i in 0..n {
-            let name = format!("agent-{i}");
-            procs.push(spawn(
-                &name,
-                "scq-agent",
-                &run_dir.join(format!("{name}.json")),
-                &logs.join(format!("{name}.log")),
-                session,
-            )?);
+        for g in &groups {
+            let run_dir = g.dir.join("run");
+            let first = procs.len();
+            let mut names =
+                vec![("coordinator".to_string(), "scq-coordinator"), ("env-server".to_string(), "scq-env-server")];
+            names.extend((0..n).map(|i| (format!("agent-{i}"), "scq-agent")));
+            for (name, bin) in names {
+                procs.push(spawn(
+                    &format!("{}{name}", g.prefix),
+                    bin,
+                    &run_dir.join(format!("{name}.json")),
+                    &g.logs.join(format!("{name}.log")),
+                    session,
+                )?);
+            }
+            members.push(first..procs.len());
         }
         Ok(())
     };
     if let Err(e) = spawn_all() {
         stop_all(&mut procs, Duration::from_millis(500));
-        remove_run_files(run_id);
+        for &run_id in &run_ids {
+            remove_run_files(run_id);
+        }
         return Err(e);
     }
     let listing: Vec<(String, u32)> = procs.iter().map(|p| (p.name.clone(), p.child.id())).collect();
-    if let Some(from) = &resume_from {
+    for from in resume_from.iter().flatten() {
         if progress {
             eprintln!("resuming from {}", from.display());
         }
     }
-    let mut owners = vec![std::process::id()];
-    owners.extend(listing.iter().map(|(_, pid)| *pid));
-    if let Err(e) = transport::write_run_owners(run_id, &owners) {
-        tracing::warn!("cannot record the run's processes in /dev/shm: {e}");
+    for (range, &run_id) in members.iter().zip(&run_ids) {
+        let mut owners = vec![std::process::id()];
+        owners.extend(procs[range.clone()].iter().map(|p| p.child.id()));
+        if let Err(e) = transport::write_run_owners(run_id, &owners) {
+            tracing::warn!("cannot record the run's processes in /dev/shm: {e}");
+        }
     }
     if progress {
-        for (name, pid) in &listing {
-            eprintln!("started {name:<12} pid {pid:<8} log {}", logs.join(format!("{name}.log")).display());
+        for p in &procs {
+            eprintln!("started {:<20} pid {:<8} log {}", p.name, p.child.id(), p.log.display());
         }
     }
 
     let mut total = 0;
     let bar = crate::progress::bar(0, &format!("{} launch", method.key()), progress);
-    let mut coordinator_done: Option<Instant> = None;
+    // Per group: when its coordinator finished well.
+    let mut coordinator_done: Vec<Option<Instant>> = vec![None; groups.len()];
     let mut watch = Watch::default();
     let mut last_prune = Instant::now();
+    // The groups advance alike: the first one's progress file speaks for all.
+    let progress_file = groups[0].dir.join("progress.json");
     let result = loop {
         if stop.load(Ordering::Relaxed) {
             break Err(anyhow!("interrupted: stopped every process of the run"));
         }
         let mut failure = watch.check(&procs);
         let busy = watch.busy(&procs);
-        for p in procs.iter_mut().filter(|p| p.status.is_none()) {
+        for (k, p) in procs.iter_mut().enumerate().filter(|(_, p)| p.status.is_none()) {
             match p.child.try_wait() {
                 Ok(Some(s)) => {
                     p.status = Some(s);
@@ -514,8 +617,10 @@ pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> 
                             describe(s),
                             p.log.display()
                         ));
-                    } else if p.name == "coordinator" {
-                        coordinator_done = Some(Instant::now());
+                    } else if p.coordinator {
+                        if let Some(g) = members.iter().position(|r| r.contains(&k)) {
+                            coordinator_done[g] = Some(Instant::now());
+                        }
                     }
                 }
                 Ok(None) => {}
@@ -528,11 +633,13 @@ pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> 
         if procs.iter().all(|p| p.status.is_some()) {
             break Ok(());
         }
-        if let Some(t) = coordinator_done {
-            if t.elapsed() > Duration::from_secs(5) {
-                let left: Vec<&str> = procs.iter().filter(|p| p.status.is_none()).map(|p| p.name.as_str()).collect();
-                break Err(anyhow!("the coordinator finished but {} did not exit", left.join(", ")));
-            }
+        let lingering = coordinator_done.iter().zip(&members).find_map(|(done, range)| {
+            let left: Vec<&str> =
+                procs[range.clone()].iter().filter(|p| p.status.is_none()).map(|p| p.name.as_str()).collect();
+            done.filter(|t| t.elapsed() > Duration::from_secs(5) && !left.is_empty()).map(|_| left.join(", "))
+        });
+        if let Some(left) = lingering {
+            break Err(anyhow!("the coordinator finished but {left} did not exit"));
         }
         if let Ok(text) = std::fs::read_to_string(&progress_file) {
             if let Ok(v) = serde_json::from_str::<serde_json::Value>(&text) {
@@ -550,28 +657,80 @@ pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> 
             }
         }
         if last_prune.elapsed() >= Duration::from_secs(1) {
-            prune_checkpoints(out, n);
+            for g in &groups {
+                prune_checkpoints(&g.dir, n);
+            }
             last_prune = Instant::now();
         }
         std::thread::sleep(Duration::from_millis(20));
     };
     bar.finish_and_clear();
     stop_all(&mut procs, Duration::from_secs(1));
-    remove_run_files(run_id);
+    for &run_id in &run_ids {
+        remove_run_files(run_id);
+    }
     if let Err(e) = result {
-        prune_checkpoints(out, n);
-        let resume = match newest_launch_checkpoint(out, n, config_crc) {
-            Ok(dir) => format!(
-                "; the newest checkpoint is {}: continue with the same command and --resume {}",
-                dir.display(),
-                out.display()
-            ),
-            Err(_) => String::new(),
+        let mut newest = Vec::new();
+        for g in &groups {
+            prune_checkpoints(&g.dir, n);
+            newest.push(newest_launch_checkpoint(&g.dir, n, config_crc));
+        }
+        let resume = if newest.iter().all(Result::is_ok) {
+            let dirs: Vec<String> = newest.iter().flatten().map(|d| d.display().to_string()).collect();
+            let what = if several { "newest checkpoints are" } else { "newest checkpoint is" };
+            format!("; the {what} {}: continue with the same command and --resume {}", dirs.join(", "), out.display())
+        } else {
+            String::new()
         };
         return Err(anyhow!("{}{resume}", crate::error_report(&e)));
     }
-    // The outputs are complete: the checkpoints are of no further use.
-    let _ = std::fs::remove_dir_all(crate::checkpoint::folder(out));
+    if several {
+        merge_groups(cfg, out, &groups, config_crc, started.elapsed().as_secs_f64())?;
+        // The outputs are complete: the groups' folders (configurations, checkpoints, results)
+        // are of no further use; their logs stay.
+        let _ = std::fs::remove_dir_all(out.join("groups"));
+    } else {
+        // The outputs are complete: the checkpoints are of no further use.
+        let _ = std::fs::remove_dir_all(crate::checkpoint::folder(out));
+    }
     let summary = coordinator::results::read_summary_json(out.join("summary.json"))?;
     Ok(LaunchOutput { summary, processes: listing })
+}
+
+/// Writes the outputs of a launch in groups from the groups' results: the same files `scq
+/// train` writes for the whole experiment, runs in the experiment's order.
+fn merge_groups(cfg: &ExperimentConfig, out: &Path, groups: &[Group], config_crc: u32, wall: f64) -> Result<()> {
+    use coordinator::process::{GroupResults, GROUP_RESULTS};
+    let (mut runs, mut tables, mut q_values, mut wall_seconds) = (Vec::new(), Vec::new(), 0, wall);
+    for g in groups {
+        let path = g.dir.join("results.bin");
+        let r: GroupResults = transport::checkpoint::read(&path, &GROUP_RESULTS, config_crc).map_err(|e| anyhow!(e))?;
+        let expected: Vec<u32> = (g.first_run..g.first_run + g.runs).map(u32::from).collect();
+        let got: Vec<u32> = r.runs.iter().map(|x| x.run).collect();
+        if got != expected || r.tables.len() != r.runs.len() {
+            bail!(
+                "{}: holds runs {got:?} with {} tables, this group ran runs {expected:?}",
+                path.display(),
+                r.tables.len()
+            );
+        }
+        runs.extend(r.runs);
+        tables.extend(r.tables);
+        q_values = r.q_values;
+        // A resumed group counts the time before the interruption too.
+        wall_seconds = wall_seconds.max(r.wall_seconds);
+    }
+    coordinator::outputs::write_outputs(
+        out,
+        &coordinator::outputs::Outputs {
+            method: cfg.method()?.key(),
+            config: &cfg.to_json(),
+            runs: &runs,
+            tables: &tables,
+            q_values,
+            wall_seconds,
+            final_window: cfg.schedule.final_window,
+        },
+    )?;
+    Ok(())
 }

@@ -150,6 +150,47 @@ fn launch_equals_train_with_the_2006_updates() {
     same_as_train_with("eq-edge-3", "scq", "3", "150", 1, &edge);
 }
 
+/// `launch --groups`: the runs split into groups of processes side by side (3 runs in 2 groups
+/// of 2 and 1; 5 groups asked for 3 runs give 3) write what `train` writes, byte for byte, with
+/// one log per process of every group and nothing of the groups left but their logs.
+#[test]
+fn launch_in_groups_equals_train() {
+    let dir = scratch("groups");
+    for (method, groups, made) in [("scq", "2", 2), ("il", "5", 3)] {
+        let mut flags = vec!["--method", method, "--runs", "3", "--episodes", "200", "--seed", "13", "--quiet"];
+        flags.extend(SHORT_PROTOCOL);
+        flags.extend(TRAINING_CAP);
+        // Untrained test episodes of independent learners run to the cap: a short one.
+        flags.extend(["--set", "schedule.test_max_steps=200"]);
+        let train = dir.join(format!("{method}-train"));
+        let launched = dir.join(format!("{method}-launch"));
+        run_ok(&[&["train", "--out", train.to_str().unwrap()][..], &flags].concat());
+        let said = run_ok(&[&["launch", "--groups", groups, "--out", launched.to_str().unwrap()][..], &flags].concat());
+        assert!(said.contains(&format!("{} processes", 4 * made)), "{method}: {said}");
+        for f in ["curve.csv", "policy-0.bin", "policy-1.bin", "policy-2.bin"] {
+            assert!(
+                std::fs::read(train.join(f)).unwrap() == std::fs::read(launched.join(f)).unwrap(),
+                "{method} in {groups} groups: {f} differs from train's"
+            );
+        }
+        let (a, b) = (scq_tests::json(&train.join("summary.json")), scq_tests::json(&launched.join("summary.json")));
+        for k in ["final_per_run", "capped_test_episodes", "training_steps", "q_values"] {
+            assert_eq!(a[k], b[k], "{method}: {k}");
+        }
+        for g in 1..=made {
+            for name in ["coordinator", "env-server", "agent-0", "agent-1"] {
+                let log = launched.join(format!("logs/group-{g}/{name}.log"));
+                assert!(log.is_file(), "{} is missing", log.display());
+            }
+        }
+        assert!(!launched.join("groups").exists(), "the groups' folders are removed once the outputs are written");
+    }
+    let r = scq_tests::run(&["launch", "--groups", "0", "--runs", "2", "--out", dir.join("none").to_str().unwrap()]);
+    assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("--groups 0"));
+    let r = scq_tests::run(&["train", "--groups", "2", "--runs", "2", "--out", dir.join("none").to_str().unwrap()]);
+    assert!(!r.status.success() && String::from_utf8_lossy(&r.stderr).contains("--groups is for launch"));
+}
+
 fn log_field(log: &Path, needle: &str) -> Option<String> {
     let text = std::fs::read_to_string(log).ok()?;
     let line = text.lines().find(|l| l.contains(needle))?;

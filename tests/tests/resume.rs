@@ -347,3 +347,58 @@ fn a_launch_restarts_itself_after_a_crash() {
     assert!(stderr.contains("restarting from the newest checkpoint (1 of 2)"), "{stderr}");
     same_launch_outputs(&whole, &cut, "restarted");
 }
+
+/// A launch in groups (`--groups 2`: 3 runs as 2 + 1) with an agent of the second group killed
+/// after both groups checkpointed: `scq progress` reads the groups, a resume with another group
+/// count is refused naming the right one, and the resume with it gives the bits of `train`.
+#[test]
+fn a_launch_in_groups_killed_resumes_to_the_same_bits() {
+    let dir = scratch("resume-groups");
+    let whole = dir.join("whole");
+    run_ok(&args("4", whole.to_str().unwrap()));
+    let cut = dir.join("cut");
+    let out = cut.to_str().unwrap().to_string();
+    let mut a = args("4", &out);
+    a[0] = "launch";
+    a.extend_from_slice(&["--groups", "2"]);
+    let child = Command::new(scq()).args(&a).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let started = Instant::now();
+    let written = |g: &str| {
+        std::fs::read_dir(cut.join("groups").join(g).join("checkpoints")).is_ok_and(|d| {
+            d.flatten().any(|e| {
+                ["coordinator", "env-server", "agent-0", "agent-1"]
+                    .iter()
+                    .all(|n| e.path().join(format!("{n}.ckpt")).is_file())
+            })
+        })
+    };
+    while !(written("1-of-2") && written("2-of-2")) {
+        assert!(started.elapsed() < Duration::from_secs(60), "no checkpoint in both groups");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    std::thread::sleep(Duration::from_millis(100));
+    Command::new("pkill").args(["-9", "-f", &format!("{out}/groups/2-of-2/run/agent-0.json")]).status().unwrap();
+    let failed = child.wait_with_output().unwrap();
+    if failed.status.success() {
+        eprintln!("the launch finished before the kill");
+        same_outputs(&whole, &cut, "unkilled launch in groups");
+        return;
+    }
+    let stderr = String::from_utf8_lossy(&failed.stderr);
+    assert!(stderr.contains("group-2/agent-0") && stderr.contains(&format!("--resume {out}")), "{stderr}");
+    progress_is_a_prefix_of(&run_ok(&["progress", &out]), &whole);
+    let resume = |groups: &str| {
+        let mut r = args("4", &out);
+        r[0] = "launch";
+        r.truncate(r.len() - 2);
+        r.extend_from_slice(&["--resume", &out, "--groups", groups]);
+        run(&r)
+    };
+    let wrong = resume("3");
+    let why = String::from_utf8_lossy(&wrong.stderr);
+    assert!(!wrong.status.success() && why.contains("resume it with --groups 2"), "{why}");
+    let right = resume("2");
+    assert!(right.status.success(), "{}", String::from_utf8_lossy(&right.stderr));
+    same_outputs(&whole, &cut, "a launch in groups, killed and resumed");
+    assert!(!cut.join("groups").exists());
+}
