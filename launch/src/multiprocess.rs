@@ -397,7 +397,11 @@ pub fn launch(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> Resul
             Err(e) if restarts < opts.restart_on_crash && !e.to_string().starts_with("interrupted") => {
                 let crc = protocol::codec::config_crc(&cfg.to_json().to_string());
                 let groups = groups_of(out, cfg.schedule.runs, opts.groups);
-                if groups.iter().any(|g| newest_launch_checkpoint(&g.dir, cfg.world.predators, crc).is_err()) {
+                let resumable = |g: &Group| {
+                    read_group_results(g, crc).is_ok()
+                        || newest_launch_checkpoint(&g.dir, cfg.world.predators, crc).is_ok()
+                };
+                if !groups.iter().all(resumable) {
                     return Err(e.context("no checkpoint to restart from"));
                 }
                 restarts += 1;
@@ -447,9 +451,15 @@ pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> 
         agent::rule_file::load_rule_file(f, &cfg.world).map_err(|e| anyhow!(e))?;
     }
     let config_crc = protocol::codec::config_crc(&cfg.to_json().to_string());
+    // A resumed launch in groups does not run again a group that finished before the
+    // interruption: its results are written, and read back whole.
+    let finished: Vec<bool> =
+        groups.iter().map(|g| opts.resume && several && read_group_results(g, config_crc).is_ok()).collect();
     let mut resume_from = Vec::new();
-    for g in &groups {
-        resume_from.push(if opts.resume {
+    for (g, &done) in groups.iter().zip(&finished) {
+        resume_from.push(if done {
+            None
+        } else if opts.resume {
             Some(newest_launch_checkpoint(&g.dir, n, config_crc).map_err(|e| match split_there(out, groups.len()) {
                 Some(k) => {
                     e.context(format!("the interrupted launch ran in {k} group(s): resume it with --groups {k}"))
@@ -479,7 +489,9 @@ pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> 
     let plan_steps = agent_setup(cfg, 0, base_run_id, cfg.schedule.runs as usize).eliminates_by_ve()?;
 
     // One configuration file per process: each gets what it needs, no agent another's rules.
-    for ((g, &run_id), resume_from) in groups.iter().zip(&run_ids).zip(&resume_from) {
+    for (((g, &run_id), resume_from), _) in
+        groups.iter().zip(&run_ids).zip(&resume_from).zip(&finished).filter(|(_, &done)| !done)
+    {
         let run_dir = g.dir.join("run");
         let plan = transport::checkpoint::CheckpointPlan {
             root: crate::checkpoint::folder(&g.dir),
@@ -540,9 +552,13 @@ pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> 
     // Each group's processes, in the order they start (coordinator first).
     let mut members: Vec<std::ops::Range<usize>> = Vec::new();
     let mut spawn_all = || -> Result<()> {
-        for g in &groups {
-            let run_dir = g.dir.join("run");
+        for (g, &done) in groups.iter().zip(&finished) {
             let first = procs.len();
+            if done {
+                members.push(first..first);
+                continue;
+            }
+            let run_dir = g.dir.join("run");
             let mut names =
                 vec![("coordinator".to_string(), "scq-coordinator"), ("env-server".to_string(), "scq-env-server")];
             names.extend((0..n).map(|i| (format!("agent-{i}"), "scq-agent")));
@@ -570,6 +586,11 @@ pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> 
     for from in resume_from.iter().flatten() {
         if progress {
             eprintln!("resuming from {}", from.display());
+        }
+    }
+    for (g, _) in groups.iter().zip(&finished).filter(|(_, &done)| done) {
+        if progress {
+            eprintln!("{} finished before the interruption: its results are kept", g.dir.display());
         }
     }
     for (range, &run_id) in members.iter().zip(&run_ids) {
@@ -697,14 +718,19 @@ pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> 
     Ok(LaunchOutput { summary, processes: listing })
 }
 
+/// The results a group's coordinator wrote (see [`coordinator::process::GroupResults`]).
+fn read_group_results(g: &Group, config_crc: u32) -> Result<coordinator::process::GroupResults> {
+    let path = g.dir.join("results.bin");
+    transport::checkpoint::read(&path, &coordinator::process::GROUP_RESULTS, config_crc).map_err(|e| anyhow!(e))
+}
+
 /// Writes the outputs of a launch in groups from the groups' results: the same files `scq
 /// train` writes for the whole experiment, runs in the experiment's order.
 fn merge_groups(cfg: &ExperimentConfig, out: &Path, groups: &[Group], config_crc: u32, wall: f64) -> Result<()> {
-    use coordinator::process::{GroupResults, GROUP_RESULTS};
     let (mut runs, mut tables, mut q_values, mut wall_seconds) = (Vec::new(), Vec::new(), 0, wall);
     for g in groups {
         let path = g.dir.join("results.bin");
-        let r: GroupResults = transport::checkpoint::read(&path, &GROUP_RESULTS, config_crc).map_err(|e| anyhow!(e))?;
+        let r = read_group_results(g, config_crc)?;
         let expected: Vec<u32> = (g.first_run..g.first_run + g.runs).map(u32::from).collect();
         let got: Vec<u32> = r.runs.iter().map(|x| x.run).collect();
         if got != expected || r.tables.len() != r.runs.len() {

@@ -402,3 +402,48 @@ fn a_launch_in_groups_killed_resumes_to_the_same_bits() {
     same_outputs(&whole, &cut, "a launch in groups, killed and resumed");
     assert!(!cut.join("groups").exists());
 }
+
+/// A launch in groups interrupted after one group finished: the resume keeps that group's
+/// results (its processes are not started again) and runs the other from its checkpoint, to
+/// the bits of `train`.
+#[test]
+fn a_launch_in_groups_resumed_keeps_a_finished_group() {
+    let dir = scratch("resume-groups-finished");
+    let whole = dir.join("whole");
+    run_ok(&args("5", whole.to_str().unwrap()));
+    let cut = dir.join("cut");
+    let out = cut.to_str().unwrap().to_string();
+    let mut a = args("5", &out);
+    a[0] = "launch";
+    a.extend_from_slice(&["--groups", "2"]);
+    let child = Command::new(scq()).args(&a).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let started = Instant::now();
+    let results = |g: &str| cut.join("groups").join(g).join("results.bin");
+    let (done, other) = loop {
+        assert!(started.elapsed() < Duration::from_secs(120), "no group finished");
+        if results("1-of-2").is_file() {
+            break ("1-of-2", "2-of-2");
+        }
+        if results("2-of-2").is_file() {
+            break ("2-of-2", "1-of-2");
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    Command::new("pkill").args(["-9", "-f", &format!("{out}/groups/{other}/run/agent-1.json")]).status().unwrap();
+    let failed = child.wait_with_output().unwrap();
+    if failed.status.success() {
+        eprintln!("the other group finished too before the kill");
+        same_outputs(&whole, &cut, "unkilled launch in groups");
+        return;
+    }
+    let mut r = args("5", &out);
+    r[0] = "launch";
+    r.truncate(r.len() - 2);
+    r.extend_from_slice(&["--resume", &out, "--groups", "2"]);
+    let resumed = run(&r);
+    assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
+    same_outputs(&whole, &cut, "a launch in groups resumed after one group finished");
+    let k = &done[..1];
+    let log = std::fs::read_to_string(cut.join(format!("logs/group-{k}/coordinator.log"))).unwrap();
+    assert_eq!(log.matches("coordinator started").count(), 1, "the finished group ran again:\n{log}");
+}
