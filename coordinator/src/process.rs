@@ -49,8 +49,9 @@ pub struct CoordinatorProcessConfig {
     /// [`Schedule::new_part`]).
     #[serde(default)]
     pub first_run: u16,
-    /// Where to write every run's results as well (JSON, for `scq launch --groups` to merge
-    /// the groups' outputs); none by default.
+    /// Where to write this group's results and learned tables instead of the outputs (a sealed
+    /// [`GroupResults`] file, for `scq launch --groups` to merge with the other groups'); none
+    /// by default: the coordinator writes the outputs into `out`.
     #[serde(default)]
     pub results: Option<PathBuf>,
 }

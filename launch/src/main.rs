@@ -115,8 +115,7 @@ struct ExperimentArgs {
     #[arg(long)]
     quiet: bool,
     /// Worker threads for in-process training (train, reproduce); the runs are spread over
-    /// them and the results are the same for any number [default: every core]. `reproduce
-    /// --launch` runs as many groups of processes (see `launch --groups`).
+    /// them and the results are the same for any number [default: every core].
     #[arg(long)]
     threads: Option<usize>,
 }

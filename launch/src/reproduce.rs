@@ -66,12 +66,7 @@ fn run_cell(cfg: &ExperimentConfig, dir: &Path, mode: &RunMode) -> Result<result
         crate::multiprocess::launch(
             cfg,
             dir,
-            // As many groups of processes as train has threads: the same bits, every core busy.
-            &crate::multiprocess::LaunchOptions {
-                progress: mode.progress,
-                groups: experiment::thread_count(mode.threads),
-                ..Default::default()
-            },
+            &crate::multiprocess::LaunchOptions { progress: mode.progress, ..Default::default() },
         )?
         .summary
     } else {
