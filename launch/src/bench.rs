@@ -444,9 +444,13 @@ pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
         "hops on the critical path of an SCQ step with {} predators: {hops} (one-way floor {one_way:.2} µs)",
         cfg.world.predators
     );
+    // `launch --groups` with a group per core, where there are runs to split: on a machine with
+    // a core for each busy process, groups run side by side at the speed of one.
+    let cores = crate::experiment::thread_count(None);
+    let grouped = format!("in {cores} groups");
     println!(
-        "\n{:<8} {:>14} {:>14} {:>8} {:>16} {:>22}",
-        "lanes", "train steps/s", "launch steps/s", "ratio", "µs/step round", "× (hops × one-way)"
+        "\n{:<8} {:>14} {:>14} {:>8} {:>16} {:>22} {:>16}",
+        "lanes", "train steps/s", "launch steps/s", "ratio", "µs/step round", "× (hops × one-way)", grouped
     );
     for lanes in [1u16, 10, 100] {
         let per_lane = (episodes / lanes as u64).max(20);
@@ -475,13 +479,24 @@ pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
         let (a, b) = (train.summary.training_steps_per_second, launch.summary.training_steps_per_second);
         // Every lane advances once a round: rounds per second are steps per second over lanes.
         let round = 1e6 * lanes as f64 / b;
+        let in_groups = if cores > 1 && lanes > 1 {
+            let grouped = crate::multiprocess::launch(
+                &cfg,
+                &dir.join("groups"),
+                &crate::multiprocess::LaunchOptions { checkpoint_every: 0, groups: cores, ..Default::default() },
+            )?;
+            format!("{:.0}", grouped.summary.training_steps_per_second)
+        } else {
+            "–".into()
+        };
         println!(
-            "{lanes:<8} {:>14.0} {:>14.0} {:>8.2} {:>16.2} {:>22.2}",
+            "{lanes:<8} {:>14.0} {:>14.0} {:>8.2} {:>16.2} {:>22.2} {:>16}",
             a,
             b,
             a / b,
             round,
-            round / (hops as f64 * one_way)
+            round / (hops as f64 * one_way),
+            in_groups
         );
         let _ = std::fs::remove_dir_all(&dir);
     }
