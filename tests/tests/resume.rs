@@ -348,6 +348,29 @@ fn a_launch_restarts_itself_after_a_crash() {
     same_launch_outputs(&whole, &cut, "restarted");
 }
 
+/// `train`'s flags of [`args`] as a launch in `groups` groups into `out`; with `resume`, of the
+/// launch interrupted there.
+fn groups_args<'a>(seed: &'a str, out: &'a str, groups: &'a str, resume: bool) -> Vec<&'a str> {
+    let mut a = args(seed, out);
+    a[0] = "launch";
+    if resume {
+        a.truncate(a.len() - 2);
+        a.extend_from_slice(&["--resume", out]);
+    }
+    a.extend_from_slice(&["--groups", groups]);
+    a
+}
+
+/// Starts a launch of [`args`] in 2 groups into `out`.
+fn spawn_in_two_groups(seed: &str, out: &str) -> std::process::Child {
+    Command::new(scq())
+        .args(groups_args(seed, out, "2", false))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
 /// A launch in groups (`--groups 2`: 3 runs as 2 + 1) with an agent of the second group killed
 /// after both groups checkpointed: `scq progress` reads the groups, a resume with another group
 /// count is refused naming the right one, and the resume with it gives the bits of `train`.
@@ -358,10 +381,7 @@ fn a_launch_in_groups_killed_resumes_to_the_same_bits() {
     run_ok(&args("4", whole.to_str().unwrap()));
     let cut = dir.join("cut");
     let out = cut.to_str().unwrap().to_string();
-    let mut a = args("4", &out);
-    a[0] = "launch";
-    a.extend_from_slice(&["--groups", "2"]);
-    let child = Command::new(scq()).args(&a).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let child = spawn_in_two_groups("4", &out);
     let started = Instant::now();
     let written = |g: &str| {
         std::fs::read_dir(cut.join("groups").join(g).join("checkpoints")).is_ok_and(|d| {
@@ -387,13 +407,7 @@ fn a_launch_in_groups_killed_resumes_to_the_same_bits() {
     let stderr = String::from_utf8_lossy(&failed.stderr);
     assert!(stderr.contains("group-2/agent-0") && stderr.contains(&format!("--resume {out}")), "{stderr}");
     progress_is_a_prefix_of(&run_ok(&["progress", &out]), &whole);
-    let resume = |groups: &str| {
-        let mut r = args("4", &out);
-        r[0] = "launch";
-        r.truncate(r.len() - 2);
-        r.extend_from_slice(&["--resume", &out, "--groups", groups]);
-        run(&r)
-    };
+    let resume = |groups: &str| run(&groups_args("4", &out, groups, true));
     let wrong = resume("3");
     let why = String::from_utf8_lossy(&wrong.stderr);
     assert!(!wrong.status.success() && why.contains("resume it with --groups 2"), "{why}");
@@ -413,10 +427,7 @@ fn a_launch_in_groups_resumed_keeps_a_finished_group() {
     run_ok(&args("5", whole.to_str().unwrap()));
     let cut = dir.join("cut");
     let out = cut.to_str().unwrap().to_string();
-    let mut a = args("5", &out);
-    a[0] = "launch";
-    a.extend_from_slice(&["--groups", "2"]);
-    let child = Command::new(scq()).args(&a).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let child = spawn_in_two_groups("5", &out);
     let started = Instant::now();
     let results = |g: &str| cut.join("groups").join(g).join("results.bin");
     let (done, other) = loop {
@@ -436,11 +447,7 @@ fn a_launch_in_groups_resumed_keeps_a_finished_group() {
         same_outputs(&whole, &cut, "unkilled launch in groups");
         return;
     }
-    let mut r = args("5", &out);
-    r[0] = "launch";
-    r.truncate(r.len() - 2);
-    r.extend_from_slice(&["--resume", &out, "--groups", "2"]);
-    let resumed = run(&r);
+    let resumed = run(&groups_args("5", &out, "2", true));
     assert!(resumed.status.success(), "{}", String::from_utf8_lossy(&resumed.stderr));
     same_outputs(&whole, &cut, "a launch in groups resumed after one group finished");
     let k = &done[..1];
