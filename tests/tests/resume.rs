@@ -361,6 +361,34 @@ fn groups_args<'a>(seed: &'a str, out: &'a str, groups: &'a str, resume: bool) -
     a
 }
 
+/// For seed `seed` under `dir`: the uninterrupted outputs (`train`, in `whole`), and a launch
+/// of the same in 2 groups started into `cut` (its folder, the folder as a string, the child).
+fn whole_and_launch_in_two_groups(
+    dir: &Path,
+    seed: &str,
+) -> (std::path::PathBuf, std::path::PathBuf, String, std::process::Child) {
+    let whole = dir.join("whole");
+    run_ok(&args(seed, whole.to_str().unwrap()));
+    let cut = dir.join("cut");
+    let out = cut.to_str().unwrap().to_string();
+    let child = spawn_in_two_groups(seed, &out);
+    (whole, cut, out, child)
+}
+
+/// SIGKILLs the process whose configuration is `config` (a path under `out`) and waits for
+/// the launch `child`: its output if it failed; `None` if it had finished first (then its
+/// outputs must be those of `whole`).
+fn kill_and_wait(child: std::process::Child, config: &str, whole: &Path, cut: &Path) -> Option<std::process::Output> {
+    Command::new("pkill").args(["-9", "-f", config]).status().unwrap();
+    let failed = child.wait_with_output().unwrap();
+    if failed.status.success() {
+        eprintln!("the launch finished before the kill");
+        same_outputs(whole, cut, "unkilled launch in groups");
+        return None;
+    }
+    Some(failed)
+}
+
 /// Starts a launch of [`args`] in 2 groups into `out`.
 fn spawn_in_two_groups(seed: &str, out: &str) -> std::process::Child {
     Command::new(scq())
@@ -376,34 +404,16 @@ fn spawn_in_two_groups(seed: &str, out: &str) -> std::process::Child {
 /// count is refused naming the right one, and the resume with it gives the bits of `train`.
 #[test]
 fn a_launch_in_groups_killed_resumes_to_the_same_bits() {
-    let dir = scratch("resume-groups");
-    let whole = dir.join("whole");
-    run_ok(&args("4", whole.to_str().unwrap()));
-    let cut = dir.join("cut");
-    let out = cut.to_str().unwrap().to_string();
-    let child = spawn_in_two_groups("4", &out);
+    let (whole, cut, out, child) = whole_and_launch_in_two_groups(&scratch("resume-groups"), "4");
     let started = Instant::now();
-    let written = |g: &str| {
-        std::fs::read_dir(cut.join("groups").join(g).join("checkpoints")).is_ok_and(|d| {
-            d.flatten().any(|e| {
-                ["coordinator", "env-server", "agent-0", "agent-1"]
-                    .iter()
-                    .all(|n| e.path().join(format!("{n}.ckpt")).is_file())
-            })
-        })
-    };
+    let written = |g: &str| launch_checkpoint_written(&cut.join("groups").join(g));
     while !(written("1-of-2") && written("2-of-2")) {
         assert!(started.elapsed() < Duration::from_secs(60), "no checkpoint in both groups");
         std::thread::sleep(Duration::from_millis(5));
     }
     std::thread::sleep(Duration::from_millis(100));
-    Command::new("pkill").args(["-9", "-f", &format!("{out}/groups/2-of-2/run/agent-0.json")]).status().unwrap();
-    let failed = child.wait_with_output().unwrap();
-    if failed.status.success() {
-        eprintln!("the launch finished before the kill");
-        same_outputs(&whole, &cut, "unkilled launch in groups");
-        return;
-    }
+    let config = format!("{out}/groups/2-of-2/run/agent-0.json");
+    let Some(failed) = kill_and_wait(child, &config, &whole, &cut) else { return };
     let stderr = String::from_utf8_lossy(&failed.stderr);
     assert!(stderr.contains("group-2/agent-0") && stderr.contains(&format!("--resume {out}")), "{stderr}");
     progress_is_a_prefix_of(&run_ok(&["progress", &out]), &whole);
@@ -422,12 +432,7 @@ fn a_launch_in_groups_killed_resumes_to_the_same_bits() {
 /// the bits of `train`.
 #[test]
 fn a_launch_in_groups_resumed_keeps_a_finished_group() {
-    let dir = scratch("resume-groups-finished");
-    let whole = dir.join("whole");
-    run_ok(&args("5", whole.to_str().unwrap()));
-    let cut = dir.join("cut");
-    let out = cut.to_str().unwrap().to_string();
-    let child = spawn_in_two_groups("5", &out);
+    let (whole, cut, out, child) = whole_and_launch_in_two_groups(&scratch("resume-groups-finished"), "5");
     let started = Instant::now();
     let results = |g: &str| cut.join("groups").join(g).join("results.bin");
     let (done, other) = loop {
@@ -440,11 +445,8 @@ fn a_launch_in_groups_resumed_keeps_a_finished_group() {
         }
         std::thread::sleep(Duration::from_millis(1));
     };
-    Command::new("pkill").args(["-9", "-f", &format!("{out}/groups/{other}/run/agent-1.json")]).status().unwrap();
-    let failed = child.wait_with_output().unwrap();
-    if failed.status.success() {
-        eprintln!("the other group finished too before the kill");
-        same_outputs(&whole, &cut, "unkilled launch in groups");
+    let config = format!("{out}/groups/{other}/run/agent-1.json");
+    if kill_and_wait(child, &config, &whole, &cut).is_none() {
         return;
     }
     let resumed = run(&groups_args("5", &out, "2", true));
