@@ -129,6 +129,7 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
                         phases,
                         agent_steps = agent.steps_done(),
                         sent = t.sent,
+                        frames_sent = t.frames_sent,
                         received = t.received,
                         dropped = t.dropped,
                         wake_ups = t.wake_ups.0,

@@ -382,8 +382,9 @@ pub struct AgentPlan {
     pub actions_from: Vec<AgentId>,
     /// Whether learning can ride on the elimination messages (the same for every agent): every
     /// owner comes before the other members of its rules in the order and sends its conditional
-    /// payoff to the one other member there is. Then contributions travel with the forward pass
-    /// and deltas with the backward pass, and a step needs no other message.
+    /// payoff to the one other member there is. Then contributions go along with the forward
+    /// pass and deltas with the backward pass (each in a message of its own, just before the
+    /// elimination's message to the same agent), and a step needs no round of its own.
     pub learning_on_the_way: bool,
 }
 
@@ -927,7 +928,8 @@ impl Eliminator {
     }
 
     /// With `hold`, the forward and backward messages are kept for [`Eliminator::take_held_into`]
-    /// instead of being sent, so that the caller can add learning to them first.
+    /// instead of being sent, so that the caller can send its own messages ahead of them (the
+    /// learning that goes along with each; the eliminator's messages are sent as they are).
     pub fn set_hold(&mut self, hold: bool) {
         self.hold = hold;
     }
@@ -1027,14 +1029,12 @@ impl Eliminator {
                 }
             }
             for (k, batch) in sends.into_iter().enumerate() {
-                let contributions = out.spares.take();
-                let msg = Message::Factors(out.spares.factors(Factors {
+                let msg = Message::Factors(out.spares.boxed(Factors {
                     header,
                     from: self.me,
                     to: self.local_to[k],
                     round: FactorRound::Local,
                     batch,
-                    contributions,
                 }));
                 out.send(Endpoint::Agent(self.local_to[k]), msg);
             }
@@ -1184,16 +1184,14 @@ impl Eliminator {
         }
         self.state = VeState::Eliminated;
         if let Some(next) = self.plan.bundle_to {
-            let contributions = out.spares.take();
             let env = Envelope {
                 to: Endpoint::Agent(next),
-                msg: Message::Factors(out.spares.factors(Factors {
+                msg: Message::Factors(out.spares.boxed(Factors {
                     header: self.header,
                     from: self.me,
                     to: next,
                     round: FactorRound::Bundle,
                     batch: forward,
-                    contributions,
                 })),
             };
             if self.hold {
@@ -1348,7 +1346,6 @@ impl Eliminator {
                     from: self.me,
                     to,
                     lanes: out.spares.copy_of(&self.assignment),
-                    deltas: out.spares.take(),
                 }),
             };
             if self.hold {

@@ -84,6 +84,20 @@ impl Harness {
 
     /// Sends one step of observations and delivers every message until all is quiet.
     fn step(&mut self, step: u32, obs: &[Observation], learn: Learn, rewards: &[f64], joint: &[u8]) {
+        self.try_step(step, obs, learn, rewards, joint, |_| true).unwrap();
+    }
+
+    /// [`Harness::step`], delivering only the agents' messages that `keep` passes; returns
+    /// every message delivered to an agent as (sender, receiver, kind), in delivery order.
+    fn try_step(
+        &mut self,
+        step: u32,
+        obs: &[Observation],
+        learn: Learn,
+        rewards: &[f64],
+        joint: &[u8],
+        mut keep: impl FnMut(&Message) -> bool,
+    ) -> Result<Vec<(Endpoint, AgentId, &'static str)>, agent::learner::AgentError> {
         for (k, o) in obs.iter().enumerate() {
             let mut ja = [NO_ACTION; MAX_AGENTS];
             ja[..joint.len()].copy_from_slice(joint);
@@ -101,16 +115,23 @@ impl Harness {
         }
         let agents = &mut self.agents;
         let mut sent: Vec<Option<Actions>> = vec![None; agents.len()];
-        self.router
-            .run_until_quiet(|e, out| {
-                match (e.to, &mut e.msg) {
-                    (Endpoint::Agent(k), msg) => agents[k as usize].on(msg, out)?,
-                    (Endpoint::Env, Message::Actions(a)) => sent[a.from as usize] = Some(a.clone()),
-                    _ => {}
+        let mut delivered = Vec::new();
+        let routed = self.router.run_until_quiet(|e, out| {
+            match (e.to, &mut e.msg) {
+                (Endpoint::Agent(k), msg) if keep(msg) => {
+                    delivered.push((msg.from(), k, msg.kind()));
+                    agents[k as usize].on(msg, out)?
                 }
-                Ok::<(), agent::learner::AgentError>(())
-            })
-            .unwrap();
+                (Endpoint::Env, Message::Actions(a)) => sent[a.from as usize] = Some(a.clone()),
+                _ => {}
+            }
+            Ok::<(), agent::learner::AgentError>(())
+        });
+        if let Err(e) = routed {
+            // Leave the router empty for whoever looks next.
+            self.router.outbox.take();
+            return Err(e);
+        }
         // What the env-server does: resolve the strategies of the one lane.
         let n = agents.len();
         let (mut executed, mut greedy) = (vec![NO_ACTION; n], vec![NO_ACTION; n]);
@@ -135,6 +156,7 @@ impl Harness {
             protocol::resolve_lane(&mut executed, &mut greedy, &depends, &responses, &order).unwrap();
             self.actions = executed.iter().map(|&a| vec![a]).collect();
         }
+        Ok(delivered)
     }
 }
 
@@ -152,19 +174,9 @@ fn rule(state: u16, actions: &[(AgentId, u8)], value: f64) -> ValueRule {
 #[test]
 fn paper_figure_3_worked_example() {
     let (s, s2) = (1u16, 2u16);
+    // The values of [`figure_3_rules`], in its order.
     let (v1, v2, v3, v4, v5, v6) = (1.0, 2.0, 5.0, 4.0, 3.0, 6.0);
-    let sets = vec![
-        RuleSet {
-            rules: vec![
-                rule(s, &[(0, 1)], v1),
-                rule(s2, &[(0, 0), (1, 1)], v2),
-                rule(s2, &[(0, 1), (1, 0)], v3),
-                rule(s, &[(0, 1), (1, 0)], v4),
-            ],
-        },
-        RuleSet { rules: vec![rule(s, &[(1, 1), (2, 1)], v5)] },
-        RuleSet { rules: vec![rule(s2, &[(2, 0)], v6)] },
-    ];
+    let sets = figure_3_rules();
     let world = WorldConfig { predators: 3, ..WorldConfig::default() };
     let learn = LearnConfig { epsilon: 0.0, ..LearnConfig::default() };
     let (alpha, gamma) = (learn.alpha, learn.gamma);
@@ -185,6 +197,78 @@ fn paper_figure_3_worked_example() {
     assert_eq!(v[0], vec![rho1, v2, v3, v4]);
     assert_eq!(v[1], vec![rho5]);
     assert_eq!(v[2], vec![v6]);
+}
+
+/// Fig. 3's rules: agent 0 owns rules over (0, 1), agent 1 over (1, 2), and agent 2 over itself.
+fn figure_3_rules() -> Vec<RuleSet> {
+    let (s, s2) = (1u16, 2u16);
+    vec![
+        RuleSet {
+            rules: vec![
+                rule(s, &[(0, 1)], 1.0),
+                rule(s2, &[(0, 0), (1, 1)], 2.0),
+                rule(s2, &[(0, 1), (1, 0)], 5.0),
+                rule(s, &[(0, 1), (1, 0)], 4.0),
+            ],
+        },
+        RuleSet { rules: vec![rule(s, &[(1, 1), (2, 1)], 3.0)] },
+        RuleSet { rules: vec![rule(s2, &[(2, 0)], 6.0)] },
+    ]
+}
+
+/// Learning goes along with variable elimination in messages of its own, never inside the
+/// elimination's: each owner's contribution tables reach a member just before the owner's
+/// payoffs, each member's δs reach an owner just before its assignment; and a receiver
+/// refuses an elimination message whose learning did not come first.
+#[test]
+fn learning_travels_beside_the_elimination_messages_and_must_come_first() {
+    let world = WorldConfig { predators: 3, ..WorldConfig::default() };
+    let learn = LearnConfig { epsilon: 0.0, ..LearnConfig::default() };
+    let at = |idx| (0..3).map(|k| obs_with_prey_index(k, 3, idx)).collect::<Vec<_>>();
+    let mut h = Harness::new(&world, figure_3_rules(), 2, learn.clone());
+    h.step(0, &at(1), Learn::Nothing, &[0.0; 3], &[]);
+    let delivered = h.try_step(1, &at(2), Learn::Bootstrap, &[1.0, -0.5, 2.0], &[1, 1, 1], |_| true).unwrap();
+    let agent = |k: AgentId| Endpoint::Agent(k);
+    let before = |kind: &str| {
+        let mut pairs = Vec::new();
+        for (k, d) in delivered.iter().enumerate() {
+            if d.2 == kind {
+                let prev = delivered[..k].iter().rev().find(|p| p.1 == d.1).map(|p| (p.0, p.2));
+                pairs.push((d.0, d.1, prev));
+            }
+        }
+        pairs
+    };
+    // Owner 0 → member 1 and owner 1 → member 2: the forward pass, each after its tables.
+    let forward = before("payoff functions");
+    assert_eq!(
+        forward,
+        vec![
+            (agent(0), 1, Some((agent(0), "contribution tables"))),
+            (agent(1), 2, Some((agent(1), "contribution tables")))
+        ],
+        "{delivered:?}"
+    );
+    // The backward pass: 2 → 1 and 1 → 0, each after the member's δs.
+    let backward = before("assignment");
+    assert_eq!(
+        backward,
+        vec![(agent(2), 1, Some((agent(2), "deltas"))), (agent(1), 0, Some((agent(1), "deltas")))],
+        "{delivered:?}"
+    );
+    assert!(!delivered.iter().any(|d| d.2 == "contributions" || d.2 == "decisions"), "no learning round");
+    // Without the tables, the member refuses the payoffs; without the δs, the owner the
+    // assignment.
+    for (dropped, expected) in
+        [("contribution tables", "came before its contribution tables"), ("deltas", "came before its deltas")]
+    {
+        let mut h = Harness::new(&world, figure_3_rules(), 2, learn.clone());
+        h.step(0, &at(1), Learn::Nothing, &[0.0; 3], &[]);
+        let err = h
+            .try_step(1, &at(2), Learn::Bootstrap, &[1.0, -0.5, 2.0], &[1, 1, 1], |m| m.kind() != dropped)
+            .expect_err("a step without its learning messages went through");
+        assert!(err.to_string().contains(expected), "dropping {dropped}: {err}");
+    }
 }
 
 fn observations(grid: Grid, prey: Pos, preds: &[Pos]) -> Vec<Observation> {

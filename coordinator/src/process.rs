@@ -284,6 +284,7 @@ pub fn run(cfg: &CoordinatorProcessConfig) -> Result<(), String> {
     }
     info!(
         sent = t.sent,
+        frames_sent = t.frames_sent,
         received = t.received,
         dropped = t.dropped,
         yields = t.yields.yields,

@@ -128,6 +128,7 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
                     info!(
                         phases,
                         sent = t.sent,
+                        frames_sent = t.frames_sent,
                         received = t.received,
                         dropped = t.dropped,
                         yields = t.yields.yields,

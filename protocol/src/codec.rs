@@ -67,6 +67,12 @@ pub fn decode<'de, T: Deserialize<'de>>(bytes: &'de [u8], what: &'static str) ->
     Ok(v)
 }
 
+/// Decodes a value from the start of `bytes`, and says how many bytes it took (for frames of
+/// several values one after another).
+pub fn decode_prefix<'de, T: Deserialize<'de>>(bytes: &'de [u8], what: &'static str) -> Result<(T, usize), CodecError> {
+    bincode::serde::borrow_decode_from_slice(bytes, config()).map_err(|source| CodecError::Decode { what, source })
+}
+
 /// A kind of file scq writes and reads back: every such file is a fixed header — magic,
 /// format version, the CRC-32 of the configuration it belongs to, the payload's length and the
 /// payload's CRC-32 — followed by the payload. [`open`] checks all of it before a byte of the

@@ -491,11 +491,6 @@ pub struct Factors {
     pub round: FactorRound,
     /// Payload.
     pub batch: FactorBatch,
-    /// Learning on the way (forward pass only, when the plan allows it): per lane, the
-    /// sender's contribution to the receiver's Q(s, a) as the lane's constant, and its
-    /// contribution to the receiver's Q(s', a*) as one table over the sender's scope (the
-    /// sender's action being its best response). Empty otherwise.
-    pub contributions: FactorBatch,
 }
 
 /// agent → agent (backward pass): the actions fixed so far, per lane.
@@ -510,10 +505,6 @@ pub struct Assignment {
     /// Per lane, the action of each agent fixed so far ([`NO_ACTION`] otherwise).
     #[serde(with = "crate::wire::lanes")]
     pub lanes: Vec<[u8; MAX_AGENTS]>,
-    /// Learning on the way back (when the plan allows it): per lane the sender's
-    /// `δ = R + γ Q(s', a*) − Q(s, a)`; empty otherwise.
-    #[serde(with = "crate::wire::lanes")]
-    pub deltas: Vec<f64>,
 }
 
 /// One lane of a [`Decisions`] message.
@@ -569,7 +560,28 @@ pub struct Contributions {
     pub lanes: Vec<LaneContribution>,
 }
 
-/// member → owner: `R_i + γ Q_i(s', a*) − Q_i(s, a)` per lane (the summand of Eq. 10).
+/// owner → member, with the forward pass of variable elimination, when a training step's
+/// learning rides on it (every owner eliminated before the members of its rules): per lane,
+/// the sender's contribution to the receiver's Q_i(s, a) as the lane's constant, and its
+/// contribution to Q_i(s', a*) as one table over the sender's remaining scope, the sender's
+/// action in each entry being its best response there. The sender sends it just before the
+/// [`Factors`] it goes with, to the same agent: learning adds messages of its own to the
+/// elimination's, which it never edits, and the transport carries both in one frame.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ContributionTables {
+    /// Header.
+    pub header: Header,
+    /// Sender (an owner).
+    pub from: AgentId,
+    /// Receiver (a member of some of the sender's rules).
+    pub to: AgentId,
+    /// Per lane one table (empty scope: a lane that does not bootstrap) and the constant.
+    pub batch: FactorBatch,
+}
+
+/// member → owner: `R_i + γ Q_i(s', a*) − Q_i(s, a)` per lane (the summand of Eq. 10). In a
+/// learning round, or, when learning rides on variable elimination, just before the
+/// [`Assignment`] the member sends the owner.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Deltas {
     /// Header.
@@ -799,8 +811,8 @@ pub enum Message {
     /// agent → env.
     Actions(Actions),
     /// agent → agent. Boxed: the largest message by far, which would make every message as
-    /// large; the boxes are recycled like the lane arrays (see [`crate::Spares`]).
-    #[serde(deserialize_with = "crate::wire::boxed_factors")]
+    /// large; the boxes are recycled like the lane arrays (see [`crate::outbox::Boxed`]).
+    #[serde(deserialize_with = "crate::wire::boxed")]
     Factors(Box<Factors>),
     /// agent → agent.
     Assignment(Assignment),
@@ -808,6 +820,9 @@ pub enum Message {
     Decisions(Decisions),
     /// agent → agent.
     Contributions(Contributions),
+    /// agent → agent. Boxed, like [`Message::Factors`].
+    #[serde(deserialize_with = "crate::wire::boxed")]
+    ContributionTables(Box<ContributionTables>),
     /// agent → agent.
     Deltas(Deltas),
     /// env → coordinator.
@@ -839,6 +854,7 @@ impl Message {
             Message::Assignment(m) => &m.header,
             Message::Decisions(m) => &m.header,
             Message::Contributions(m) => &m.header,
+            Message::ContributionTables(m) => &m.header,
             Message::Deltas(m) => &m.header,
             Message::PhaseDone(m) => &m.header,
             Message::AgentDone(m) => &m.header,
@@ -864,6 +880,7 @@ impl Message {
             Message::Assignment(m) => Endpoint::Agent(m.from),
             Message::Decisions(m) => Endpoint::Agent(m.from),
             Message::Contributions(m) => Endpoint::Agent(m.from),
+            Message::ContributionTables(m) => Endpoint::Agent(m.from),
             Message::Deltas(m) => Endpoint::Agent(m.from),
             Message::AgentDone(m) => Endpoint::Agent(m.from),
             Message::MaxPlus(m) => Endpoint::Agent(m.from),
@@ -880,6 +897,7 @@ impl Message {
             Message::Assignment(_) => "assignment",
             Message::Decisions(_) => "decisions",
             Message::Contributions(_) => "contributions",
+            Message::ContributionTables(_) => "contribution tables",
             Message::Deltas(_) => "deltas",
             Message::PhaseDone(_) => "phase done",
             Message::AgentDone(_) => "agent done",
@@ -953,6 +971,13 @@ mod tests {
         let err = resolve_lane(&mut e, &mut g, &[NO_AGENT, 0, NO_AGENT], &responses, &[0, 1, 2]).unwrap_err();
         assert_eq!(err.0, 1);
         assert!(err.1.contains("was not sent"), "{}", err.1);
+    }
+
+    /// Every step moves envelopes through the outbox and the router: the bodies with payoff
+    /// tables are boxed so that a message stays this small.
+    #[test]
+    fn a_message_stays_small() {
+        assert!(std::mem::size_of::<Message>() <= 104, "{} bytes", std::mem::size_of::<Message>());
     }
 
     #[test]

@@ -10,7 +10,7 @@
 use crate::message::{
     Envelope, FactorBatch, FactorHeader, LaneContribution, LaneDecision, LaneObservation, Message, Observations,
 };
-use crate::{Endpoint, Factors, MAX_AGENTS};
+use crate::{ContributionTables, Endpoint, Factors, MAX_AGENTS};
 
 /// Spare buffers kept per element type: at most this many each (enough for a step's
 /// messages; more would only hold memory).
@@ -39,6 +39,8 @@ pub struct Spares {
     /// The boxes themselves are what is kept (a message holds a box).
     #[allow(clippy::vec_box)]
     factors: Vec<Box<Factors>>,
+    #[allow(clippy::vec_box)]
+    contribution_tables: Vec<Box<ContributionTables>>,
 }
 
 macro_rules! spare_vec {
@@ -85,10 +87,37 @@ impl Spare for FactorBatch {
     }
 }
 
+/// A message body kept in a box: the bodies with payoff tables, which would make every
+/// [`Message`] as large. Their boxes are recycled like the arrays.
+pub trait Boxed: Sized {
+    /// Where spare boxes of this kind are kept.
+    fn pool(spares: &mut Spares) -> &mut Vec<Box<Self>>;
+    /// Hands the body's arrays to `spares`, leaving them empty.
+    fn give_arrays(&mut self, spares: &mut Spares);
+}
+
+impl Boxed for Factors {
+    fn pool(spares: &mut Spares) -> &mut Vec<Box<Self>> {
+        &mut spares.factors
+    }
+    fn give_arrays(&mut self, spares: &mut Spares) {
+        spares.give(std::mem::take(&mut self.batch));
+    }
+}
+
+impl Boxed for ContributionTables {
+    fn pool(spares: &mut Spares) -> &mut Vec<Box<Self>> {
+        &mut spares.contribution_tables
+    }
+    fn give_arrays(&mut self, spares: &mut Spares) {
+        spares.give(std::mem::take(&mut self.batch));
+    }
+}
+
 impl Spares {
-    /// A boxed [`Factors`] message with the given fields, in a spare box if there is one.
-    pub fn factors(&mut self, fields: Factors) -> Box<Factors> {
-        match self.factors.pop() {
+    /// A boxed message body with the given fields, in a spare box if there is one.
+    pub fn boxed<T: Boxed>(&mut self, fields: T) -> Box<T> {
+        match T::pool(self).pop() {
             Some(mut b) => {
                 *b = fields;
                 b
@@ -97,17 +126,17 @@ impl Spares {
         }
     }
 
-    /// A spare box to decode a [`Factors`] message into (its contents are to be overwritten).
-    pub(crate) fn factors_box(&mut self) -> Option<Box<Factors>> {
-        self.factors.pop()
+    /// A spare box to decode a body into (its contents are to be overwritten).
+    pub(crate) fn spare_box<T: Boxed>(&mut self) -> Option<Box<T>> {
+        T::pool(self).pop()
     }
 
-    /// Keeps a [`Factors`] message's box and arrays.
-    pub fn give_factors(&mut self, mut f: Box<Factors>) {
-        self.give(std::mem::take(&mut f.batch));
-        self.give(std::mem::take(&mut f.contributions));
-        if self.factors.len() < KEEP {
-            self.factors.push(f);
+    /// Keeps a boxed body's box and arrays.
+    pub fn give_box<T: Boxed>(&mut self, mut b: Box<T>) {
+        b.give_arrays(self);
+        let pool = T::pool(self);
+        if pool.len() < KEEP {
+            pool.push(b);
         }
     }
 
@@ -141,13 +170,11 @@ impl Message {
                 spares.give(m.lanes);
                 spares.give(m.strategy);
             }
-            Message::Factors(m) => spares.give_factors(m),
-            Message::Assignment(m) => {
-                spares.give(m.lanes);
-                spares.give(m.deltas);
-            }
+            Message::Factors(m) => spares.give_box(m),
+            Message::Assignment(m) => spares.give(m.lanes),
             Message::Decisions(m) => spares.give(m.lanes),
             Message::Contributions(m) => spares.give(m.lanes),
+            Message::ContributionTables(m) => spares.give_box(m),
             Message::Deltas(m) => spares.give(m.lanes),
             Message::MaxPlus(m) => match m.body {
                 crate::MaxPlusBody::Share { scope, tables } => {
@@ -234,6 +261,24 @@ impl Outbox {
             if result.is_ok() {
                 result = deliver(&e);
             }
+            e.msg.recycle(&mut self.spares);
+        }
+        result
+    }
+
+    /// Like [`Outbox::flush`], handing `deliver` each run of consecutive messages to one
+    /// destination at once (which a transport sends as one frame).
+    pub fn flush_runs<E>(&mut self, mut deliver: impl FnMut(Endpoint, &[Envelope]) -> Result<(), E>) -> Result<(), E> {
+        let mut result = Ok(());
+        let queued = &self.envelopes;
+        let mut start = 0;
+        while start < queued.len() && result.is_ok() {
+            let to = queued[start].to;
+            let end = queued[start..].iter().position(|e| e.to != to).map_or(queued.len(), |k| start + k);
+            result = deliver(to, &queued[start..end]);
+            start = end;
+        }
+        for e in self.envelopes.drain(..) {
             e.msg.recycle(&mut self.spares);
         }
         result

@@ -184,10 +184,13 @@ pub fn with_spares<R>(spares: &mut crate::Spares, f: impl FnOnce() -> R) -> R {
     r
 }
 
-/// Decodes a boxed [`Factors`](crate::Factors) message into a spare box (see [`with_spares`]).
-pub fn boxed_factors<'de, D: Deserializer<'de>>(d: D) -> Result<Box<crate::Factors>, D::Error> {
-    let fields = <crate::Factors as serde::Deserialize>::deserialize(d)?;
-    let spare = DECODE_SPARES.with(|s| s.try_borrow_mut().ok().and_then(|mut s| s.factors_box()));
+/// Decodes a boxed message body ([`Factors`](crate::Factors), say) into a spare box (see
+/// [`with_spares`]).
+pub fn boxed<'de, D: Deserializer<'de>, T: crate::outbox::Boxed + serde::Deserialize<'de>>(
+    d: D,
+) -> Result<Box<T>, D::Error> {
+    let fields = T::deserialize(d)?;
+    let spare = DECODE_SPARES.with(|s| s.try_borrow_mut().ok().and_then(|mut s| s.spare_box::<T>()));
     Ok(match spare {
         Some(mut b) => {
             *b = fields;

@@ -17,6 +17,7 @@ pub mod process;
 pub mod sleep_flag;
 pub mod yield_policy;
 
+use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
 use iceoryx2::node::NodeView;
@@ -241,6 +242,25 @@ fn sleep_flag_name(run_id: u64, e: Endpoint) -> String {
     format!("/{}sleep_{}", run_prefix(run_id), node_name(e))
 }
 
+/// Why a received frame was refused.
+enum FrameError {
+    Codec(codec::CodecError),
+    Rejected(protocol::ProtocolError),
+}
+
+/// Decodes the messages of a frame (after its session token) into `into`, checking each
+/// against the run.
+fn decode_frame(mut frame: &[u8], run_id: u64, into: &mut VecDeque<Message>) -> Result<(), FrameError> {
+    while !frame.is_empty() {
+        let (msg, used) = codec::decode_prefix::<Message>(frame, "message").map_err(FrameError::Codec)?;
+        let checked = msg.check(run_id);
+        into.push_back(msg);
+        checked.map_err(FrameError::Rejected)?;
+        frame = &frame[used..];
+    }
+    Ok(())
+}
+
 /// One process's connection to the others of its run.
 pub struct Transport {
     me: Endpoint,
@@ -258,6 +278,10 @@ pub struct Transport {
     pub sent: u64,
     /// Messages received.
     pub received: u64,
+    /// Frames sent (one sample each; a frame holds one or more messages).
+    pub frames_sent: u64,
+    /// Messages of a received frame not handed out yet.
+    unread: VecDeque<Message>,
     /// Messages dropped by [`Transport::recv_valid`]: undecodable, or of another run or
     /// protocol version.
     pub dropped: u64,
@@ -315,6 +339,8 @@ impl Transport {
             last_liveness: Instant::now(),
             sent: 0,
             received: 0,
+            frames_sent: 0,
+            unread: VecDeque::new(),
             dropped: 0,
             encoded: Vec::new(),
             asleep,
@@ -392,17 +418,36 @@ impl Transport {
     /// Sends `msg` to `to`. The first message to a peer waits (bounded) until the peer's inbox
     /// exists; later, a full inbox is retried until the peer drains it or is found dead.
     pub fn send(&mut self, to: Endpoint, msg: &Message) -> Result<(), TransportError> {
+        self.send_frame(to, std::slice::from_ref(msg).iter())
+    }
+
+    /// Sends `msgs` to `to` as one frame (one sample, at most one wake-up): the session token,
+    /// then each message's encoding in turn. The receiver hands them out one by one, in order.
+    pub fn send_frame<'m>(
+        &mut self,
+        to: Endpoint,
+        msgs: impl Iterator<Item = &'m Message> + Clone,
+    ) -> Result<(), TransportError> {
         let me = self.me;
-        let kind = msg.kind();
+        let kind = msgs.clone().next().map_or("empty frame", Message::kind);
         // Encoded into one buffer kept for the purpose, after the session token: sending
         // allocates nothing.
         let mut bytes = std::mem::take(&mut self.encoded);
         bytes.clear();
         bytes.extend_from_slice(&self.session.to_le_bytes());
-        let result = codec::encode_append(msg, &mut bytes, "message")
+        let mut count = 0u64;
+        let result = msgs
+            .into_iter()
+            .try_for_each(|msg| {
+                count += 1;
+                codec::encode_append(msg, &mut bytes, "message")
+            })
             .map_err(|e| TransportError::Send { who: me, to, kind, what: e.to_string() })
             .and_then(|()| self.send_bytes(to, &bytes, kind));
         self.encoded = bytes;
+        if result.is_ok() {
+            self.sent += count;
+        }
         result
     }
 
@@ -453,14 +498,15 @@ impl Transport {
         } else {
             self.wake_ups.1 += 1;
         }
-        self.sent += 1;
+        self.frames_sent += 1;
         Ok(())
     }
 
     /// Sends every queued message of `out`, in order, and hands their buffers back to
-    /// `out.spares`.
+    /// `out.spares`. Consecutive messages to the same peer go in one frame (learning that goes
+    /// along with an elimination message, say, or a strategy and the actions after it).
     pub fn send_all(&mut self, out: &mut protocol::Outbox) -> Result<(), TransportError> {
-        out.flush(|e| self.send(e.to, &e.msg))
+        out.flush_runs(|to, run| self.send_frame(to, run.iter().map(|e| &e.msg)))
     }
 
     /// The bytes of the next waiting message, if any, handed to `f` (no decoding).
@@ -471,22 +517,47 @@ impl Transport {
     }
 
     /// A message if one is waiting, its lane arrays taken from `spares` (the buffers of
-    /// messages already consumed) so that receiving allocates nothing.
+    /// messages already consumed) so that receiving allocates nothing. A frame of several
+    /// messages is decoded whole; its later messages are handed out by the next calls.
     pub fn try_recv(&mut self, spares: &mut protocol::Spares) -> Result<Option<Message>, TransportError> {
+        if let Some(msg) = self.unread.pop_front() {
+            return Ok(Some(msg));
+        }
         let me = self.me;
+        let run_id = self.run_id;
         let session = self.session.to_le_bytes();
+        let mut unread = std::mem::take(&mut self.unread);
         let decoded = self.try_recv_bytes(|b| match b.split_at_checked(8) {
-            Some((token, msg)) if token == session => {
-                Some(protocol::wire::with_spares(spares, || codec::decode::<Message>(msg, "message")))
+            Some((token, frame)) if token == session => {
+                Some(protocol::wire::with_spares(spares, || decode_frame(frame, run_id, &mut unread)))
             }
             _ => None,
-        })?;
-        let Some(decoded) = decoded else { return Ok(None) };
+        });
+        let first = unread.pop_front();
+        self.unread = unread;
+        let Some(decoded) = decoded? else { return Ok(None) };
         let Some(decoded) = decoded else { return Err(TransportError::Foreign { who: me }) };
-        let msg = decoded.map_err(|source| TransportError::Codec { who: me, source })?;
-        msg.check(self.run_id).map_err(|source| TransportError::Rejected { who: me, source })?;
-        self.received += 1;
-        Ok(Some(msg))
+        if let Err(e) = decoded {
+            // One bad message spoils its frame: none of it is acted on.
+            while let Some(m) = self.unread.pop_front() {
+                m.recycle(spares);
+            }
+            if let Some(m) = first {
+                m.recycle(spares);
+            }
+            return Err(match e {
+                FrameError::Codec(source) => TransportError::Codec { who: me, source },
+                FrameError::Rejected(source) => TransportError::Rejected { who: me, source },
+            });
+        }
+        let Some(first) = first else {
+            return Err(TransportError::Codec {
+                who: me,
+                source: codec::CodecError::Trailing { what: "an empty message frame", extra: 0 },
+            });
+        };
+        self.received += 1 + self.unread.len() as u64;
+        Ok(Some(first))
     }
 
     /// The step timeout.

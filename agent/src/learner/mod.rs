@@ -23,8 +23,9 @@ use std::mem::take;
 use std::sync::Arc;
 
 use protocol::{
-    Actions, AgentDone, Contributions, Decisions, Deltas, Endpoint, Envelope, FactorBatch, Header, LaneContribution,
-    LaneDecision, Learn, Message, Observations, Outbox, PhaseKind, PhaseStart, ProtocolError, Spare, Spares, NO_ACTION,
+    Actions, AgentDone, ContributionTables, Contributions, Decisions, Deltas, Endpoint, Envelope, FactorBatch, Header,
+    LaneContribution, LaneDecision, Learn, Message, Observations, Outbox, PhaseKind, PhaseStart, ProtocolError, Spare,
+    Spares, NO_ACTION,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -223,6 +224,8 @@ pub struct Agent {
     on_the_way: bool,
     /// On the way: per owner of my rules (in `owners` order), its contributions to my Q.
     got_on_the_way: Vec<Option<FactorBatch>>,
+    /// On the way: the members whose δ has come this step, a bit per agent.
+    deltas_on_the_way: u32,
     own_delta_done: bool,
     scratch: ConditionScratch,
     /// Per present lane: whether it acts (the eliminator's lanes).
@@ -383,6 +386,7 @@ impl Agent {
             phase_over: true,
             on_the_way: false,
             got_on_the_way: Vec::new(),
+            deltas_on_the_way: 0,
             own_delta_done: false,
             scratch: ConditionScratch::default(),
             acting: Vec::new(),
@@ -522,14 +526,8 @@ impl Agent {
             Message::Factors(m) => {
                 if self.on_the_way && m.round == protocol::FactorRound::Bundle {
                     if let Some(k) = self.owners.iter().position(|&o| o == m.from) {
-                        let c = std::mem::take(&mut m.contributions);
-                        let n = self.lanes.len();
-                        c.validate(&self.topology.actions, n).map_err(|e| malformed(format!("contributions: {e}")))?;
-                        if (0..n).any(|l| c.lane(l).len() != 1) {
-                            return Err(malformed("contributions need one table per lane".into()));
-                        }
-                        if self.got_on_the_way[k].replace(c).is_some() {
-                            return Err(malformed("contributions sent twice".into()));
+                        if self.got_on_the_way[k].is_none() {
+                            return Err(malformed("its payoffs came before its contribution tables".into()));
                         }
                     }
                 }
@@ -543,19 +541,15 @@ impl Agent {
                 self.advance(out)?;
             }
             Message::Assignment(m) => {
-                if self.on_the_way && self.members.contains(&m.from) {
-                    if m.deltas.len() != self.lanes.len() {
-                        return Err(malformed(format!("{} deltas for {} lanes", m.deltas.len(), self.lanes.len())));
-                    }
-                    for (lane, &d) in self.lanes.iter_mut().zip(&m.deltas) {
-                        lane.delta[m.from as usize] = d;
-                    }
+                if self.on_the_way && self.members.contains(&m.from) && self.deltas_on_the_way >> m.from & 1 == 0 {
+                    return Err(malformed("its assignment came before its deltas".into()));
                 }
                 let elim = self.elim.as_mut().ok_or_else(|| malformed("assignment without a phase".into()))?;
                 elim.on_assignment(m, out)?;
                 self.release_held(out)?;
                 self.advance(out)?;
             }
+            Message::ContributionTables(m) => self.on_contribution_tables(m)?,
             Message::MaxPlus(m) => {
                 let mp = self
                     .maxplus
@@ -578,6 +572,7 @@ impl Agent {
                     .map_err(malformed)?;
                 self.advance(out)?;
             }
+            Message::Deltas(m) if self.on_the_way => self.on_deltas_on_the_way(m)?,
             Message::Deltas(m) => {
                 let n = self.lanes.len();
                 self.got_deltas
@@ -780,6 +775,7 @@ impl Agent {
         recycle_slots(&mut self.got_on_the_way, &mut out.spares);
         self.got_on_the_way.resize(self.owners.len(), None);
         self.own_delta_done = false;
+        self.deltas_on_the_way = 0;
         self.explored = false;
         self.strategy_sent = false;
         self.on_the_way = self.training()

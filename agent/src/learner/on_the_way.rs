@@ -1,13 +1,18 @@
 //! Learning on the way: when every owner comes before the other members of its rules in the
-//! elimination order, contributions to the members' Q ride on the forward pass of variable
-//! elimination and δs on the backward pass, so a training step needs no other message.
+//! elimination order, contributions to the members' Q go along with the forward pass of
+//! variable elimination and δs with the backward pass, so a training step needs no round of
+//! its own. Each goes in a message of its own just ahead of the elimination's message to the
+//! same agent; the transport carries the two in one frame.
 
 use super::*;
 
 impl Agent {
-    /// Adds learning to the eliminator's held messages and sends them: contributions to the
-    /// forward pass (my share of the receiver's Q in (s, a), and in (s', a*) as a table over my
-    /// scope with my best response filled in), my δ to the backward pass.
+    /// Sends the eliminator's held messages, each after the learning that goes along with it
+    /// (the eliminator's messages are sent as they are): before a forward message to a member
+    /// of my rules, my contributions to its Q in (s, a) and in (s', a*) (a table over my scope
+    /// with my best response filled in); before an assignment to an owner of rules over me, my
+    /// δ. One peer's messages stay in order in one process and over iceoryx2, so a receiver
+    /// has the learning before the elimination message it goes with.
     pub(super) fn release_held(&mut self, out: &mut Outbox) -> Result<(), AgentError> {
         let Some(e) = self.elim.as_mut() else { return Ok(()) };
         let mut held = std::mem::take(&mut self.held);
@@ -17,20 +22,75 @@ impl Agent {
             self.own_deltas_on_the_way()?;
             self.own_delta_done = true;
         }
-        for mut env in held.drain(..) {
-            match &mut env.msg {
-                Message::Factors(f) if self.members.contains(&f.to) => {
-                    self.contributions_on_the_way(f.to, &mut f.contributions);
+        let me = self.me as usize;
+        for env in held.drain(..) {
+            if self.on_the_way {
+                let header = *env.msg.header();
+                match &env.msg {
+                    Message::Factors(f) if f.round == protocol::FactorRound::Bundle && self.members.contains(&f.to) => {
+                        let to = f.to;
+                        let mut batch = out.spares.take();
+                        self.contributions_on_the_way(to, &mut batch);
+                        let msg = out.spares.boxed(ContributionTables { header, from: self.me, to, batch });
+                        out.send(Endpoint::Agent(to), Message::ContributionTables(msg));
+                    }
+                    Message::Assignment(a) if self.owners.contains(&a.to) => {
+                        let to = a.to;
+                        let mut lanes: Vec<f64> = out.spares.take();
+                        lanes.extend(self.lanes.iter().map(|l| l.delta[me]));
+                        out.send(Endpoint::Agent(to), Message::Deltas(Deltas { header, from: self.me, to, lanes }));
+                    }
+                    _ => {}
                 }
-                Message::Assignment(a) if self.owners.contains(&a.to) => {
-                    a.deltas.clear();
-                    a.deltas.extend(self.lanes.iter().map(|l| l.delta[self.me as usize]));
-                }
-                _ => {}
             }
             out.push(env);
         }
         self.held = held;
+        Ok(())
+    }
+
+    /// Keeps an owner's contributions to my Q, which come just before its forward message.
+    pub(super) fn on_contribution_tables(&mut self, m: &mut ContributionTables) -> Result<(), AgentError> {
+        let malformed =
+            |what: String| AgentError::Protocol(ProtocolError::Malformed { from: Endpoint::Agent(m.from), what });
+        if !self.on_the_way {
+            return Err(malformed(
+                "contribution tables, but this step's learning does not ride on the elimination".into(),
+            ));
+        }
+        let k = self.owners.iter().position(|&o| o == m.from).ok_or_else(|| {
+            malformed(format!("contribution tables from agent {}, which owns none of my rules", m.from))
+        })?;
+        let n = self.lanes.len();
+        m.batch.validate(&self.topology.actions, n).map_err(|e| malformed(format!("contribution tables: {e}")))?;
+        if (0..n).any(|l| m.batch.lane(l).len() != 1) {
+            return Err(malformed("contribution tables need one table per lane".into()));
+        }
+        if self.got_on_the_way[k].is_some() {
+            return Err(malformed("contribution tables sent twice in one step".into()));
+        }
+        self.got_on_the_way[k] = Some(std::mem::take(&mut m.batch));
+        Ok(())
+    }
+
+    /// Keeps a member's δ, which comes just before its assignment.
+    pub(super) fn on_deltas_on_the_way(&mut self, m: &Deltas) -> Result<(), AgentError> {
+        let malformed =
+            |what: String| AgentError::Protocol(ProtocolError::Malformed { from: Endpoint::Agent(m.from), what });
+        if !self.members.contains(&m.from) {
+            return Err(malformed(format!("deltas from agent {}, which is a member of none of my rules", m.from)));
+        }
+        if m.lanes.len() != self.lanes.len() {
+            return Err(malformed(format!("{} deltas for {} lanes", m.lanes.len(), self.lanes.len())));
+        }
+        let bit = 1u32 << m.from;
+        if self.deltas_on_the_way & bit != 0 {
+            return Err(malformed("deltas sent twice in one step".into()));
+        }
+        self.deltas_on_the_way |= bit;
+        for (lane, &d) in self.lanes.iter_mut().zip(&m.lanes) {
+            lane.delta[m.from as usize] = d;
+        }
         Ok(())
     }
 
@@ -89,11 +149,11 @@ impl Agent {
                     q_next += values[r] / s.len as f64
                 });
             }
-            for c in self.got_on_the_way.iter() {
+            for (k, c) in self.got_on_the_way.iter().enumerate() {
                 let c = c.as_ref().ok_or_else(|| {
                     AgentError::Protocol(ProtocolError::Malformed {
-                        from: Endpoint::Agent(self.me),
-                        what: "an owner's contributions did not come with its payoffs".into(),
+                        from: Endpoint::Agent(self.owners[k]),
+                        what: "its contribution tables did not come before its payoffs".into(),
                     })
                 })?;
                 q += c.constants[l];
