@@ -1,6 +1,6 @@
 //! Every decoder of scq, fed damaged input, answers with a result and never panics: the
 //! experiment file, a starts CSV, rule files (JSON and TOML), `scq solve` input, policy files,
-//! checkpoints of `train` and of each `launch` process, and wire messages. Each starts from a
+//! checkpoints of `train` and of each `launch` process, wire messages and frames of them. Each starts from a
 //! valid input and changes, deletes or inserts bytes at random (a cheap fuzzer; `cargo fuzz`
 //! needs a nightly toolchain these machines do not have).
 //!
@@ -87,6 +87,28 @@ fn real_files() -> (Vec<u8>, Vec<u8>, String) {
     (policy, ckpt, json)
 }
 
+/// A frame as an agent sends one to a peer: contribution tables and the conditional payoff
+/// they go with, then δs and an assignment.
+fn real_frame() -> (Vec<u8>, Vec<Message>) {
+    use protocol::{Assignment, ContributionTables, Deltas, FactorBatch, FactorRound, Factors, Header, NO_ACTION};
+    let header = Header::new(7, 1, 3);
+    let mut batch = FactorBatch::default();
+    batch.clear();
+    batch.push(&[1], &[0.5, -1.0, 2.0, 0.0, 3.5]);
+    batch.end_lane(0.25);
+    let messages = vec![
+        Message::ContributionTables(Box::new(ContributionTables { header, from: 0, to: 1, batch: batch.clone() })),
+        Message::Factors(Box::new(Factors { header, from: 0, to: 1, round: FactorRound::Bundle, batch })),
+        Message::Deltas(Deltas { header, from: 1, to: 0, lanes: vec![0.125] }),
+        Message::Assignment(Assignment { header, from: 1, to: 0, lanes: vec![[NO_ACTION; world::MAX_AGENTS]] }),
+    ];
+    let mut frame = Vec::new();
+    for m in &messages {
+        codec::encode_append(m, &mut frame, "message").expect("encode");
+    }
+    (frame, messages)
+}
+
 proptest! {
 
     #[test]
@@ -120,6 +142,16 @@ proptest! {
     #[test]
     fn random_bytes_as_a_message(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
         let _ = codec::decode::<Message>(&bytes, "message");
+    }
+
+    #[test]
+    fn damaged_message_frames(how in damages()) {
+        let (frame, messages) = real_frame();
+        let mut whole = std::collections::VecDeque::new();
+        codec::decode_frame::<Message>(&frame, "message", &mut whole).expect("the undamaged frame decodes");
+        prop_assert_eq!(Vec::from(whole), messages);
+        let mut got = std::collections::VecDeque::new();
+        let _ = codec::decode_frame::<Message>(&damage(frame, &how), "message", &mut got);
     }
 }
 

@@ -22,6 +22,12 @@ pub enum CodecError {
         /// Cause.
         source: bincode::error::DecodeError,
     },
+    /// Nothing to decode (a frame without a message).
+    #[error("cannot decode {what}: it is empty")]
+    Empty {
+        /// What was being decoded.
+        what: &'static str,
+    },
     /// Decoded, but bytes were left over.
     #[error("cannot decode {what}: {extra} trailing bytes")]
     Trailing {
@@ -67,10 +73,24 @@ pub fn decode<'de, T: Deserialize<'de>>(bytes: &'de [u8], what: &'static str) ->
     Ok(v)
 }
 
-/// Decodes a value from the start of `bytes`, and says how many bytes it took (for frames of
-/// several values one after another).
-pub fn decode_prefix<'de, T: Deserialize<'de>>(bytes: &'de [u8], what: &'static str) -> Result<(T, usize), CodecError> {
-    bincode::serde::borrow_decode_from_slice(bytes, config()).map_err(|source| CodecError::Decode { what, source })
+/// Decodes a frame: one or more values encoded one after another (how a transport sends several
+/// messages to one peer at once), appended to `into` in order. On an error the values decoded
+/// before it stay in `into`, for the caller to recycle.
+pub fn decode_frame<'de, T: Deserialize<'de>>(
+    mut frame: &'de [u8],
+    what: &'static str,
+    into: &mut std::collections::VecDeque<T>,
+) -> Result<(), CodecError> {
+    if frame.is_empty() {
+        return Err(CodecError::Empty { what });
+    }
+    while !frame.is_empty() {
+        let (v, used) = bincode::serde::borrow_decode_from_slice(frame, config())
+            .map_err(|source| CodecError::Decode { what, source })?;
+        into.push_back(v);
+        frame = &frame[used..];
+    }
+    Ok(())
 }
 
 /// A kind of file scq writes and reads back: every such file is a fixed header — magic,

@@ -242,25 +242,6 @@ fn sleep_flag_name(run_id: u64, e: Endpoint) -> String {
     format!("/{}sleep_{}", run_prefix(run_id), node_name(e))
 }
 
-/// Why a received frame was refused.
-enum FrameError {
-    Codec(codec::CodecError),
-    Rejected(protocol::ProtocolError),
-}
-
-/// Decodes the messages of a frame (after its session token) into `into`, checking each
-/// against the run.
-fn decode_frame(mut frame: &[u8], run_id: u64, into: &mut VecDeque<Message>) -> Result<(), FrameError> {
-    while !frame.is_empty() {
-        let (msg, used) = codec::decode_prefix::<Message>(frame, "message").map_err(FrameError::Codec)?;
-        let checked = msg.check(run_id);
-        into.push_back(msg);
-        checked.map_err(FrameError::Rejected)?;
-        frame = &frame[used..];
-    }
-    Ok(())
-}
-
 /// One process's connection to the others of its run.
 pub struct Transport {
     me: Endpoint,
@@ -529,32 +510,33 @@ impl Transport {
         let mut unread = std::mem::take(&mut self.unread);
         let decoded = self.try_recv_bytes(|b| match b.split_at_checked(8) {
             Some((token, frame)) if token == session => {
-                Some(protocol::wire::with_spares(spares, || decode_frame(frame, run_id, &mut unread)))
+                Some(protocol::wire::with_spares(spares, || codec::decode_frame(frame, "message", &mut unread)))
             }
             _ => None,
         });
-        let first = unread.pop_front();
-        self.unread = unread;
-        let Some(decoded) = decoded? else { return Ok(None) };
-        let Some(decoded) = decoded else { return Err(TransportError::Foreign { who: me }) };
-        if let Err(e) = decoded {
-            // One bad message spoils its frame: none of it is acted on.
-            while let Some(m) = self.unread.pop_front() {
+        // One bad message spoils its frame: none of it is acted on. `Ok(false)`: no sample.
+        let checked = match decoded {
+            Ok(None) => Ok(false),
+            Ok(Some(Some(Ok(())))) => match unread.iter().find_map(|m| m.check(run_id).err()) {
+                Some(source) => Err(TransportError::Rejected { who: me, source }),
+                None => Ok(true),
+            },
+            Ok(Some(Some(Err(source)))) => Err(TransportError::Codec { who: me, source }),
+            Ok(Some(None)) => Err(TransportError::Foreign { who: me }),
+            Err(e) => Err(e),
+        };
+        let first = match checked {
+            Ok(true) => unread.pop_front(),
+            _ => None,
+        };
+        if first.is_none() {
+            while let Some(m) = unread.pop_front() {
                 m.recycle(spares);
             }
-            if let Some(m) = first {
-                m.recycle(spares);
-            }
-            return Err(match e {
-                FrameError::Codec(source) => TransportError::Codec { who: me, source },
-                FrameError::Rejected(source) => TransportError::Rejected { who: me, source },
-            });
         }
+        self.unread = unread;
         let Some(first) = first else {
-            return Err(TransportError::Codec {
-                who: me,
-                source: codec::CodecError::Trailing { what: "an empty message frame", extra: 0 },
-            });
+            return checked.map(|_| None);
         };
         self.received += 1 + self.unread.len() as u64;
         Ok(Some(first))

@@ -1,5 +1,6 @@
 //! Consecutive messages to one peer travel in one frame and come out one by one, in order; a
-//! frame with one bad message is dropped whole, and the wait goes on to the next good frame.
+//! frame with one bad message, or none, is dropped whole, and the wait goes on to the next good
+//! frame.
 
 use std::time::Duration;
 
@@ -43,6 +44,11 @@ fn a_frame_of_several_messages_is_received_in_order_and_a_bad_one_whole_is_dropp
     a0.send(Endpoint::Agent(1), &delta(run_id, 0, 1, 9.0)).unwrap();
     assert_eq!(recv(&mut a1), delta(run_id, 0, 1, 9.0), "the bad frame was acted on");
     assert_eq!(a1.dropped, 1);
+    // A frame without a message is refused too.
+    a0.send_frame(Endpoint::Agent(1), std::iter::empty()).unwrap();
+    a0.send(Endpoint::Agent(1), &delta(run_id, 0, 1, 10.0)).unwrap();
+    assert_eq!(recv(&mut a1), delta(run_id, 0, 1, 10.0));
+    assert_eq!(a1.dropped, 2);
     drop((env, a0, a1));
     remove_run_files(run_id);
 }
