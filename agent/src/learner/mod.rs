@@ -45,7 +45,7 @@ mod rounds;
 mod snapshot;
 
 pub use config::{Exploration, LearnConfig, Maximizer, Target, Ties, Update, DEFAULT_MAX_PLUS_ITERATIONS};
-use rounds::{recycle_slots, slots_due, Slots};
+use rounds::{slots_due, Slots};
 pub use snapshot::AgentRunSnapshot;
 
 /// How an agent chooses actions.
@@ -223,7 +223,7 @@ pub struct Agent {
     /// [`AgentPlan`]: crate::ve::AgentPlan
     on_the_way: bool,
     /// On the way: per owner of my rules (in `owners` order), its contributions to my Q.
-    got_on_the_way: Vec<Option<FactorBatch>>,
+    got_on_the_way: Slots<FactorBatch>,
     /// On the way: the members whose δ has come this step, a bit per agent.
     deltas_on_the_way: u32,
     own_delta_done: bool,
@@ -282,6 +282,7 @@ impl Agent {
     ) -> Result<Agent, AgentError> {
         let members = topology.members_of(me);
         let owners = topology.owners_of(me);
+        let n_owners = owners.len();
         let n = topology.agents() as AgentId;
         let (decision_to, decision_from) = match learn.target {
             Target::Sparse => (owners.clone(), members.clone()),
@@ -336,7 +337,7 @@ impl Agent {
             learn,
             behaviour,
             got_decisions: Slots::new(decision_from.len()),
-            got_contributions: Slots::new(owners.len()),
+            got_contributions: Slots::new(n_owners),
             got_deltas: Slots::new(members.len()),
             members,
             owners,
@@ -385,7 +386,7 @@ impl Agent {
             deferred: VecDeque::new(),
             phase_over: true,
             on_the_way: false,
-            got_on_the_way: Vec::new(),
+            got_on_the_way: Slots::new(n_owners),
             deltas_on_the_way: 0,
             own_delta_done: false,
             scratch: ConditionScratch::default(),
@@ -526,7 +527,7 @@ impl Agent {
             Message::Factors(m) => {
                 if self.on_the_way && m.round == protocol::FactorRound::Bundle {
                     if let Some(k) = self.owners.iter().position(|&o| o == m.from) {
-                        if self.got_on_the_way[k].is_none() {
+                        if self.got_on_the_way.get(k).is_none() {
                             return Err(malformed("its payoffs came before its contribution tables".into()));
                         }
                     }
@@ -772,8 +773,7 @@ impl Agent {
         self.got_decisions.recycle(&mut out.spares);
         self.got_contributions.recycle(&mut out.spares);
         self.got_deltas.recycle(&mut out.spares);
-        recycle_slots(&mut self.got_on_the_way, &mut out.spares);
-        self.got_on_the_way.resize(self.owners.len(), None);
+        self.got_on_the_way.recycle(&mut out.spares);
         self.own_delta_done = false;
         self.deltas_on_the_way = 0;
         self.explored = false;

@@ -58,19 +58,14 @@ impl Agent {
                 "contribution tables, but this step's learning does not ride on the elimination".into(),
             ));
         }
-        let k = self.owners.iter().position(|&o| o == m.from).ok_or_else(|| {
-            malformed(format!("contribution tables from agent {}, which owns none of my rules", m.from))
-        })?;
         let n = self.lanes.len();
         m.batch.validate(&self.topology.actions, n).map_err(|e| malformed(format!("contribution tables: {e}")))?;
         if (0..n).any(|l| m.batch.lane(l).len() != 1) {
             return Err(malformed("contribution tables need one table per lane".into()));
         }
-        if self.got_on_the_way[k].is_some() {
-            return Err(malformed("contribution tables sent twice in one step".into()));
-        }
-        self.got_on_the_way[k] = Some(std::mem::take(&mut m.batch));
-        Ok(())
+        self.got_on_the_way
+            .store_once(&self.owners, m.from, std::mem::take(&mut m.batch), n, "contribution tables")
+            .map_err(malformed)
     }
 
     /// Keeps a member's δ, which comes just before its assignment.
@@ -149,10 +144,10 @@ impl Agent {
                     q_next += values[r] / s.len as f64
                 });
             }
-            for (k, c) in self.got_on_the_way.iter().enumerate() {
-                let c = c.as_ref().ok_or_else(|| {
+            for (k, &owner) in self.owners.iter().enumerate() {
+                let c = self.got_on_the_way.get(k).ok_or_else(|| {
                     AgentError::Protocol(ProtocolError::Malformed {
-                        from: Endpoint::Agent(self.owners[k]),
+                        from: Endpoint::Agent(owner),
                         what: "its contribution tables did not come before its payoffs".into(),
                     })
                 })?;

@@ -47,14 +47,32 @@ impl<T> Slots<T> {
     }
 }
 
-impl<U> Slots<Vec<U>> {
+/// What a learning message carries, per lane.
+pub(super) trait LaneCount {
+    /// How many lanes.
+    fn lane_count(&self) -> usize;
+}
+
+impl<U> LaneCount for Vec<U> {
+    fn lane_count(&self) -> usize {
+        self.len()
+    }
+}
+
+impl LaneCount for FactorBatch {
+    fn lane_count(&self) -> usize {
+        self.lanes()
+    }
+}
+
+impl<T: LaneCount> Slots<T> {
     /// Keeps one learning message's lanes in the slot of its sender, which must be one of
     /// `senders`, send once per step, and carry `lanes` lanes.
     pub(super) fn store_once(
         &mut self,
         senders: &[AgentId],
         from: AgentId,
-        data: Vec<U>,
+        data: T,
         lanes: usize,
         what: &str,
     ) -> Result<(), String> {
@@ -62,8 +80,8 @@ impl<U> Slots<Vec<U>> {
             .iter()
             .position(|&a| a == from)
             .ok_or_else(|| format!("no {what} are expected from agent {from}"))?;
-        if data.len() != lanes {
-            return Err(format!("{what} for {} lanes, the step has {lanes}", data.len()));
+        if data.lane_count() != lanes {
+            return Err(format!("{what} for {} lanes, the step has {lanes}", data.lane_count()));
         }
         if self.slots[k].replace(data).is_some() {
             return Err(format!("{what} sent twice in one step"));
@@ -82,15 +100,6 @@ impl<T: Spare> Slots<T> {
             if let Some(v) = self.slots[k].take() {
                 spares.give(v);
             }
-        }
-    }
-}
-
-/// Empties every slot, handing what they held to `spares`.
-pub(super) fn recycle_slots<T: Spare>(slots: &mut [Option<T>], spares: &mut Spares) {
-    for slot in slots.iter_mut() {
-        if let Some(v) = slot.take() {
-            spares.give(v);
         }
     }
 }
