@@ -253,21 +253,9 @@ impl Outbox {
         self.envelopes.drain(..)
     }
 
-    /// Hands every queued message, in order, to `deliver`, then its buffers to the spares;
-    /// stops at the first error (the rest are dropped).
-    pub fn flush<E>(&mut self, mut deliver: impl FnMut(&Envelope) -> Result<(), E>) -> Result<(), E> {
-        let mut result = Ok(());
-        for e in self.envelopes.drain(..) {
-            if result.is_ok() {
-                result = deliver(&e);
-            }
-            e.msg.recycle(&mut self.spares);
-        }
-        result
-    }
-
-    /// Like [`Outbox::flush`], handing `deliver` each run of consecutive messages to one
-    /// destination at once (which a transport sends as one frame).
+    /// Hands every queued message, in order, to `deliver` — each run of consecutive messages to
+    /// one destination at once, which a transport sends as one frame — then their buffers to
+    /// the spares; stops at the first error (the rest are dropped).
     pub fn flush_runs<E>(&mut self, mut deliver: impl FnMut(Endpoint, &[Envelope]) -> Result<(), E>) -> Result<(), E> {
         let mut result = Ok(());
         let queued = &self.envelopes;

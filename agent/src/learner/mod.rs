@@ -224,8 +224,6 @@ pub struct Agent {
     on_the_way: bool,
     /// On the way: per owner of my rules (in `owners` order), its contributions to my Q.
     got_on_the_way: Slots<FactorBatch>,
-    /// On the way: the members whose δ has come this step, a bit per agent.
-    deltas_on_the_way: u32,
     own_delta_done: bool,
     scratch: ConditionScratch,
     /// Per present lane: whether it acts (the eliminator's lanes).
@@ -387,7 +385,6 @@ impl Agent {
             phase_over: true,
             on_the_way: false,
             got_on_the_way: Slots::new(n_owners),
-            deltas_on_the_way: 0,
             own_delta_done: false,
             scratch: ConditionScratch::default(),
             acting: Vec::new(),
@@ -542,8 +539,13 @@ impl Agent {
                 self.advance(out)?;
             }
             Message::Assignment(m) => {
-                if self.on_the_way && self.members.contains(&m.from) && self.deltas_on_the_way >> m.from & 1 == 0 {
-                    return Err(malformed("its assignment came before its deltas".into()));
+                if self.on_the_way {
+                    // A member's δ comes just before its assignment (kept like a round's).
+                    if let Some(k) = self.members.iter().position(|&a| a == m.from) {
+                        if self.got_deltas.get(k).is_none() {
+                            return Err(malformed("its assignment came before its deltas".into()));
+                        }
+                    }
                 }
                 let elim = self.elim.as_mut().ok_or_else(|| malformed("assignment without a phase".into()))?;
                 elim.on_assignment(m, out)?;
@@ -573,7 +575,6 @@ impl Agent {
                     .map_err(malformed)?;
                 self.advance(out)?;
             }
-            Message::Deltas(m) if self.on_the_way => self.on_deltas_on_the_way(m)?,
             Message::Deltas(m) => {
                 let n = self.lanes.len();
                 self.got_deltas
@@ -775,7 +776,6 @@ impl Agent {
         self.got_deltas.recycle(&mut out.spares);
         self.got_on_the_way.recycle(&mut out.spares);
         self.own_delta_done = false;
-        self.deltas_on_the_way = 0;
         self.explored = false;
         self.strategy_sent = false;
         self.on_the_way = self.training()

@@ -68,27 +68,6 @@ impl Agent {
             .map_err(malformed)
     }
 
-    /// Keeps a member's δ, which comes just before its assignment.
-    pub(super) fn on_deltas_on_the_way(&mut self, m: &Deltas) -> Result<(), AgentError> {
-        let malformed =
-            |what: String| AgentError::Protocol(ProtocolError::Malformed { from: Endpoint::Agent(m.from), what });
-        if !self.members.contains(&m.from) {
-            return Err(malformed(format!("deltas from agent {}, which is a member of none of my rules", m.from)));
-        }
-        if m.lanes.len() != self.lanes.len() {
-            return Err(malformed(format!("{} deltas for {} lanes", m.lanes.len(), self.lanes.len())));
-        }
-        let bit = 1u32 << m.from;
-        if self.deltas_on_the_way & bit != 0 {
-            return Err(malformed("deltas sent twice in one step".into()));
-        }
-        self.deltas_on_the_way |= bit;
-        for (lane, &d) in self.lanes.iter_mut().zip(&m.lanes) {
-            lane.delta[m.from as usize] = d;
-        }
-        Ok(())
-    }
-
     /// Writes into `batch` my contributions to `to`'s Q (see [`Agent::release_held`]).
     pub(super) fn contributions_on_the_way(&mut self, to: AgentId, batch: &mut FactorBatch) {
         batch.clear();
