@@ -10,6 +10,12 @@ use std::time::{Duration, Instant};
 
 use scq_tests::{json, run, run_ok, scq, scratch, SHORT_PROTOCOL};
 
+/// How long a run may take to reach the point a test waits for (a checkpoint, a finished
+/// group) before the test gives up: a guard against a stalled run, not a speed target. On a
+/// loaded 2-core VM (33–42% of the CPU stolen by the host, measured with `vmstat`) a launch's
+/// first checkpoint took more than 60 s.
+const PROGRESS_WAIT: Duration = Duration::from_secs(300);
+
 const OUTPUTS: [&str; 4] = ["curve.csv", "policy-0.bin", "policy-1.bin", "policy-2.bin"];
 
 fn args<'a>(seed: &'a str, out: &'a str) -> Vec<&'a str> {
@@ -77,7 +83,7 @@ fn kill_at(seed: &str, out: &Path, kill: Kill, threads: &str) -> bool {
                 started = Instant::now();
                 after = Some(d);
             }
-            _ => assert!(started.elapsed() < Duration::from_secs(120), "no checkpoint within 120 s"),
+            _ => assert!(started.elapsed() < PROGRESS_WAIT, "no checkpoint within {PROGRESS_WAIT:?}"),
         }
         std::thread::sleep(Duration::from_millis(2));
     }
@@ -172,7 +178,7 @@ fn interrupted(name: &str) -> std::path::PathBuf {
         if complete_checkpoints(&dir) >= 2 {
             break;
         }
-        assert!(started.elapsed() < Duration::from_secs(60), "no second checkpoint");
+        assert!(started.elapsed() < PROGRESS_WAIT, "no second checkpoint");
         std::thread::sleep(Duration::from_millis(2));
     }
     child.kill().unwrap();
@@ -284,7 +290,7 @@ fn a_launch_with_any_process_killed_resumes_to_the_same_bits() {
             .unwrap();
         let started = Instant::now();
         while !launch_checkpoint_written(&cut) {
-            assert!(started.elapsed() < Duration::from_secs(60), "no checkpoint");
+            assert!(started.elapsed() < PROGRESS_WAIT, "no checkpoint");
             std::thread::sleep(Duration::from_millis(5));
         }
         // A moment after the first checkpoint, different per case.
@@ -337,7 +343,7 @@ fn a_launch_restarts_itself_after_a_crash() {
     let child = Command::new(scq()).args(&a).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
     let started = Instant::now();
     while !launch_checkpoint_written(&cut) {
-        assert!(started.elapsed() < Duration::from_secs(60), "no checkpoint");
+        assert!(started.elapsed() < PROGRESS_WAIT, "no checkpoint");
         std::thread::sleep(Duration::from_millis(5));
     }
     Command::new("pkill").args(["-9", "-f", &format!("{out}/run/agent-0.json")]).status().unwrap();
@@ -408,7 +414,7 @@ fn a_launch_in_groups_killed_resumes_to_the_same_bits() {
     let started = Instant::now();
     let written = |g: &str| launch_checkpoint_written(&cut.join("groups").join(g));
     while !(written("1-of-2") && written("2-of-2")) {
-        assert!(started.elapsed() < Duration::from_secs(60), "no checkpoint in both groups");
+        assert!(started.elapsed() < PROGRESS_WAIT, "no checkpoint in both groups");
         std::thread::sleep(Duration::from_millis(5));
     }
     std::thread::sleep(Duration::from_millis(100));
@@ -436,7 +442,7 @@ fn a_launch_in_groups_resumed_keeps_a_finished_group() {
     let started = Instant::now();
     let results = |g: &str| cut.join("groups").join(g).join("results.bin");
     let (done, other) = loop {
-        assert!(started.elapsed() < Duration::from_secs(120), "no group finished");
+        assert!(started.elapsed() < PROGRESS_WAIT, "no group finished");
         if results("1-of-2").is_file() {
             break ("1-of-2", "2-of-2");
         }
