@@ -397,11 +397,8 @@ pub fn launch(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> Resul
             Err(e) if restarts < opts.restart_on_crash && !e.to_string().starts_with("interrupted") => {
                 let crc = protocol::codec::config_crc(&cfg.to_json().to_string());
                 let groups = groups_of(out, cfg.schedule.runs, opts.groups);
-                let resumable = |g: &Group| {
-                    read_group_results(g, crc).is_ok()
-                        || newest_launch_checkpoint(&g.dir, cfg.world.predators, crc).is_ok()
-                };
-                if !groups.iter().all(resumable) {
+                let several = groups.len() > 1;
+                if !groups.iter().all(|g| resume_point(g, several, cfg.world.predators, crc).is_ok()) {
                     return Err(e.context("no checkpoint to restart from"));
                 }
                 restarts += 1;
@@ -453,14 +450,11 @@ pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> 
     let config_crc = protocol::codec::config_crc(&cfg.to_json().to_string());
     // A resumed launch in groups does not run again a group that finished before the
     // interruption: its results are written, and read back whole.
-    let finished: Vec<bool> =
-        groups.iter().map(|g| opts.resume && several && read_group_results(g, config_crc).is_ok()).collect();
+    let mut finished = Vec::new();
     let mut resume_from = Vec::new();
-    for (g, &done) in groups.iter().zip(&finished) {
-        resume_from.push(if done {
-            None
-        } else if opts.resume {
-            Some(newest_launch_checkpoint(&g.dir, n, config_crc).map_err(|e| match split_there(out, groups.len()) {
+    for g in &groups {
+        let point = if opts.resume {
+            Some(resume_point(g, several, n, config_crc).map_err(|e| match split_there(out, groups.len()) {
                 Some(k) => {
                     e.context(format!("the interrupted launch ran in {k} group(s): resume it with --groups {k}"))
                 }
@@ -469,6 +463,11 @@ pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> 
         } else {
             let _ = std::fs::remove_dir_all(crate::checkpoint::folder(&g.dir));
             None
+        };
+        finished.push(matches!(point, Some(ResumePoint::Finished(_))));
+        resume_from.push(match point {
+            Some(ResumePoint::Checkpoint(dir)) => Some(dir),
+            _ => None,
         });
     }
     for g in &groups {
@@ -694,11 +693,11 @@ pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> 
         let mut newest = Vec::new();
         for g in &groups {
             prune_checkpoints(&g.dir, n);
-            newest.push(newest_launch_checkpoint(&g.dir, n, config_crc));
+            newest.push(resume_point(g, several, n, config_crc));
         }
         let resume = if newest.iter().all(Result::is_ok) {
-            let dirs: Vec<String> = newest.iter().flatten().map(|d| d.display().to_string()).collect();
-            let what = if several { "newest checkpoints are" } else { "newest checkpoint is" };
+            let dirs: Vec<String> = newest.iter().flatten().map(|p| p.path().display().to_string()).collect();
+            let what = if several { "groups resume from" } else { "newest checkpoint is" };
             format!("; the {what} {}: continue with the same command and --resume {}", dirs.join(", "), out.display())
         } else {
             String::new()
@@ -719,6 +718,31 @@ pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> 
 }
 
 /// The results a group's coordinator wrote (see [`coordinator::process::GroupResults`]).
+/// Where a group of an interrupted launch resumes from.
+enum ResumePoint {
+    /// It had finished: its results file, read back whole (the group is not run again).
+    Finished(PathBuf),
+    /// Its newest complete checkpoint.
+    Checkpoint(PathBuf),
+}
+
+impl ResumePoint {
+    fn path(&self) -> &Path {
+        match self {
+            ResumePoint::Finished(p) | ResumePoint::Checkpoint(p) => p,
+        }
+    }
+}
+
+/// Where group `g` resumes from: one rule for `--resume`, the restart after a crash and the
+/// hint in the error. Only a launch in groups writes results files.
+fn resume_point(g: &Group, several: bool, agents: u8, config_crc: u32) -> Result<ResumePoint> {
+    if several && read_group_results(g, config_crc).is_ok() {
+        return Ok(ResumePoint::Finished(g.dir.join("results.bin")));
+    }
+    newest_launch_checkpoint(&g.dir, agents, config_crc).map(ResumePoint::Checkpoint)
+}
+
 fn read_group_results(g: &Group, config_crc: u32) -> Result<coordinator::process::GroupResults> {
     let path = g.dir.join("results.bin");
     transport::checkpoint::read(&path, &coordinator::process::GROUP_RESULTS, config_crc).map_err(|e| anyhow!(e))
