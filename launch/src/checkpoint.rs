@@ -290,6 +290,17 @@ pub fn progress(out: &Path) -> Result<Option<Progress>> {
     Ok(None)
 }
 
+/// The folder name of group `k` (from 1) of `of` groups of a launch in groups: `1-of-2`.
+pub(crate) fn group_folder(k: usize, of: usize) -> String {
+    format!("{k}-of-{of}")
+}
+
+/// The group number and count of a [`group_folder`] name.
+pub(crate) fn parse_group_folder(name: &str) -> Option<(usize, usize)> {
+    let (k, of) = name.split_once("-of-")?;
+    Some((k.parse().ok()?, of.parse().ok()?))
+}
+
 /// The group folders of a launch in groups (`scq launch --groups`) in `out`, in group order, if
 /// `out` holds such a launch (one split: the newest folder's count).
 fn launch_groups(out: &Path) -> Option<Vec<PathBuf>> {
@@ -297,10 +308,9 @@ fn launch_groups(out: &Path) -> Option<Vec<PathBuf>> {
         .ok()?
         .flatten()
         .filter_map(|e| {
-            let name = e.file_name().to_string_lossy().to_string();
-            let (k, of) = name.split_once("-of-")?;
+            let (k, of) = parse_group_folder(&e.file_name().to_string_lossy())?;
             let modified = e.metadata().and_then(|m| m.modified()).ok()?;
-            Some((of.parse().ok()?, k.parse().ok()?, e.path(), modified))
+            Some((of, k, e.path(), modified))
         })
         .collect();
     let newest = found.iter().max_by_key(|g| g.3)?.0;

@@ -363,7 +363,7 @@ fn groups_of(out: &Path, runs: u16, groups: usize) -> Vec<Group> {
                 Group {
                     first_run,
                     runs,
-                    dir: out.join("groups").join(format!("{}-of-{k_all}", k + 1)),
+                    dir: out.join("groups").join(crate::checkpoint::group_folder(k + 1, k_all)),
                     logs: out.join("logs").join(format!("group-{}", k + 1)),
                     prefix: format!("group-{}/", k + 1),
                 }
@@ -379,8 +379,7 @@ fn split_there(out: &Path, groups: usize) -> Option<usize> {
         return Some(1);
     }
     std::fs::read_dir(out.join("groups")).ok()?.flatten().find_map(|e| {
-        let name = e.file_name().to_string_lossy().to_string();
-        let of: usize = name.split_once("-of-")?.1.parse().ok()?;
+        let (_, of) = crate::checkpoint::parse_group_folder(&e.file_name().to_string_lossy())?;
         let has_checkpoints = !crate::checkpoint::checkpoints(&e.path()).is_empty();
         (of != groups && has_checkpoints).then_some(of)
     })
