@@ -163,7 +163,10 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
                 phases += 1;
                 let episodes: u64 = d.lanes.iter().map(|l| l.episodes as u64).sum();
                 let steps: u64 = d.lanes.iter().map(|l| l.steps).sum();
-                info!(phase = d.header.phase, lanes = d.lanes.len(), episodes, steps, "phase done");
+                // `rounds`: the phase's steps as the processes take them (all lanes at once),
+                // against `steps`, the lanes' steps summed.
+                let rounds = d.header.step;
+                info!(phase = d.header.phase, lanes = d.lanes.len(), episodes, steps, rounds, "phase done");
             }
         }
         t.send_all(&mut out).map_err(|e| e.to_string())?;

@@ -138,12 +138,12 @@ impl Grid {
     }
 
     /// Whether `off` is a centred offset of this grid (what [`Grid::offset`] can give).
+    #[inline]
     pub fn is_offset(self, off: Offset) -> bool {
-        let ok = |d: i16, n: u16| {
-            let (d, n) = (d as i32, n as i32);
-            -(n / 2) <= d && d < n - n / 2
-        };
-        ok(off.dx, self.width) && ok(off.dy, self.height)
+        // −⌊n/2⌋ ≤ d < n − ⌊n/2⌋, as one unsigned compare per axis (every observation's every
+        // offset is checked when it arrives).
+        let ok = |d: i16, n: u16| ((d as i32 + (n / 2) as i32) as u32) < n as u32;
+        ok(off.dx, self.width) & ok(off.dy, self.height)
     }
 
     /// Centred offset of `to` as seen from `from`.
@@ -166,9 +166,13 @@ impl Grid {
     /// Dense index of an offset, `0..cells()`; offset (0,0) has index 0.
     #[inline]
     pub fn offset_index(self, off: Offset) -> u16 {
-        let x = wrap(off.dx as i32, self.width as i32);
-        let y = wrap(off.dy as i32, self.height as i32);
-        (x * self.height as i32 + y) as u16
+        // An offset of the grid is within a lap of zero: only a negative one wraps.
+        let lap = |d: i16, n: u16| {
+            let (d, n) = (d as i32, n as i32);
+            debug_assert!(-n <= d && d < n, "{d} is outside [-{n}, {n})");
+            d + if d < 0 { n } else { 0 }
+        };
+        (lap(off.dx, self.width) * self.height as i32 + lap(off.dy, self.height)) as u16
     }
 
     /// Inverse of [`Grid::offset_index`].
@@ -235,6 +239,23 @@ mod tests {
                 let want = if r >= n - n / 2 { r - n } else { r };
                 assert_eq!(centre(d, n), want, "centre({d}, {n})");
                 assert!(-(n / 2) <= want && want < n - n / 2);
+            }
+        }
+    }
+
+    /// `is_offset` (one unsigned compare an axis) is the centred range it stands for, and
+    /// `offset_index` (only negative offsets wrap) the remainder, on every side from 1 to 70.
+    #[test]
+    fn offset_checks_and_indices_are_the_ranges_they_stand_for() {
+        for n in 1..=70u16 {
+            let g = Grid { width: n, height: 3 };
+            let ni = n as i32;
+            for d in -2 * ni..2 * ni {
+                let off = Offset { dx: d as i16, dy: 0 };
+                assert_eq!(g.is_offset(off), -(ni / 2) <= d && d < ni - ni / 2, "is_offset({d}) on {n}");
+                if -ni <= d && d < ni {
+                    assert_eq!(g.offset_index(off) as i32, d.rem_euclid(ni) * 3, "offset_index({d}) on {n}");
+                }
             }
         }
     }
