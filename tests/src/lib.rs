@@ -72,3 +72,65 @@ pub fn alive(pid: u32) -> bool {
 /// test point every 100 episodes, 2 repeats each.
 pub const SHORT_PROTOCOL: [&str; 6] =
     ["--set", "starts.count=10", "--set", "schedule.test_interval=100", "--set", "schedule.test_repeats=2"];
+
+/// A spawned `scq` that is SIGKILLed if the test ends before it does (a failed assertion, a
+/// panic): a failing test leaves nothing running. The processes a `scq launch` started die
+/// with it (they ask for SIGKILL when their parent dies).
+pub struct Spawned(Option<std::process::Child>);
+
+impl Spawned {
+    /// Spawns `command`.
+    pub fn new(command: &mut Command) -> Spawned {
+        Spawned(Some(command.spawn().expect("cannot run scq")))
+    }
+
+    /// Waits for the end and collects what was piped.
+    pub fn wait_with_output(mut self) -> std::io::Result<Output> {
+        self.0.take().expect("a spawned scq is waited for once").wait_with_output()
+    }
+}
+
+impl std::ops::Deref for Spawned {
+    type Target = std::process::Child;
+    fn deref(&self) -> &std::process::Child {
+        self.0.as_ref().expect("a spawned scq is waited for once")
+    }
+}
+
+impl std::ops::DerefMut for Spawned {
+    fn deref_mut(&mut self) -> &mut std::process::Child {
+        self.0.as_mut().expect("a spawned scq is waited for once")
+    }
+}
+
+impl Drop for Spawned {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.0.take() {
+            if let Ok(None) = child.try_wait() {
+                let _ = child.kill();
+            }
+            let _ = child.wait();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A test that fails while its child runs (here: drops the guard unwaited) leaves no
+    /// process behind; a child that ended is only reaped.
+    #[test]
+    fn a_spawned_process_does_not_outlive_its_guard() {
+        let running = Spawned::new(Command::new("sleep").arg("30"));
+        let pid = running.id();
+        assert!(alive(pid));
+        drop(running);
+        assert!(!alive(pid), "the guard left process {pid} running");
+        let mut ended = Spawned::new(&mut Command::new("true"));
+        while ended.try_wait().expect("cannot wait").is_none() {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        drop(ended);
+    }
+}

@@ -6,15 +6,14 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use scq_tests::{run_ok, scq, scratch};
+use scq_tests::{run_ok, scq, scratch, Spawned};
 
 /// Runs `scq` with `args` (at most 60 s) and checks the refusal.
 fn refused(class: &str, args: &[&str], expect: &[&str]) {
     // The binary first: the time limit is for scq, not for building it.
     let bin = scq();
     let started = Instant::now();
-    let mut child =
-        Command::new(bin).args(args).stdout(Stdio::piped()).stderr(Stdio::piped()).spawn().expect("cannot run scq");
+    let mut child = Spawned::new(Command::new(bin).args(args).stdout(Stdio::piped()).stderr(Stdio::piped()));
     loop {
         if child.try_wait().unwrap().is_some() {
             break;

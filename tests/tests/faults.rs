@@ -6,7 +6,7 @@
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use scq_tests::{alive, scq, scratch};
+use scq_tests::{alive, scq, scratch, Spawned};
 
 /// The pid of the process of the run in `dir` that was started with its `name.json`.
 fn pid_of(dir: &std::path::Path, name: &str) -> Option<u32> {
@@ -21,13 +21,13 @@ fn a_killed_or_stopped_process_is_named_within_two_seconds() {
     for signal in ["KILL", "STOP"] {
         for name in names {
             let dir = scratch(&format!("fault-{signal}-{name}"));
-            let mut launch = Command::new(scq())
-                .args(["launch", "--runs", "2", "--episodes", "1000000", "--quiet", "--out"])
-                .arg(&dir)
-                .stdout(Stdio::null())
-                .stderr(Stdio::piped())
-                .spawn()
-                .unwrap();
+            let mut launch = Spawned::new(
+                Command::new(scq())
+                    .args(["launch", "--runs", "2", "--episodes", "1000000", "--quiet", "--out"])
+                    .arg(&dir)
+                    .stdout(Stdio::null())
+                    .stderr(Stdio::piped()),
+            );
             // Wait until the run trains: the coordinator writes its progress after a test point.
             let started = Instant::now();
             while !dir.join("progress.json").exists() {

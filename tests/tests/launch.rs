@@ -5,7 +5,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use scq_tests::{alive, run_ok, scq, scratch, SHORT_PROTOCOL};
+use scq_tests::{alive, run_ok, scq, scratch, Spawned, SHORT_PROTOCOL};
 
 /// A cap on training episodes: untrained independent and MDP learners wander for thousands of
 /// steps an episode (6.4 M steps for 2 × 400 IL episodes uncapped), which made these tests most
@@ -231,12 +231,12 @@ fn every_process_logs_what_it_did() {
 #[test]
 fn killing_an_agent_stops_the_run_and_names_it() {
     let dir = scratch("kill");
-    let mut child = Command::new(scq())
-        .args(["launch", "--runs", "2", "--episodes", "1000000", "--quiet", "--out", dir.to_str().unwrap()])
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = Spawned::new(
+        Command::new(scq())
+            .args(["launch", "--runs", "2", "--episodes", "1000000", "--quiet", "--out", dir.to_str().unwrap()])
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped()),
+    );
     let coordinator_log = dir.join("logs/coordinator.log");
     let start = Instant::now();
     let mut pids = Vec::new();
@@ -294,15 +294,26 @@ fn killing_an_agent_stops_the_run_and_names_it() {
 fn two_launches_at_once_do_not_cross() {
     let dir = scratch("concurrent");
     let spawn = |name: &str, seed: &str| {
-        Command::new(scq())
-            .args(["launch", "--runs", "2", "--episodes", "600", "--seed", seed, "--quiet", "--set", "starts.count=10"])
-            .args(["--set", "ipc.step_timeout_ms=20000"])
-            .arg("--out")
-            .arg(dir.join(name))
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap()
+        Spawned::new(
+            Command::new(scq())
+                .args([
+                    "launch",
+                    "--runs",
+                    "2",
+                    "--episodes",
+                    "600",
+                    "--seed",
+                    seed,
+                    "--quiet",
+                    "--set",
+                    "starts.count=10",
+                ])
+                .args(["--set", "ipc.step_timeout_ms=20000"])
+                .arg("--out")
+                .arg(dir.join(name))
+                .stdout(Stdio::null())
+                .stderr(Stdio::piped()),
+        )
     };
     let a = spawn("a", "1");
     let b = spawn("b", "2");

@@ -5,7 +5,7 @@
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use scq_tests::{alive, run, run_ok, scq, scratch};
+use scq_tests::{alive, run, run_ok, scq, scratch, Spawned};
 
 /// Every file or folder under `/dev/shm` and `/tmp/iceoryx2` whose name starts with `prefix`.
 fn files_with_prefix(prefix: &str) -> Vec<String> {
@@ -43,13 +43,13 @@ fn run_of(pid: u32) -> Option<(String, Vec<u32>)> {
 #[test]
 fn a_killed_launch_leaves_nothing_once_the_next_launch_starts() {
     let dir = scratch("killed-launch");
-    let mut victim = Command::new(scq())
-        .args(["launch", "--runs", "2", "--episodes", "1000000", "--quiet", "--out"])
-        .arg(dir.join("killed"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut victim = Spawned::new(
+        Command::new(scq())
+            .args(["launch", "--runs", "2", "--episodes", "1000000", "--quiet", "--out"])
+            .arg(dir.join("killed"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    );
     let started = Instant::now();
     let (prefix, pids) = loop {
         if let Some(r) = run_of(victim.id()) {
@@ -80,12 +80,12 @@ fn a_second_run_on_the_same_out_folder_refuses() {
     for command in ["train", "launch"] {
         let dir = scratch(&format!("same-out-{command}"));
         let out = dir.to_str().unwrap();
-        let mut first = Command::new(scq())
-            .args([command, "--runs", "1", "--episodes", "1000000", "--quiet", "--out", out])
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap();
+        let mut first = Spawned::new(
+            Command::new(scq())
+                .args([command, "--runs", "1", "--episodes", "1000000", "--quiet", "--out", out])
+                .stdout(Stdio::null())
+                .stderr(Stdio::null()),
+        );
         let lock = dir.join(".scq-lock");
         let started = Instant::now();
         while std::fs::read_to_string(&lock).map_or(true, |s| s.trim() != first.id().to_string()) {

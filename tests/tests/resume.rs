@@ -8,7 +8,7 @@ use std::path::Path;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use scq_tests::{json, run, run_ok, scq, scratch, SHORT_PROTOCOL};
+use scq_tests::{json, run, run_ok, scq, scratch, Spawned, SHORT_PROTOCOL};
 
 /// How long a run may take to reach the point a test waits for (a checkpoint, a finished
 /// group) before the test gives up: a guard against a stalled run, not a speed target. On a
@@ -67,7 +67,7 @@ fn kill_at(seed: &str, out: &Path, kill: Kill, threads: &str) -> bool {
     let out_s = out.to_str().unwrap();
     let mut a = args(seed, out_s);
     a.extend_from_slice(&["--threads", threads]);
-    let mut child = Command::new(scq()).args(&a).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let mut child = Spawned::new(Command::new(scq()).args(&a).stdout(Stdio::null()).stderr(Stdio::null()));
     let mut started = Instant::now();
     let mut after = match kill {
         Kill::After(d) => Some(d),
@@ -172,7 +172,7 @@ fn interrupted(name: &str) -> std::path::PathBuf {
     let out = dir.to_str().unwrap().to_string();
     let mut a = args("4", &out);
     a.extend_from_slice(&["--threads", "1"]);
-    let mut child = Command::new(scq()).args(&a).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+    let mut child = Spawned::new(Command::new(scq()).args(&a).stdout(Stdio::null()).stderr(Stdio::null()));
     let started = Instant::now();
     loop {
         if complete_checkpoints(&dir) >= 2 {
@@ -282,12 +282,9 @@ fn a_launch_with_any_process_killed_resumes_to_the_same_bits() {
         run_ok(&w);
         let cut = dir.join(format!("cut-{k}"));
         let out = cut.to_str().unwrap().to_string();
-        let mut child = Command::new(scq())
-            .args(launch_args(seed, &out))
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
+        let mut child = Spawned::new(
+            Command::new(scq()).args(launch_args(seed, &out)).stdout(Stdio::null()).stderr(Stdio::piped()),
+        );
         let started = Instant::now();
         while !launch_checkpoint_written(&cut) {
             assert!(started.elapsed() < PROGRESS_WAIT, "no checkpoint");
@@ -340,7 +337,7 @@ fn a_launch_restarts_itself_after_a_crash() {
     let out = cut.to_str().unwrap().to_string();
     let mut a = launch_args("6", &out);
     a.extend_from_slice(&["--restart-on-crash", "2"]);
-    let child = Command::new(scq()).args(&a).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    let child = Spawned::new(Command::new(scq()).args(&a).stdout(Stdio::null()).stderr(Stdio::piped()));
     let started = Instant::now();
     while !launch_checkpoint_written(&cut) {
         assert!(started.elapsed() < PROGRESS_WAIT, "no checkpoint");
@@ -369,10 +366,7 @@ fn groups_args<'a>(seed: &'a str, out: &'a str, groups: &'a str, resume: bool) -
 
 /// For seed `seed` under `dir`: the uninterrupted outputs (`train`, in `whole`), and a launch
 /// of the same in 2 groups started into `cut` (its folder, the folder as a string, the child).
-fn whole_and_launch_in_two_groups(
-    dir: &Path,
-    seed: &str,
-) -> (std::path::PathBuf, std::path::PathBuf, String, std::process::Child) {
+fn whole_and_launch_in_two_groups(dir: &Path, seed: &str) -> (std::path::PathBuf, std::path::PathBuf, String, Spawned) {
     let whole = dir.join("whole");
     run_ok(&args(seed, whole.to_str().unwrap()));
     let cut = dir.join("cut");
@@ -384,7 +378,7 @@ fn whole_and_launch_in_two_groups(
 /// SIGKILLs the process whose configuration is `config` (a path under `out`) and waits for
 /// the launch `child`: its output if it failed; `None` if it had finished first (then its
 /// outputs must be those of `whole`).
-fn kill_and_wait(child: std::process::Child, config: &str, whole: &Path, cut: &Path) -> Option<std::process::Output> {
+fn kill_and_wait(child: Spawned, config: &str, whole: &Path, cut: &Path) -> Option<std::process::Output> {
     Command::new("pkill").args(["-9", "-f", config]).status().unwrap();
     let failed = child.wait_with_output().unwrap();
     if failed.status.success() {
@@ -396,13 +390,10 @@ fn kill_and_wait(child: std::process::Child, config: &str, whole: &Path, cut: &P
 }
 
 /// Starts a launch of [`args`] in 2 groups into `out`.
-fn spawn_in_two_groups(seed: &str, out: &str) -> std::process::Child {
-    Command::new(scq())
-        .args(groups_args(seed, out, "2", false))
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap()
+fn spawn_in_two_groups(seed: &str, out: &str) -> Spawned {
+    Spawned::new(
+        Command::new(scq()).args(groups_args(seed, out, "2", false)).stdout(Stdio::null()).stderr(Stdio::piped()),
+    )
 }
 
 /// A launch in groups (`--groups 2`: 3 runs as 2 + 1) with an agent of the second group killed
