@@ -271,6 +271,31 @@ fn learning_travels_beside_the_elimination_messages_and_must_come_first() {
     }
 }
 
+/// An executed action outside an agent's actions, in a lane that learns, is refused naming the
+/// lane, the agent and the action, whichever agent it is.
+#[test]
+fn an_executed_action_out_of_range_is_refused() {
+    let world = WorldConfig { predators: 3, ..WorldConfig::default() };
+    let learn = LearnConfig { epsilon: 0.0, ..LearnConfig::default() };
+    let at = |idx| (0..3).map(|k| obs_with_prey_index(k, 3, idx)).collect::<Vec<_>>();
+    for bad in 0..3 {
+        let mut h = Harness::new(&world, figure_3_rules(), 2, learn.clone());
+        h.step(0, &at(1), Learn::Nothing, &[0.0; 3], &[]);
+        let mut joint = [1u8; 3];
+        joint[bad] = 2;
+        let err = h
+            .try_step(1, &at(2), Learn::Bootstrap, &[1.0, -0.5, 2.0], &joint, |_| true)
+            .expect_err("an action out of range went through");
+        assert!(
+            err.to_string().contains(&format!("lane 0: executed action 2 of agent {bad} is out of range")),
+            "{err}"
+        );
+    }
+    let mut h = Harness::new(&world, figure_3_rules(), 2, learn);
+    h.step(0, &at(1), Learn::Nothing, &[0.0; 3], &[]);
+    h.step(1, &at(2), Learn::Bootstrap, &[1.0, -0.5, 2.0], &[1, 1, 1]);
+}
+
 fn observations(grid: Grid, prey: Pos, preds: &[Pos]) -> Vec<Observation> {
     (0..preds.len())
         .map(|i| {

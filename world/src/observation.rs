@@ -298,6 +298,13 @@ impl Observation {
     /// [`Observation::validate`] accepts (every one the world makes): its offsets are centred and
     /// its own is (0, 0), so an offset's length is the distance from the observer.
     pub fn coordinated(&self, grid: Grid, radius: u32) -> bool {
+        self.coordinated_given(grid, radius, self.nearest_prey())
+    }
+
+    /// [`Observation::coordinated`] given the observer's [`Observation::nearest_prey`] (the
+    /// features have it already).
+    #[inline]
+    fn coordinated_given(&self, grid: Grid, radius: u32, nearest_prey: Offset) -> bool {
         // [`Observation::pair_coordinated`] for every pair with me, sharing its work: a pair
         // coordinated by a prey needs that prey within `radius` of me, so without any such
         // prey only the pairs' own distances count; and the pairs with higher-numbered
@@ -306,7 +313,7 @@ impl Observation {
         let me = self.me;
         let near = |p: Offset| Grid::manhattan(p) <= radius;
         let some_prey_near = self.prey().iter().any(|&p| near(p));
-        let my_prey = if some_prey_near { self.nearest_prey() } else { Offset::default() };
+        let my_prey = if some_prey_near { nearest_prey } else { Offset::default() };
         let my_prey_near = some_prey_near && near(my_prey);
         (0..self.predators).filter(|&j| j != me).any(|j| {
             let pj = self.others[j as usize];
@@ -341,14 +348,15 @@ impl Observation {
     pub fn features_for(&self, view: &View, coordination_radius: Option<u32>) -> FeatureVec {
         let grid = view.grid();
         let mut f = [NO_VALUE; FEATURE_SLOTS];
-        f[Feature::Prey.slot()] = view.value(self.nearest_prey());
+        let nearest_prey = self.nearest_prey();
+        f[Feature::Prey.slot()] = view.value(nearest_prey);
         for j in 0..self.predators {
             if j != self.me {
                 f[Feature::Predator(j).slot()] = view.value(self.others[j as usize]);
             }
         }
         if let Some(radius) = coordination_radius {
-            f[Feature::Coordinated.slot()] = self.coordinated(grid, radius) as u16;
+            f[Feature::Coordinated.slot()] = self.coordinated_given(grid, radius, nearest_prey) as u16;
         }
         f
     }

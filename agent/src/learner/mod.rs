@@ -736,8 +736,10 @@ impl Agent {
             };
             lane.active_start = self.active_rules.len() as u32;
             if lane.learn != Learn::Nothing {
-                for (a, &act) in lo.joint_action[..self.topology.agents()].iter().enumerate() {
-                    if act >= self.topology.actions[a] {
+                // One pass without early exits; the offender is looked for only if there is one.
+                let executed = lo.joint_action[..self.topology.agents()].iter().zip(&self.topology.actions);
+                if executed.clone().fold(false, |bad, (&act, &count)| bad | (act >= count)) {
+                    if let Some((a, (&act, _))) = executed.enumerate().find(|(_, (&act, &count))| act >= count) {
                         return Err(AgentError::Protocol(ProtocolError::Malformed {
                             from,
                             what: format!("lane {l}: executed action {act} of agent {a} is out of range"),
