@@ -293,21 +293,13 @@ fn killing_an_agent_stops_the_run_and_names_it() {
 #[test]
 fn two_launches_at_once_do_not_cross() {
     let dir = scratch("concurrent");
-    let spawn = |name: &str, seed: &str| {
+    // The same experiment for `launch` (both at once) and for `train` (alone).
+    let experiment = |seed| ["--runs", "2", "--episodes", "600", "--seed", seed, "--quiet", "--set", "starts.count=10"];
+    let spawn = |name: &str, seed: &'static str| {
         Spawned::new(
             Command::new(scq())
-                .args([
-                    "launch",
-                    "--runs",
-                    "2",
-                    "--episodes",
-                    "600",
-                    "--seed",
-                    seed,
-                    "--quiet",
-                    "--set",
-                    "starts.count=10",
-                ])
+                .arg("launch")
+                .args(experiment(seed))
                 .args(["--set", "ipc.step_timeout_ms=20000"])
                 .arg("--out")
                 .arg(dir.join(name))
@@ -323,20 +315,7 @@ fn two_launches_at_once_do_not_cross() {
     }
     for (name, seed) in [("a", "1"), ("b", "2")] {
         let alone = dir.join(format!("{name}-alone"));
-        run_ok(&[
-            "train",
-            "--runs",
-            "2",
-            "--episodes",
-            "600",
-            "--seed",
-            seed,
-            "--quiet",
-            "--set",
-            "starts.count=10",
-            "--out",
-            alone.to_str().unwrap(),
-        ]);
+        run_ok(&[&["train"][..], &experiment(seed), &["--out", alone.to_str().unwrap()]].concat());
         for f in ["curve.csv", "policy-0.bin", "policy-1.bin"] {
             assert_eq!(
                 std::fs::read(dir.join(name).join(f)).unwrap(),
