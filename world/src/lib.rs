@@ -28,6 +28,18 @@ pub const MAX_PREY: usize = 8;
 // Sets of agents are handled as bit masks of a `u32` in places (VE's planning and scopes).
 const _: () = assert!(MAX_AGENTS <= 32);
 
+/// The first of `items` that is not `ok`, if any. For checking what came in a message, where
+/// every item is almost always good: one pass without early exits decides, and the offender is
+/// looked for only if there is one.
+#[inline]
+pub fn first_not_ok<I: Iterator + Clone>(items: I, ok: impl Fn(&I::Item) -> bool) -> Option<I::Item> {
+    if items.clone().fold(true, |all, x| all & ok(&x)) {
+        None
+    } else {
+        items.into_iter().find(|x| !ok(x))
+    }
+}
+
 /// Index of an agent (predator), `0..predators`.
 pub type AgentId = u8;
 

@@ -251,17 +251,9 @@ impl Observation {
         if !(1..=MAX_PREY).contains(&(self.prey_count as usize)) {
             return Err(format!("{} prey is not in 1..={MAX_PREY}", self.prey_count));
         }
-        // One pass without early exits (every offset is on the grid in every message but a
-        // bad one); the offender is looked for only then.
-        let all = || self.prey().iter().chain(&self.others[..n]);
-        let on_grid = all().fold(true, |ok, &o| ok & grid.is_offset(o));
-        if !on_grid {
-            if let Some(off) = all().find(|o| !grid.is_offset(**o)) {
-                return Err(format!(
-                    "offset ({}, {}) is not on the {}×{} grid",
-                    off.dx, off.dy, grid.width, grid.height
-                ));
-            }
+        let all = self.prey().iter().chain(&self.others[..n]);
+        if let Some(off) = crate::first_not_ok(all, |o| grid.is_offset(**o)) {
+            return Err(format!("offset ({}, {}) is not on the {}×{} grid", off.dx, off.dy, grid.width, grid.height));
         }
         let own = self.others[self.me as usize];
         if own != Offset::default() {

@@ -736,15 +736,12 @@ impl Agent {
             };
             lane.active_start = self.active_rules.len() as u32;
             if lane.learn != Learn::Nothing {
-                // One pass without early exits; the offender is looked for only if there is one.
                 let executed = lo.joint_action[..self.topology.agents()].iter().zip(&self.topology.actions);
-                if executed.clone().fold(false, |bad, (&act, &count)| bad | (act >= count)) {
-                    if let Some((a, (&act, _))) = executed.enumerate().find(|(_, (&act, &count))| act >= count) {
-                        return Err(AgentError::Protocol(ProtocolError::Malformed {
-                            from,
-                            what: format!("lane {l}: executed action {act} of agent {a} is out of range"),
-                        }));
-                    }
+                if let Some((a, (&act, _))) = world::first_not_ok(executed.enumerate(), |(_, (&act, &n))| act < n) {
+                    return Err(AgentError::Protocol(ProtocolError::Malformed {
+                        from,
+                        what: format!("lane {l}: executed action {act} of agent {a} is out of range"),
+                    }));
                 }
                 let table = &self.tables[lane.run as usize];
                 let active = &mut self.active_rules;
