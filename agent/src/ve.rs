@@ -734,8 +734,6 @@ pub struct Eliminator {
     actions: Vec<u8>,
     order: Vec<AgentId>,
     plan: AgentPlan,
-    local_to: Vec<AgentId>,
-    local_from: Vec<AgentId>,
     state: VeState,
     header: Header,
     active: Vec<bool>,
@@ -797,8 +795,6 @@ impl Eliminator {
             received_local: vec![None; plan.local_from.len()],
             received_bundle: vec![None; plan.bundle_from.len()],
             received_actions: vec![false; plan.actions_from.len()],
-            local_to: plan.local_to.clone(),
-            local_from: plan.local_from.clone(),
             plan,
             state: VeState::Idle,
             header: Header::new(0, 0, 0),
@@ -905,8 +901,6 @@ impl Eliminator {
     fn adopt_plan(&mut self, out: &mut Outbox) {
         self.recycle_received(out);
         let plan = &self.plan;
-        self.local_to.clone_from(&plan.local_to);
-        self.local_from.clone_from(&plan.local_from);
         self.received_local.resize(plan.local_from.len(), None);
         self.received_bundle.resize(plan.bundle_from.len(), None);
         self.received_actions.resize(plan.actions_from.len(), false);
@@ -999,11 +993,12 @@ impl Eliminator {
             *r = false;
         }
         // Pre-round: factors whose first member in the order comes before me go to that member.
-        if !self.local_to.is_empty() {
+        if !self.plan.local_to.is_empty() {
             let local = std::mem::take(&mut self.own);
             let mut keep: FactorBatch = out.spares.take();
             keep.clear();
             let mut sends: SmallVec<[FactorBatch; 4]> = self
+                .plan
                 .local_to
                 .iter()
                 .map(|_| {
@@ -1018,7 +1013,7 @@ impl Eliminator {
                     let len: usize = scope.iter().map(|&a| self.actions[a as usize] as usize).product();
                     let table = local.table(h, len);
                     let first = scope.iter().copied().min_by_key(|&a| self.position(a));
-                    match first.and_then(|f| self.local_to.iter().position(|&t| t == f)) {
+                    match first.and_then(|f| self.plan.local_to.iter().position(|&t| t == f)) {
                         Some(k) => sends[k].push(scope, table),
                         None => keep.push(scope, table),
                     }
@@ -1032,11 +1027,11 @@ impl Eliminator {
                 let msg = Message::Factors(out.spares.boxed(Factors {
                     header,
                     from: self.me,
-                    to: self.local_to[k],
+                    to: self.plan.local_to[k],
                     round: FactorRound::Local,
                     batch,
                 }));
-                out.send(Endpoint::Agent(self.local_to[k]), msg);
+                out.send(Endpoint::Agent(self.plan.local_to[k]), msg);
             }
             out.spares.give(local);
             self.own = keep;
@@ -1060,6 +1055,7 @@ impl Eliminator {
         match m.round {
             FactorRound::Local => {
                 let k = self
+                    .plan
                     .local_from
                     .iter()
                     .position(|&o| o == m.from)
