@@ -189,6 +189,11 @@ enum KeyIndex {
 struct Pattern {
     features: Vec<(usize, u64)>, // (slot, multiplier)
     index: KeyIndex,
+    /// The feature (slot) whose value rules out most observations before the key is formed,
+    /// with the values some rule of the pattern has for it (a bit each): most of a partner
+    /// pattern's lookups miss (the partner is not near), and this answers them without the
+    /// key or the index. `None` where every value of every feature has a rule.
+    gate: Option<(usize, Vec<u64>)>,
 }
 
 /// Reusable scratch for [`CompiledRules::condition_into`].
@@ -415,9 +420,15 @@ impl CompiledRules {
                 } else {
                     KeyIndex::Sparse(HashMap::new())
                 };
-                Pattern { features, index }
+                Pattern { features, index, gate: None }
             })
             .collect();
+        // `keyed` is sorted by pattern first.
+        for (p, pattern) in patterns.iter_mut().enumerate() {
+            let (from, to) = (keyed.partition_point(|k| k.0 < p), keyed.partition_point(|k| k.0 <= p));
+            let keys = keyed[from..to].iter().map(|k| k.1);
+            pattern.gate = Self::gate_of(&pattern_feats[p], &pattern.features, view, keys);
+        }
 
         let mut group_start = vec![0u32];
         let mut groups = Vec::new();
@@ -511,6 +522,31 @@ impl CompiledRules {
         })
     }
 
+    /// The gate of a pattern over `feats` (slots and multipliers `features`) whose rules have
+    /// `keys`: of the features whose values the rules do not all cover, the one whose rules
+    /// cover the fewest (see `Pattern::gate`).
+    fn gate_of(
+        feats: &[Feature],
+        features: &[(usize, u64)],
+        view: &View,
+        keys: impl Iterator<Item = u64> + Clone,
+    ) -> Option<(usize, Vec<u64>)> {
+        let mut best: Option<(u32, usize, Vec<u64>)> = None;
+        for (k, (&f, &(_, mult))) in feats.iter().zip(features).enumerate() {
+            let domain = f.domain(view) as u64;
+            let mut bits = vec![0u64; (domain as usize).div_ceil(64)];
+            for key in keys.clone() {
+                let v = (key / mult % domain) as usize;
+                bits[v / 64] |= 1 << (v % 64);
+            }
+            let covered: u32 = bits.iter().map(|w| w.count_ones()).sum();
+            if (covered as u64) < domain && best.as_ref().is_none_or(|b| covered < b.0) {
+                best = Some((covered, k, bits));
+            }
+        }
+        best.map(|(_, k, bits)| (features[k].0, bits))
+    }
+
     /// Number of rules, each with its one value (a [`PARTNER`] rule counts once).
     pub fn len(&self) -> usize {
         self.entry.len()
@@ -540,6 +576,14 @@ impl CompiledRules {
     #[inline]
     pub fn matching(&self, features: &FeatureVec, out: &mut [u32]) {
         for (p, pat) in self.patterns.iter().enumerate() {
+            if let Some((slot, bits)) = &pat.gate {
+                // A value no rule of the pattern has (NO_VALUE among them): no bucket.
+                let v = features[*slot] as usize;
+                if bits.get(v / 64).is_none_or(|w| w >> (v % 64) & 1 == 0) {
+                    out[p] = NO_BUCKET;
+                    continue;
+                }
+            }
             let mut key = 0u64;
             let mut ok = true;
             for &(slot, mult) in &pat.features {
@@ -795,6 +839,59 @@ mod tests {
         assert_eq!(hit, vec![1.0, 5.0]);
         let back = c.to_definition_order(&c.initial);
         assert_eq!(back, vec![1.0, 2.0, 3.0, 4.0, 5.0]);
+    }
+
+    /// The gates only answer lookups that would miss: on random feature vectors (values of
+    /// every feature's domain, and `NO_VALUE`), matching with them finds the same
+    /// buckets as matching without, for the paper's SCQ rules through a full view and with
+    /// partners by place through a view radius, and they do cut some lookups short.
+    #[test]
+    fn gates_find_the_buckets_the_keys_find() {
+        use crate::generators::{paper_rules, Method, Partners, RuleConfig};
+        let full = world::WorldConfig::default();
+        let place = world::WorldConfig { predators: 4, width: 9, height: 9, view_radius: Some(3), ..full.clone() };
+        let mut x = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = |n: u32| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            (x % n as u64) as u16
+        };
+        for (w, partners) in [(full, Partners::Id), (place, Partners::Place)] {
+            let rc = RuleConfig { partners, ..RuleConfig::default() };
+            let view = w.view();
+            for me in 0..w.predators {
+                let set = paper_rules(Method::Scq, &w, &rc, me).unwrap();
+                let gated = CompiledRules::compile(me, &set, &vec![5; w.predators as usize], &view).unwrap();
+                let mut plain = gated.clone();
+                for p in &mut plain.patterns {
+                    p.gate = None;
+                }
+                let (mut a, mut b) = (vec![0; gated.patterns()], vec![0; gated.patterns()]);
+                let mut cut = 0;
+                for _ in 0..20_000 {
+                    let mut f = [NO_VALUE; FEATURE_SLOTS];
+                    for v in f.iter_mut().take(1 + w.predators as usize) {
+                        *v = if next(20) == 0 { NO_VALUE } else { next(view.domain()) };
+                    }
+                    f[Feature::Coordinated.slot()] = next(2);
+                    gated.matching(&f, &mut a);
+                    plain.matching(&f, &mut b);
+                    assert_eq!(a, b, "agent {me}, features {f:?}");
+                    cut += gated
+                        .patterns
+                        .iter()
+                        .filter(|p| {
+                            p.gate.as_ref().is_some_and(|(s, bits)| {
+                                let v = f[*s] as usize;
+                                bits.get(v / 64).is_none_or(|w| w >> (v % 64) & 1 == 0)
+                            })
+                        })
+                        .count();
+                }
+                assert!(gated.patterns.iter().any(|p| p.gate.is_some()) && cut > 0, "agent {me}: no gate closed");
+            }
+        }
     }
 
     #[test]
