@@ -850,13 +850,9 @@ mod tests {
         use crate::generators::{paper_rules, Method, Partners, RuleConfig};
         let full = world::WorldConfig::default();
         let place = world::WorldConfig { predators: 4, width: 9, height: 9, view_radius: Some(3), ..full.clone() };
-        let mut x = 0x2545_F491_4F6C_DD1Du64;
-        let mut next = |n: u32| {
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            (x % n as u64) as u16
-        };
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut next = |n: u32| rng.random_range(0..n) as u16;
         for (w, partners) in [(full, Partners::Id), (place, Partners::Place)] {
             let rc = RuleConfig { partners, ..RuleConfig::default() };
             let view = w.view();
