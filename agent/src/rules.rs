@@ -531,6 +531,8 @@ impl CompiledRules {
         view: &View,
         keys: impl Iterator<Item = u64> + Clone,
     ) -> Option<(usize, Vec<u64>)> {
+        // A feature's value is read back off the key only while the keys do not overflow.
+        feats.iter().try_fold(1u64, |m, f| m.checked_mul(f.domain(view) as u64))?;
         let mut best: Option<(u32, usize, Vec<u64>)> = None;
         for (k, (&f, &(_, mult))) in feats.iter().zip(features).enumerate() {
             let domain = f.domain(view) as u64;
