@@ -79,6 +79,8 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
     };
     t.send(Endpoint::Coordinator, &Message::Hello(hello)).map_err(|e| e.to_string())?;
     let mut phases = 0u64;
+    // The kind of the phase running (for its "phase done" line).
+    let mut training = false;
     let mut out = protocol::Outbox::new();
     let heartbeat = std::time::Duration::from_millis(cfg.wait.heartbeat_ms.max(1));
     let mut last_beat = std::time::Instant::now();
@@ -156,6 +158,9 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
             }
             continue;
         }
+        if let Message::PhaseStart(p) = &msg {
+            training = matches!(p.kind, protocol::PhaseKind::Train { .. });
+        }
         env.handle(&msg, &mut out).map_err(|e| format!("env-server: {e}"))?;
         msg.recycle(&mut out.spares);
         for e in out.envelopes() {
@@ -166,7 +171,8 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
                 // `rounds`: the phase's steps as the processes take them (all lanes at once),
                 // against `steps`, the lanes' steps summed.
                 let rounds = d.header.step;
-                info!(phase = d.header.phase, lanes = d.lanes.len(), episodes, steps, rounds, "phase done");
+                let kind = if training { "train" } else { "test" };
+                info!(phase = d.header.phase, kind, lanes = d.lanes.len(), episodes, steps, rounds, "phase done");
             }
         }
         t.send_all(&mut out).map_err(|e| e.to_string())?;

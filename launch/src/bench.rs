@@ -449,8 +449,15 @@ pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
     let cores = crate::experiment::thread_count(None);
     let grouped = format!("in {cores} groups");
     println!(
-        "\n{:<8} {:>14} {:>14} {:>8} {:>16} {:>22} {:>16}",
-        "lanes", "train steps/s", "launch steps/s", "ratio", "µs/step round", "× (hops × one-way)", grouped
+        "\n{:<8} {:>14} {:>14} {:>8} {:>16} {:>22} {:>20} {:>16}",
+        "lanes",
+        "train steps/s",
+        "launch steps/s",
+        "ratio",
+        "µs/step round",
+        "× (hops × one-way)",
+        "rounds ÷ balanced",
+        grouped
     );
     for lanes in [1u16, 10, 100] {
         let per_lane = (episodes / lanes as u64).max(20);
@@ -477,8 +484,11 @@ pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
             &crate::multiprocess::LaunchOptions { checkpoint_every: 0, ..Default::default() },
         )?;
         let (a, b) = (train.summary.training_steps_per_second, launch.summary.training_steps_per_second);
-        // Every lane advances once a round: rounds per second are steps per second over lanes.
-        let round = 1e6 * lanes as f64 / b;
+        // A round steps every lane still in its phase: a phase's last rounds carry the runs that
+        // take longest, so there are more rounds than steps over lanes ("balanced").
+        let (rounds, train_rounds, train_steps) = rounds_of(&dir.join("launch").join("logs"))?;
+        let round = 1e6 * launch.summary.wall_seconds / rounds.max(1) as f64;
+        let unbalanced = train_rounds as f64 * lanes as f64 / train_steps.max(1) as f64;
         let in_groups = if cores > 1 && lanes > 1 {
             let grouped = crate::multiprocess::launch(
                 &cfg,
@@ -490,12 +500,13 @@ pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
             "–".into()
         };
         println!(
-            "{lanes:<8} {:>14.0} {:>14.0} {:>8.2} {:>16.2} {:>22.2} {:>16}",
+            "{lanes:<8} {:>14.0} {:>14.0} {:>8.2} {:>16.2} {:>22.2} {:>20.2} {:>16}",
             a,
             b,
             a / b,
             round,
             round / (hops as f64 * one_way),
+            unbalanced,
             in_groups
         );
         let _ = std::fs::remove_dir_all(&dir);
@@ -540,6 +551,29 @@ pub struct ScaleRow {
     /// With VE: the most entries of one lane's table an agent maximised over in the training
     /// phases (what the steps' graphs needed, where `largest_table` is what the plan allows).
     pub largest_built: Option<u64>,
+}
+
+/// A launch's step rounds (every phase's steps with all its lanes at once) and its training
+/// phases' rounds and lane-steps, from the env-server's "phase done" lines.
+fn rounds_of(logs: &std::path::Path) -> Result<(u64, u64, u64)> {
+    let path = logs.join("env-server.log");
+    let text = std::fs::read_to_string(&path).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    let field = |line: &str, name: &str| -> Option<u64> {
+        let at = line.find(name)? + name.len();
+        line[at..].chars().take_while(char::is_ascii_digit).collect::<String>().parse().ok()
+    };
+    let (mut all, mut train_rounds, mut train_steps) = (0u64, 0u64, 0u64);
+    for line in text.lines().filter(|l| l.contains("phase done")) {
+        let (Some(rounds), Some(steps)) = (field(line, " rounds="), field(line, " steps=")) else {
+            return Err(anyhow!("{}: a \"phase done\" line without rounds= and steps=: {line}", path.display()));
+        };
+        all += rounds;
+        if line.contains(" kind=\"train\"") {
+            train_rounds += rounds;
+            train_steps += steps;
+        }
+    }
+    Ok((all, train_rounds, train_steps))
 }
 
 /// Messages sent by every process of a launch, from the `sent=` of each log's last line that
