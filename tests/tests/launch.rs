@@ -217,7 +217,8 @@ fn every_process_logs_what_it_did() {
     ]);
     for (name, words) in [
         ("coordinator", &["coordinator started", "hello", "test point", "results written", "shutdown"][..]),
-        ("env-server", &["env-server started", "phase done", "shutdown"][..]),
+        // `scq bench --ipc` reads the rounds of the training phases off "phase done".
+        ("env-server", &["env-server started", "phase done", " kind=\"train\"", " rounds=", "shutdown"][..]),
         ("agent-0", &["agent started", "rules=31695", "phase", "learned tables sent", "shutdown"][..]),
         ("agent-1", &["agent started", "rules=495", "phase", "shutdown"][..]),
     ] {
