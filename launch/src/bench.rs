@@ -558,13 +558,9 @@ pub struct ScaleRow {
 fn rounds_of(logs: &std::path::Path) -> Result<(u64, u64, u64)> {
     let path = logs.join("env-server.log");
     let text = std::fs::read_to_string(&path).map_err(|e| anyhow!("{}: {e}", path.display()))?;
-    let field = |line: &str, name: &str| -> Option<u64> {
-        let at = line.find(name)? + name.len();
-        line[at..].chars().take_while(char::is_ascii_digit).collect::<String>().parse().ok()
-    };
     let (mut all, mut train_rounds, mut train_steps) = (0u64, 0u64, 0u64);
     for line in text.lines().filter(|l| l.contains("phase done")) {
-        let (Some(rounds), Some(steps)) = (field(line, " rounds="), field(line, " steps=")) else {
+        let (Some(rounds), Some(steps)) = (log_number(line, " rounds="), log_number(line, " steps=")) else {
             return Err(anyhow!("{}: a \"phase done\" line without rounds= and steps=: {line}", path.display()));
         };
         all += rounds;
@@ -574,6 +570,12 @@ fn rounds_of(logs: &std::path::Path) -> Result<(u64, u64, u64)> {
         }
     }
     Ok((all, train_rounds, train_steps))
+}
+
+/// The number after `name` (such as `" sent="`) in a log line, if there is one.
+fn log_number(line: &str, name: &str) -> Option<u64> {
+    let at = line.find(name)? + name.len();
+    line[at..].chars().take_while(char::is_ascii_digit).collect::<String>().parse().ok()
 }
 
 /// Messages sent by every process of a launch, from the `sent=` of each log's last line that
@@ -587,11 +589,7 @@ fn messages_sent(logs: &std::path::Path) -> Result<u64> {
         let count = text
             .lines()
             .rev()
-            .find_map(|line| {
-                let at = line.find(" sent=")? + " sent=".len();
-                let digits: String = line[at..].chars().take_while(char::is_ascii_digit).collect();
-                digits.parse::<u64>().ok()
-            })
+            .find_map(|line| log_number(line, " sent="))
             .ok_or_else(|| anyhow!("{}: no line with the messages sent (sent=N)", path.display()))?;
         total += count;
     }
