@@ -18,153 +18,176 @@ use world::{MAX_AGENTS, MAX_PREY};
 pub trait Wire: Sized {
     /// Bytes per record.
     const SIZE: usize;
-    /// Appends the record.
-    fn put(&self, out: &mut Vec<u8>);
-    /// Reads a record from exactly `SIZE` bytes.
-    fn get(b: &[u8]) -> Result<Self, String>;
+    /// Writes the record into exactly `SIZE` bytes (an array's block is sized once and each
+    /// record fills its own chunk: appending field by field, every append checked the
+    /// capacity, which made encoding the env-server's largest cost in a launch's test phases).
+    fn write(&self, b: &mut [u8]);
+    /// Whether exactly `SIZE` bytes hold a valid record (its enum values in range, say).
+    fn check(_b: &[u8]) -> Result<(), String> {
+        Ok(())
+    }
+    /// Reads a record from exactly `SIZE` bytes that [`Wire::check`] accepted.
+    fn read(b: &[u8]) -> Self;
+    /// Checks and reads a record from the first `SIZE` bytes of `b`.
+    fn get(b: &[u8]) -> Result<Self, String> {
+        if b.len() < Self::SIZE {
+            return Err(format!("a record of {} bytes, {} expected", b.len(), Self::SIZE));
+        }
+        Self::check(b)?;
+        Ok(Self::read(b))
+    }
 }
 
 impl Wire for u8 {
     const SIZE: usize = 1;
-    fn put(&self, out: &mut Vec<u8>) {
-        out.push(*self);
+    fn write(&self, b: &mut [u8]) {
+        b[0] = *self;
     }
-    fn get(b: &[u8]) -> Result<Self, String> {
-        Ok(b[0])
+    fn read(b: &[u8]) -> Self {
+        b[0]
     }
 }
 
 impl Wire for u32 {
     const SIZE: usize = 4;
-    fn put(&self, out: &mut Vec<u8>) {
-        out.extend_from_slice(&self.to_le_bytes());
+    fn write(&self, b: &mut [u8]) {
+        b[..4].copy_from_slice(&self.to_le_bytes());
     }
-    fn get(b: &[u8]) -> Result<Self, String> {
-        Ok(u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+    fn read(b: &[u8]) -> Self {
+        u32::from_le_bytes([b[0], b[1], b[2], b[3]])
     }
 }
 
 impl Wire for f64 {
     const SIZE: usize = 8;
-    fn put(&self, out: &mut Vec<u8>) {
-        out.extend_from_slice(&self.to_le_bytes());
+    fn write(&self, b: &mut [u8]) {
+        b[..8].copy_from_slice(&self.to_le_bytes());
     }
-    fn get(b: &[u8]) -> Result<Self, String> {
+    fn read(b: &[u8]) -> Self {
         let mut a = [0u8; 8];
         a.copy_from_slice(&b[..8]);
-        Ok(f64::from_le_bytes(a))
+        f64::from_le_bytes(a)
     }
 }
 
 impl Wire for [u8; MAX_AGENTS] {
     const SIZE: usize = MAX_AGENTS;
-    fn put(&self, out: &mut Vec<u8>) {
-        out.extend_from_slice(self);
+    fn write(&self, b: &mut [u8]) {
+        b[..MAX_AGENTS].copy_from_slice(self);
     }
-    fn get(b: &[u8]) -> Result<Self, String> {
+    fn read(b: &[u8]) -> Self {
         let mut a = [0u8; MAX_AGENTS];
         a.copy_from_slice(&b[..MAX_AGENTS]);
-        Ok(a)
+        a
     }
-}
-
-fn put_offset(o: &Offset, out: &mut Vec<u8>) {
-    out.extend_from_slice(&o.dx.to_le_bytes());
-    out.extend_from_slice(&o.dy.to_le_bytes());
 }
 
 fn get_offset(b: &[u8]) -> Offset {
     Offset { dx: i16::from_le_bytes([b[0], b[1]]), dy: i16::from_le_bytes([b[2], b[3]]) }
 }
 
+/// Writes offsets into `b`, four bytes each.
+fn put_offsets(offsets: &[Offset], b: &mut [u8]) {
+    for (o, c) in offsets.iter().zip(b.chunks_exact_mut(4)) {
+        c[..2].copy_from_slice(&o.dx.to_le_bytes());
+        c[2..].copy_from_slice(&o.dy.to_le_bytes());
+    }
+}
+
 impl Wire for LaneObservation {
     const SIZE: usize = 8 + 1 + 1 + MAX_AGENTS + 3 + 4 * MAX_PREY + 4 * MAX_AGENTS;
-    fn put(&self, out: &mut Vec<u8>) {
-        out.extend_from_slice(&self.reward.to_le_bytes());
-        out.push(self.learn as u8);
-        out.push(self.act as u8);
-        out.extend_from_slice(&self.joint_action);
-        out.push(self.obs.me);
-        out.push(self.obs.predators);
-        out.push(self.obs.prey_count);
-        for o in &self.obs.prey {
-            put_offset(o, out);
-        }
-        for o in &self.obs.others {
-            put_offset(o, out);
+    fn write(&self, b: &mut [u8]) {
+        let b = &mut b[..Self::SIZE];
+        b[..8].copy_from_slice(&self.reward.to_le_bytes());
+        b[8] = self.learn as u8;
+        b[9] = self.act as u8;
+        b[10..10 + MAX_AGENTS].copy_from_slice(&self.joint_action);
+        let o = 10 + MAX_AGENTS;
+        b[o] = self.obs.me;
+        b[o + 1] = self.obs.predators;
+        b[o + 2] = self.obs.prey_count;
+        let (prey, others) = b[o + 3..].split_at_mut(4 * MAX_PREY);
+        put_offsets(&self.obs.prey, prey);
+        put_offsets(&self.obs.others, others);
+    }
+    fn check(b: &[u8]) -> Result<(), String> {
+        match b.get(8..10) {
+            None => Err("a short observation record".into()),
+            Some(&[learn, _]) if learn > 2 => Err(format!("learn value {learn} is not 0, 1 or 2")),
+            Some(&[_, act]) if act > 1 => Err(format!("act value {act} is not a boolean")),
+            Some(_) => Ok(()),
         }
     }
-    fn get(b: &[u8]) -> Result<Self, String> {
-        let reward = f64::get(b)?;
+    fn read(b: &[u8]) -> Self {
+        let b = &b[..Self::SIZE];
+        let reward = f64::read(b);
         let learn = match b[8] {
             0 => Learn::Nothing,
             1 => Learn::Bootstrap,
-            2 => Learn::Terminal,
-            v => return Err(format!("learn value {v} is not 0, 1 or 2")),
+            _ => Learn::Terminal,
         };
-        let act = match b[9] {
-            0 => false,
-            1 => true,
-            v => return Err(format!("act value {v} is not a boolean")),
-        };
-        let joint_action = <[u8; MAX_AGENTS]>::get(&b[10..])?;
+        let act = b[9] == 1;
+        let joint_action = <[u8; MAX_AGENTS]>::read(&b[10..]);
         let o = 10 + MAX_AGENTS;
+        let (prey_bytes, others_bytes) = b[o + 3..].split_at(4 * MAX_PREY);
         let mut prey = [Offset::default(); MAX_PREY];
-        for (k, x) in prey.iter_mut().enumerate() {
-            *x = get_offset(&b[o + 3 + 4 * k..]);
+        for (x, c) in prey.iter_mut().zip(prey_bytes.chunks_exact(4)) {
+            *x = get_offset(c);
         }
         let mut others = [Offset::default(); MAX_AGENTS];
-        for (k, x) in others.iter_mut().enumerate() {
-            *x = get_offset(&b[o + 3 + 4 * MAX_PREY + 4 * k..]);
+        for (x, c) in others.iter_mut().zip(others_bytes.chunks_exact(4)) {
+            *x = get_offset(c);
         }
         let obs = Observation { me: b[o], predators: b[o + 1], prey_count: b[o + 2], prey, others };
-        Ok(LaneObservation { reward, learn, act, joint_action, obs })
+        LaneObservation { reward, learn, act, joint_action, obs }
     }
 }
 
 impl Wire for LaneDecision {
     const SIZE: usize = 9;
-    fn put(&self, out: &mut Vec<u8>) {
-        out.push(self.greedy);
-        self.value.put(out);
+    fn write(&self, b: &mut [u8]) {
+        b[0] = self.greedy;
+        self.value.write(&mut b[1..]);
     }
-    fn get(b: &[u8]) -> Result<Self, String> {
-        Ok(LaneDecision { greedy: b[0], value: f64::get(&b[1..])? })
+    fn read(b: &[u8]) -> Self {
+        LaneDecision { greedy: b[0], value: f64::read(&b[1..]) }
     }
 }
 
 impl Wire for LaneContribution {
     const SIZE: usize = 20;
-    fn put(&self, out: &mut Vec<u8>) {
-        self.current.put(out);
-        self.next.put(out);
-        out.extend_from_slice(&self.edges.to_le_bytes());
+    fn write(&self, b: &mut [u8]) {
+        self.current.write(b);
+        self.next.write(&mut b[8..]);
+        self.edges.write(&mut b[16..]);
     }
-    fn get(b: &[u8]) -> Result<Self, String> {
-        let edges = u32::from_le_bytes(b[16..20].try_into().map_err(|_| "a contribution record is short".to_string())?);
-        Ok(LaneContribution { current: f64::get(b)?, next: f64::get(&b[8..])?, edges })
+    fn read(b: &[u8]) -> Self {
+        LaneContribution { current: f64::read(b), next: f64::read(&b[8..]), edges: u32::read(&b[16..]) }
     }
 }
 
 impl Wire for FactorHeader {
     const SIZE: usize = MAX_AGENTS + 2 + 4;
-    fn put(&self, out: &mut Vec<u8>) {
-        out.extend_from_slice(&self.scope);
-        out.push(self.len);
-        out.push(self.origin);
-        self.offset.put(out);
+    fn write(&self, b: &mut [u8]) {
+        b[..MAX_AGENTS].copy_from_slice(&self.scope);
+        b[MAX_AGENTS] = self.len;
+        b[MAX_AGENTS + 1] = self.origin;
+        self.offset.write(&mut b[MAX_AGENTS + 2..]);
     }
-    fn get(b: &[u8]) -> Result<Self, String> {
-        let len = b[MAX_AGENTS];
+    fn check(b: &[u8]) -> Result<(), String> {
+        let len = *b.get(MAX_AGENTS).ok_or("a short factor header")?;
         if len as usize > MAX_AGENTS {
             return Err(format!("factor scope of {len} agents, at most {MAX_AGENTS} exist"));
         }
-        Ok(FactorHeader {
-            scope: <[u8; MAX_AGENTS]>::get(b)?,
-            len,
+        Ok(())
+    }
+    fn read(b: &[u8]) -> Self {
+        FactorHeader {
+            scope: <[u8; MAX_AGENTS]>::read(b),
+            len: b[MAX_AGENTS],
             origin: b[MAX_AGENTS + 1],
-            offset: u32::get(&b[MAX_AGENTS + 2..])?,
-        })
+            offset: u32::read(&b[MAX_AGENTS + 2..]),
+        }
     }
 }
 
@@ -216,8 +239,9 @@ pub mod lanes {
                 Err(_) => &mut own,
             };
             buf.clear();
-            for x in v {
-                x.put(buf);
+            buf.resize(v.len() * T::SIZE, 0);
+            for (x, b) in v.iter().zip(buf.chunks_exact_mut(T::SIZE)) {
+                x.write(b);
             }
             s.serialize_bytes(buf)
         })
@@ -243,10 +267,12 @@ pub mod lanes {
                 }
                 let mut v: Vec<T> =
                     DECODE_SPARES.with(|d| d.try_borrow_mut().map(|mut s| s.take()).unwrap_or_default());
-                v.reserve(b.len() / T::SIZE);
+                // Checked first, then read straight into place: reading a `Result` per record
+                // and pushing it moved every record twice (observations are 125 bytes).
                 for c in b.chunks_exact(T::SIZE) {
-                    v.push(T::get(c).map_err(E::custom)?);
+                    T::check(c).map_err(E::custom)?;
                 }
+                v.extend(b.chunks_exact(T::SIZE).map(T::read));
                 Ok(v)
             }
             fn visit_seq<A: SeqAccess<'de>>(self, mut seq: A) -> Result<Vec<T>, A::Error> {
@@ -265,6 +291,44 @@ pub mod lanes {
 mod tests {
     use super::*;
     use crate::message::{Header, Message, Observations};
+
+    /// The record's bytes, field by field as the format is defined (the layout a process of
+    /// an earlier build reads): little-endian reward, learn, act, joint action, me,
+    /// predators, prey count, every prey offset, every predator offset (dx, dy each).
+    fn reference_record(lo: &LaneObservation) -> Vec<u8> {
+        let mut v = lo.reward.to_le_bytes().to_vec();
+        v.extend([lo.learn as u8, lo.act as u8]);
+        v.extend(lo.joint_action);
+        v.extend([lo.obs.me, lo.obs.predators, lo.obs.prey_count]);
+        for o in lo.obs.prey.iter().chain(&lo.obs.others) {
+            v.extend(o.dx.to_le_bytes());
+            v.extend(o.dy.to_le_bytes());
+        }
+        v
+    }
+
+    #[test]
+    fn an_observation_record_has_the_layout_of_the_format() {
+        let mut lo = LaneObservation::idle();
+        for k in 0..200u16 {
+            let x = k as i16;
+            lo.reward = -0.25 * k as f64;
+            lo.learn = [Learn::Nothing, Learn::Bootstrap, Learn::Terminal][k as usize % 3];
+            lo.act = k % 2 == 0;
+            lo.joint_action = std::array::from_fn(|a| (a as u16 * 7 + k) as u8 % 5);
+            lo.obs.me = (k % 16) as u8;
+            lo.obs.predators = 1 + (k % 16) as u8;
+            lo.obs.prey_count = 1 + (k % 8) as u8;
+            lo.obs.prey = std::array::from_fn(|p| Offset { dx: x - p as i16 * 300, dy: p as i16 - x });
+            lo.obs.others = std::array::from_fn(|p| Offset { dx: p as i16 * 1000 - x, dy: x * 3 - p as i16 });
+            let mut bytes = vec![0; LaneObservation::SIZE];
+            lo.write(&mut bytes);
+            assert_eq!(bytes, reference_record(&lo), "record {k}");
+            assert_eq!(bytes.len(), LaneObservation::SIZE);
+            assert_eq!(LaneObservation::get(&bytes), Ok(lo));
+        }
+        assert!(LaneObservation::get(&[0; LaneObservation::SIZE - 1]).is_err());
+    }
 
     #[test]
     fn lane_records_round_trip_and_bad_bytes_are_errors() {

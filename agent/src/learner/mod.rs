@@ -130,9 +130,15 @@ impl Lane {
         self.greedy = b.greedy;
         self.executed = b.executed;
         self.explore = b.explore;
-        self.q_current[..agents].fill(0.0);
-        self.q_next[..agents].fill(0.0);
-        self.delta[..agents].fill(0.0);
+        // One loop over the three arrays: three `fill`s were three `memset` calls a lane, for
+        // a couple of entries each (a launch's test phases reset 5,000 lanes a step).
+        for ((c, n), d) in
+            self.q_current[..agents].iter_mut().zip(&mut self.q_next[..agents]).zip(&mut self.delta[..agents])
+        {
+            *c = 0.0;
+            *n = 0.0;
+            *d = 0.0;
+        }
         self.active_start = b.active_start;
         self.active_end = b.active_end;
         self.own_edges = b.own_edges;
