@@ -324,10 +324,36 @@ mod tests {
             let mut bytes = vec![0; LaneObservation::SIZE];
             lo.write(&mut bytes);
             assert_eq!(bytes, reference_record(&lo), "record {k}");
-            assert_eq!(bytes.len(), LaneObservation::SIZE);
             assert_eq!(LaneObservation::get(&bytes), Ok(lo));
         }
         assert!(LaneObservation::get(&[0; LaneObservation::SIZE - 1]).is_err());
+    }
+
+    /// The other lane records, byte by byte as the format defines them.
+    #[test]
+    fn the_other_records_have_the_layout_of_the_format() {
+        fn bytes_of<T: Wire>(x: &T) -> Vec<u8> {
+            let mut b = vec![0xAA; T::SIZE];
+            x.write(&mut b);
+            b
+        }
+        let d = LaneDecision { greedy: 3, value: -2.5 };
+        assert_eq!(bytes_of(&d), [&[3][..], &(-2.5f64).to_le_bytes()].concat());
+        let c = LaneContribution { current: 1.25, next: -7.0, edges: 0x0102_0304 };
+        assert_eq!(bytes_of(&c), [&1.25f64.to_le_bytes()[..], &(-7.0f64).to_le_bytes(), &[4, 3, 2, 1]].concat());
+        let mut scope = [0u8; MAX_AGENTS];
+        scope[..2].copy_from_slice(&[1, 4]);
+        let h = FactorHeader { scope, len: 2, origin: 9, offset: 70_000 };
+        assert_eq!(bytes_of(&h), [&scope[..], &[2, 9], &70_000u32.to_le_bytes()].concat());
+        for (bytes, record) in [(bytes_of(&d), "decision"), (bytes_of(&c), "contribution"), (bytes_of(&h), "factor")] {
+            assert!(!bytes.contains(&0xAA), "the {record} record writes every byte");
+        }
+        assert_eq!(LaneDecision::get(&bytes_of(&d)), Ok(d));
+        assert_eq!(LaneContribution::get(&bytes_of(&c)), Ok(c));
+        assert_eq!(FactorHeader::get(&bytes_of(&h)), Ok(h));
+        let mut bad = bytes_of(&h);
+        bad[MAX_AGENTS] = MAX_AGENTS as u8 + 1;
+        assert!(FactorHeader::get(&bad).is_err());
     }
 
     #[test]
