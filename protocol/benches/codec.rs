@@ -33,7 +33,8 @@ fn observations() -> Message {
 
 fn observations_codec(c: &mut Criterion) {
     let msg = observations();
-    let mut bytes = Vec::new();
+    // Encoded once here too, so that the decoding benchmark also runs on its own (`-- decode`).
+    let mut bytes = codec::encode(&msg, "bench").expect("encodes");
     c.bench_function("encode 5,000 lanes of observations", |b| {
         b.iter(|| {
             bytes.clear();
