@@ -1,14 +1,14 @@
 //! Messages between processes over iceoryx2 shared memory.
 //!
 //! Every endpoint (coordinator, env-server, agent i) has one **inbox**: a publish-subscribe
-//! service of byte slices that every other process publishes into, and a **wake-up** event
-//! service. A message is encoded by the [`codec`], written into a loaned shared
-//! memory slice, sent, and the receiver's listener is notified. Each run has its own iceoryx2
-//! prefix, so two runs never see each other's services.
+//! service of byte slices that every other process publishes into, and a **sleeping flag** in
+//! shared memory ([`SleepFlag`]). A message is encoded by the [`codec`], written into a loaned
+//! shared memory slice and sent; if the receiver is blocked, its flag's futex is woken. Each run
+//! has its own iceoryx2 prefix, so two runs never see each other's services.
 //!
 //! Waiting never spins without bound: a receiver checks its inbox, then yields the CPU for a
 //! bounded time (cheap wake-ups when the peer answers within microseconds), then blocks on its
-//! listener in short slices. Between slices it checks that the processes of its run are alive
+//! flag in short slices. Between slices it checks that the processes of its run are alive
 //! (iceoryx2 marks the nodes of dead processes) and gives up after a stall timeout, so no
 //! process ever waits forever.
 
@@ -21,8 +21,6 @@ use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
 use iceoryx2::node::NodeView;
-use iceoryx2::port::listener::Listener;
-use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
@@ -202,10 +200,6 @@ fn inbox_service(e: Endpoint) -> String {
     format!("scq/inbox/{e}")
 }
 
-fn wake_service(e: Endpoint) -> String {
-    format!("scq/wake/{e}")
-}
-
 /// The environment variable through which `scq launch` hands its children the run's session
 /// token (never written to disk).
 pub const SESSION_ENV: &str = "SCQ_SESSION_TOKEN";
@@ -231,9 +225,9 @@ pub fn run_prefix(run_id: u64) -> String {
 struct Peer {
     to: Endpoint,
     publisher: Publisher<S, [u8], ()>,
-    notifier: Notifier<S>,
     connected: bool,
-    /// The peer's sleeping flag, once it exists (until then every send wakes it).
+    /// The peer's sleeping flag, once it exists. A peer creates it before it ever blocks, so
+    /// a send that finds none needs no wake-up (the next send looks for it again).
     asleep: Option<SleepFlag>,
 }
 
@@ -251,7 +245,6 @@ pub struct Transport {
     endpoints: usize,
     node: Node<S>,
     inbox: Subscriber<S, [u8], ()>,
-    listener: Listener<S>,
     peers: Vec<Peer>,
     wait: WaitConfig,
     last_liveness: Instant,
@@ -268,12 +261,13 @@ pub struct Transport {
     pub dropped: u64,
     /// The encoding of the message being sent (kept between sends).
     encoded: Vec<u8>,
-    /// My inbox's sleeping flag: raised only while blocked (see [`SleepFlag`]).
+    /// My inbox's sleeping flag: raised only while blocked, and what I block on (see
+    /// [`SleepFlag`]).
     asleep: SleepFlag,
     /// Wake-ups sent, and skipped because the receiver was still polling (for logs).
     pub wake_ups: (u64, u64),
-    /// Heap allocations made inside iceoryx2: sample loans (one per message sent), wake-ups,
-    /// blocking waits and the liveness check's listing of the run's nodes (every 200 ms).
+    /// Heap allocations made inside iceoryx2: sample loans (one per message sent) and the
+    /// liveness check's listing of the run's nodes (every 200 ms of a lasting wait).
     pub library_allocations: u64,
     /// Whether a wait may yield before blocking (see [`YieldPolicy`]); its late yields are
     /// logged.
@@ -302,8 +296,6 @@ impl Transport {
             .buffer_size(BUFFER)
             .create()
             .map_err(|e| setup(format!("subscriber: {e:?}")))?;
-        let wake = Self::wake(&node, me, endpoints).map_err(setup)?;
-        let listener = wake.listener_builder().create().map_err(|e| setup(format!("listener: {e:?}")))?;
         let asleep = SleepFlag::create(&sleep_flag_name(run_id, me)).map_err(setup)?;
         asleep.set_sleeping(false);
         let yields = YieldPolicy::new(wait.late_yield_backoff);
@@ -314,7 +306,6 @@ impl Transport {
             endpoints,
             node,
             inbox,
-            listener,
             peers: Vec::new(),
             wait,
             last_liveness: Instant::now(),
@@ -349,21 +340,6 @@ impl Transport {
             .map_err(|x| format!("inbox service of {e}: {x:?}"))
     }
 
-    fn wake(
-        node: &Node<S>,
-        e: Endpoint,
-        endpoints: usize,
-    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<S>, String> {
-        let name: ServiceName = wake_service(e).as_str().try_into().map_err(|x| format!("service name: {x:?}"))?;
-        node.service_builder(&name)
-            .event()
-            .max_notifiers(endpoints + 1)
-            .max_listeners(2)
-            .max_nodes(endpoints + 2)
-            .open_or_create()
-            .map_err(|x| format!("wake-up service of {e}: {x:?}"))
-    }
-
     /// This endpoint.
     pub fn me(&self) -> Endpoint {
         self.me
@@ -383,9 +359,7 @@ impl Transport {
             .backpressure_strategy(BackpressureStrategy::DiscardData)
             .create()
             .map_err(|e| setup(format!("publisher to {to}: {e:?}")))?;
-        let wake = Self::wake(&self.node, to, self.endpoints).map_err(setup)?;
-        let notifier = wake.notifier_builder().create().map_err(|e| setup(format!("notifier to {to}: {e:?}")))?;
-        self.peers.push(Peer { to, publisher, notifier, connected: false, asleep: None });
+        self.peers.push(Peer { to, publisher, connected: false, asleep: None });
         Ok(self.peers.len() - 1)
     }
 
@@ -470,14 +444,9 @@ impl Transport {
             peer.asleep = SleepFlag::open(&sleep_flag_name(run_id, to)).ok();
         }
         // Wake the peer only if it is blocked or about to block (see [`SleepFlag`]).
-        if peer.asleep.as_ref().is_none_or(SleepFlag::needs_wake_up) {
-            let before = protocol::alloc_count::allocations();
-            let notified = peer.notifier.notify();
-            self.library_allocations += protocol::alloc_count::allocations() - before;
-            notified.map_err(|e| err(format!("notify: {e:?}")))?;
-            self.wake_ups.0 += 1;
-        } else {
-            self.wake_ups.1 += 1;
+        match peer.asleep.as_ref().map(SleepFlag::wake).transpose().map_err(err)? {
+            Some(true) => self.wake_ups.0 += 1,
+            _ => self.wake_ups.1 += 1,
         }
         self.frames_sent += 1;
         Ok(())
@@ -634,9 +603,6 @@ impl Transport {
             }
         }
         let slice = Duration::from_millis(self.wait.block_slice_ms.max(1)).min(timeout.max(Duration::from_millis(1)));
-        // Raise the sleeping flag, look once more, then block: a sender that published before
-        // seeing the flag is found by the look, one that published after wakes us.
-        self.asleep.set_sleeping(true);
         let got = self.block(timeout, slice, started, waiting_for, &mut attempt);
         self.asleep.set_sleeping(false);
         got
@@ -650,15 +616,16 @@ impl Transport {
         waiting_for: &dyn Fn() -> String,
         attempt: &mut impl FnMut(&mut Self) -> Result<Option<R>, TransportError>,
     ) -> Result<R, TransportError> {
+        let me = self.me;
         loop {
+            // Raise the sleeping flag, look once more, then block: a sender that published
+            // before seeing the flag is found by the look, one that published after lowers
+            // the flag and wakes us (so it is raised again before every wait).
+            self.asleep.set_sleeping(true);
             if let Some(m) = attempt(self)? {
                 return Ok(m);
             }
-            let me = self.me;
-            let before = protocol::alloc_count::allocations();
-            let waited = self.listener.timed_wait(|_| {}, slice);
-            self.library_allocations += protocol::alloc_count::allocations() - before;
-            waited.map_err(|e| TransportError::Receive { who: me, what: format!("wait: {e:?}") })?;
+            self.asleep.wait(slice).map_err(|what| TransportError::Receive { who: me, what })?;
             if let Some(m) = attempt(self)? {
                 return Ok(m);
             }
