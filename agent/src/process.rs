@@ -134,6 +134,7 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
                         dropped = t.dropped,
                         wake_ups = t.wake_ups.0,
                         wake_ups_skipped = t.wake_ups.1,
+                        inbox_looks = t.looks,
                         yields = t.yields.yields,
                         late_yields = t.yields.late_yields,
                         steady_steps = steady.steps,

@@ -262,8 +262,13 @@ pub struct Transport {
     /// The encoding of the message being sent (kept between sends).
     encoded: Vec<u8>,
     /// My inbox's sleeping flag: raised only while blocked, and what I block on (see
-    /// [`SleepFlag`]).
+    /// [`SleepFlag`]); it also counts the frames sent to me.
     asleep: SleepFlag,
+    /// The count of frames sent to me when I last found my inbox empty.
+    seen: u32,
+    /// Looks into my inbox (iceoryx2 `receive` calls), for logs: a poll while nothing was sent
+    /// does not look.
+    pub looks: u64,
     /// Wake-ups sent, and skipped because the receiver was still polling (for logs).
     pub wake_ups: (u64, u64),
     /// Heap allocations made inside iceoryx2: sample loans (one per message sent) and the
@@ -298,6 +303,8 @@ impl Transport {
             .map_err(|e| setup(format!("subscriber: {e:?}")))?;
         let asleep = SleepFlag::create(&sleep_flag_name(run_id, me)).map_err(setup)?;
         asleep.set_sleeping(false);
+        // Not the count: the first look always looks.
+        let seen = asleep.sent().wrapping_sub(1);
         let yields = YieldPolicy::new(wait.late_yield_backoff);
         Ok(Transport {
             me,
@@ -316,6 +323,8 @@ impl Transport {
             dropped: 0,
             encoded: Vec::new(),
             asleep,
+            seen,
+            looks: 0,
             wake_ups: (0, 0),
             library_allocations: 0,
             yields,
@@ -412,8 +421,9 @@ impl Transport {
         let err = |what: String| TransportError::Send { who: me, to, kind, what };
         let p = self.peer(to)?;
         let started = Instant::now();
+        let run_id = self.run_id;
         loop {
-            let peer = &self.peers[p];
+            let peer = &mut self.peers[p];
             // iceoryx2 0.10 allocates the shared state of every loaned sample
             // (`ChunkMutSharedState::new`): counted apart, so that a process's own
             // allocations per step can be told from the library's.
@@ -421,28 +431,33 @@ impl Transport {
             let sample = peer.publisher.loan_slice_uninit(bytes.len()).map_err(|e| err(format!("loan: {e:?}")))?;
             let reached = sample.write_from_slice(bytes).send().map_err(|e| err(format!("{e:?}")))?;
             self.library_allocations += protocol::alloc_count::allocations() - before;
+            // Counted after publishing, also when not delivered (the receiver then looks into
+            // its inbox, and connects). The flag is looked for after publishing too: if it does
+            // not exist yet, the receiver has not looked into its inbox yet either, and will.
+            if peer.asleep.is_none() {
+                peer.asleep = SleepFlag::open(&sleep_flag_name(run_id, to)).ok();
+            }
+            if let Some(flag) = &peer.asleep {
+                flag.count_sent();
+            }
             if reached > 0 {
                 break;
             }
             // Not delivered: the peer has not opened its inbox yet, or its inbox is full.
-            let limit =
-                if peer.connected { self.step_timeout() } else { Duration::from_secs(self.wait.idle_timeout_s) };
+            let connected = peer.connected;
+            let limit = if connected { self.step_timeout() } else { Duration::from_secs(self.wait.idle_timeout_s) };
             if started.elapsed() > limit {
                 return Err(err(format!(
                     "not delivered for {:.1} s ({})",
                     limit.as_secs_f64(),
-                    if peer.connected { "its inbox stays full" } else { "it never opened its inbox" }
+                    if connected { "its inbox stays full" } else { "it never opened its inbox" }
                 )));
             }
             self.check_liveness(true)?;
             std::thread::sleep(Duration::from_micros(200));
         }
-        let run_id = self.run_id;
         let peer = &mut self.peers[p];
         peer.connected = true;
-        if peer.asleep.is_none() {
-            peer.asleep = SleepFlag::open(&sleep_flag_name(run_id, to)).ok();
-        }
         // Wake the peer only if it is blocked or about to block (see [`SleepFlag`]).
         match peer.asleep.as_ref().map(SleepFlag::wake).transpose().map_err(err)? {
             Some(true) => self.wake_ups.0 += 1,
@@ -461,8 +476,19 @@ impl Transport {
 
     /// The bytes of the next waiting message, if any, handed to `f` (no decoding).
     pub fn try_recv_bytes<R>(&mut self, f: impl FnOnce(&[u8]) -> R) -> Result<Option<R>, TransportError> {
+        // Nothing sent since the inbox was last found empty: no need to look (see
+        // [`SleepFlag`]; `receive` visits every connected sender).
+        let sent = self.asleep.sent();
+        if sent == self.seen {
+            return Ok(None);
+        }
         let me = self.me;
+        self.looks += 1;
         let sample = self.inbox.receive().map_err(|e| TransportError::Receive { who: me, what: format!("{e:?}") })?;
+        if sample.is_none() {
+            // Every frame counted by `sent` was in the inbox before the count was read.
+            self.seen = sent;
+        }
         Ok(sample.map(|s| f(s.payload())))
     }
 

@@ -1,5 +1,6 @@
 //! A "sleeping" flag per inbox in shared memory: what a receiver blocks on, and what tells a
-//! sender whether its receiver needs waking at all.
+//! sender whether its receiver needs waking at all; beside it, a count of the frames sent to the
+//! inbox, so that a polling receiver looks into its inbox only when something was sent.
 //!
 //! The receiver raises its flag, looks at its inbox once more and only then blocks, in a futex
 //! wait on the flag itself; the sender publishes and then reads the flag. A sequentially
@@ -14,6 +15,15 @@
 //! blocking waits set the socket's flags and timeout (two `fcntl`, one `setsockopt`) around a
 //! `recvfrom`, and each wake-up was a datagram, allocated and copied. With 18 processes on 2
 //! cores, where most hops block, a step round took about 30% less with the futex.
+//!
+//! The count: iceoryx2's `Subscriber::receive` visits every publisher connected to the inbox,
+//! one per process of the run, and a waiting receiver polls between its yields. With 18
+//! processes an empty poll cost more than the message it waited for (`receive` was the largest
+//! user-space symbol of a 16-predator launch, 7.5% of its CPU). A sender counts every frame
+//! after publishing it; a receiver that has seen the count at a value and then found its inbox
+//! empty skips `receive` until the count moves. The count moves after the frame is in the
+//! inbox, and the same fences as the flag's make a receiver about to block see either it or
+//! the sender see the flag.
 
 use std::num::NonZeroUsize;
 use std::ptr::NonNull;
@@ -25,15 +35,25 @@ use nix::sys::mman::{mmap, munmap, shm_open, MapFlags, ProtFlags};
 use nix::sys::stat::Mode;
 use rustix::thread::futex;
 
-const LEN: usize = 64;
-
-/// One inbox's flag, mapped from a shared-memory object named after the run and endpoint
-/// (removed with the run's other files by [`crate::remove_run_files`]).
-pub struct SleepFlag {
-    ptr: NonNull<AtomicU32>,
+/// The shared words: the flag, written mostly by its receiver, and the count, written by the
+/// senders, on cache lines of their own.
+#[repr(C)]
+struct Words {
+    sleeping: AtomicU32,
+    _apart: [u32; 15],
+    sent: AtomicU32,
 }
 
-// SAFETY: the mapping is only accessed through an atomic.
+const LEN: usize = 128;
+const _: () = assert!(std::mem::size_of::<Words>() <= LEN);
+
+/// One inbox's flag and count, mapped from a shared-memory object named after the run and
+/// endpoint (removed with the run's other files by [`crate::remove_run_files`]).
+pub struct SleepFlag {
+    ptr: NonNull<Words>,
+}
+
+// SAFETY: the mapping is only accessed through atomics.
 unsafe impl Send for SleepFlag {}
 // SAFETY: as above.
 unsafe impl Sync for SleepFlag {}
@@ -63,17 +83,32 @@ impl SleepFlag {
         }
         let len = NonZeroUsize::new(LEN).ok_or("zero length")?;
         // SAFETY: a fresh shared mapping of a shared-memory object of at least LEN bytes; it
-        // is unmapped in Drop and only ever read and written as one AtomicU32 (aligned: the
-        // mapping is page-aligned).
+        // is unmapped in Drop and only ever read and written as the atomics of `Words`
+        // (aligned: the mapping is page-aligned).
         let ptr =
             unsafe { mmap(None, len, ProtFlags::PROT_READ | ProtFlags::PROT_WRITE, MapFlags::MAP_SHARED, &fd, 0) }
                 .map_err(|e| format!("mmap {name}: {e}"))?;
         Ok(SleepFlag { ptr: ptr.cast() })
     }
 
-    fn atomic(&self) -> &AtomicU32 {
+    fn words(&self) -> &Words {
         // SAFETY: the pointer is a live, aligned mapping for as long as self lives.
         unsafe { self.ptr.as_ref() }
+    }
+
+    fn atomic(&self) -> &AtomicU32 {
+        &self.words().sleeping
+    }
+
+    /// Sender, after publishing a frame (or trying to: a receiver that has not connected to
+    /// the sender yet does so when it looks into its inbox): counts it.
+    pub fn count_sent(&self) {
+        self.words().sent.fetch_add(1, Ordering::SeqCst);
+    }
+
+    /// Receiver: the count of frames sent so far (it wraps).
+    pub fn sent(&self) -> u32 {
+        self.words().sent.load(Ordering::SeqCst)
     }
 
     /// Receiver: about to block (`true`) or awake again (`false`). Raising it is followed by
@@ -147,6 +182,10 @@ mod tests {
         assert!(peer.needs_wake_up());
         own.set_sleeping(false);
         assert!(!peer.needs_wake_up());
+        let count = own.sent();
+        peer.count_sent();
+        peer.count_sent();
+        assert_eq!(own.sent(), count.wrapping_add(2));
         let _ = nix::sys::mman::shm_unlink(name.as_str());
         assert!(SleepFlag::open("/scq-no-such-flag").is_err());
         Ok(())

@@ -49,6 +49,18 @@ fn a_frame_of_several_messages_is_received_in_order_and_a_bad_one_whole_is_dropp
     a0.send(Endpoint::Agent(1), &delta(run_id, 0, 1, 10.0)).unwrap();
     assert_eq!(recv(&mut a1), delta(run_id, 0, 1, 10.0));
     assert_eq!(a1.dropped, 2);
+    // Polls while nothing is sent do not look into the inbox (once it was found empty), and a
+    // frame sent after them is found by the next poll.
+    let mut spares = protocol::Spares::default();
+    assert!(a1.try_recv(&mut spares).unwrap().is_none());
+    let looks = a1.looks;
+    for _ in 0..100 {
+        assert!(a1.try_recv(&mut spares).unwrap().is_none());
+    }
+    assert_eq!(a1.looks, looks, "polls of an inbox nobody sent to looked into it");
+    a0.send(Endpoint::Agent(1), &delta(run_id, 0, 1, 11.0)).unwrap();
+    assert_eq!(a1.try_recv(&mut spares).unwrap(), Some(delta(run_id, 0, 1, 11.0)));
+    assert_eq!(a1.looks, looks + 1);
     drop((env, a0, a1));
     remove_run_files(run_id);
 }
