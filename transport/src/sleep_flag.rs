@@ -7,7 +7,8 @@
 //! consistent fence on both sides makes sure that at least one of them sees the other's write:
 //! either the receiver finds the message, or the sender sees the flag, lowers it and wakes the
 //! futex (the receiver's wait then ends, or does not start: it waits only while the flag is
-//! still raised). While the receiver is still polling, a send costs the sender one load.
+//! still raised). While the receiver is still polling, a send costs the sender one load (and
+//! the count's add, below).
 //! A receiver also never blocks longer than a time slice, so even a lost wake-up would cost a
 //! slice, not the run.
 //!
@@ -17,13 +18,12 @@
 //! cores, where most hops block, a step round took about 30% less with the futex.
 //!
 //! The count: iceoryx2's `Subscriber::receive` visits every publisher connected to the inbox,
-//! one per process of the run, and a waiting receiver polls between its yields. With 18
-//! processes an empty poll cost more than the message it waited for (`receive` was the largest
-//! user-space symbol of a 16-predator launch, 7.5% of its CPU). A sender counts every frame
-//! after publishing it; a receiver that has seen the count at a value and then found its inbox
-//! empty skips `receive` until the count moves. The count moves after the frame is in the
-//! inbox, and the same fences as the flag's make a receiver about to block see either it or
-//! the sender see the flag.
+//! one per process of the run, and a waiting receiver polls between its yields (`receive` was
+//! the largest user-space symbol of a 16-predator launch, 7.5% of its CPU). A sender counts
+//! every frame after publishing it; a receiver that read the count and then found its inbox
+//! empty skips `receive` until the count moves: every frame counted then was in the inbox
+//! before. The count is the receiver's last look before it blocks, so the flag's argument holds
+//! for it: either the receiver sees the new count, or the sender sees the flag.
 
 use std::num::NonZeroUsize;
 use std::ptr::NonNull;
