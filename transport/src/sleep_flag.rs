@@ -210,19 +210,29 @@ mod tests {
         let started = std::time::Instant::now();
         own.wait(Duration::from_secs(60))?;
         assert!(started.elapsed() < Duration::from_secs(30));
-        // A receiver blocked in its wait is woken by the sender's wake.
+        // A receiver blocked in its wait is woken by the sender's wake. The wake is sent only
+        // once the waiter sleeps in its wait (its thread's state in /proc is S), so that the
+        // futex wake, not the lowered flag, is what must end it.
         own.set_sleeping(true);
+        let (tid_to, tid) = std::sync::mpsc::channel();
         let waiter = std::thread::spawn(move || {
+            let _ = tid_to.send(rustix::thread::gettid().as_raw_pid());
             let started = std::time::Instant::now();
             let result = own.wait(Duration::from_secs(60));
             (result, started.elapsed())
         });
-        // Wake until the waiter has gone: a wake before its wait began lowers the flag, and
-        // then the wait does not block either.
-        while !waiter.is_finished() {
-            peer.wake()?;
+        let tid = tid.recv().map_err(|e| format!("the waiter's thread id: {e}"))?;
+        let stat = format!("/proc/self/task/{tid}/stat");
+        let state = || {
+            let text = std::fs::read_to_string(&stat).unwrap_or_default();
+            text.rsplit_once(") ").and_then(|(_, rest)| rest.chars().next())
+        };
+        let asleep_by = std::time::Instant::now() + Duration::from_secs(20);
+        while state() != Some('S') {
+            assert!(std::time::Instant::now() < asleep_by, "the waiter never slept: {:?}", state());
             std::thread::sleep(Duration::from_millis(1));
         }
+        assert_eq!(peer.wake(), Ok(true), "the raised flag was not seen");
         let (result, waited) = waiter.join().map_err(|_| "the waiter panicked".to_string())?;
         result?;
         assert!(waited < Duration::from_secs(30), "the wait ran to its timeout ({waited:?})");
