@@ -124,6 +124,7 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
         match &mut msg {
             Message::Control(c) => match c.control {
                 Control::Shutdown => {
+                    let switches = transport::process::context_switches().unwrap_or_default();
                     steady.close(agent.steps_done(), t.library_allocations);
                     info!(
                         phases,
@@ -137,6 +138,9 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
                         inbox_looks = t.looks,
                         yields = t.yields.yields,
                         late_yields = t.yields.late_yields,
+                        wake_ups_deferred = t.wake_ups_deferred,
+                        switches_voluntary = switches.0,
+                        switches_involuntary = switches.1,
                         steady_steps = steady.steps,
                         steady_allocations = steady.allocations,
                         steady_iceoryx2_allocations = steady.excluded,

@@ -282,6 +282,7 @@ pub fn run(cfg: &CoordinatorProcessConfig) -> Result<(), String> {
     for i in 0..n as AgentId {
         t.send(Endpoint::Agent(i), &bye).map_err(|e| e.to_string())?;
     }
+    let switches = transport::process::context_switches().unwrap_or_default();
     info!(
         sent = t.sent,
         frames_sent = t.frames_sent,
@@ -289,6 +290,8 @@ pub fn run(cfg: &CoordinatorProcessConfig) -> Result<(), String> {
         dropped = t.dropped,
         yields = t.yields.yields,
         late_yields = t.yields.late_yields,
+        switches_voluntary = switches.0,
+        switches_involuntary = switches.1,
         seconds = started.elapsed().as_secs_f64(),
         "shutdown"
     );

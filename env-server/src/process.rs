@@ -97,6 +97,8 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
             // give up, as before, after step_timeout_ms without a message.
             // (No clock is read here on the way to a message that comes in time.)
             let mut waited = std::time::Duration::ZERO;
+            // Woken once the last awaited agent has sent, not by each agent's actions.
+            t.expect_frames(env.awaited_agents());
             loop {
                 let slice = heartbeat.min(t.step_timeout().saturating_sub(waited)).max(MIN_SLICE);
                 match t.recv_valid(
@@ -117,6 +119,7 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
                 }
             }
         } else {
+            t.expect_frames(1);
             t.recv_valid(
                 t.idle_timeout(),
                 &|| format!("the agents' actions or the next phase ({:?})", env.current_step()),
@@ -127,6 +130,7 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
         if let Message::Control(c) = &msg {
             match c.control {
                 Control::Shutdown => {
+                    let switches = transport::process::context_switches().unwrap_or_default();
                     info!(
                         phases,
                         sent = t.sent,
@@ -135,6 +139,8 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
                         dropped = t.dropped,
                         yields = t.yields.yields,
                         late_yields = t.yields.late_yields,
+                        switches_voluntary = switches.0,
+                        switches_involuntary = switches.1,
                         "shutdown"
                     );
                     return Ok(());

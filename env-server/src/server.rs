@@ -377,6 +377,13 @@ impl EnvServer {
         self.phase.as_ref().map(|p| (p.id, p.step))
     }
 
+    /// How many agents' actions the current step still waits for (0 outside a phase). Each
+    /// agent sends one message a step, so the step cannot go on before that many come.
+    pub fn awaited_agents(&self) -> u32 {
+        let agents = self.agents as usize;
+        self.phase.as_ref().map_or(0, |p| p.received[..agents].iter().filter(|&&r| !r).count() as u32)
+    }
+
     /// Handles one message and returns what to send: [`Observations`] to the agents in index
     /// order, then (at the end of a phase) a [`PhaseDone`] to the coordinator. On error nothing
     /// changes. (Allocates the returned `Vec`; the data plane uses [`EnvServer::handle`].)
@@ -1418,8 +1425,11 @@ mod tests {
     fn bad_actions_are_rejected() {
         let c = cfg(10);
         let mut s = server(&c, 1);
+        assert_eq!(s.awaited_agents(), 0, "no phase, no step to wait for");
         s.on_message(&train(3, 1, [0, 1])).unwrap();
+        assert_eq!(s.awaited_agents(), 2);
         s.on_message(&actions(3, 0, 0, vec![0, 4])).unwrap();
+        assert_eq!(s.awaited_agents(), 1);
         rejected(&mut s, &actions(3, 0, 0, vec![0, 4]), |e| *e == EnvError::DuplicateActions { agent: 0, step: 0 });
         rejected(&mut s, &actions(3, 1, 1, vec![0, 0]), |e| {
             matches!(e, EnvError::WrongStep { got_step: 1, step: 0, .. })
@@ -1442,7 +1452,9 @@ mod tests {
             Message::Deltas(protocol::Deltas { header: Header::new(RUN, 3, 0), from: 1, to: 0, lanes: vec![] });
         rejected(&mut s, &deltas, |e| matches!(e, EnvError::Unexpected { kind: "deltas", .. }));
         rejected(&mut s, &train(4, 1, [0]), |e| *e == EnvError::PhaseRunning { running: 3, requested: 4 });
+        assert_eq!(s.awaited_agents(), 1, "rejected messages count for nothing");
         assert_eq!(s.on_message(&actions(3, 0, 1, vec![0, 0])).unwrap().len(), 2);
+        assert_eq!(s.awaited_agents(), 2, "the next step waits for both again");
 
         // Actions after the phase is over (a test cap of one step).
         let mut w = server(&c, 1);
@@ -1452,6 +1464,7 @@ mod tests {
         let r = w.on_message(&actions(0, 0, 1, vec![0, 0])).unwrap();
         let (obs, done) = split(r, 2);
         assert!(done.is_some());
+        assert_eq!(w.awaited_agents(), 0, "the phase is over");
         assert!(obs.iter().all(|o| o.lane_ids.is_empty() && o.lanes.is_empty()));
         rejected(&mut w, &actions(0, 1, 0, vec![]), |e| matches!(e, EnvError::NoPhase { agent: 0, step: 1, .. }));
         rejected(&mut w, &actions(0, 1, 0, vec![0, 0]), |e| matches!(e, EnvError::NoPhase { agent: 0, step: 1, .. }));

@@ -26,7 +26,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use serde::{Deserialize, Serialize};
 
-use crate::sleep_flag::SleepFlag;
+use crate::sleep_flag::{SleepFlag, Wake};
 use crate::yield_policy::YieldPolicy;
 use protocol::codec;
 use protocol::{Endpoint, Message, ProtocolError};
@@ -271,6 +271,12 @@ pub struct Transport {
     pub looks: u64,
     /// Wake-ups sent, and skipped because the receiver was still polling (for logs).
     pub wake_ups: (u64, u64),
+    /// Wake-ups not sent because the receiver sleeps until more frames have come (see
+    /// [`Transport::expect_frames`]; for logs).
+    pub wake_ups_deferred: u64,
+    /// How many frames must come before this receiver can go on (at least 1): a blocked wait
+    /// is woken only by the last of them.
+    frames_needed: u32,
     /// Heap allocations made inside iceoryx2: sample loans (one per message sent) and the
     /// liveness check's listing of the run's nodes (every 200 ms of a lasting wait).
     pub library_allocations: u64,
@@ -326,6 +332,8 @@ impl Transport {
             seen,
             looks: 0,
             wake_ups: (0, 0),
+            wake_ups_deferred: 0,
+            frames_needed: 1,
             library_allocations: 0,
             yields,
         })
@@ -422,6 +430,7 @@ impl Transport {
         let p = self.peer(to)?;
         let started = Instant::now();
         let run_id = self.run_id;
+        let mut count = 0;
         loop {
             let peer = &mut self.peers[p];
             // iceoryx2 0.10 allocates the shared state of every loaned sample
@@ -438,7 +447,7 @@ impl Transport {
                 peer.asleep = SleepFlag::open(&sleep_flag_name(run_id, to)).ok();
             }
             if let Some(flag) = &peer.asleep {
-                flag.count_sent();
+                count = flag.count_sent();
             }
             if reached > 0 {
                 break;
@@ -459,9 +468,10 @@ impl Transport {
         let peer = &mut self.peers[p];
         peer.connected = true;
         // Wake the peer only if it is blocked or about to block (see [`SleepFlag`]).
-        match peer.asleep.as_ref().map(SleepFlag::wake).transpose().map_err(err)? {
-            Some(true) => self.wake_ups.0 += 1,
-            _ => self.wake_ups.1 += 1,
+        match peer.asleep.as_ref().map(|f| f.wake(count)).transpose().map_err(err)? {
+            Some(Wake::Woken) => self.wake_ups.0 += 1,
+            Some(Wake::NotYet) => self.wake_ups_deferred += 1,
+            Some(Wake::NotAsleep) | None => self.wake_ups.1 += 1,
         }
         self.frames_sent += 1;
         Ok(())
@@ -535,6 +545,15 @@ impl Transport {
         };
         self.received += 1 + self.unread.len() as u64;
         Ok(Some(first))
+    }
+
+    /// Says that this receiver cannot go on before `frames` more frames come (at least 1; the
+    /// env-server waiting for the actions of k agents, say, which send one message each): a
+    /// blocked wait of the following receives is then woken only by the last of them, not by
+    /// each (see [`SleepFlag::sleep_until`]). It must be a lower bound: one too high holds a
+    /// blocked wait until its time slice ends. Frames that come are still received one by one.
+    pub fn expect_frames(&mut self, frames: u32) {
+        self.frames_needed = frames.max(1);
     }
 
     /// The step timeout.
@@ -647,7 +666,8 @@ impl Transport {
             // Raise the sleeping flag, look once more, then block: a sender that published
             // before seeing the flag is found by the look, one that published after lowers
             // the flag and wakes us (so it is raised again before every wait).
-            self.asleep.set_sleeping(true);
+            // `seen`: the count at the last look that found the inbox empty.
+            self.asleep.sleep_until(self.seen.wrapping_add(self.frames_needed));
             if let Some(m) = attempt(self)? {
                 return Ok(m);
             }

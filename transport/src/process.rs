@@ -90,3 +90,12 @@ pub trait HasProcessCommon {
     /// How to wait (and where to pin).
     fn wait(&self) -> &crate::WaitConfig;
 }
+
+/// This process's context switches so far, voluntary (it blocked or yielded) and involuntary
+/// (it was preempted), from `/proc/self/status`; `None` where that file does not say.
+pub fn context_switches() -> Option<(u64, u64)> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let field =
+        |name: &str| status.lines().find_map(|l| l.strip_prefix(name)).and_then(|v| v.trim().parse::<u64>().ok());
+    Some((field("voluntary_ctxt_switches:")?, field("nonvoluntary_ctxt_switches:")?))
+}

@@ -35,12 +35,14 @@ use nix::sys::mman::{mmap, munmap, shm_open, MapFlags, ProtFlags};
 use nix::sys::stat::Mode;
 use rustix::thread::futex;
 
-/// The shared words: the flag, written mostly by its receiver, and the count, written by the
-/// senders, on cache lines of their own.
+/// The shared words: the flag and the count at which to be woken, written by the receiver (the
+/// flag also lowered by a waking sender), and the count, written by the senders, on cache lines
+/// of their own.
 #[repr(C)]
 struct Words {
     sleeping: AtomicU32,
-    _apart: [u32; 15],
+    wake_at: AtomicU32,
+    _apart: [u32; 14],
     sent: AtomicU32,
 }
 
@@ -101,9 +103,10 @@ impl SleepFlag {
     }
 
     /// Sender, after publishing a frame (or trying to: a receiver that has not connected to
-    /// the sender yet does so when it looks into its inbox): counts it.
-    pub fn count_sent(&self) {
-        self.words().sent.fetch_add(1, Ordering::SeqCst);
+    /// the sender yet does so when it looks into its inbox): counts it, and returns the count
+    /// with it (for [`SleepFlag::wake`]).
+    pub fn count_sent(&self) -> u32 {
+        self.words().sent.fetch_add(1, Ordering::SeqCst).wrapping_add(1)
     }
 
     /// Receiver: the count of frames sent so far (it wraps).
@@ -112,12 +115,27 @@ impl SleepFlag {
     }
 
     /// Receiver: about to block (`true`) or awake again (`false`). Raising it is followed by
-    /// a fence, so that the inbox is looked at again after the flag is visible.
+    /// a fence, so that the inbox is looked at again after the flag is visible. A receiver
+    /// raised this way is woken by the next frame; see [`SleepFlag::sleep_until`].
     pub fn set_sleeping(&self, sleeping: bool) {
-        self.atomic().store(sleeping as u32, Ordering::SeqCst);
         if sleeping {
-            fence(Ordering::SeqCst);
+            self.sleep_until(self.sent().wrapping_add(1));
+        } else {
+            self.atomic().store(0, Ordering::SeqCst);
         }
+    }
+
+    /// Receiver, about to block: raises the flag, to be woken only by the sender whose frame
+    /// brings the count to `count` (or beyond). A receiver that found its inbox empty at count
+    /// c and cannot go on before k more frames come (the env-server waiting for k agents' actions,
+    /// one message each) sleeps until c + k: the frames before wake nobody. `count` must be a
+    /// lower bound of what the receiver needs: one too high would hold it until its wait times
+    /// out (a time slice, then it looks again).
+    pub fn sleep_until(&self, count: u32) {
+        // The target before the flag: a sender that sees this raised flag also sees its target.
+        self.words().wake_at.store(count, Ordering::SeqCst);
+        self.atomic().store(1, Ordering::SeqCst);
+        fence(Ordering::SeqCst);
     }
 
     /// Sender, after publishing: whether the receiver must be woken.
@@ -126,16 +144,24 @@ impl SleepFlag {
         self.atomic().load(Ordering::SeqCst) != 0
     }
 
-    /// Sender, after publishing: wakes the receiver if it is blocked or about to block, and
-    /// says whether it did. The flag is lowered first, so a receiver that has raised it but not
-    /// yet started its wait does not start it.
-    pub fn wake(&self) -> Result<bool, String> {
-        if !self.needs_wake_up() || self.atomic().swap(0, Ordering::SeqCst) == 0 {
-            return Ok(false);
+    /// Sender, after publishing and counting the frame that brought the count to `count`:
+    /// wakes the receiver if it is blocked or about to block and the count has reached the one
+    /// it sleeps until, and says whether it did. The flag is lowered first, so a receiver that
+    /// has raised it but not yet started its wait does not start it.
+    pub fn wake(&self, count: u32) -> Result<Wake, String> {
+        if !self.needs_wake_up() {
+            return Ok(Wake::NotAsleep);
+        }
+        // Wrapping: the count has reached `wake_at` if it is at most half the range past it.
+        if (count.wrapping_sub(self.words().wake_at.load(Ordering::SeqCst)) as i32) < 0 {
+            return Ok(Wake::NotYet);
+        }
+        if self.atomic().swap(0, Ordering::SeqCst) == 0 {
+            return Ok(Wake::NotAsleep);
         }
         // Shared, not private: the waiter is another process with its own mapping of the flag.
         futex::wake(self.atomic(), futex::Flags::empty(), u32::MAX).map_err(|e| format!("futex wake: {e}"))?;
-        Ok(true)
+        Ok(Wake::Woken)
     }
 
     /// Receiver, with the flag raised and the inbox looked at once more: blocks until a sender
@@ -159,6 +185,17 @@ impl SleepFlag {
             Err(e) => Err(format!("futex wait: {e}")),
         }
     }
+}
+
+/// What a sender's [`SleepFlag::wake`] did.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Wake {
+    /// The receiver was blocked or about to block: woken.
+    Woken,
+    /// The receiver was still polling (or another sender had woken it): nothing to do.
+    NotAsleep,
+    /// The receiver sleeps until more frames have come than this one brought.
+    NotYet,
 }
 
 impl Drop for SleepFlag {
@@ -191,6 +228,31 @@ mod tests {
         Ok(())
     }
 
+    /// A receiver that sleeps until k more frames is woken by the k-th, not before, also where
+    /// the count wraps.
+    #[test]
+    fn a_receiver_waiting_for_several_frames_is_woken_by_the_last() -> Result<(), String> {
+        let name = format!("/scqtest{}_until", std::process::id());
+        let own = SleepFlag::create(&name)?;
+        let peer = SleepFlag::open(&name)?;
+        let _ = nix::sys::mman::shm_unlink(name.as_str());
+        own.sleep_until(own.sent().wrapping_add(3));
+        assert_eq!(peer.wake(peer.count_sent()), Ok(Wake::NotYet));
+        assert_eq!(peer.wake(peer.count_sent()), Ok(Wake::NotYet));
+        assert!(peer.needs_wake_up(), "frames before the target leave the flag raised");
+        assert_eq!(peer.wake(peer.count_sent()), Ok(Wake::Woken));
+        assert!(!own.needs_wake_up());
+        // Targets past the count's wrap: reached only once the count has wrapped too.
+        own.sleep_until(1);
+        assert_eq!(peer.wake(u32::MAX), Ok(Wake::NotYet));
+        assert_eq!(peer.wake(0), Ok(Wake::NotYet));
+        assert_eq!(peer.wake(2), Ok(Wake::Woken));
+        own.sleep_until(u32::MAX);
+        assert_eq!(peer.wake(u32::MAX - 1), Ok(Wake::NotYet));
+        assert_eq!(peer.wake(0), Ok(Wake::Woken));
+        Ok(())
+    }
+
     /// A blocked receiver is woken through another mapping of its flag, the wake lowers the
     /// flag, and a receiver whose flag was lowered before its wait does not block.
     #[test]
@@ -201,11 +263,11 @@ mod tests {
         let _ = nix::sys::mman::shm_unlink(name.as_str());
         // Nobody is asleep: nothing to wake.
         own.set_sleeping(false);
-        assert_eq!(peer.wake(), Ok(false));
+        assert_eq!(peer.wake(peer.count_sent()), Ok(Wake::NotAsleep));
         // The flag was lowered before the wait: the wait returns at once, not after its timeout
         // (a minute, far beyond any scheduling delay).
         own.set_sleeping(true);
-        assert_eq!(peer.wake(), Ok(true));
+        assert_eq!(peer.wake(peer.count_sent()), Ok(Wake::Woken));
         assert!(!own.needs_wake_up());
         let started = std::time::Instant::now();
         own.wait(Duration::from_secs(60))?;
@@ -232,7 +294,7 @@ mod tests {
             assert!(std::time::Instant::now() < asleep_by, "the waiter never slept: {:?}", state());
             std::thread::sleep(Duration::from_millis(1));
         }
-        assert_eq!(peer.wake(), Ok(true), "the raised flag was not seen");
+        assert_eq!(peer.wake(peer.count_sent()), Ok(Wake::Woken), "the raised flag was not seen");
         let (result, waited) = waiter.join().map_err(|_| "the waiter panicked".to_string())?;
         result?;
         assert!(waited < Duration::from_secs(30), "the wait ran to its timeout ({waited:?})");
