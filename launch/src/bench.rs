@@ -548,6 +548,9 @@ pub struct ScaleRow {
     /// launch without training: start-up and one test phase; the trained launch has one test
     /// phase more, a few dozen messages), when measured.
     pub launched_messages_per_step: Option<f64>,
+    /// Context switches a training step under `scq launch` (all processes, less those of the
+    /// same launch without training), when measured.
+    pub launched_switches_per_step: Option<f64>,
     /// With VE: the most entries of one lane's table an agent maximised over in the training
     /// phases (what the steps' graphs needed, where `largest_table` is what the plan allows).
     pub largest_built: Option<u64>,
@@ -581,6 +584,19 @@ fn log_number(line: &str, name: &str) -> Option<u64> {
 /// Messages sent by every process of a launch, from the `sent=` of each log's last line that
 /// has one (each process logs its count when it shuts down).
 fn messages_sent(logs: &std::path::Path) -> Result<u64> {
+    logged_total(logs, " sent=", "the messages sent (sent=N)")
+}
+
+/// Context switches of every process of a launch, voluntary and involuntary, from each log's
+/// shutdown line.
+fn context_switches(logs: &std::path::Path) -> Result<u64> {
+    Ok(logged_total(logs, " switches_voluntary=", "its context switches (switches_voluntary=N)")?
+        + logged_total(logs, " switches_involuntary=", "its context switches (switches_involuntary=N)")?)
+}
+
+/// The sum over the logs in `logs` of the number after `name` in each log's last line that has
+/// one; a log without one is an error that says it has no `what`.
+fn logged_total(logs: &std::path::Path, name: &str, what: &str) -> Result<u64> {
     let mut total = 0u64;
     let entries = std::fs::read_dir(logs).map_err(|e| anyhow!("{}: {e}", logs.display()))?;
     for entry in entries {
@@ -589,8 +605,8 @@ fn messages_sent(logs: &std::path::Path) -> Result<u64> {
         let count = text
             .lines()
             .rev()
-            .find_map(|line| log_number(line, " sent="))
-            .ok_or_else(|| anyhow!("{}: no line with the messages sent (sent=N)", path.display()))?;
+            .find_map(|line| log_number(line, name))
+            .ok_or_else(|| anyhow!("{}: no line with {what}", path.display()))?;
         total += count;
     }
     Ok(total)
@@ -645,6 +661,7 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
                 bytes_per_step: 0.0,
                 launched_steps_per_second: None,
                 launched_messages_per_step: None,
+                launched_switches_per_step: None,
                 largest_built: None,
             };
             let starts = env_server::random_starts(&cfg.world, 1, 1);
@@ -736,15 +753,16 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
                         &dir,
                         &crate::multiprocess::LaunchOptions { checkpoint_every: 0, ..Default::default() },
                     )
-                    .and_then(|l| Ok((messages_sent(&dir.join("logs"))?, l)));
+                    .and_then(|l| Ok((messages_sent(&dir.join("logs"))?, context_switches(&dir.join("logs"))?, l)));
                     let _ = std::fs::remove_dir_all(&dir);
                     launched
                 };
                 let mut idle = cfg.clone();
                 idle.schedule.episodes = 0;
-                let (fixed_messages, fixed) = run(&idle, "fixed")?;
+                let (fixed_messages, fixed_switches, fixed) = run(&idle, "fixed")?;
                 let fixed = fixed.summary.wall_seconds;
-                let (messages, launched) = run(&cfg, "train")?;
+                let (messages, switches, launched) = run(&cfg, "train")?;
+                row.launched_switches_per_step = Some(switches.saturating_sub(fixed_switches) as f64 / steps as f64);
                 // What the processes sent beyond the launch without training (start-up and one
                 // test phase; the trained launch tests once more, a few dozen messages): with VE
                 // they plan each step over its own graph, so this differs from the in-process count.
@@ -762,10 +780,11 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
                 let seconds = if wall - fixed > 0.1 * wall { wall - fixed } else { wall };
                 row.launched_steps_per_second = Some(steps as f64 / seconds);
                 println!(
-                    "{n} predators, {}: launched {:.0} steps/s, {:.1} messages a step ({} processes; {fixed:.2} s of start-up and testing taken off)",
+                    "{n} predators, {}: launched {:.0} steps/s, {:.1} messages and {:.1} context switches a step ({} processes; {fixed:.2} s of start-up and testing taken off)",
                     row.maximizer,
                     steps as f64 / seconds,
                     row.launched_messages_per_step.unwrap_or(0.0),
+                    row.launched_switches_per_step.unwrap_or(0.0),
                     n as usize + 2
                 );
             }
@@ -778,8 +797,8 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
          {max_steps} steps (`scq bench --scale{flag}`){}:\n\n| predators | rules per agent (min–max) | rules in all | maximiser | largest \
          table a lane (VE: planned / built) | training steps/s | messages / step | bytes / step |{}\n|---:|---:|---:|---|---:|---:|---:|---:|{}\n",
         if scale.launched { "; launched: the same as processes, one per agent with the env-server and the coordinator, and µs per step round" } else { "" },
-        if scale.launched { " launched steps/s | train / launch | µs per step launched | messages / step launched |" } else { "" },
-        if scale.launched { "---:|---:|---:|---:|" } else { "" },
+        if scale.launched { " launched steps/s | train / launch | µs per step launched | messages / step launched | context switches / step launched |" } else { "" },
+        if scale.launched { "---:|---:|---:|---:|---:|" } else { "" },
     );
     for r in &rows {
         let measured = |v: String| if r.refused.is_some() { "–".to_string() } else { v };
@@ -801,10 +820,14 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
         ));
         if scale.launched {
             md.pop();
-            md.push_str(&match (r.launched_steps_per_second, r.launched_messages_per_step) {
-                (Some(l), Some(m)) => format!(" {l:.0} | {:.1} | {:.0} | {m:.1} |\n", r.steps_per_second / l, 1e6 / l),
-                _ => " – | – | – | – |\n".to_string(),
-            });
+            md.push_str(
+                &match (r.launched_steps_per_second, r.launched_messages_per_step, r.launched_switches_per_step) {
+                    (Some(l), Some(m), Some(c)) => {
+                        format!(" {l:.0} | {:.1} | {:.0} | {m:.1} | {c:.1} |\n", r.steps_per_second / l, 1e6 / l)
+                    }
+                    _ => " – | – | – | – | – |\n".to_string(),
+                },
+            );
         }
     }
     if let Some(budget) = curves {
@@ -1082,10 +1105,23 @@ mod tests {
         std::fs::write(dir.join("agent-0.log"), "INFO phase sent=3 x\nINFO shutdown phases=2 sent=120 received=7\n")?;
         std::fs::write(dir.join("env-server.log"), "INFO shutdown sent=45\n")?;
         let summed = messages_sent(&dir);
+        let no_switches = context_switches(&dir);
+        std::fs::write(
+            dir.join("agent-0.log"),
+            "INFO shutdown sent=120 switches_voluntary=10 switches_involuntary=5\n",
+        )?;
+        std::fs::write(
+            dir.join("env-server.log"),
+            "INFO shutdown sent=45 switches_voluntary=2 switches_involuntary=1\n",
+        )?;
+        let switches = context_switches(&dir);
         std::fs::write(dir.join("coordinator.log"), "INFO started\n")?;
         let missing = messages_sent(&dir);
         std::fs::remove_dir_all(&dir)?;
         assert_eq!(summed?, 165);
+        assert_eq!(switches?, 18);
+        let e = no_switches.expect_err("logs without switch counts must be refused").to_string();
+        assert!(e.contains("switches_voluntary=N"), "{e}");
         let e = missing.expect_err("a log without a count must be refused").to_string();
         assert!(e.contains("coordinator.log") && e.contains("sent=N"), "{e}");
         Ok(())

@@ -91,11 +91,25 @@ pub trait HasProcessCommon {
     fn wait(&self) -> &crate::WaitConfig;
 }
 
-/// This process's context switches so far, voluntary (it blocked or yielded) and involuntary
-/// (it was preempted), from `/proc/self/status`; `None` where that file does not say.
+/// The calling thread's context switches so far (a process's loop runs on its main thread),
+/// voluntary (it blocked) and involuntary (it was preempted, or a yield handed the core
+/// over), from `/proc/thread-self/status`; `None` where that file does not say.
 pub fn context_switches() -> Option<(u64, u64)> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let status = std::fs::read_to_string("/proc/thread-self/status").ok()?;
     let field =
         |name: &str| status.lines().find_map(|l| l.strip_prefix(name)).and_then(|v| v.trim().parse::<u64>().ok());
     Some((field("voluntary_ctxt_switches:")?, field("nonvoluntary_ctxt_switches:")?))
+}
+
+#[cfg(test)]
+mod tests {
+    /// The counts are read, and a sleep (the thread blocks) adds a voluntary switch.
+    #[test]
+    fn context_switches_are_read_and_a_sleep_counts_as_voluntary() {
+        let before = super::context_switches().expect("/proc/thread-self/status has the counts");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+        let after = super::context_switches().expect("/proc/thread-self/status has the counts");
+        assert!(after.0 > before.0, "voluntary switches {} then {}", before.0, after.0);
+        assert!(after.1 >= before.1);
+    }
 }
