@@ -105,11 +105,13 @@ pub fn context_switches() -> Option<(u64, u64)> {
 mod tests {
     /// The counts are read, and a sleep (the thread blocks) adds a voluntary switch.
     #[test]
-    fn context_switches_are_read_and_a_sleep_counts_as_voluntary() {
-        let before = super::context_switches().expect("/proc/thread-self/status has the counts");
+    fn context_switches_are_read_and_a_sleep_counts_as_voluntary() -> Result<(), String> {
+        let read = || super::context_switches().ok_or("/proc/thread-self/status has no switch counts");
+        let before = read()?;
         std::thread::sleep(std::time::Duration::from_millis(5));
-        let after = super::context_switches().expect("/proc/thread-self/status has the counts");
+        let after = read()?;
         assert!(after.0 > before.0, "voluntary switches {} then {}", before.0, after.0);
         assert!(after.1 >= before.1);
+        Ok(())
     }
 }
