@@ -12,6 +12,11 @@
 //! A receiver also never blocks longer than a time slice, so even a lost wake-up would cost a
 //! slice, not the run.
 //!
+//! With the flag the receiver says from which count on it wants to be woken
+//! ([`SleepFlag::sleep_until`]): one that needs k more frames before it can go on (the
+//! env-server waiting for k agents' actions) is woken by the sender of the k-th, and the
+//! senders before skip the wake.
+//!
 //! The futex replaced iceoryx2's event service (in 0.10 a Unix datagram socket): each of its
 //! blocking waits set the socket's flags and timeout (two `fcntl`, one `setsockopt`) around a
 //! `recvfrom`, and each wake-up was a datagram, allocated and copied. With 18 processes on 2
