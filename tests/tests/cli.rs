@@ -136,11 +136,15 @@ fn the_scaling_study_measures_every_row_in_one_process_and_as_processes() {
         .collect();
     assert_eq!(rows.len(), 4, "{text}");
     for r in &rows {
-        assert_eq!(r.len(), 12, "{r:?}");
+        assert_eq!(r.len(), 13, "{r:?}");
         for c in [5, 6, 7, 8, 9, 10, 11] {
             let v: f64 = r[c].parse().unwrap_or_else(|_| panic!("column {c} of {r:?}"));
             assert!(v > 0.0, "{r:?}");
         }
+        // The processes' context switches a step, from their logs (none is possible where
+        // every wait found its message while yielding).
+        let switches: f64 = r[12].parse().unwrap_or_else(|_| panic!("context switches of {r:?}"));
+        assert!(switches.is_finite() && switches >= 0.0, "{r:?}");
         // The processes' own count of what they sent: max-plus sends what it sends in one
         // process (up to the test phases, whose iterations depend on the values learned). VE
         // follows the env-server's step plans in both; between processes it also sends
