@@ -124,8 +124,9 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
         match &mut msg {
             Message::Control(c) => match c.control {
                 Control::Shutdown => {
-                    let switches = transport::process::context_switches().unwrap_or_default();
                     steady.close(agent.steps_done(), t.library_allocations);
+                    // After the steady count is closed: reading the counts allocates.
+                    let switches = transport::process::context_switches().unwrap_or_default();
                     info!(
                         phases,
                         agent_steps = agent.steps_done(),
