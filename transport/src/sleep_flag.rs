@@ -214,11 +214,19 @@ impl Drop for SleepFlag {
 mod tests {
     use super::*;
 
+    /// A fresh flag `tag` of this test process: the receiver's view and a sender's. Its name is
+    /// unlinked at once; the mappings stay valid.
+    fn views(tag: &str) -> Result<(SleepFlag, SleepFlag), String> {
+        let name = format!("/scqtest{}_{tag}", std::process::id());
+        let own = SleepFlag::create(&name)?;
+        let peer = SleepFlag::open(&name);
+        let _ = nix::sys::mman::shm_unlink(name.as_str());
+        Ok((own, peer?))
+    }
+
     #[test]
     fn a_flag_is_shared_between_its_views() -> Result<(), String> {
-        let name = format!("/scqtest{}_sleep", std::process::id());
-        let own = SleepFlag::create(&name)?;
-        let peer = SleepFlag::open(&name)?;
+        let (own, peer) = views("sleep")?;
         assert!(!peer.needs_wake_up());
         own.set_sleeping(true);
         assert!(peer.needs_wake_up());
@@ -228,7 +236,6 @@ mod tests {
         peer.count_sent();
         peer.count_sent();
         assert_eq!(own.sent(), count.wrapping_add(2));
-        let _ = nix::sys::mman::shm_unlink(name.as_str());
         assert!(SleepFlag::open("/scq-no-such-flag").is_err());
         Ok(())
     }
@@ -237,10 +244,7 @@ mod tests {
     /// the count wraps.
     #[test]
     fn a_receiver_waiting_for_several_frames_is_woken_by_the_last() -> Result<(), String> {
-        let name = format!("/scqtest{}_until", std::process::id());
-        let own = SleepFlag::create(&name)?;
-        let peer = SleepFlag::open(&name)?;
-        let _ = nix::sys::mman::shm_unlink(name.as_str());
+        let (own, peer) = views("until")?;
         own.sleep_until(own.sent().wrapping_add(3));
         assert_eq!(peer.wake(peer.count_sent()), Ok(Wake::NotYet));
         assert_eq!(peer.wake(peer.count_sent()), Ok(Wake::NotYet));
@@ -262,10 +266,7 @@ mod tests {
     /// flag, and a receiver whose flag was lowered before its wait does not block.
     #[test]
     fn a_wake_through_another_mapping_ends_a_wait() -> Result<(), String> {
-        let name = format!("/scqtest{}_wake", std::process::id());
-        let own = SleepFlag::create(&name)?;
-        let peer = SleepFlag::open(&name)?;
-        let _ = nix::sys::mman::shm_unlink(name.as_str());
+        let (own, peer) = views("wake")?;
         // Nobody is asleep: nothing to wake.
         own.set_sleeping(false);
         assert_eq!(peer.wake(peer.count_sent()), Ok(Wake::NotAsleep));
