@@ -520,6 +520,52 @@ fn two_neighbours(update: agent::learner::Update) -> (Vec<Vec<f64>>, [f64; 6], [
     (h.values(), v, r, alpha, gamma)
 }
 
+/// An owner eliminated before a member gets the member's action in the elimination's backward
+/// pass, so that member sends it no decision; a member whose action reaches the owner only
+/// through another agent still does. Eq. 10 learns what it learns with every decision: here
+/// a*_1 = 1 (agent 1's own rule D beats the pair's C), which the owner reads off the
+/// elimination's actions.
+#[test]
+fn no_decision_goes_to_an_owner_that_the_elimination_sends_the_action() {
+    let (s, s2) = (1u16, 2u16);
+    let v = [4.0, 2.0, 5.0, 6.0, 3.0]; // A, B, C, D, E
+    let sets = vec![
+        RuleSet {
+            rules: vec![
+                rule(s, &[(0, 1), (1, 1)], v[0]),
+                rule(s, &[(0, 1), (2, 1)], v[1]),
+                rule(s2, &[(0, 0), (1, 0)], v[2]),
+            ],
+        },
+        RuleSet { rules: vec![rule(s2, &[(1, 1)], v[3])] },
+        RuleSet { rules: vec![rule(s2, &[(2, 0)], v[4])] },
+    ];
+    let world = WorldConfig { predators: 3, ..WorldConfig::default() };
+    let learn = LearnConfig { epsilon: 0.0, ..LearnConfig::default() };
+    let (alpha, gamma) = (learn.alpha, learn.gamma);
+    let mut h = Harness::new(&world, sets, 2, learn);
+    let at = |idx| (0..3).map(|k| obs_with_prey_index(k, 3, idx)).collect::<Vec<_>>();
+    h.step(0, &at(s), Learn::Nothing, &[0.0; 3], &[]);
+    let [r0, r1, r2] = [1.0, -0.5, 2.0];
+    let delivered = h.try_step(1, &at(s2), Learn::Bootstrap, &[r0, r1, r2], &[1, 1, 1], |_| true).unwrap();
+    assert_eq!(h.actions.iter().map(|a| a[0]).collect::<Vec<_>>(), vec![0, 1, 0]);
+    // Agent 1 (after 0) sends 0 its actions, agent 2's among them; agent 2 sends only to 1.
+    let actions: Vec<_> = delivered.iter().filter(|d| d.2 == "assignment").map(|d| (d.0, d.1)).collect();
+    assert_eq!(actions, vec![(Endpoint::Agent(2), 1), (Endpoint::Agent(1), 0)], "{delivered:?}");
+    let decisions: Vec<_> = delivered.iter().filter(|d| d.2 == "decisions").map(|d| (d.0, d.1)).collect();
+    assert_eq!(decisions, vec![(Endpoint::Agent(2), 0)], "{delivered:?}");
+    // Both members still get the owner's contributions and send it their δ.
+    for kind in ["contributions", "deltas"] {
+        assert_eq!(delivered.iter().filter(|d| d.2 == kind).count(), 2, "{kind}: {delivered:?}");
+    }
+    // In s' at a* = (0, 1, 0) C does not hold: Q_0 = 0, Q_1 = D, Q_2 = E.
+    let [a, b, _, d, e] = v;
+    let d0 = r0 - (a / 2.0 + b / 2.0);
+    let d1 = r1 + gamma * d - a / 2.0;
+    let d2 = r2 + gamma * e - b / 2.0;
+    assert_eq!(h.values()[0], vec![a + alpha * (d0 + d1), b + alpha * (d0 + d2), v[2]]);
+}
+
 #[test]
 fn agent_based_update_shares_each_delta_over_the_agents_edges() {
     use agent::learner::Update;

@@ -182,6 +182,10 @@ pub struct Agent {
     /// test a bit per peer instead of looking a distance and a reach up.
     near: PeersNear,
     prev_near: PeersNear,
+    /// This step's actions messages of the elimination, a bit per agent: `to_owners` bit o
+    /// when I send my actions to owner o, `from_members` bit j when member j sends me its
+    /// own. Such an owner has my a* from the elimination, so no decision of mine goes to it.
+    actions_by_ve: ActionsByVe,
     pair_reach: Vec<[u32; MAX_AGENTS]>,
     /// `pair_reach[j][me]` for every j: the reach of the others' rules over me, in a row.
     reach_over_me: [u32; MAX_AGENTS],
@@ -268,6 +272,14 @@ impl PeersNear {
     const ALL: PeersNear = PeersNear { as_owner: u32::MAX, as_member: u32::MAX };
 }
 
+/// Who hears whose action from this step's elimination, a bit per agent (see
+/// [`Agent::decision_due`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+struct ActionsByVe {
+    to_owners: u32,
+    from_members: u32,
+}
+
 impl Agent {
     /// A new agent `me` of run `run_id` with `runs` value tables, all seeded from `seed`; its
     /// table `r` belongs to run `first_run + r` of the experiment (exploration stream included).
@@ -352,6 +364,7 @@ impl Agent {
             prev_distances: Box::new(crate::maxplus::PairDistances::near()),
             near: PeersNear::ALL,
             prev_near: PeersNear::ALL,
+            actions_by_ve: ActionsByVe::default(),
             reach_over_me: [0; MAX_AGENTS],
             // The learning rounds look up pairs (owner, member) with me as one of them, and
             // max-plus the pairs of the member sets that contain me and of my own rules.
@@ -782,6 +795,7 @@ impl Agent {
         self.got_on_the_way.recycle(&mut out.spares);
         self.own_delta_done = false;
         self.explored = false;
+        self.actions_by_ve = ActionsByVe::default();
         self.strategy_sent = false;
         self.on_the_way = self.training()
             && self.learn.target == Target::Sparse
@@ -841,6 +855,12 @@ impl Agent {
                         if let Some(why) = e.take_refusal() {
                             return Err(AgentError::Config(why));
                         }
+                        let plan = e.plan();
+                        let bits = |agents: &[AgentId]| agents.iter().fold(0u32, |b, &a| b | 1 << a);
+                        self.actions_by_ve = ActionsByVe {
+                            to_owners: bits(&plan.actions_to) & bits(&self.owners),
+                            from_members: bits(&plan.actions_from) & bits(&self.members),
+                        };
                     }
                     let distances = distances.filter(|_| self.maxplus.is_some());
                     if let Some(m) = self.maxplus.as_mut() {
@@ -1082,13 +1102,26 @@ impl Agent {
 
     /// Whether my decision a*_me in s' reaches owner `o` this step: only if a rule of `o` over
     /// me can hold in s'.
+    /// Not if the elimination sends `o` my actions: they hold a*_me.
     pub(super) fn decision_to_owner_due(&self, o: AgentId) -> bool {
-        self.near.as_member >> o & 1 != 0
+        self.near.as_member >> o & 1 != 0 && self.actions_by_ve.to_owners >> o & 1 == 0
     }
 
-    /// Whether I (an owner) wait for member `j`'s decision this step.
+    /// Whether I (an owner) wait for member `j`'s decision this step: with the sparse target
+    /// only if a rule of mine over `j` can hold in s' and the elimination did not bring me
+    /// j's actions (the elimination's a*_j is the one j's decision would carry).
     fn decision_due(&self, j: AgentId) -> bool {
-        self.learn.target != Target::Sparse || self.near.as_owner >> j & 1 != 0
+        self.learn.target != Target::Sparse || self.decision_by_reach(j) && !self.decision_by_ve(j)
+    }
+
+    /// Whether a rule of mine over member `j` can hold in s' (so that its a*_j matters).
+    pub(super) fn decision_by_reach(&self, j: AgentId) -> bool {
+        self.near.as_owner >> j & 1 != 0
+    }
+
+    /// Whether this step's elimination brought me member `j`'s own actions message.
+    pub(super) fn decision_by_ve(&self, j: AgentId) -> bool {
+        self.actions_by_ve.from_members >> j & 1 != 0
     }
 
     /// Whether I (an owner) send member `m` my part of Q_m(s, a) and Q_m(s', a*): only if a

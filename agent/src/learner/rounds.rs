@@ -172,6 +172,9 @@ impl Agent {
             for (k, &j) in self.decision_from.iter().enumerate() {
                 if let Some(d) = self.got_decisions.get(k) {
                     joint[j as usize] = d[l].greedy;
+                } else if sparse && self.decision_by_reach(j) && self.decision_by_ve(j) {
+                    // What j's decision would have said (see `Agent::decision_due`).
+                    joint[j as usize] = self.elim.as_ref().map_or(NO_ACTION, |e| e.assignment()[l][j as usize]);
                 }
             }
             if self.members.iter().chain(std::iter::once(&self.me)).any(|&j| joint[j as usize] == NO_ACTION) {
