@@ -377,7 +377,8 @@ fn median(v: &mut [f64]) -> f64 {
     v[v.len() / 2]
 }
 
-/// `scq bench --ipc`: the raw iceoryx2 round trip with the chosen wait strategy (the floor),
+/// `scq bench --ipc`: the raw round trip of 64 bytes through the transport (an iceoryx2 sample
+/// each way, waited for by the transport's yields and futex: the floor),
 /// the round trip of real step messages of 1, 10 and 100 lanes, and multi-process against
 /// in-process training throughput for 1, 10 and 100 lanes.
 pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
@@ -403,7 +404,7 @@ pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
     ping(&raw, 1000)?; // warm up
     let floor = ping(&raw, round_trips)?;
     println!(
-        "raw iceoryx2 round trip, 64-byte slice, yield {} µs then block: {floor:.2} µs (one hop {:.2} µs)",
+        "raw round trip, 64 bytes through the transport (iceoryx2 samples; yield {} µs, then block on the futex): {floor:.2} µs (one hop {:.2} µs)",
         WaitConfig::default().yield_micros,
         floor / 2.0
     );
