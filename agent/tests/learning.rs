@@ -16,6 +16,9 @@ use world::{AgentId, Feature, Grid, Observation, Offset, Pos, WorldConfig, MAX_A
 
 const RUN: u64 = 42;
 
+/// The messages delivered to the agents in a step, in order: (sender, receiver, kind).
+type Delivered = Vec<(Endpoint, AgentId, &'static str)>;
+
 struct Harness {
     agents: Vec<Agent>,
     compiled: Vec<Arc<CompiledRules>>,
@@ -97,7 +100,7 @@ impl Harness {
         rewards: &[f64],
         joint: &[u8],
         mut keep: impl FnMut(&Message) -> bool,
-    ) -> Result<Vec<(Endpoint, AgentId, &'static str)>, agent::learner::AgentError> {
+    ) -> Result<Delivered, agent::learner::AgentError> {
         for (k, o) in obs.iter().enumerate() {
             let mut ja = [NO_ACTION; MAX_AGENTS];
             ja[..joint.len()].copy_from_slice(joint);
@@ -495,8 +498,16 @@ fn hybrid_gets_equations_4_and_5() {
 /// so |Γ(0)| = 2 and |Γ(1)| = |Γ(2)| = 1; in s' the greedy joint action is (0, 0, 0), where C
 /// over {0, 1} and agent 2's E hold.
 fn two_neighbours(update: agent::learner::Update) -> (Vec<Vec<f64>>, [f64; 6], [f64; 3], f64, f64) {
+    let [a, b, c, d, e] = [4.0, 2.0, 5.0, 1.0, 3.0];
+    let (h, _, r, alpha, gamma) = two_neighbours_step([a, b, c, d, e], update);
+    assert_eq!(h.actions.iter().map(|a| a[0]).collect::<Vec<_>>(), vec![0, 0, 0]);
+    (h.values(), [a, b, c, d, e, 0.0], r, alpha, gamma)
+}
+
+/// The step of [`two_neighbours`] with the rules' values `v` (A, B, C, D, E): the agents after
+/// it, the messages delivered in it, the rewards, α and γ.
+fn two_neighbours_step(v: [f64; 5], update: agent::learner::Update) -> (Harness, Delivered, [f64; 3], f64, f64) {
     let (s, s2) = (1u16, 2u16);
-    let v = [4.0, 2.0, 5.0, 1.0, 3.0, 0.0]; // A, B, C, D, E, unused
     let sets = vec![
         RuleSet {
             rules: vec![
@@ -515,9 +526,8 @@ fn two_neighbours(update: agent::learner::Update) -> (Vec<Vec<f64>>, [f64; 6], [
     let at = |idx| (0..3).map(|k| obs_with_prey_index(k, 3, idx)).collect::<Vec<_>>();
     h.step(0, &at(s), Learn::Nothing, &[0.0; 3], &[]);
     let r = [1.0, -0.5, 2.0];
-    h.step(1, &at(s2), Learn::Bootstrap, &r, &[1, 1, 1]);
-    assert_eq!(h.actions.iter().map(|a| a[0]).collect::<Vec<_>>(), vec![0, 0, 0]);
-    (h.values(), v, r, alpha, gamma)
+    let delivered = h.try_step(1, &at(s2), Learn::Bootstrap, &r, &[1, 1, 1], |_| true).unwrap();
+    (h, delivered, r, alpha, gamma)
 }
 
 /// An owner eliminated before a member gets the member's action in the elimination's backward
@@ -527,27 +537,8 @@ fn two_neighbours(update: agent::learner::Update) -> (Vec<Vec<f64>>, [f64; 6], [
 /// elimination's actions.
 #[test]
 fn no_decision_goes_to_an_owner_that_the_elimination_sends_the_action() {
-    let (s, s2) = (1u16, 2u16);
     let v = [4.0, 2.0, 5.0, 6.0, 3.0]; // A, B, C, D, E
-    let sets = vec![
-        RuleSet {
-            rules: vec![
-                rule(s, &[(0, 1), (1, 1)], v[0]),
-                rule(s, &[(0, 1), (2, 1)], v[1]),
-                rule(s2, &[(0, 0), (1, 0)], v[2]),
-            ],
-        },
-        RuleSet { rules: vec![rule(s2, &[(1, 1)], v[3])] },
-        RuleSet { rules: vec![rule(s2, &[(2, 0)], v[4])] },
-    ];
-    let world = WorldConfig { predators: 3, ..WorldConfig::default() };
-    let learn = LearnConfig { epsilon: 0.0, ..LearnConfig::default() };
-    let (alpha, gamma) = (learn.alpha, learn.gamma);
-    let mut h = Harness::new(&world, sets, 2, learn);
-    let at = |idx| (0..3).map(|k| obs_with_prey_index(k, 3, idx)).collect::<Vec<_>>();
-    h.step(0, &at(s), Learn::Nothing, &[0.0; 3], &[]);
-    let [r0, r1, r2] = [1.0, -0.5, 2.0];
-    let delivered = h.try_step(1, &at(s2), Learn::Bootstrap, &[r0, r1, r2], &[1, 1, 1], |_| true).unwrap();
+    let (h, delivered, [r0, r1, r2], alpha, gamma) = two_neighbours_step(v, agent::learner::Update::Rule);
     assert_eq!(h.actions.iter().map(|a| a[0]).collect::<Vec<_>>(), vec![0, 1, 0]);
     // Agent 1 (after 0) sends 0 its actions, agent 2's among them; agent 2 sends only to 1.
     let actions: Vec<_> = delivered.iter().filter(|d| d.2 == "assignment").map(|d| (d.0, d.1)).collect();
