@@ -341,7 +341,7 @@ impl StepPlanner {
 }
 
 /// A set of agents as a bit per agent.
-fn mask(s: &[AgentId]) -> u32 {
+pub(crate) fn mask(s: &[AgentId]) -> u32 {
     s.iter().fold(0u32, |m, &a| m | 1 << a)
 }
 

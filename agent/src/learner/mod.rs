@@ -855,11 +855,10 @@ impl Agent {
                         if let Some(why) = e.take_refusal() {
                             return Err(AgentError::Config(why));
                         }
-                        let plan = e.plan();
-                        let bits = |agents: &[AgentId]| agents.iter().fold(0u32, |b, &a| b | 1 << a);
+                        let (plan, mask) = (e.plan(), crate::ve::mask);
                         self.actions_by_ve = ActionsByVe {
-                            to_owners: bits(&plan.actions_to) & bits(&self.owners),
-                            from_members: bits(&plan.actions_from) & bits(&self.members),
+                            to_owners: mask(&plan.actions_to) & mask(&self.owners),
+                            from_members: mask(&plan.actions_from) & mask(&self.members),
                         };
                     }
                     let distances = distances.filter(|_| self.maxplus.is_some());
@@ -1101,8 +1100,7 @@ impl Agent {
     }
 
     /// Whether my decision a*_me in s' reaches owner `o` this step: only if a rule of `o` over
-    /// me can hold in s'.
-    /// Not if the elimination sends `o` my actions: they hold a*_me.
+    /// me can hold in s', and the elimination does not send `o` my actions (they hold a*_me).
     pub(super) fn decision_to_owner_due(&self, o: AgentId) -> bool {
         self.near.as_member >> o & 1 != 0 && self.actions_by_ve.to_owners >> o & 1 == 0
     }
