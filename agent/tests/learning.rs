@@ -499,14 +499,19 @@ fn hybrid_gets_equations_4_and_5() {
 /// over {0, 1} and agent 2's E hold.
 fn two_neighbours(update: agent::learner::Update) -> (Vec<Vec<f64>>, [f64; 6], [f64; 3], f64, f64) {
     let [a, b, c, d, e] = [4.0, 2.0, 5.0, 1.0, 3.0];
-    let (h, _, r, alpha, gamma) = two_neighbours_step([a, b, c, d, e], update);
+    let (h, _, r, alpha, gamma) = two_neighbours_step([a, b, c, d, e], update, [1, 1, 1]);
     assert_eq!(h.actions.iter().map(|a| a[0]).collect::<Vec<_>>(), vec![0, 0, 0]);
     (h.values(), [a, b, c, d, e, 0.0], r, alpha, gamma)
 }
 
-/// The step of [`two_neighbours`] with the rules' values `v` (A, B, C, D, E): the agents after
-/// it, the messages delivered in it, the rewards, α and γ.
-fn two_neighbours_step(v: [f64; 5], update: agent::learner::Update) -> (Harness, Delivered, [f64; 3], f64, f64) {
+/// The step of [`two_neighbours`] with the rules' values `v` (A, B, C, D, E) and the joint
+/// action `executed` in s: the agents after it, the messages delivered in it, the rewards, α
+/// and γ.
+fn two_neighbours_step(
+    v: [f64; 5],
+    update: agent::learner::Update,
+    executed: [u8; 3],
+) -> (Harness, Delivered, [f64; 3], f64, f64) {
     let (s, s2) = (1u16, 2u16);
     let sets = vec![
         RuleSet {
@@ -526,7 +531,7 @@ fn two_neighbours_step(v: [f64; 5], update: agent::learner::Update) -> (Harness,
     let at = |idx| (0..3).map(|k| obs_with_prey_index(k, 3, idx)).collect::<Vec<_>>();
     h.step(0, &at(s), Learn::Nothing, &[0.0; 3], &[]);
     let r = [1.0, -0.5, 2.0];
-    let delivered = h.try_step(1, &at(s2), Learn::Bootstrap, &r, &[1, 1, 1], |_| true).unwrap();
+    let delivered = h.try_step(1, &at(s2), Learn::Bootstrap, &r, &executed, |_| true).unwrap();
     (h, delivered, r, alpha, gamma)
 }
 
@@ -538,7 +543,7 @@ fn two_neighbours_step(v: [f64; 5], update: agent::learner::Update) -> (Harness,
 #[test]
 fn no_decision_goes_to_an_owner_that_the_elimination_sends_the_action() {
     let v = [4.0, 2.0, 5.0, 6.0, 3.0]; // A, B, C, D, E
-    let (h, delivered, [r0, r1, r2], alpha, gamma) = two_neighbours_step(v, agent::learner::Update::Rule);
+    let (h, delivered, [r0, r1, r2], alpha, gamma) = two_neighbours_step(v, agent::learner::Update::Rule, [1, 1, 1]);
     assert_eq!(h.actions.iter().map(|a| a[0]).collect::<Vec<_>>(), vec![0, 1, 0]);
     // Agent 1 (after 0) sends 0 its actions, agent 2's among them; agent 2 sends only to 1.
     let actions: Vec<_> = delivered.iter().filter(|d| d.2 == "assignment").map(|d| (d.0, d.1)).collect();
@@ -555,6 +560,24 @@ fn no_decision_goes_to_an_owner_that_the_elimination_sends_the_action() {
     let d1 = r1 + gamma * d - a / 2.0;
     let d2 = r2 + gamma * e - b / 2.0;
     assert_eq!(h.values()[0], vec![a + alpha * (d0 + d1), b + alpha * (d0 + d2), v[2]]);
+}
+
+/// A member sends its δ only to an owner whose rules over it held in (s, a): the owner says
+/// so with its contributions. With (1, 1, 0) executed, agent 0's A over {0, 1} held and its B
+/// over {0, 2} did not, so agent 2 (within reach, and still sent the owner's contributions)
+/// sends no δ, and B keeps its value.
+#[test]
+fn no_delta_goes_to_an_owner_whose_rules_over_the_member_did_not_hold() {
+    let v = [4.0, 2.0, 5.0, 1.0, 3.0]; // A, B, C, D, E
+    let (h, delivered, [r0, r1, _], alpha, gamma) = two_neighbours_step(v, agent::learner::Update::Rule, [1, 1, 0]);
+    let of = |kind: &str| -> Vec<_> { delivered.iter().filter(|d| d.2 == kind).map(|d| (d.0, d.1)).collect() };
+    assert_eq!(of("contributions"), vec![(Endpoint::Agent(0), 1), (Endpoint::Agent(0), 2)], "{delivered:?}");
+    assert_eq!(of("deltas"), vec![(Endpoint::Agent(1), 0)], "{delivered:?}");
+    // In s: Q_0 = A/2, Q_1 = A/2; in s' at a* = (0, 0, 0): Q_0 = Q_1 = C/2.
+    let [a, b, c, _, _] = v;
+    let d0 = r0 + gamma * c / 2.0 - a / 2.0;
+    let d1 = r1 + gamma * c / 2.0 - a / 2.0;
+    assert_eq!(h.values()[0], vec![a + alpha * (d0 + d1), b, c]);
 }
 
 #[test]

@@ -555,6 +555,9 @@ pub struct Contributions {
     pub from: AgentId,
     /// Receiver (a member of some of the sender's rules).
     pub to: AgentId,
+    /// Whether the sender needs the receiver's δ this step: some rule of the sender's over the
+    /// receiver held in (s, a) in a lane that learns. Otherwise the receiver sends it none.
+    pub deltas_wanted: bool,
     /// Per lane.
     #[serde(with = "crate::wire::lanes")]
     pub lanes: Vec<LaneContribution>,

@@ -186,6 +186,10 @@ pub struct Agent {
     /// when I send my actions to owner o, `from_members` bit j when member j sends me its
     /// own. Such an owner has my a* from the elimination, so no decision of mine goes to it.
     actions_by_ve: ActionsByVe,
+    /// This step's δ wanted, a bit per agent: `from_members` bit m when a rule of mine over
+    /// member m held in (s, a) in a lane that learns (I told m so with my contributions),
+    /// `by_owners` bit o when owner o's contributions said it wants my δ.
+    deltas_wanted: DeltasWanted,
     pair_reach: Vec<[u32; MAX_AGENTS]>,
     /// `pair_reach[j][me]` for every j: the reach of the others' rules over me, in a row.
     reach_over_me: [u32; MAX_AGENTS],
@@ -270,6 +274,13 @@ struct PeersNear {
 impl PeersNear {
     /// Everyone within reach.
     const ALL: PeersNear = PeersNear { as_owner: u32::MAX, as_member: u32::MAX };
+}
+
+/// Whose δ is wanted this step, a bit per agent (see [`Agent::delta_to_due`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+struct DeltasWanted {
+    from_members: u32,
+    by_owners: u32,
 }
 
 /// Who hears whose action from this step's elimination, a bit per agent (see
@@ -365,6 +376,7 @@ impl Agent {
             near: PeersNear::ALL,
             prev_near: PeersNear::ALL,
             actions_by_ve: ActionsByVe::default(),
+            deltas_wanted: DeltasWanted::default(),
             reach_over_me: [0; MAX_AGENTS],
             // The learning rounds look up pairs (owner, member) with me as one of them, and
             // max-plus the pairs of the member sets that contain me and of my own rules.
@@ -592,6 +604,9 @@ impl Agent {
                 self.got_contributions
                     .store_once(&self.owners, m.from, take(&mut m.lanes), n, "contributions")
                     .map_err(malformed)?;
+                if m.deltas_wanted {
+                    self.deltas_wanted.by_owners |= 1 << m.from;
+                }
                 self.advance(out)?;
             }
             Message::Deltas(m) => {
@@ -796,6 +811,7 @@ impl Agent {
         self.own_delta_done = false;
         self.explored = false;
         self.actions_by_ve = ActionsByVe::default();
+        self.deltas_wanted = DeltasWanted::default();
         self.strategy_sent = false;
         self.on_the_way = self.training()
             && self.learn.target == Target::Sparse
@@ -1133,14 +1149,16 @@ impl Agent {
         (self.prev_near.as_member | self.near.as_member) >> o & 1 != 0
     }
 
-    /// Whether I (a member) send owner `o` my δ: only if a rule of `o` over me can hold in s.
+    /// Whether I (a member) send owner `o` my δ: only if a rule of `o` over me can hold in s,
+    /// and one did in a lane that learns (`o` said so with its contributions, which come first).
     pub(super) fn delta_to_due(&self, o: AgentId) -> bool {
-        self.prev_near.as_member >> o & 1 != 0
+        self.prev_near.as_member >> o & 1 != 0 && self.deltas_wanted.by_owners >> o & 1 != 0
     }
 
-    /// Whether I (an owner) wait for member `m`'s δ this step.
+    /// Whether I (an owner) wait for member `m`'s δ this step: only if one of my rules over
+    /// `m` held in (s, a) in a lane that learns (only those rules read it in the update).
     fn delta_from_due(&self, m: AgentId) -> bool {
-        self.prev_near.as_owner >> m & 1 != 0
+        self.prev_near.as_owner >> m & 1 != 0 && self.deltas_wanted.from_members >> m & 1 != 0
     }
 
     fn finish_step(&mut self, out: &mut Outbox) {
