@@ -732,6 +732,8 @@ impl Agent {
         let training = self.training();
         let np = self.npat();
         self.active_rules.clear();
+        // The members of my rules that hold in (s, a) in a lane that learns: whose δ I want.
+        let mut held_over = 0u32;
         let mut local = match (self.elim.as_mut(), self.maxplus.as_mut()) {
             (Some(e), _) => e.take_local(),
             (None, Some(m)) => m.take_local(),
@@ -785,6 +787,7 @@ impl Agent {
                     let share = table[r] / scope.len as f64;
                     for &i in scope.as_slice() {
                         q[i as usize] += share;
+                        held_over |= 1 << i;
                     }
                 });
             }
@@ -811,7 +814,7 @@ impl Agent {
         self.own_delta_done = false;
         self.explored = false;
         self.actions_by_ve = ActionsByVe::default();
-        self.deltas_wanted = DeltasWanted::default();
+        self.deltas_wanted = DeltasWanted { from_members: held_over & !(1 << self.me), by_owners: 0 };
         self.strategy_sent = false;
         self.on_the_way = self.training()
             && self.learn.target == Target::Sparse

@@ -218,19 +218,11 @@ impl Agent {
                 counts.push(edges);
             }
         }
-        // Whose δ the update will read: the members of my rules that held in (s, a).
-        let mut wanted = 0u32;
-        for lane in self.lanes.iter().filter(|l| l.learn != Learn::Nothing) {
-            for &(_, s) in &self.active_rules[lane.active_start as usize..lane.active_end as usize] {
-                wanted |= crate::ve::mask(rules.scopes[s as usize].as_slice());
-            }
-        }
-        self.deltas_wanted.from_members = wanted & !(1 << self.me);
         for &to in &self.members {
             if !self.contribution_to_due(to) {
                 continue;
             }
-            let deltas_wanted = wanted >> to & 1 != 0;
+            let deltas_wanted = self.deltas_wanted.from_members >> to & 1 != 0;
             let mut lanes: Vec<LaneContribution> = out.spares.take();
             lanes.extend(self.lanes.iter().enumerate().map(|(l, lane)| LaneContribution {
                 current: lane.q_current[to as usize],
