@@ -536,10 +536,9 @@ fn two_neighbours_step(
 }
 
 /// An owner eliminated before a member gets the member's action in the elimination's backward
-/// pass, so that member sends it no decision; a member whose action reaches the owner only
-/// through another agent still does. Eq. 10 learns what it learns with every decision: here
-/// a*_1 = 1 (agent 1's own rule D beats the pair's C), which the owner reads off the
-/// elimination's actions.
+/// pass, from the member or relayed by another agent, so that member sends it no decision.
+/// Eq. 10 learns what it learns with every decision: here a*_1 = 1 (agent 1's own rule D
+/// beats the pair's C), which the owner reads off the elimination's actions.
 #[test]
 fn no_decision_goes_to_an_owner_that_the_elimination_sends_the_action() {
     let v = [4.0, 2.0, 5.0, 6.0, 3.0]; // A, B, C, D, E
@@ -548,8 +547,8 @@ fn no_decision_goes_to_an_owner_that_the_elimination_sends_the_action() {
     // Agent 1 (after 0) sends 0 its actions, agent 2's among them; agent 2 sends only to 1.
     let actions: Vec<_> = delivered.iter().filter(|d| d.2 == "assignment").map(|d| (d.0, d.1)).collect();
     assert_eq!(actions, vec![(Endpoint::Agent(2), 1), (Endpoint::Agent(1), 0)], "{delivered:?}");
-    let decisions: Vec<_> = delivered.iter().filter(|d| d.2 == "decisions").map(|d| (d.0, d.1)).collect();
-    assert_eq!(decisions, vec![(Endpoint::Agent(2), 0)], "{delivered:?}");
+    // Agent 0's scope holds 1 and 2: neither sends it a decision (2's action comes relayed).
+    assert!(delivered.iter().all(|d| d.2 != "decisions"), "{delivered:?}");
     // Both members still get the owner's contributions and send it their δ.
     for kind in ["contributions", "deltas"] {
         assert_eq!(delivered.iter().filter(|d| d.2 == kind).count(), 2, "{kind}: {delivered:?}");

@@ -202,6 +202,9 @@ pub struct PlanPart {
     pub actions_to: AgentSet,
     /// Agents whose actions message I wait for.
     pub actions_from: AgentSet,
+    /// Agents whose scope holds me: each knows my action once it has decided, from me or
+    /// relayed (`actions_to` less the agents that hear it through another).
+    pub in_scope_of: AgentSet,
 }
 
 impl PlanPart {
@@ -217,6 +220,7 @@ impl PlanPart {
             ("scope", self.scope),
             ("actions_to", self.actions_to),
             ("actions_from", self.actions_from),
+            ("in_scope_of", self.in_scope_of),
         ];
         for (name, set) in sets {
             if set & !allowed != 0 {

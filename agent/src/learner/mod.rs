@@ -182,9 +182,10 @@ pub struct Agent {
     /// test a bit per peer instead of looking a distance and a reach up.
     near: PeersNear,
     prev_near: PeersNear,
-    /// This step's actions messages of the elimination, a bit per agent: `to_owners` bit o
-    /// when I send my actions to owner o, `from_members` bit j when member j sends me its
-    /// own. Such an owner has my a* from the elimination, so no decision of mine goes to it.
+    /// Who learns whose action from this step's elimination, a bit per agent: `to_owners` bit
+    /// o when owner o's scope holds me, `from_members` bit j when my scope holds member j.
+    /// Such an owner has my a* from the elimination (from me or relayed), so no decision of
+    /// mine goes to it.
     actions_by_ve: ActionsByVe,
     /// This step's δ wanted, a bit per agent: `from_members` bit m when a rule of mine over
     /// member m held in (s, a) in a lane that learns (I told m so with my contributions),
@@ -876,8 +877,8 @@ impl Agent {
                         }
                         let (plan, mask) = (e.plan(), crate::ve::mask);
                         self.actions_by_ve = ActionsByVe {
-                            to_owners: mask(&plan.actions_to) & mask(&self.owners),
-                            from_members: mask(&plan.actions_from) & mask(&self.members),
+                            to_owners: mask(&plan.in_scope_of) & mask(&self.owners),
+                            from_members: mask(&plan.scope) & mask(&self.members),
                         };
                     }
                     let distances = distances.filter(|_| self.maxplus.is_some());
@@ -1119,7 +1120,8 @@ impl Agent {
     }
 
     /// Whether my decision a*_me in s' reaches owner `o` this step: only if a rule of `o` over
-    /// me can hold in s', and the elimination does not send `o` my actions (they hold a*_me).
+    /// me can hold in s', and the elimination does not bring `o` my action (`o`'s scope holds
+    /// me: `o` decides after me and knows a*_me, from my actions message or relayed).
     pub(super) fn decision_to_owner_due(&self, o: AgentId) -> bool {
         self.near.as_member >> o & 1 != 0 && self.actions_by_ve.to_owners >> o & 1 == 0
     }
@@ -1136,7 +1138,7 @@ impl Agent {
         self.near.as_owner >> j & 1 != 0
     }
 
-    /// Whether this step's elimination brought me member `j`'s own actions message.
+    /// Whether this step's elimination brings me member `j`'s a* (my scope holds `j`).
     pub(super) fn decision_by_ve(&self, j: AgentId) -> bool {
         self.actions_by_ve.from_members >> j & 1 != 0
     }
