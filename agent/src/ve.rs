@@ -229,7 +229,7 @@ impl Topology {
                 let j = scope_agents.trailing_zeros() as usize;
                 plans[k].scope.push(j as AgentId);
                 plans[j].actions_to.push(k as AgentId);
-                plans[j].in_scope_of.push(k as AgentId);
+                plans[j].in_scope_of |= 1 << k;
                 scope_agents &= scope_agents - 1;
             }
         }
@@ -263,7 +263,6 @@ impl Topology {
             p.bundle_from.sort_unstable();
             p.actions_to.sort_unstable();
             p.actions_from.sort_unstable();
-            p.in_scope_of.sort_unstable();
             p.learning_on_the_way = on_the_way;
         }
     }
@@ -382,9 +381,10 @@ pub struct AgentPlan {
     /// Agents whose actions message I wait for (their `actions_to` has me): together they
     /// know every action of my scope.
     pub actions_from: Vec<AgentId>,
-    /// Agents whose scope contains me: each knows my action once it has decided, from my
+    /// Agents whose scope contains me, a bit per agent (a set, never walked: no buffer to
+    /// allocate when a phase plans anew): each knows my action once it has decided, from my
     /// actions message or relayed by another agent.
-    pub in_scope_of: Vec<AgentId>,
+    pub in_scope_of: u32,
     /// Whether learning can ride on the elimination messages (the same for every agent): every
     /// owner comes before the other members of its rules in the order and sends its conditional
     /// payoff to the one other member there is. Then contributions go along with the forward
@@ -408,7 +408,7 @@ impl AgentPlan {
         self.scope.clear();
         self.actions_to.clear();
         self.actions_from.clear();
-        self.in_scope_of.clear();
+        self.in_scope_of = 0;
         self.learning_on_the_way = false;
     }
 
@@ -424,7 +424,7 @@ impl AgentPlan {
             scope: set(&self.scope),
             actions_to: set(&self.actions_to),
             actions_from: set(&self.actions_from),
-            in_scope_of: set(&self.in_scope_of),
+            in_scope_of: self.in_scope_of as protocol::AgentSet,
         }
     }
 
@@ -445,7 +445,7 @@ impl AgentPlan {
         fill(&mut self.scope, part.scope);
         fill(&mut self.actions_to, part.actions_to);
         fill(&mut self.actions_from, part.actions_from);
-        fill(&mut self.in_scope_of, part.in_scope_of);
+        self.in_scope_of = part.in_scope_of as u32;
     }
 
     /// Whether the plan exchanges nothing: no rule of mine is shared and none of others has me.

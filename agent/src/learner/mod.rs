@@ -877,7 +877,7 @@ impl Agent {
                         }
                         let (plan, mask) = (e.plan(), crate::ve::mask);
                         self.actions_by_ve = ActionsByVe {
-                            to_owners: mask(&plan.in_scope_of) & mask(&self.owners),
+                            to_owners: plan.in_scope_of & mask(&self.owners),
                             from_members: mask(&plan.scope) & mask(&self.members),
                         };
                     }
