@@ -203,7 +203,7 @@ pub struct PlanPart {
     /// Agents whose actions message I wait for.
     pub actions_from: AgentSet,
     /// Agents whose scope holds me: each knows my action once it has decided, from me or
-    /// relayed (`actions_to` less the agents that hear it through another).
+    /// relayed (`actions_to` is this set less the agents that hear my action through another).
     pub in_scope_of: AgentSet,
 }
 
