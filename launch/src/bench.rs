@@ -542,6 +542,8 @@ pub struct ScaleRow {
     pub messages_per_step: f64,
     /// See `messages_per_step`.
     pub bytes_per_step: f64,
+    /// `messages_per_step` by kind of message ([`protocol::Message::kind`]), most first.
+    pub messages_by_kind: Vec<(&'static str, f64)>,
     /// Training steps/s of the same experiment under `scq launch` (one process per agent, the
     /// env-server and the coordinator), when measured.
     pub launched_steps_per_second: Option<f64>,
@@ -660,6 +662,7 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
                 steps_per_second: 0.0,
                 messages_per_step: 0.0,
                 bytes_per_step: 0.0,
+                messages_by_kind: Vec::new(),
                 launched_steps_per_second: None,
                 launched_messages_per_step: None,
                 launched_switches_per_step: None,
@@ -707,10 +710,13 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
             // Bytes, on a second run of the same seed (the same messages), encoding each.
             let mut ip = InProcess::new(&cfg, cfg.schedule.clone(), starts)?;
             let (mut bytes, mut buf) = (0u64, Vec::new());
+            let mut by_kind = std::collections::BTreeMap::<&'static str, u64>::new();
             loop {
                 let mut b = 0u64;
                 let mut failed = None;
+                let mut phase_kinds = std::collections::BTreeMap::<&'static str, u64>::new();
                 let Some(kind) = ip.run_next_phase_with(|e| {
+                    *phase_kinds.entry(e.msg.kind()).or_default() += 1;
                     buf.clear();
                     match protocol::codec::encode_into(&e.msg, &mut buf, "message") {
                         Ok(()) => b += buf.len() as u64,
@@ -726,6 +732,9 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
                 }
                 if matches!(kind, PhaseKind::Train { .. }) {
                     bytes += b;
+                    for (k, m) in phase_kinds {
+                        *by_kind.entry(k).or_default() += m;
+                    }
                 }
             }
             if !training || steps == 0 {
@@ -735,6 +744,8 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
             row.steps_per_second = steps as f64 / seconds;
             row.messages_per_step = messages as f64 / steps as f64;
             row.bytes_per_step = bytes as f64 / steps as f64;
+            row.messages_by_kind = by_kind.into_iter().map(|(k, m)| (k, m as f64 / steps as f64)).collect();
+            row.messages_by_kind.sort_by(|a, b| b.1.total_cmp(&a.1).then(a.0.cmp(b.0)));
             println!(
                 "{n} predators, {}: {steps} steps, {:.0} steps/s, {:.1} messages and {:.0} bytes a step",
                 row.maximizer, row.steps_per_second, row.messages_per_step, row.bytes_per_step
@@ -830,6 +841,14 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
                 },
             );
         }
+    }
+    // What the messages are: the step's observations and actions are one each per agent; the
+    // rest is the maximiser's and the learning rounds'.
+    md.push_str("\nMessages a training step by kind, in one process (kinds below 0.05 a step left out):\n\n");
+    for r in rows.iter().filter(|r| r.refused.is_none()) {
+        let kinds: Vec<String> =
+            r.messages_by_kind.iter().filter(|(_, m)| *m >= 0.05).map(|(k, m)| format!("{k} {m:.1}")).collect();
+        md.push_str(&format!("- {}, {}: {}\n", scale.label(r.predators), r.maximizer, kinds.join(", ")));
     }
     if let Some(budget) = curves {
         let svg = out.map(|p| p.with_extension("svg"));

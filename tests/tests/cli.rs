@@ -161,6 +161,26 @@ fn the_scaling_study_measures_every_row_in_one_process_and_as_processes() {
             _ => assert!((launched - inside).abs() <= 0.1 * inside, "{r:?}"),
         }
     }
+    // What the messages are, by kind: each agent gets one observation and sends one actions
+    // message a step (and one more of each at an episode's end, where the last step only
+    // learns); the kinds add up to the row's messages a step (those under 0.05 are left out).
+    for r in &rows {
+        let head = format!("- {}, {}: ", r[0], r[3]);
+        let line = text.lines().find(|l| l.starts_with(&head)).unwrap_or_else(|| panic!("{head}in {text}"));
+        let kinds: Vec<(&str, f64)> = line[head.len()..]
+            .split(", ")
+            .map(|k| {
+                let (name, v) = k.rsplit_once(' ').unwrap_or_else(|| panic!("{k} in {line}"));
+                (name, v.parse().unwrap_or_else(|_| panic!("{k} in {line}")))
+            })
+            .collect();
+        let of = |name: &str| kinds.iter().find(|k| k.0 == name).map_or(0.0, |k| k.1);
+        let n: f64 = r[0].parse().unwrap_or_else(|_| panic!("predators in {r:?}"));
+        let per_agent = (n - 0.05)..=(n * 1.1);
+        assert!(per_agent.contains(&of("observations")) && per_agent.contains(&of("actions")), "{line}");
+        let (sum, total): (f64, f64) = (kinds.iter().map(|k| k.1).sum(), r[6].parse().unwrap());
+        assert!(sum <= total + 0.05 * kinds.len() as f64 && sum >= total - 0.5, "{line} against {total}");
+    }
     // Partners by place: the third predator adds one agent's rules, not a pair's.
     let total = |r: &Vec<&str>| r[2].parse::<usize>().unwrap();
     let (two, three) = (total(&rows[0]), total(&rows[2]));
