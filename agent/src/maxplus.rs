@@ -274,6 +274,11 @@ pub struct MaxPlus {
     got_payoffs: Vec<bool>,
     /// Per lane, the action decided.
     decision: Vec<u8>,
+    /// Per lane, the candidate chosen (0-based; see [`MaxPlus::action_of`]).
+    best: Vec<u32>,
+    /// This step's histories, a bit per agent: those I send mine to, and those whose I get.
+    histories_to_now: u32,
+    histories_from_now: u32,
     /// Agent 0, per lane: the payoff of the chosen joint action.
     best_payoff: Vec<f64>,
     belief: Vec<f64>,
@@ -395,6 +400,9 @@ impl MaxPlus {
             payoffs: vec![Vec::new(); n],
             got_payoffs: vec![false; n],
             decision: Vec::new(),
+            best: Vec::new(),
+            histories_to_now: 0,
+            histories_from_now: 0,
             best_payoff: Vec::new(),
             belief: Vec::new(),
             ties: TieStreams::default(),
@@ -437,6 +445,32 @@ impl MaxPlus {
             self.decision[l]
         } else {
             NO_ACTION
+        }
+    }
+
+    /// The agents I send my history to this step, a bit per agent: each of them learns my
+    /// decision from it (see [`MaxPlus::action_of`]).
+    pub fn histories_to(&self) -> u32 {
+        self.histories_to_now
+    }
+
+    /// The agents whose history I get this step, a bit per agent.
+    pub fn histories_from(&self) -> u32 {
+        self.histories_from_now
+    }
+
+    /// Once decided: agent `a`'s decision in lane `l` ([`NO_ACTION`] for inactive lanes, or
+    /// for an agent whose history I did not get): its action of the chosen candidate, which
+    /// its history holds, so that it need not be told.
+    pub fn action_of(&self, l: usize, a: AgentId) -> u8 {
+        if a == self.me {
+            return self.greedy(l);
+        }
+        let k = self.history_slot.get(a as usize).copied().unwrap_or(usize::MAX);
+        let at = l * self.candidates() + self.best.get(l).copied().unwrap_or(0) as usize;
+        match self.histories.get(k).and_then(|h| h.get(at)) {
+            Some(&action) if self.active[l] && self.histories_from_now >> a & 1 != 0 => action,
+            _ => NO_ACTION,
         }
     }
 
@@ -571,10 +605,19 @@ impl MaxPlus {
                 history.clear();
             }
         }
+        self.histories_to_now = crate::ve::mask(&self.history_to_now);
+        self.histories_from_now = 0;
+        for (k, &a) in self.histories_due.iter().enumerate() {
+            if !self.got_histories[k] {
+                self.histories_from_now |= 1 << a;
+            }
+        }
         self.history.clear();
         self.history.resize(lanes * t, 0);
         self.decision.clear();
         self.decision.resize(lanes, NO_ACTION);
+        self.best.clear();
+        self.best.resize(lanes, 0);
         self.best_payoff.clear();
         self.best_payoff.resize(lanes, 0.0);
         let own = std::mem::take(&mut self.own);
@@ -840,6 +883,7 @@ impl MaxPlus {
                         }
                         self.best_payoff[l] = best_total;
                         self.decision[l] = self.history[l * iters + best];
+                        self.best[l] = best as u32;
                         best_of.push(best as u32 + 1);
                     }
                     for a in 1..self.agents as AgentId {
@@ -966,6 +1010,7 @@ impl MaxPlus {
                 }
                 for (l, &t) in iterations.iter().enumerate() {
                     self.decision[l] = self.history[l * iters + t as usize - 1];
+                    self.best[l] = t - 1;
                 }
                 self.stage = Stage::Done;
             }

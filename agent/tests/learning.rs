@@ -512,6 +512,16 @@ fn two_neighbours_step(
     update: agent::learner::Update,
     executed: [u8; 3],
 ) -> (Harness, Delivered, [f64; 3], f64, f64) {
+    two_neighbours_step_by(v, update, executed, agent::learner::Maximizer::Ve)
+}
+
+/// [`two_neighbours_step`] with the greedy joint action found by `maximizer`.
+fn two_neighbours_step_by(
+    v: [f64; 5],
+    update: agent::learner::Update,
+    executed: [u8; 3],
+    maximizer: agent::learner::Maximizer,
+) -> (Harness, Delivered, [f64; 3], f64, f64) {
     let (s, s2) = (1u16, 2u16);
     let sets = vec![
         RuleSet {
@@ -525,7 +535,7 @@ fn two_neighbours_step(
         RuleSet { rules: vec![rule(s2, &[(2, 0)], v[4])] },
     ];
     let world = WorldConfig { predators: 3, ..WorldConfig::default() };
-    let learn = LearnConfig { epsilon: 0.0, update, ..LearnConfig::default() };
+    let learn = LearnConfig { epsilon: 0.0, update, maximizer, ..LearnConfig::default() };
     let (alpha, gamma) = (learn.alpha, learn.gamma);
     let mut h = Harness::new(&world, sets, 2, learn);
     let at = |idx| (0..3).map(|k| obs_with_prey_index(k, 3, idx)).collect::<Vec<_>>();
@@ -559,6 +569,23 @@ fn no_decision_goes_to_an_owner_that_the_elimination_sends_the_action() {
     let d1 = r1 + gamma * d - a / 2.0;
     let d2 = r2 + gamma * e - b / 2.0;
     assert_eq!(h.values()[0], vec![a + alpha * (d0 + d1), b + alpha * (d0 + d2), v[2]]);
+}
+
+/// With max-plus the anytime choice's histories carry each member's action of every candidate,
+/// and agent 0 tells everyone which candidate won: an owner that gets a member's history reads
+/// a* of the member off it, and the member sends it no decision. The graph is a tree (a star
+/// around 0), where max-plus is exact: the values are those of the VE test above.
+#[test]
+fn no_decision_goes_to_an_owner_that_has_the_members_max_plus_history() {
+    use agent::learner::{Maximizer, Update};
+    let v = [4.0, 2.0, 5.0, 6.0, 3.0]; // A, B, C, D, E
+    let (h, delivered, _, _, _) = two_neighbours_step_by(v, Update::Rule, [1, 1, 1], Maximizer::MaxPlus);
+    assert_eq!(h.actions.iter().map(|a| a[0]).collect::<Vec<_>>(), vec![0, 1, 0]);
+    let of = |kind: &str| -> Vec<_> { delivered.iter().filter(|d| d.2 == kind).map(|d| (d.0, d.1)).collect() };
+    assert!(of("max-plus").contains(&(Endpoint::Agent(1), 0)), "{delivered:?}");
+    assert!(of("decisions").is_empty(), "{delivered:?}");
+    let (by_ve, _, _, _, _) = two_neighbours_step(v, Update::Rule, [1, 1, 1]);
+    assert_eq!(h.values(), by_ve.values());
 }
 
 /// A member sends its δ only to an owner whose rules over it held in (s, a): the owner says

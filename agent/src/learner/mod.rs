@@ -182,10 +182,10 @@ pub struct Agent {
     /// test a bit per peer instead of looking a distance and a reach up.
     near: PeersNear,
     prev_near: PeersNear,
-    /// Who learns whose action from this step's elimination, a bit per agent: `to_owners` bit
-    /// o when owner o's scope holds me, `from_members` bit j when my scope holds member j.
-    /// Such an owner has my a* from the elimination (from me or relayed), so no decision of
-    /// mine goes to it.
+    /// Who learns whose action from this step's maximiser, a bit per agent: `to_owners` bit o
+    /// when owner o learns a*_me from it, `from_members` bit j when I learn a*_j. With VE,
+    /// owner o's scope holds me (o has a*_me from me or relayed); with max-plus, o gets my
+    /// history for the anytime choice. Such an owner gets no decision of mine.
     actions_by_ve: ActionsByVe,
     /// This step's δ wanted, a bit per agent: `from_members` bit m when a rule of mine over
     /// member m held in (s, a) in a lane that learns (I told m so with my contributions),
@@ -885,6 +885,12 @@ impl Agent {
                     if let Some(m) = self.maxplus.as_mut() {
                         m.set_step_lanes(&self.lane_ids);
                         m.start(self.header, &self.acting, distances, out);
+                        // The anytime choice's histories carry the decisions of their senders.
+                        let mask = crate::ve::mask;
+                        self.actions_by_ve = ActionsByVe {
+                            to_owners: m.histories_to() & mask(&self.owners),
+                            from_members: m.histories_from() & mask(&self.members),
+                        };
                     }
                     self.release_held(out)?;
                     self.send_strategy(out);
@@ -1138,7 +1144,8 @@ impl Agent {
         self.near.as_owner >> j & 1 != 0
     }
 
-    /// Whether this step's elimination brings me member `j`'s a* (my scope holds `j`).
+    /// Whether this step's maximiser brings me member `j`'s a* (VE: my scope holds `j`;
+    /// max-plus: `j` sends me its history).
     pub(super) fn decision_by_ve(&self, j: AgentId) -> bool {
         self.actions_by_ve.from_members >> j & 1 != 0
     }

@@ -174,7 +174,11 @@ impl Agent {
                     joint[j as usize] = d[l].greedy;
                 } else if sparse && self.decision_by_reach(j) && self.decision_by_ve(j) {
                     // What j's decision would have said (see `Agent::decision_due`).
-                    joint[j as usize] = self.elim.as_ref().map_or(NO_ACTION, |e| e.assignment()[l][j as usize]);
+                    joint[j as usize] = match (&self.elim, &self.maxplus) {
+                        (Some(e), _) => e.assignment()[l][j as usize],
+                        (None, Some(m)) => m.action_of(l, j),
+                        (None, None) => NO_ACTION,
+                    };
                 }
             }
             if self.members.iter().chain(std::iter::once(&self.me)).any(|&j| joint[j as usize] == NO_ACTION) {
