@@ -186,7 +186,7 @@ pub struct Agent {
     /// when owner o learns a*_me from it, `from_members` bit j when I learn a*_j. With VE,
     /// owner o's scope holds me (o has a*_me from me or relayed); with max-plus, o gets my
     /// history for the anytime choice. Such an owner gets no decision of mine.
-    actions_by_ve: ActionsByVe,
+    actions_by_maximiser: ActionsByMaximiser,
     /// This step's δ wanted, a bit per agent: `from_members` bit m when a rule of mine over
     /// member m held in (s, a) in a lane that learns (I told m so with my contributions),
     /// `by_owners` bit o when owner o's contributions said it wants my δ.
@@ -284,10 +284,10 @@ struct DeltasWanted {
     by_owners: u32,
 }
 
-/// Who hears whose action from this step's elimination, a bit per agent (see
+/// Who hears whose action from this step's maximiser (VE or max-plus), a bit per agent (see
 /// [`Agent::decision_due`]).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-struct ActionsByVe {
+struct ActionsByMaximiser {
     to_owners: u32,
     from_members: u32,
 }
@@ -376,7 +376,7 @@ impl Agent {
             prev_distances: Box::new(crate::maxplus::PairDistances::near()),
             near: PeersNear::ALL,
             prev_near: PeersNear::ALL,
-            actions_by_ve: ActionsByVe::default(),
+            actions_by_maximiser: ActionsByMaximiser::default(),
             deltas_wanted: DeltasWanted::default(),
             reach_over_me: [0; MAX_AGENTS],
             // The learning rounds look up pairs (owner, member) with me as one of them, and
@@ -814,7 +814,7 @@ impl Agent {
         self.got_on_the_way.recycle(&mut out.spares);
         self.own_delta_done = false;
         self.explored = false;
-        self.actions_by_ve = ActionsByVe::default();
+        self.actions_by_maximiser = ActionsByMaximiser::default();
         self.deltas_wanted = DeltasWanted { from_members: held_over & !(1 << self.me), by_owners: 0 };
         self.strategy_sent = false;
         self.on_the_way = self.training()
@@ -876,7 +876,7 @@ impl Agent {
                             return Err(AgentError::Config(why));
                         }
                         let (plan, mask) = (e.plan(), crate::ve::mask);
-                        self.actions_by_ve = ActionsByVe {
+                        self.actions_by_maximiser = ActionsByMaximiser {
                             to_owners: plan.in_scope_of & mask(&self.owners),
                             from_members: mask(&plan.scope) & mask(&self.members),
                         };
@@ -887,7 +887,7 @@ impl Agent {
                         m.start(self.header, &self.acting, distances, out);
                         // The anytime choice's histories carry the decisions of their senders.
                         let mask = crate::ve::mask;
-                        self.actions_by_ve = ActionsByVe {
+                        self.actions_by_maximiser = ActionsByMaximiser {
                             to_owners: m.histories_to() & mask(&self.owners),
                             from_members: m.histories_from() & mask(&self.members),
                         };
@@ -1126,17 +1126,18 @@ impl Agent {
     }
 
     /// Whether my decision a*_me in s' reaches owner `o` this step: only if a rule of `o` over
-    /// me can hold in s', and the elimination does not bring `o` my action (`o`'s scope holds
-    /// me: `o` decides after me and knows a*_me, from my actions message or relayed).
+    /// me can hold in s', and the maximiser does not bring `o` my action (VE: `o`'s scope
+    /// holds me, so `o` decides after me and knows a*_me, from my actions message or relayed;
+    /// max-plus: `o` gets my history).
     pub(super) fn decision_to_owner_due(&self, o: AgentId) -> bool {
-        self.near.as_member >> o & 1 != 0 && self.actions_by_ve.to_owners >> o & 1 == 0
+        self.near.as_member >> o & 1 != 0 && self.actions_by_maximiser.to_owners >> o & 1 == 0
     }
 
     /// Whether I (an owner) wait for member `j`'s decision this step: with the sparse target
-    /// only if a rule of mine over `j` can hold in s' and the elimination did not bring me
-    /// j's actions (the elimination's a*_j is the one j's decision would carry).
+    /// only if a rule of mine over `j` can hold in s' and the maximiser did not bring me
+    /// a*_j (its a*_j is the one j's decision would carry).
     fn decision_due(&self, j: AgentId) -> bool {
-        self.learn.target != Target::Sparse || self.decision_by_reach(j) && !self.decision_by_ve(j)
+        self.learn.target != Target::Sparse || self.decision_by_reach(j) && !self.decision_by_maximiser(j)
     }
 
     /// Whether a rule of mine over member `j` can hold in s' (so that its a*_j matters).
@@ -1146,8 +1147,8 @@ impl Agent {
 
     /// Whether this step's maximiser brings me member `j`'s a* (VE: my scope holds `j`;
     /// max-plus: `j` sends me its history).
-    pub(super) fn decision_by_ve(&self, j: AgentId) -> bool {
-        self.actions_by_ve.from_members >> j & 1 != 0
+    pub(super) fn decision_by_maximiser(&self, j: AgentId) -> bool {
+        self.actions_by_maximiser.from_members >> j & 1 != 0
     }
 
     /// Whether I (an owner) send member `m` my part of Q_m(s, a) and Q_m(s', a*): only if a

@@ -172,7 +172,7 @@ impl Agent {
             for (k, &j) in self.decision_from.iter().enumerate() {
                 if let Some(d) = self.got_decisions.get(k) {
                     joint[j as usize] = d[l].greedy;
-                } else if sparse && self.decision_by_reach(j) && self.decision_by_ve(j) {
+                } else if sparse && self.decision_by_reach(j) && self.decision_by_maximiser(j) {
                     // What j's decision would have said (see `Agent::decision_due`).
                     joint[j as usize] = match (&self.elim, &self.maxplus) {
                         (Some(e), _) => e.assignment()[l][j as usize],
