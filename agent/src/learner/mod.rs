@@ -285,7 +285,8 @@ struct DeltasWanted {
 }
 
 /// Who hears whose action from this step's maximiser (VE or max-plus), a bit per agent (see
-/// [`Agent::decision_due`]).
+/// [`Agent::decision_due`]). Only the bits of my owners (`to_owners`) and members
+/// (`from_members`) are read: decisions go between those alone.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 struct ActionsByMaximiser {
     to_owners: u32,
@@ -875,10 +876,10 @@ impl Agent {
                         if let Some(why) = e.take_refusal() {
                             return Err(AgentError::Config(why));
                         }
-                        let (plan, mask) = (e.plan(), crate::ve::mask);
+                        let plan = e.plan();
                         self.actions_by_maximiser = ActionsByMaximiser {
-                            to_owners: plan.in_scope_of & mask(&self.owners),
-                            from_members: mask(&plan.scope) & mask(&self.members),
+                            to_owners: plan.in_scope_of,
+                            from_members: crate::ve::mask(&plan.scope),
                         };
                     }
                     let distances = distances.filter(|_| self.maxplus.is_some());
@@ -886,11 +887,8 @@ impl Agent {
                         m.set_step_lanes(&self.lane_ids);
                         m.start(self.header, &self.acting, distances, out);
                         // The anytime choice's histories carry the decisions of their senders.
-                        let mask = crate::ve::mask;
-                        self.actions_by_maximiser = ActionsByMaximiser {
-                            to_owners: m.histories_to() & mask(&self.owners),
-                            from_members: m.histories_from() & mask(&self.members),
-                        };
+                        self.actions_by_maximiser =
+                            ActionsByMaximiser { to_owners: m.histories_to(), from_members: m.histories_from() };
                     }
                     self.release_held(out)?;
                     self.send_strategy(out);
