@@ -172,12 +172,8 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
                 }
             },
             Message::PhaseStart(p) => {
-                info!(phase = p.header.phase, kind = ?p.kind, lanes = p.lanes.len(), "phase");
-                steady.phase_start(
-                    matches!(p.kind, protocol::PhaseKind::Train { .. }),
-                    agent.steps_done(),
-                    t.library_allocations,
-                );
+                info!(phase = p.header.phase, stages = p.stages.len(), lanes = p.lanes.len(), "phase");
+                steady.phase_start(p.trains(), agent.steps_done(), t.library_allocations);
                 phases += 1;
                 agent.on_message(&mut msg, &mut out).map_err(|e| format!("agent {}: {e}", s.me))?;
             }
@@ -187,5 +183,9 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
             }
         }
         t.send_all(&mut out).map_err(|e| e.to_string())?;
+        if !agent.in_phase() {
+            // The phase is over: what comes before the next (a checkpoint) is not a step's.
+            steady.close(agent.steps_done(), t.library_allocations);
+        }
     }
 }

@@ -62,9 +62,9 @@ impl Harness {
         let mut h = Harness { agents, compiled, router: Router::new(), actions: vec![vec![]; n], strategies: vec![] };
         let start = Message::PhaseStart(PhaseStart {
             header: Header::new(RUN, 0, 0),
-            kind: PhaseKind::Train { episodes: 1, max_steps: 0 },
+            stages: vec![PhaseKind::Train { episodes: 1, max_steps: 0 }],
             order: (0..n as AgentId).collect(),
-            lanes: vec![LaneSpec { run: 0, start: None, seed: 0 }],
+            lanes: vec![LaneSpec { run: 0, stage: 0, start: None, seed: 0 }],
         });
         for a in h.agents.iter_mut() {
             let mut out = Outbox::new();
@@ -113,6 +113,7 @@ impl Harness {
                     lane_ids: vec![0],
                     lanes: vec![lane],
                     plan: None,
+                    last: false,
                 }),
             );
         }

@@ -100,21 +100,33 @@ impl transport::process::HasProcessCommon for CoordinatorProcessConfig {
 }
 
 fn recv(t: &mut Transport, timeout: std::time::Duration, what: &dyn Fn() -> String) -> Result<Message, String> {
+    recv_with_beats(t, timeout, what, &mut |_| {})
+}
+
+/// Like [`recv`], with every heartbeat passed to `beat`.
+fn recv_with_beats(
+    t: &mut Transport,
+    timeout: std::time::Duration,
+    what: &dyn Fn() -> String,
+    beat: &mut dyn FnMut(&protocol::Heartbeat),
+) -> Result<Message, String> {
     loop {
         // Coordinator messages carry no lane arrays worth recycling.
         match t.recv_valid(timeout, what, &mut protocol::Spares::default()) {
-            Ok(Message::Heartbeat(_)) => continue,
+            Ok(Message::Heartbeat(h)) => beat(&h),
             other => return other.map_err(|e| e.to_string()),
         }
     }
 }
 
-fn write_progress(cfg: &CoordinatorProcessConfig, s: &Schedule) {
-    let points = s.results().first().map_or(0, |r| r.points.len());
+/// Writes where the schedule stands, with the running phase's first `stages_done` stages
+/// counted as done (the capture time is the last test point's).
+fn write_progress(cfg: &CoordinatorProcessConfig, s: &Schedule, stages_done: u32) {
+    let (points, trained) = s.progress_within_phase(stages_done);
     let last: Vec<f64> = s.results().iter().filter_map(|r| r.points.last().map(|p| p.capture_time)).collect();
     let mean = if last.is_empty() { 0.0 } else { last.iter().sum::<f64>() / last.len() as f64 };
     let json =
-        serde_json::json!({"points": points, "total": s.total_points(), "episode": s.trained(), "capture_time": mean});
+        serde_json::json!({"points": points, "total": s.total_points(), "episode": trained, "capture_time": mean});
     let tmp = cfg.progress.with_extension("tmp");
     if std::fs::write(&tmp, json.to_string()).and_then(|_| std::fs::rename(&tmp, &cfg.progress)).is_err() {
         error!("cannot write the progress file {}", cfg.progress.display());
@@ -188,34 +200,49 @@ pub fn run(cfg: &CoordinatorProcessConfig) -> Result<(), String> {
         wall_before = c.wall_seconds;
         info!(from = %path.display(), episode = schedule.trained(), "resumed from a checkpoint");
     }
-    write_progress(cfg, &schedule);
+    write_progress(cfg, &schedule, 0);
     let every = cfg.checkpoint.every;
+    // Every run goes through the stages of a phase at its own pace (a round costs about the
+    // same whatever lanes it carries); the results are those of one stage a phase.
+    schedule.set_stages_per_phase(u32::MAX, every);
     while let Some(phase) = schedule.next_phase() {
         let trained_before = schedule.trained();
-        let (p, kind, lanes) = (phase.header.phase, phase.kind, phase.lanes.len());
+        let points_before = schedule.results().first().map_or(0, |r| r.points.len());
+        let (p, stages, lanes) = (phase.header.phase, phase.stages.len(), phase.lanes.len());
         let msg = Message::PhaseStart(phase);
         for i in 0..n as AgentId {
             t.send(Endpoint::Agent(i), &msg).map_err(|e| e.to_string())?;
         }
         t.send(Endpoint::Env, &msg).map_err(|e| e.to_string())?;
+        // Within a phase of several stages, the env-server's heartbeats tell how far every run
+        // has got.
+        let mut shown = 0;
         loop {
             // The env-server's heartbeats keep this wait short even in long phases.
             let step = t.step_timeout();
-            let m = recv(&mut t, step, &|| {
-                format!("the env-server and the agents in phase {p} ({kind:?}, {lanes} lanes)")
+            let what = || format!("the env-server and the agents in phase {p} ({stages} stages, {lanes} lanes)");
+            let m = recv_with_beats(&mut t, step, &what, &mut |h| {
+                if h.header.phase == p && h.stages_done > shown && (h.stages_done as usize) < stages {
+                    shown = h.stages_done;
+                    write_progress(cfg, &schedule, shown);
+                }
             })?;
             if schedule.on_message(&m).map_err(|e| e.to_string())? {
                 break;
             }
         }
-        if let Some(point) = schedule.results().first().and_then(|r| r.points.last()) {
-            if point.episode == schedule.trained() && matches!(kind, protocol::PhaseKind::Test { .. }) {
-                let mean: f64 =
-                    schedule.results().iter().filter_map(|r| r.points.last()).map(|p| p.capture_time).sum::<f64>()
-                        / schedule.results().len() as f64;
-                info!(episode = point.episode, capture_time = format!("{mean:.3}"), "test point");
-                write_progress(cfg, &schedule);
+        let points = schedule.results().first().map_or(0, |r| r.points.len());
+        for k in points_before..points {
+            let at = |r: &crate::results::RunResult| r.points.get(k).map(|p| (p.episode, p.capture_time));
+            let (mut episode, mut sum) = (0, 0.0);
+            for (e, c) in schedule.results().iter().filter_map(at) {
+                (episode, sum) = (e, sum + c);
             }
+            let mean = sum / schedule.results().len() as f64;
+            info!(episode, capture_time = format!("{mean:.3}"), "test point");
+        }
+        if points > points_before {
+            write_progress(cfg, &schedule, 0);
         }
         // The same boundaries as `scq train`'s checkpoints. Every process saves its own state
         // before it takes the next phase (messages from here to each process stay in order).

@@ -85,6 +85,10 @@ impl ScheduleConfig {
     }
 }
 
+/// The most lanes a phase of several stages takes on (see [`Schedule::set_stages_per_phase`]);
+/// a phase of one stage may have more. Each lane is a world and a record per agent.
+pub const MAX_PHASE_LANES: usize = 50_000;
+
 /// The most lanes a test phase may have (runs × starting configurations × repeats): each is
 /// a world and a record per agent in every message of the phase. The paper's protocol has
 /// 10 × 100 × 5 = 5,000.
@@ -183,7 +187,11 @@ pub struct Schedule {
     trained: u64,
     point: u64,
     test_due: bool,
-    current: Option<PhaseKind>,
+    /// The running phase's stages (empty between phases).
+    current: Vec<PhaseKind>,
+    /// See [`Schedule::set_stages_per_phase`].
+    stages_per_phase: u32,
+    checkpoint_every: u64,
     env_done: Option<PhaseDone>,
     agents_done: Vec<bool>,
     state: ScheduleState,
@@ -242,7 +250,9 @@ impl Schedule {
             trained: 0,
             point: 0,
             test_due: true,
-            current: None,
+            current: Vec::new(),
+            stages_per_phase: 1,
+            checkpoint_every: 0,
             env_done: None,
             agents_done: vec![false; agents],
             state: ScheduleState::Ready,
@@ -269,7 +279,7 @@ impl Schedule {
     /// Continues from a checkpoint: its position and the results its runs had then (one per
     /// run of this schedule, in order). Only before the first phase.
     pub fn restore(&mut self, progress: ScheduleProgress, results: Vec<RunResult>) -> Result<(), String> {
-        if self.phase != 0 || self.current.is_some() {
+        if self.phase != 0 || !self.current.is_empty() {
             return Err("a schedule is restored before it starts".into());
         }
         if results.len() != self.results.len()
@@ -322,47 +332,91 @@ impl Schedule {
         &self.cfg
     }
 
+    /// Lets a phase hold up to `stages` stages (test points and training between them, see
+    /// [`PhaseStart`]) instead of one, within [`MAX_PHASE_LANES`] lanes, ending where a
+    /// checkpoint every `checkpoint_every` training episodes (0: none) is due. Every run then
+    /// goes through a phase's stages at its own pace: as processes, a step's round costs about
+    /// the same whatever lanes it carries, and one stage a phase waits at every stage for the
+    /// slowest run. The results are the same for any number of stages.
+    pub fn set_stages_per_phase(&mut self, stages: u32, checkpoint_every: u64) {
+        self.stages_per_phase = stages.max(1);
+        self.checkpoint_every = checkpoint_every;
+    }
+
+    /// Test points and training episodes per run done once the running phase's first
+    /// `stages_done` stages are (between phases: those done).
+    pub fn progress_within_phase(&self, stages_done: u32) -> (u64, u64) {
+        let (mut points, mut trained) = (self.point, self.trained);
+        for kind in self.current.iter().take(stages_done as usize) {
+            match kind {
+                PhaseKind::Test { .. } => points += 1,
+                PhaseKind::Train { episodes, .. } => trained += *episodes as u64,
+            }
+        }
+        (points, trained)
+    }
+
     /// The next phase to start, or `None` when finished (or while a phase runs).
     pub fn next_phase(&mut self) -> Option<PhaseStart> {
         if self.state != ScheduleState::Ready {
             return None;
         }
-        // A test point comes before training starts and after every training phase.
-        let test_due = self.test_due;
-        let kind;
-        let lanes: Vec<LaneSpec>;
-        if test_due {
-            kind = PhaseKind::Test { max_steps: self.cfg.test_max_steps };
-            let per_run = self.starts.len() * self.cfg.test_repeats as usize;
-            let mut l = Vec::with_capacity(per_run * self.cfg.runs as usize);
-            for run in 0..self.cfg.runs {
-                for (s, start) in self.starts.iter().enumerate() {
-                    for rep in 0..self.cfg.test_repeats {
-                        let idx = (s * self.cfg.test_repeats as usize + rep as usize) as u64;
-                        let seed = derive_seed(
-                            self.seed ^ derive_seed((self.first_run + run) as u64, self.point, 0x7E57),
-                            idx,
-                            0x7E57,
-                        );
-                        l.push(LaneSpec { run, start: Some(*start), seed });
+        // A test point comes before training starts and after every training stage.
+        let (mut test_due, mut trained, mut point) = (self.test_due, self.trained, self.point);
+        let mut stages = Vec::new();
+        let mut lanes: Vec<LaneSpec> = Vec::new();
+        let per_run = self.starts.len() * self.cfg.test_repeats as usize;
+        let test_lanes = per_run * self.cfg.runs as usize;
+        while (stages.len() as u32) < self.stages_per_phase {
+            let stage = stages.len() as u16;
+            if test_due {
+                if !stages.is_empty() && lanes.len() + test_lanes > MAX_PHASE_LANES {
+                    break;
+                }
+                stages.push(PhaseKind::Test { max_steps: self.cfg.test_max_steps });
+                lanes.reserve(test_lanes);
+                for run in 0..self.cfg.runs {
+                    for (s, start) in self.starts.iter().enumerate() {
+                        for rep in 0..self.cfg.test_repeats {
+                            let idx = (s * self.cfg.test_repeats as usize + rep as usize) as u64;
+                            let seed = derive_seed(
+                                self.seed ^ derive_seed((self.first_run + run) as u64, point, 0x7E57),
+                                idx,
+                                0x7E57,
+                            );
+                            lanes.push(LaneSpec { run, stage, start: Some(*start), seed });
+                        }
                     }
                 }
+                point += 1;
+                test_due = false;
+                if trained >= self.cfg.episodes {
+                    break;
+                }
+            } else if trained < self.cfg.episodes {
+                let episodes = (self.cfg.episodes - trained).min(self.cfg.test_interval) as u32;
+                stages.push(PhaseKind::Train { episodes, max_steps: self.cfg.train_max_steps });
+                lanes.extend((0..self.cfg.runs).map(|run| LaneSpec { run, stage, start: None, seed: 0 }));
+                trained += episodes as u64;
+                test_due = true;
+                let every = self.checkpoint_every;
+                if every > 0 && trained.is_multiple_of(every) && trained < self.cfg.episodes {
+                    break;
+                }
+            } else {
+                break;
             }
-            lanes = l;
-        } else if self.trained < self.cfg.episodes {
-            let episodes = (self.cfg.episodes - self.trained).min(self.cfg.test_interval) as u32;
-            kind = PhaseKind::Train { episodes, max_steps: self.cfg.train_max_steps };
-            lanes = (0..self.cfg.runs).map(|run| LaneSpec { run, start: None, seed: 0 }).collect();
-        } else {
+        }
+        if stages.is_empty() {
             self.state = ScheduleState::Finished;
             return None;
         }
-        self.test_due = !test_due;
-        self.current = Some(kind);
+        self.test_due = test_due;
+        self.current = stages.clone();
         self.env_done = None;
         self.agents_done.iter_mut().for_each(|d| *d = false);
         self.state = ScheduleState::Running;
-        Some(PhaseStart { header: Header::new(self.run_id, self.phase, 0), kind, order: self.order.clone(), lanes })
+        Some(PhaseStart { header: Header::new(self.run_id, self.phase, 0), stages, order: self.order.clone(), lanes })
     }
 
     /// Handles a message for the coordinator ([`Message::PhaseDone`], [`Message::AgentDone`]).
@@ -405,54 +459,56 @@ impl Schedule {
     }
 
     fn finish_phase(&mut self, done: &PhaseDone) -> Result<(), String> {
-        match self.current.take() {
-            Some(PhaseKind::Test { max_steps }) => {
-                let per_run = self.starts.len() * self.cfg.test_repeats as usize;
-                if done.lanes.len() != per_run * self.cfg.runs as usize {
-                    return Err(format!(
-                        "test phase reported {} lanes, expected {}",
-                        done.lanes.len(),
-                        per_run * self.cfg.runs as usize
-                    ));
-                }
-                for (run, chunk) in done.lanes.chunks(per_run).enumerate() {
-                    let total: u64 = chunk.iter().map(|o| o.steps.min(max_steps as u64)).sum();
-                    let capped = chunk.iter().map(|o| o.capped).sum();
-                    self.results[run].points.push(TestPoint {
-                        episode: self.trained,
-                        capture_time: total as f64 / per_run as f64,
-                        capped,
-                        episodes: per_run as u32,
-                    });
-                }
-                self.point += 1;
-                if self.trained >= self.cfg.episodes {
-                    self.state = ScheduleState::Finished;
-                    self.phase += 1;
-                    return Ok(());
-                }
-            }
-            Some(PhaseKind::Train { episodes, .. }) => {
-                if done.lanes.len() != self.cfg.runs as usize {
-                    return Err(format!(
-                        "training phase reported {} lanes, expected {}",
-                        done.lanes.len(),
-                        self.cfg.runs
-                    ));
-                }
-                for (run, o) in done.lanes.iter().enumerate() {
-                    if o.episodes != episodes {
-                        return Err(format!("run {run} trained {} episodes, expected {episodes}", o.episodes));
-                    }
-                    self.results[run].training_steps += o.steps;
-                    self.results[run].capped_training_episodes += u64::from(o.capped);
-                }
-                self.trained += episodes as u64;
-            }
-            None => return Err("no phase was running".into()),
+        let stages = std::mem::take(&mut self.current);
+        if stages.is_empty() {
+            return Err("no phase was running".into());
         }
-        self.phase += 1;
-        self.state = ScheduleState::Ready;
+        let per_run = self.starts.len() * self.cfg.test_repeats as usize;
+        let runs = self.cfg.runs as usize;
+        let expected: usize =
+            stages.iter().map(|k| if matches!(k, PhaseKind::Test { .. }) { per_run * runs } else { runs }).sum();
+        if done.lanes.len() != expected {
+            return Err(format!("the phase reported {} lanes, expected {expected}", done.lanes.len()));
+        }
+        let mut lanes = &done.lanes[..];
+        for kind in &stages {
+            match *kind {
+                PhaseKind::Test { max_steps } => {
+                    let (these, rest) = lanes.split_at(per_run * runs);
+                    lanes = rest;
+                    for (run, chunk) in these.chunks(per_run.max(1)).enumerate().take(runs) {
+                        let total: u64 = chunk.iter().map(|o| o.steps.min(max_steps as u64)).sum();
+                        let capped = chunk.iter().map(|o| o.capped).sum();
+                        self.results[run].points.push(TestPoint {
+                            episode: self.trained,
+                            capture_time: total as f64 / per_run as f64,
+                            capped,
+                            episodes: per_run as u32,
+                        });
+                    }
+                    self.point += 1;
+                }
+                PhaseKind::Train { episodes, .. } => {
+                    let (these, rest) = lanes.split_at(runs);
+                    lanes = rest;
+                    for (run, o) in these.iter().enumerate() {
+                        if o.episodes != episodes {
+                            return Err(format!("run {run} trained {} episodes, expected {episodes}", o.episodes));
+                        }
+                        self.results[run].training_steps += o.steps;
+                        self.results[run].capped_training_episodes += u64::from(o.capped);
+                    }
+                    self.trained += episodes as u64;
+                }
+            }
+            self.phase += 1;
+        }
+        let final_test = matches!(stages.last(), Some(PhaseKind::Test { .. }));
+        self.state = if final_test && self.trained >= self.cfg.episodes {
+            ScheduleState::Finished
+        } else {
+            ScheduleState::Ready
+        };
         Ok(())
     }
 

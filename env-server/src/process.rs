@@ -80,7 +80,7 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
     t.send(Endpoint::Coordinator, &Message::Hello(hello)).map_err(|e| e.to_string())?;
     let mut phases = 0u64;
     // The kind of the phase running (for its "phase done" line).
-    let mut training = false;
+    let (mut training, mut stages) = (false, 1);
     let mut out = protocol::Outbox::new();
     let heartbeat = std::time::Duration::from_millis(cfg.wait.heartbeat_ms.max(1));
     let mut last_beat = std::time::Instant::now();
@@ -165,7 +165,8 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
             continue;
         }
         if let Message::PhaseStart(p) = &msg {
-            training = matches!(p.kind, protocol::PhaseKind::Train { .. });
+            training = p.trains();
+            stages = p.stages.len();
         }
         env.handle(&msg, &mut out).map_err(|e| format!("env-server: {e}"))?;
         msg.recycle(&mut out.spares);
@@ -178,7 +179,16 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
                 // against `steps`, the lanes' steps summed.
                 let rounds = d.header.step;
                 let kind = if training { "train" } else { "test" };
-                info!(phase = d.header.phase, kind, lanes = d.lanes.len(), episodes, steps, rounds, "phase done");
+                info!(
+                    phase = d.header.phase,
+                    kind,
+                    stages,
+                    lanes = d.lanes.len(),
+                    episodes,
+                    steps,
+                    rounds,
+                    "phase done"
+                );
             }
         }
         t.send_all(&mut out).map_err(|e| e.to_string())?;
@@ -191,7 +201,8 @@ const MIN_SLICE: std::time::Duration = std::time::Duration::from_millis(1);
 /// Tells the coordinator that the env-server is alive, at its current phase and step.
 fn send_heartbeat(t: &mut Transport, run_id: u64, env: &EnvServer) -> Result<(), String> {
     let (phase, step) = env.current_step().unwrap_or_default();
-    let beat = Heartbeat { header: Header::new(run_id, phase, step), from: Endpoint::Env };
+    let stages_done = env.stages_done();
+    let beat = Heartbeat { header: Header::new(run_id, phase, step), from: Endpoint::Env, stages_done };
     t.send(Endpoint::Coordinator, &Message::Heartbeat(beat)).map_err(|e| e.to_string())
 }
 

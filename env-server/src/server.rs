@@ -168,6 +168,9 @@ pub enum EnvError {
     /// A test phase with a step cap of 0.
     #[error("a test phase needs max_steps ≥ 1")]
     ZeroStepCap,
+    /// A phase without stages, or a lane in a stage the phase does not have.
+    #[error("{0}")]
+    Stages(String),
     /// Step planning cannot start: a topology of another size, or a phase's elimination order
     /// that is not a permutation of the agents.
     #[error("step plans: {0}")]
@@ -193,10 +196,14 @@ fn kind_name(msg: &Message) -> &'static str {
 struct Lane {
     /// The run (for returning a training world).
     run: u16,
-    /// The lane's world.
+    /// What the lane's stage does.
+    kind: PhaseKind,
+    /// The lane's world (a training lane's is its run's from the start of its stage on).
     world: PredatorPrey,
     /// Whether the agents act in the lane this step.
     acting: bool,
+    /// The lane's index in the recorder (test lanes, when recording; `usize::MAX`: none).
+    record: usize,
     /// Steps of the current episode.
     episode_steps: u32,
     /// The current training episode hit its step cap: the agents have its last state (to
@@ -206,17 +213,39 @@ struct Lane {
     outcome: LaneOutcome,
 }
 
+/// The lanes of one run's stage in a phase: `Phase::group_lanes[start..end]`, of which `left`
+/// have not ended.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct StageGroup {
+    run: u16,
+    stage: u16,
+    start: u32,
+    end: u32,
+    left: u32,
+}
+
 /// The running phase.
 #[derive(Clone, Debug, PartialEq)]
 struct Phase {
     /// Phase counter.
     id: u32,
-    /// What the phase does.
-    kind: PhaseKind,
     /// Current step.
     step: u32,
     /// The lanes.
     lanes: Vec<Lane>,
+    /// Each run's stages that have lanes, in stage order per run (runs ascending).
+    groups: Vec<StageGroup>,
+    /// The lanes of the groups, group after group.
+    group_lanes: Vec<u32>,
+    /// Per lane, its group.
+    lane_group: Vec<u32>,
+    /// Groups whose lanes have not started.
+    groups_waiting: usize,
+    /// The number of stages.
+    stages: u32,
+    /// Lanes that ended and lanes that started in the step being built (buffers kept).
+    ended: Vec<u32>,
+    started: Vec<u32>,
     /// Per lane, the actions received for the current step ([`PENDING`] until resolved).
     joint: Vec<[u8; MAX_AGENTS]>,
     /// Per lane, the greedy actions received, the agents they depend on and the strategies
@@ -237,8 +266,101 @@ struct Phase {
     present: Vec<u32>,
     /// Whether each step's observations carry the agents' parts of its elimination plan.
     plans_steps: bool,
-    /// Index of lane 0's [`EpisodeRecord`] when recording a test phase.
-    first_record: usize,
+}
+
+/// Where a training lane takes its run's world from when its stage starts, and returns it to
+/// when its stage ends.
+struct RunWorlds<'a> {
+    worlds: &'a mut BTreeMap<u16, PredatorPrey>,
+    cfg: &'a WorldConfig,
+    seed: u64,
+    first_run: u16,
+}
+
+impl RunWorlds<'_> {
+    /// Run `run`'s training world (built from the run's seed before its first training).
+    fn take(&mut self, run: u16) -> PredatorPrey {
+        self.worlds
+            .remove(&run)
+            .unwrap_or_else(|| PredatorPrey::new(self.cfg, run_world_seed(self.seed, self.first_run + run)))
+    }
+}
+
+impl Phase {
+    /// Starts group `g`'s lanes (pushing those that act to `started`); a group whose lanes
+    /// all end at once (training of no episodes) starts its run's next group in turn.
+    fn start_group(&mut self, mut g: usize, worlds: &mut RunWorlds) {
+        loop {
+            self.groups_waiting -= 1;
+            let StageGroup { run, start, end, .. } = self.groups[g];
+            for k in start..end {
+                let l = self.group_lanes[k as usize];
+                let lane = &mut self.lanes[l as usize];
+                match lane.kind {
+                    PhaseKind::Train { episodes, .. } => {
+                        lane.world = worlds.take(run);
+                        lane.acting = episodes > 0;
+                        if lane.acting {
+                            lane.world.reset_random();
+                        } else {
+                            worlds.worlds.insert(run, lane.world.clone());
+                            self.groups[g].left -= 1;
+                        }
+                    }
+                    PhaseKind::Test { .. } => lane.acting = true,
+                }
+                if lane.acting {
+                    self.started.push(l);
+                }
+            }
+            if self.groups[g].left > 0 {
+                return;
+            }
+            match self.groups.get(g + 1) {
+                Some(next) if next.run == run => g += 1,
+                _ => return,
+            }
+        }
+    }
+
+    /// Counts the lanes in `ended` out of their stages: returns a training lane's world to its
+    /// run, and starts a run's next stage once the last lane of its stage has ended.
+    fn end_lanes(&mut self, worlds: &mut RunWorlds) {
+        let ended = std::mem::take(&mut self.ended);
+        for &l in &ended {
+            let lane = &self.lanes[l as usize];
+            if matches!(lane.kind, PhaseKind::Train { .. }) {
+                worlds.worlds.insert(lane.run, lane.world.clone());
+            }
+            let g = self.lane_group[l as usize] as usize;
+            self.groups[g].left -= 1;
+            if self.groups[g].left == 0 && self.groups.get(g + 1).is_some_and(|n| n.run == self.groups[g].run) {
+                self.start_group(g + 1, worlds);
+            }
+        }
+        self.ended = ended;
+        self.ended.clear();
+    }
+
+    /// Whether some lane still acts or waits for its stage (every acting lane is present).
+    fn busy(&self) -> bool {
+        self.groups_waiting > 0 || self.present.iter().any(|&l| self.lanes[l as usize].acting)
+    }
+}
+
+/// Adds the lanes that started this step (`started`, whose observations are at the ends of
+/// `per_agent`) to `present`, keeping both in ascending lane order. Only in steps where a
+/// run moved on to its next stage.
+fn merge_started(present: &mut Vec<u32>, per_agent: &mut [Vec<LaneObservation>]) {
+    if present.windows(2).all(|w| w[0] < w[1]) {
+        return;
+    }
+    let mut order: Vec<usize> = (0..present.len()).collect();
+    order.sort_unstable_by_key(|&k| present[k]);
+    *present = order.iter().map(|&k| present[k]).collect();
+    for obs in per_agent {
+        *obs = order.iter().map(|&k| obs[k]).collect();
+    }
 }
 
 /// The env-server: the worlds of every lane, driven by [`Message`]s.
@@ -377,6 +499,27 @@ impl EnvServer {
         self.phase.as_ref().map(|p| (p.id, p.step))
     }
 
+    /// How many of the running phase's first stages every run has finished (0 outside a
+    /// phase; a stage in which a run has no lanes counts as finished once the run is past it).
+    pub fn stages_done(&self) -> u32 {
+        let Some(p) = self.phase.as_ref() else { return 0 };
+        let mut done = u32::MAX;
+        let mut g = 0;
+        while g < p.groups.len() {
+            let run = p.groups[g].run;
+            // The run's first stage with lanes not ended (or past its last).
+            let mut at = u32::MAX;
+            while g < p.groups.len() && p.groups[g].run == run {
+                if p.groups[g].left > 0 && at == u32::MAX {
+                    at = p.groups[g].stage as u32;
+                }
+                g += 1;
+            }
+            done = done.min(at);
+        }
+        done.min(p.stages)
+    }
+
     /// How many agents' actions the current step still waits for (0 outside a phase). Each
     /// agent sends one message a step, so the step cannot go on before that many come.
     pub fn awaited_agents(&self) -> u32 {
@@ -411,92 +554,79 @@ impl EnvServer {
         if let Some(running) = &self.phase {
             return Err(EnvError::PhaseRunning { running: running.id, requested: id });
         }
+        p.check_stages().map_err(EnvError::Stages)?;
         // Validate everything before touching the persistent worlds.
         let plans_steps = match &self.planner {
             Some(planner) => planner.plans_phase(&p.order).map_err(EnvError::Plan)?,
             None => false,
         };
-        let mut test_worlds = Vec::new();
-        match p.kind {
-            PhaseKind::Train { .. } => {
-                let mut first_lane = BTreeMap::new();
-                for (l, spec) in p.lanes.iter().enumerate() {
-                    if let Some(&first) = first_lane.get(&spec.run) {
+        let mut first_lane = BTreeMap::new();
+        let mut lanes = Vec::with_capacity(p.lanes.len());
+        let recording = self.recorder.as_ref().map_or(0, Vec::len);
+        let mut records = Vec::new();
+        for (l, spec) in p.lanes.iter().enumerate() {
+            let kind = p.stages[spec.stage as usize];
+            let world = match kind {
+                PhaseKind::Train { .. } => {
+                    if let Some(&first) = first_lane.get(&(spec.run, spec.stage)) {
                         return Err(EnvError::DuplicateRun { run: spec.run, first, second: l });
                     }
-                    first_lane.insert(spec.run, l);
+                    first_lane.insert((spec.run, spec.stage), l);
+                    // A stand-in until the stage starts and the lane takes its run's world.
+                    PredatorPrey::new(&self.cfg, 0)
                 }
-            }
-            PhaseKind::Test { max_steps } => {
-                if max_steps == 0 {
-                    return Err(EnvError::ZeroStepCap);
-                }
-                test_worlds.reserve(p.lanes.len());
-                for (l, spec) in p.lanes.iter().enumerate() {
+                PhaseKind::Test { max_steps } => {
+                    if max_steps == 0 {
+                        return Err(EnvError::ZeroStepCap);
+                    }
                     let start = spec.start.ok_or(EnvError::MissingStart { lane: l })?;
                     let mut world = PredatorPrey::new(&self.cfg, spec.seed);
                     world.reset_to(&start).map_err(|source| EnvError::BadStart { lane: l, source })?;
-                    test_worlds.push(world);
+                    world
                 }
+            };
+            let mut record = usize::MAX;
+            if self.recorder.is_some() && matches!(kind, PhaseKind::Test { .. }) {
+                record = recording + records.len();
+                records.push(EpisodeRecord { start: world.state(), steps: Vec::new() });
             }
+            lanes.push(Lane {
+                run: spec.run,
+                kind,
+                world,
+                acting: false,
+                record,
+                episode_steps: 0,
+                truncated: false,
+                outcome: LaneOutcome::default(),
+            });
         }
+        if let Some(r) = self.recorder.as_mut() {
+            r.extend(records);
+        }
+        // Each run's stages, in order: a run starts its first at once, each next one when
+        // the last lane of the one before has ended.
+        let mut by_group: Vec<u32> = (0..p.lanes.len() as u32).collect();
+        by_group.sort_by_key(|&l| (p.lanes[l as usize].run, p.lanes[l as usize].stage));
+        let mut groups: Vec<StageGroup> = Vec::new();
+        let mut lane_group = vec![0u32; p.lanes.len()];
+        for (k, &l) in by_group.iter().enumerate() {
+            let spec = &p.lanes[l as usize];
+            let same = k > 0 && {
+                let prev = &p.lanes[by_group[k - 1] as usize];
+                (prev.run, prev.stage) == (spec.run, spec.stage)
+            };
+            if !same {
+                groups.push(StageGroup { run: spec.run, stage: spec.stage, start: k as u32, end: k as u32, left: 0 });
+            }
+            if let Some(g) = groups.last_mut() {
+                g.end += 1;
+                g.left += 1;
+            }
+            lane_group[l as usize] = groups.len() as u32 - 1;
+        }
+        tracing::debug!(phase = id, stages = ?p.stages, lanes = lanes.len(), "phase start");
 
-        let lanes: Vec<Lane> = match p.kind {
-            PhaseKind::Train { episodes, .. } => p
-                .lanes
-                .iter()
-                .map(|spec| {
-                    let mut world = self.run_worlds.remove(&spec.run).unwrap_or_else(|| {
-                        PredatorPrey::new(&self.cfg, run_world_seed(self.seed, self.first_run + spec.run))
-                    });
-                    let acting = episodes > 0;
-                    if acting {
-                        world.reset_random();
-                    }
-                    Lane {
-                        run: spec.run,
-                        world,
-                        acting,
-                        episode_steps: 0,
-                        truncated: false,
-                        outcome: LaneOutcome::default(),
-                    }
-                })
-                .collect(),
-            PhaseKind::Test { .. } => p
-                .lanes
-                .iter()
-                .zip(test_worlds)
-                .map(|(spec, world)| Lane {
-                    run: spec.run,
-                    world,
-                    acting: true,
-                    episode_steps: 0,
-                    truncated: false,
-                    outcome: LaneOutcome::default(),
-                })
-                .collect(),
-        };
-        tracing::debug!(phase = id, kind = ?p.kind, lanes = lanes.len(), "phase start");
-        let recording = self.recorder.as_ref().map_or(0, Vec::len);
-        if let (Some(records), PhaseKind::Test { .. }) = (self.recorder.as_mut(), p.kind) {
-            records.extend(lanes.iter().map(|l| EpisodeRecord { start: l.world.state(), steps: Vec::new() }));
-        }
-
-        let mut per_agent: [Vec<LaneObservation>; MAX_AGENTS] = Default::default();
-        for obs in per_agent[..self.agents as usize].iter_mut() {
-            *obs = out.spares.take();
-        }
-        let mut present: Vec<u32> = out.spares.take();
-        for (l, lane) in lanes.iter().enumerate() {
-            if !lane.acting {
-                continue;
-            }
-            present.push(l as u32);
-            for (i, obs) in per_agent[..self.agents as usize].iter_mut().enumerate() {
-                obs.push(LaneObservation { act: true, obs: lane.world.observe(i), ..LaneObservation::idle() });
-            }
-        }
         let nlanes = lanes.len();
         let (mut order, mut rank) = ([NO_AGENT; MAX_AGENTS], [u8::MAX; MAX_AGENTS]);
         for (i, &k) in p.order.iter().enumerate().take(MAX_AGENTS) {
@@ -505,12 +635,17 @@ impl EnvServer {
                 rank[k as usize] = i as u8;
             }
         }
-        self.phase = Some(Phase {
+        let mut phase = Phase {
             id,
-            first_record: recording,
-            kind: p.kind,
             step: 0,
             lanes,
+            groups_waiting: groups.len(),
+            groups,
+            stages: p.stages.len() as u32,
+            group_lanes: by_group,
+            lane_group,
+            ended: Vec::new(),
+            started: Vec::new(),
             joint: vec![[NO_ACTION; MAX_AGENTS]; nlanes],
             greedy: vec![[NO_ACTION; MAX_AGENTS]; nlanes],
             depends: vec![[NO_AGENT; MAX_AGENTS]; nlanes],
@@ -520,9 +655,32 @@ impl EnvServer {
             order,
             rank,
             received: [false; MAX_AGENTS],
-            present,
+            present: Vec::new(),
             plans_steps,
-        });
+        };
+        let mut worlds =
+            RunWorlds { worlds: &mut self.run_worlds, cfg: &self.cfg, seed: self.seed, first_run: self.first_run };
+        for g in 0..phase.groups.len() {
+            if g == 0 || phase.groups[g - 1].run != phase.groups[g].run {
+                phase.start_group(g, &mut worlds);
+            }
+        }
+        let mut per_agent: [Vec<LaneObservation>; MAX_AGENTS] = Default::default();
+        for obs in per_agent[..self.agents as usize].iter_mut() {
+            *obs = out.spares.take();
+        }
+        let mut present: Vec<u32> = out.spares.take();
+        phase.started.sort_unstable();
+        for &l in &phase.started {
+            let lane = &phase.lanes[l as usize];
+            present.push(l);
+            for (i, obs) in per_agent[..self.agents as usize].iter_mut().enumerate() {
+                obs.push(LaneObservation { act: true, obs: lane.world.observe(i), ..LaneObservation::idle() });
+            }
+        }
+        phase.started.clear();
+        phase.present = present;
+        self.phase = Some(phase);
         self.send(&mut per_agent, out);
         // A phase without acting lanes (no lanes, or zero episodes) ends at once.
         self.finish_if_idle(out);
@@ -669,8 +827,23 @@ impl EnvServer {
         Ok(())
     }
 
-    /// Executes the stored joint actions in every acting lane and builds the replies.
+    /// Executes the stored joint actions in every acting lane and sends the next step. A step
+    /// in which no lane acts but the phase goes on (it learns the last transition of a run's
+    /// stage, and that run's next stage starts after it) gets no actions: the step after it
+    /// follows at once.
     fn advance(&mut self, out: &mut Outbox) {
+        loop {
+            self.step_lanes(out);
+            self.finish_if_idle(out);
+            let Some(p) = self.phase.as_ref() else { return };
+            if p.present.iter().any(|&l| p.lanes[l as usize].acting) {
+                return;
+            }
+        }
+    }
+
+    /// One step of every acting lane, and the next step's observations sent.
+    fn step_lanes(&mut self, out: &mut Outbox) {
         let agents = self.agents as usize;
         let Some(phase) = self.phase.as_mut() else {
             return;
@@ -684,6 +857,7 @@ impl EnvServer {
             let (lane, joint) = (&mut phase.lanes[l as usize], &mut phase.joint[l as usize]);
             if !lane.acting {
                 // It only had a transition to learn; it has left the step.
+                phase.ended.push(l);
                 continue;
             }
             if lane.truncated {
@@ -692,9 +866,10 @@ impl EnvServer {
                 // transition to learn.
                 lane.truncated = false;
                 *joint = [NO_ACTION; MAX_AGENTS];
-                let PhaseKind::Train { episodes, .. } = phase.kind else { continue };
+                let PhaseKind::Train { episodes, .. } = lane.kind else { continue };
                 lane.acting = lane.outcome.episodes < episodes;
                 if !lane.acting {
+                    phase.ended.push(l);
                     continue;
                 }
                 lane.world.reset_random();
@@ -717,8 +892,8 @@ impl EnvServer {
                 *a = Action::ALL[v as usize];
             }
             let stepped = lane.world.step(&actions[..agents]);
-            if let (Some(records), PhaseKind::Test { .. }) = (self.recorder.as_mut(), phase.kind) {
-                if let Some(r) = records.get_mut(phase.first_record + l as usize) {
+            if let Some(records) = self.recorder.as_mut() {
+                if let Some(r) = records.get_mut(lane.record) {
                     r.steps.push(RecordedStep {
                         actions: joint[..agents].to_vec(),
                         rewards: stepped.rewards[..agents].to_vec(),
@@ -732,7 +907,7 @@ impl EnvServer {
             lane.outcome.steps += 1;
             lane.episode_steps += 1;
 
-            let learn = match phase.kind {
+            let learn = match lane.kind {
                 PhaseKind::Train { episodes, max_steps } => {
                     if stepped.done {
                         lane.outcome.episodes += 1;
@@ -768,6 +943,7 @@ impl EnvServer {
             let executed = *joint;
             *joint = [NO_ACTION; MAX_AGENTS];
             if !lane.acting && learn == Learn::Nothing {
+                phase.ended.push(l);
                 continue;
             }
             present.push(l);
@@ -781,12 +957,28 @@ impl EnvServer {
                 });
             }
         }
+        if !phase.ended.is_empty() {
+            // Runs whose stage is over move on to their next stage, if any, in this step.
+            let mut worlds =
+                RunWorlds { worlds: &mut self.run_worlds, cfg: &self.cfg, seed: self.seed, first_run: self.first_run };
+            phase.end_lanes(&mut worlds);
+            if !phase.started.is_empty() {
+                for &l in &phase.started {
+                    let lane = &phase.lanes[l as usize];
+                    present.push(l);
+                    for (i, obs) in per_agent[..agents].iter_mut().enumerate() {
+                        obs.push(LaneObservation { act: true, obs: lane.world.observe(i), ..LaneObservation::idle() });
+                    }
+                }
+                phase.started.clear();
+                merge_started(&mut present, &mut per_agent[..agents]);
+            }
+        }
         phase.step += 1;
         phase.received = [false; MAX_AGENTS];
         out.spares.give(std::mem::replace(&mut phase.present, present));
 
         self.send(&mut per_agent, out);
-        self.finish_if_idle(out);
     }
 
     /// Wraps per-agent lane observations into messages for the current phase and step, each
@@ -814,13 +1006,14 @@ impl EnvServer {
             }
         }
         let present = self.phase.as_ref().map_or(&[][..], |p| &p.present[..]);
+        let last = !self.phase.as_ref().is_some_and(Phase::busy);
         for (i, lanes) in per_agent[..agents].iter_mut().enumerate() {
             let lanes = std::mem::take(lanes);
             let lane_ids = out.spares.copy_of(present);
             let plan = plans.and_then(|p| p.get(i)).map(AgentPlan::part);
             out.send(
                 Endpoint::Agent(i as u8),
-                Message::Observations(Observations { header, to: i as u8, lane_ids, lanes, plan }),
+                Message::Observations(Observations { header, to: i as u8, lane_ids, lanes, plan, last }),
             );
         }
     }
@@ -853,19 +1046,21 @@ impl EnvServer {
     /// gives the [`PhaseDone`] for the coordinator.
     fn finish_if_idle(&mut self, out: &mut Outbox) {
         let Some(running) = self.phase.as_ref() else { return };
-        if running.lanes.iter().any(|l| l.acting) {
+        if running.busy() {
             return;
         }
         let Some(phase) = self.phase.take() else { return };
         let header = Header::new(self.run_id, phase.id, phase.step);
-        let train = matches!(phase.kind, PhaseKind::Train { .. });
-        let mut outcomes = Vec::with_capacity(phase.lanes.len());
-        for lane in phase.lanes {
-            outcomes.push(lane.outcome);
-            if train {
-                self.run_worlds.insert(lane.run, lane.world);
+        // Each run keeps the world of its last training stage (groups are in stage order).
+        for g in &phase.groups {
+            for &l in &phase.group_lanes[g.start as usize..g.end as usize] {
+                let lane = &phase.lanes[l as usize];
+                if matches!(lane.kind, PhaseKind::Train { .. }) {
+                    self.run_worlds.insert(lane.run, lane.world.clone());
+                }
             }
         }
+        let outcomes: Vec<LaneOutcome> = phase.lanes.iter().map(|l| l.outcome).collect();
         tracing::debug!(phase = phase.id, steps = phase.step, "phase done");
         out.send(Endpoint::Coordinator, Message::PhaseDone(PhaseDone { header, lanes: outcomes }));
     }
@@ -892,16 +1087,22 @@ mod tests {
     }
 
     fn phase_start(phase: u32, kind: PhaseKind, lanes: Vec<LaneSpec>) -> Message {
-        Message::PhaseStart(PhaseStart { header: Header::new(RUN, phase, 0), kind, order: vec![0, 1], lanes })
+        Message::PhaseStart(PhaseStart {
+            header: Header::new(RUN, phase, 0),
+            stages: vec![kind],
+            order: vec![0, 1],
+            lanes,
+        })
     }
 
     fn train(phase: u32, episodes: u32, runs: impl IntoIterator<Item = u16>) -> Message {
-        let lanes = runs.into_iter().map(|run| LaneSpec { run, start: None, seed: 0 }).collect();
+        let lanes = runs.into_iter().map(|run| LaneSpec { run, stage: 0, start: None, seed: 0 }).collect();
         phase_start(phase, PhaseKind::Train { episodes, max_steps: 0 }, lanes)
     }
 
     fn test(phase: u32, max_steps: u32, starts: &[StartConfig], seeds: &[u64]) -> Message {
-        let lanes = starts.iter().zip(seeds).map(|(s, &seed)| LaneSpec { run: 0, start: Some(*s), seed }).collect();
+        let lanes =
+            starts.iter().zip(seeds).map(|(s, &seed)| LaneSpec { run: 0, stage: 0, start: Some(*s), seed }).collect();
         phase_start(phase, PhaseKind::Test { max_steps }, lanes)
     }
 
@@ -1028,7 +1229,7 @@ mod tests {
     /// whether the phase ended with this step.
     fn check_step(p: &PhaseStart, obs: &[Observations], prev: Option<(&[Observations], &[Vec<u8>])>, done: bool) {
         let agents = obs.len();
-        let train = matches!(p.kind, PhaseKind::Train { .. });
+        let train = matches!(p.stages[..], [PhaseKind::Train { .. }]);
         let ids = &obs[0].lane_ids;
         assert!(ids.windows(2).all(|w| w[0] < w[1]), "lane ids ascending: {ids:?}");
         assert!(ids.iter().all(|&l| (l as usize) < p.lanes.len()), "lane ids within the phase: {ids:?}");
@@ -1051,7 +1252,7 @@ mod tests {
         }
         match prev {
             None => {
-                let all: Vec<u32> = match p.kind {
+                let all: Vec<u32> = match p.stages[0] {
                     PhaseKind::Train { episodes: 0, .. } => Vec::new(),
                     _ => (0..p.lanes.len() as u32).collect(),
                 };
@@ -1201,7 +1402,10 @@ mod tests {
         // Predators that stay never capture: every episode runs into the cap of 5 steps.
         let c = cfg(10);
         let mut s = server(&c, 2);
-        let lanes = vec![LaneSpec { run: 0, start: None, seed: 0 }, LaneSpec { run: 1, start: None, seed: 0 }];
+        let lanes = vec![
+            LaneSpec { run: 0, stage: 0, start: None, seed: 0 },
+            LaneSpec { run: 1, stage: 0, start: None, seed: 0 },
+        ];
         let start = phase_start(0, PhaseKind::Train { episodes: 3, max_steps: 5 }, lanes);
         let t = drive(&mut s, &start, Policy::Stay);
         for l in 0..2 {
@@ -1363,6 +1567,123 @@ mod tests {
         assert_ne!(first.lane(0, 0)[0].obs, other.lane(0, 0)[0].obs);
         assert_ne!(run_world_seed(8, 3), run_world_seed(8, 4));
         assert_ne!(run_world_seed(8, 3), run_world_seed(9, 3));
+    }
+
+    /// Drives a phase (of any stages) with agents that act at random, and returns per step
+    /// agent 0's observations (every agent gets the same lanes, checked) and the outcome.
+    fn drive_stages(server: &mut EnvServer, start: &Message) -> (Vec<Observations>, PhaseDone) {
+        let agents = server.config().predators as usize;
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut replies = server.on_message(start).expect("phase start accepted");
+        let mut steps: Vec<Observations> = Vec::new();
+        loop {
+            let mut done = None;
+            let mut obs = Vec::new();
+            for e in replies.drain(..) {
+                match (e.to, e.msg) {
+                    (Endpoint::Agent(_), Message::Observations(o)) => obs.push(o),
+                    (Endpoint::Coordinator, Message::PhaseDone(d)) => done = Some(d),
+                    other => panic!("unexpected reply {other:?}"),
+                }
+            }
+            assert_eq!(obs.len() % agents, 0, "whole steps");
+            for step in obs.chunks(agents) {
+                assert_eq!(step[0].header.step as usize, steps.len(), "steps in order");
+                assert!(step.iter().all(|o| o.lane_ids == step[0].lane_ids && o.last == step[0].last));
+                assert!(step[0].lane_ids.windows(2).all(|w| w[0] < w[1]), "ascending: {:?}", step[0].lane_ids);
+                steps.push(step[0].clone());
+            }
+            if let Some(done) = done {
+                let last = steps.last().expect("a step");
+                assert!(last.last && last.lanes.iter().all(|l| !l.act), "the phase ends with its last step");
+                assert_eq!(server.current_step(), None);
+                return (steps, done);
+            }
+            let step = &obs[obs.len() - agents..];
+            assert!(!step[0].last, "a last step ends the phase");
+            assert!(step[0].lanes.iter().any(|l| l.act), "the env-server waits only on steps in which a lane acts");
+            for o in step {
+                let lanes = o
+                    .lanes
+                    .iter()
+                    .map(|l| if l.act { rng.random_range(0..NUM_ACTIONS as u8) } else { NO_ACTION })
+                    .collect();
+                replies = server.on_message(&actions(o.header.phase, o.header.step, o.to, lanes)).expect("actions");
+            }
+            assert!(steps.len() < 1_000_000, "phase does not end");
+        }
+    }
+
+    #[test]
+    fn each_run_goes_through_the_stages_of_a_phase_on_its_own() {
+        let c = cfg(4);
+        let starts = random_starts(&c, 3, 4);
+        let stages = vec![
+            PhaseKind::Train { episodes: 2, max_steps: 0 },
+            PhaseKind::Test { max_steps: 6 },
+            PhaseKind::Train { episodes: 1, max_steps: 5 },
+        ];
+        for runs in [vec![0u16], vec![0, 1, 2]] {
+            // Lanes by stage, then run: train 1 lane a run, test one per start.
+            let mut lanes = Vec::new();
+            for (stage, kind) in stages.iter().enumerate() {
+                for &run in &runs {
+                    let stage = stage as u16;
+                    match kind {
+                        PhaseKind::Train { .. } => lanes.push(LaneSpec { run, stage, start: None, seed: 0 }),
+                        PhaseKind::Test { .. } => lanes.extend(starts.iter().enumerate().map(|(k, s)| LaneSpec {
+                            run,
+                            stage,
+                            start: Some(*s),
+                            seed: k as u64,
+                        })),
+                    }
+                }
+            }
+            let p = PhaseStart { header: Header::new(RUN, 10, 0), stages: stages.clone(), order: vec![0, 1], lanes };
+            let (steps, done) = drive_stages(&mut server(&c, 8), &Message::PhaseStart(p.clone()));
+            // Each lane is present in one run of steps.
+            let span = |l: usize| {
+                let at: Vec<usize> = (0..steps.len()).filter(|&k| steps[k].lane_ids.contains(&(l as u32))).collect();
+                assert!(!at.is_empty() && at.windows(2).all(|w| w[1] == w[0] + 1), "lane {l} at steps {at:?}");
+                (at[0], at[at.len() - 1])
+            };
+            let rec = |k: usize, l: usize| record(&steps[k], l).copied().expect("present");
+            let mut mixed = false;
+            for &run in &runs {
+                let of = |stage: u16| -> Vec<usize> {
+                    (0..p.lanes.len()).filter(|&l| p.lanes[l].run == run && p.lanes[l].stage == stage).collect()
+                };
+                let (train, test, more) = (of(0)[0], of(1), of(2)[0]);
+                let (a0, b0) = span(train);
+                assert_eq!(a0, 0, "run {run} starts at once");
+                assert_eq!((rec(b0, train).act, rec(b0, train).learn), (false, Learn::Terminal), "run {run}");
+                // The tests start in the step after the one that learns the last transition.
+                let mut tests_end = 0;
+                for &l in &test {
+                    let (a, b) = span(l);
+                    assert_eq!(a, b0 + 1, "run {run}: test lane {l} starts after training");
+                    assert_eq!((rec(a, l).act, rec(a, l).learn), (true, Learn::Nothing));
+                    tests_end = tests_end.max(b);
+                }
+                let (a2, _) = span(more);
+                assert_eq!(a2, tests_end + 1, "run {run}: training goes on after its last test lane");
+                assert_eq!(rec(a2, more).learn, Learn::Nothing, "a new episode");
+                assert_eq!(done.lanes[train].episodes, 2);
+                assert_eq!(done.lanes[more].episodes, 1);
+                assert!(test.iter().all(|&l| done.lanes[l].episodes == 1));
+                mixed |= steps.iter().any(|o| {
+                    let stage_of = |l: &u32| p.lanes[*l as usize].stage;
+                    o.lane_ids.iter().any(|l| stage_of(l) == 0) && o.lane_ids.iter().any(|l| stage_of(l) == 1)
+                });
+            }
+            if runs.len() == 1 {
+                // Nothing acts while the last transition is learnt: that step gets no actions.
+                assert!(steps[..steps.len() - 1].iter().any(|o| o.lanes.iter().all(|l| !l.act)));
+            } else {
+                assert!(mixed, "some run tested while another trained");
+            }
+        }
     }
 
     #[test]

@@ -415,6 +415,7 @@ pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
             lane_ids: (0..lanes as u32).collect(),
             lanes: vec![LaneObservation::idle(); lanes],
             plan: None,
+            last: false,
         });
         let mut bytes = vec![1u8];
         bytes.extend(protocol::codec::encode(&obs, "message")?);

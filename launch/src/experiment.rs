@@ -116,7 +116,8 @@ impl InProcess {
         Ok(self.run_next_phase()?.is_some())
     }
 
-    /// Runs the next phase to completion and says what it was; `None` when finished.
+    /// Runs the next phase to completion and says what it was (for a phase of several stages,
+    /// its first training stage, if any); `None` when finished.
     pub fn run_next_phase(&mut self) -> Result<Option<protocol::PhaseKind>> {
         self.run_next_phase_with(|_| true)
     }
@@ -134,7 +135,9 @@ impl InProcess {
             }
             return Ok(None);
         };
-        let kind = start.kind;
+        // What a phase of several stages was: training if some stage trains.
+        let kind = start.stages.iter().copied().find(|k| matches!(k, protocol::PhaseKind::Train { .. }));
+        let kind = kind.unwrap_or(start.stages[0]);
         let mut msg = Message::PhaseStart(start);
         let InProcess { env, agents, schedule, router, .. } = self;
         for a in agents.iter_mut() {

@@ -28,6 +28,7 @@ fn observations() -> Message {
         lane_ids: (0..LANES as u32).collect(),
         lanes,
         plan: None,
+        last: false,
     })
 }
 

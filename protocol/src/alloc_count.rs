@@ -69,7 +69,7 @@ impl SteadyCount {
         }
     }
 
-    /// Ends the counted phase, if any (at the next phase start or at shutdown).
+    /// Ends the counted phase, if any (at its end, the next phase start or shutdown).
     pub fn close(&mut self, steps: u64, excluded: u64) {
         if let Some((a, s, x)) = self.open.take() {
             let (all, apart) = (allocations() - a, excluded - x);

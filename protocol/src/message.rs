@@ -176,6 +176,10 @@ pub struct Observations {
     /// step over the pairs within reach in it (see [`PlanPart`]); `None`: the receiver follows
     /// the plan made once for the phase.
     pub plan: Option<PlanPart>,
+    /// The phase's last step: no lane acts in it, nor will any (the agents end the phase with
+    /// it). A step without acting lanes that is not the last only learns transitions, while a
+    /// run's next stage waits for them to be learnt (see [`PhaseStart`]).
+    pub last: bool,
 }
 
 /// A set of agents, a bit per agent (every agent id is below [`MAX_AGENTS`]).
@@ -627,6 +631,8 @@ pub enum PhaseKind {
 pub struct LaneSpec {
     /// Which run's rule table (and, in training, world and exploration streams) this lane uses.
     pub run: u16,
+    /// Which of the phase's [`PhaseStart::stages`] the lane belongs to.
+    pub stage: u16,
     /// Test lanes: the start configuration.
     pub start: Option<StartConfig>,
     /// Test lanes: seed of the lane's own random stream (prey moves, re-placements).
@@ -634,16 +640,55 @@ pub struct LaneSpec {
 }
 
 /// coordinator → env and agents: start a phase.
+///
+/// A phase is one or more *stages* in a row (a test point, then training, then the next test
+/// point, …), which every run goes through at its own pace: the lanes of a run's stage `s`
+/// start in the step after the last lane of its stage `s − 1` has ended (for a training lane,
+/// after the step that learns its last transition). The runs share nothing, so a run that is
+/// done with a stage does not wait for the others, and a launch's steps carry the lanes of
+/// every run still at work, instead of the phase waiting on its slowest run at every stage.
+/// Stage `s` is numbered `header.phase + s` wherever a phase's number seeds a stream, so a
+/// phase of several stages draws what its stages would draw as phases of their own, and the
+/// next phase's number is at least `header.phase + stages.len()`.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PhaseStart {
     /// Header (step 0).
     pub header: Header,
-    /// What the phase does.
-    pub kind: PhaseKind,
+    /// What each stage does (at least one).
+    pub stages: Vec<PhaseKind>,
     /// The elimination order for this phase.
     pub order: Vec<AgentId>,
-    /// The lanes.
+    /// The lanes, each in one stage.
     pub lanes: Vec<LaneSpec>,
+}
+
+impl PhaseStart {
+    /// The kind of lane `spec`'s stage (`None`: the stage does not exist).
+    pub fn kind_of(&self, spec: &LaneSpec) -> Option<PhaseKind> {
+        self.stages.get(spec.stage as usize).copied()
+    }
+
+    /// Whether some stage trains.
+    pub fn trains(&self) -> bool {
+        self.stages.iter().any(|k| matches!(k, PhaseKind::Train { .. }))
+    }
+
+    /// Checks that there is a stage and that every lane names one; the error says what is
+    /// wrong.
+    pub fn check_stages(&self) -> Result<(), String> {
+        if self.stages.is_empty() {
+            return Err(format!("phase {} has no stage", self.header.phase));
+        }
+        if let Some((l, spec)) = self.lanes.iter().enumerate().find(|(_, s)| s.stage as usize >= self.stages.len()) {
+            return Err(format!(
+                "lane {l} of phase {} is in stage {}, but the phase has {}",
+                self.header.phase,
+                spec.stage,
+                self.stages.len()
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// Outcome of one lane of a phase.
@@ -750,6 +795,9 @@ pub struct Heartbeat {
     pub header: Header,
     /// Sender.
     pub from: Endpoint,
+    /// From the env-server, in a phase: how many of its first stages every run has finished
+    /// (see [`PhaseStart`]), so that progress shows within a phase of several stages.
+    pub stages_done: u32,
 }
 
 /// agent → agent: one message of max-plus (payoff propagation, Kok & Vlassis 2006) on a

@@ -380,6 +380,7 @@ mod tests {
                 actions_from: 0b1000,
                 ..crate::PlanPart::default()
             }),
+            last: true,
         });
         let bytes = crate::codec::encode(&msg, "test").unwrap();
         let back: Message = crate::codec::decode(&bytes, "test").unwrap();

@@ -348,6 +348,10 @@ fn agent_processes_allocate_nothing_per_training_step() {
             "schedule.train_max_steps=200",
             "--set",
             "starts.count=2",
+            // Phases end at checkpoints: six of them (a test point and training each), the
+            // last three counted.
+            "--checkpoint-every",
+            "100",
             "--out",
             dir.to_str().unwrap(),
         ]);

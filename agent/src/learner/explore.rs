@@ -21,7 +21,7 @@ impl Agent {
         }
         let n = self.topology.agents();
         let my_actions = self.topology.actions[self.me as usize] as u32;
-        for lane in self.lanes.iter_mut().filter(|l| l.act) {
+        for lane in self.lanes.iter_mut().filter(|l| l.act && l.trains) {
             let rng = &mut self.explore[lane.run as usize];
             match self.learn.exploration() {
                 Exploration::PerAgent => {

@@ -80,6 +80,8 @@ enum Stage {
 #[derive(Clone, Copy, Debug)]
 struct Lane {
     run: u16,
+    /// The lane's stage trains (explores and learns).
+    trains: bool,
     learn: Learn,
     act: bool,
     reward: f64,
@@ -104,6 +106,7 @@ struct Lane {
 impl Lane {
     const BLANK: Lane = Lane {
         run: 0,
+        trains: false,
         learn: Learn::Nothing,
         act: false,
         reward: 0.0,
@@ -119,11 +122,13 @@ impl Lane {
         own_share: 0.0,
     };
 
-    /// A blank lane of `run`, as far as its first `agents` entries are read.
+    /// A blank lane of `run`, in a stage that trains or not, as far as its first `agents`
+    /// entries are read.
     #[inline]
-    fn reset(&mut self, run: u16, agents: usize) {
+    fn reset(&mut self, run: u16, trains: bool, agents: usize) {
         let b = Lane::BLANK;
         self.run = run;
+        self.trains = trains;
         self.learn = b.learn;
         self.act = b.act;
         self.reward = b.reward;
@@ -205,7 +210,12 @@ pub struct Agent {
     explore: Vec<ChaCha8Rng>,
     // Phase.
     phase: Option<u32>,
-    kind: PhaseKind,
+    /// Per phase lane: whether its stage trains.
+    lane_trains: Vec<bool>,
+    /// Some lane of this step trains (then it explores and learns).
+    step_trains: bool,
+    /// This step is the phase's last (see [`Observations::last`]).
+    last_step: bool,
     elim: Option<Eliminator>,
     /// With `learning.maximizer = max-plus`, instead of `elim`.
     maxplus: Option<MaxPlus>,
@@ -402,7 +412,9 @@ impl Agent {
             tables,
             explore,
             phase: None,
-            kind: PhaseKind::Test { max_steps: 0 },
+            lane_trains: Vec::new(),
+            step_trains: false,
+            last_step: false,
             elim: None,
             maxplus: None,
             header: Header::new(run_id, 0, 0),
@@ -625,6 +637,7 @@ impl Agent {
 
     fn start_phase(&mut self, p: &PhaseStart) -> Result<(), AgentError> {
         let from = Endpoint::Coordinator;
+        p.check_stages().map_err(|what| AgentError::Protocol(ProtocolError::Malformed { from, what }))?;
         for (l, spec) in p.lanes.iter().enumerate() {
             if spec.run as usize >= self.tables.len() {
                 return Err(AgentError::Protocol(ProtocolError::Malformed {
@@ -646,13 +659,8 @@ impl Agent {
                     if self.learn.ties == Ties::Random {
                         e.set_tie_streams(self.tie_streams(p));
                     }
-                    let training = matches!(p.kind, PhaseKind::Train { .. });
-                    e.set_hold(
-                        training
-                            && e.plan().learning_on_the_way
-                            && self.learn.target == Target::Sparse
-                            && self.learn.update == Update::Rule,
-                    );
+                    // Whether learning rides on the messages is decided step by step.
+                    e.set_hold(false);
                     self.elim = Some(e);
                 }
                 Maximizer::MaxPlus => {
@@ -667,8 +675,8 @@ impl Agent {
         }
         self.phase = Some(p.header.phase);
         self.phase_over = false;
-        self.kind = p.kind;
         self.lane_runs = p.lanes.iter().map(|s| s.run).collect();
+        self.lane_trains = p.lanes.iter().map(|s| matches!(p.kind_of(s), Some(PhaseKind::Train { .. }))).collect();
         let np = self.npat();
         self.buckets = vec![NO_BUCKET; p.lanes.len() * np];
         self.lane_ids.clear();
@@ -679,25 +687,27 @@ impl Agent {
     }
 
     /// One tie-breaking stream per lane of phase `p`: seeded by the run (as numbered in the
-    /// whole experiment), this agent, the phase and the lane's rank among the lanes of its run,
-    /// so that any split of the runs over threads or processes draws the same.
+    /// whole experiment), this agent, the lane's stage (numbered from the phase's number on)
+    /// and the lane's rank among the lanes of its run in its stage, so that any split of the
+    /// runs over threads or processes, and of the stages over phases, draws the same.
     fn tie_streams(&self, p: &PhaseStart) -> Vec<ChaCha8Rng> {
-        let mut rank = vec![0u64; self.tables.len()];
+        let mut rank = std::collections::HashMap::<(u16, u16), u64>::new();
         p.lanes
             .iter()
             .map(|spec| {
-                let k = &mut rank[spec.run as usize];
+                let k = rank.entry((spec.run, spec.stage)).or_default();
                 let run = self.first_run as u64 + spec.run as u64;
-                let seed =
-                    derive_seed(derive_seed(self.seed, 0x71E5_0000 + run, self.me as u64), p.header.phase as u64, *k);
+                let stage = p.header.phase as u64 + spec.stage as u64;
+                let seed = derive_seed(derive_seed(self.seed, 0x71E5_0000 + run, self.me as u64), stage, *k);
                 *k += 1;
                 ChaCha8Rng::seed_from_u64(seed)
             })
             .collect()
     }
 
+    /// Whether some lane of this step trains.
     fn training(&self) -> bool {
-        matches!(self.kind, PhaseKind::Train { .. })
+        self.step_trains
     }
 
     fn on_observations(&mut self, m: &Observations, out: &mut Outbox) -> Result<(), AgentError> {
@@ -725,13 +735,14 @@ impl Agent {
         let n = self.topology.agents();
         self.lanes.resize(m.lane_ids.len(), Lane::BLANK);
         for (lane, &l) in self.lanes.iter_mut().zip(&m.lane_ids) {
-            lane.reset(self.lane_runs[l as usize], n);
+            lane.reset(self.lane_runs[l as usize], self.lane_trains[l as usize], n);
         }
+        self.step_trains = self.lanes.iter().any(|l| l.trains);
+        self.last_step = m.last;
         self.cur_buckets.clear();
         self.cur_buckets.resize(m.lanes.len() * self.npat(), NO_BUCKET);
         self.header = m.header;
         let grid = self.world.grid();
-        let training = self.training();
         let np = self.npat();
         self.active_rules.clear();
         // The members of my rules that hold in (s, a) in a lane that learns: whose δ I want.
@@ -765,7 +776,7 @@ impl Agent {
                 }));
             }
             let lane = &mut self.lanes[l];
-            lane.learn = if training { lo.learn } else { Learn::Nothing };
+            lane.learn = if lane.trains { lo.learn } else { Learn::Nothing };
             lane.act = lo.act;
             lane.reward = lo.reward;
             let Behaviour::Rules(rules) = &self.behaviour else {
@@ -823,6 +834,9 @@ impl Agent {
             && self.lanes.iter().any(|l| l.act)
             && self.learn.update == Update::Rule
             && self.elim.as_ref().is_some_and(|e| e.plan().learning_on_the_way);
+        if let Some(e) = self.elim.as_mut() {
+            e.set_hold(self.on_the_way);
+        }
         self.stage = Stage::Ve;
         match &self.behaviour {
             Behaviour::Manual => {
@@ -1182,7 +1196,7 @@ impl Agent {
         }
         self.steps_done += self.lanes.iter().filter(|l| l.act).count() as u64;
         self.stage = Stage::Idle;
-        if !self.lanes.iter().any(|l| l.act) {
+        if self.last_step {
             self.phase_over = true;
             out.send(Endpoint::Coordinator, Message::AgentDone(AgentDone { header: self.header, from: self.me }));
         }
