@@ -124,7 +124,8 @@ fn recv_with_beats(
 fn write_progress(cfg: &CoordinatorProcessConfig, s: &Schedule, stages_done: u32) {
     let (points, trained) = s.progress_within_phase(stages_done);
     let last: Vec<f64> = s.results().iter().filter_map(|r| r.points.last().map(|p| p.capture_time)).collect();
-    let mean = if last.is_empty() { 0.0 } else { last.iter().sum::<f64>() / last.len() as f64 };
+    // Null until a phase with a test point has ended (test points are known at a phase's end).
+    let mean = (!last.is_empty()).then(|| last.iter().sum::<f64>() / last.len() as f64);
     let json =
         serde_json::json!({"points": points, "total": s.total_points(), "episode": trained, "capture_time": mean});
     let tmp = cfg.progress.with_extension("tmp");

@@ -528,6 +528,23 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_phase_of_several_stages_counts_its_progress_stage_by_stage() {
+        let cfg = ScheduleConfig { runs: 2, episodes: 250, test_interval: 100, test_repeats: 1, ..Default::default() };
+        let starts = vec![StartConfig::new(&[], &[]); 3];
+        let mut s = Schedule::new(1, 2, 2, cfg, starts);
+        s.set_stages_per_phase(u32::MAX, 200);
+        let p = s.next_phase().expect("a phase");
+        // Test, 100, test, 200, then a checkpoint is due.
+        assert_eq!(p.stages.len(), 4);
+        assert_eq!(p.lanes.len(), 2 * 3 + 2 + 2 * 3 + 2);
+        assert!(p.lanes.windows(2).all(|w| w[0].stage <= w[1].stage));
+        let at: Vec<(u64, u64)> = (0..=4).map(|k| s.progress_within_phase(k)).collect();
+        assert_eq!(at, vec![(0, 0), (1, 0), (1, 100), (2, 100), (2, 200)]);
+        assert_eq!(s.progress_within_phase(9), (2, 200), "past the last stage");
+        assert!(s.next_phase().is_none(), "one phase at a time");
+    }
+
+    #[test]
     fn min_degree_keeps_the_paper_order_and_puts_the_leaves_of_a_star_first() {
         let all_pairs = |n: u8| -> Vec<Vec<Vec<AgentId>>> {
             (0..n).map(|i| std::iter::once(vec![i]).chain((i + 1..n).map(|j| vec![i, j])).collect()).collect()

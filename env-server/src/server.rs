@@ -1570,8 +1570,10 @@ mod tests {
     }
 
     /// Drives a phase (of any stages) with agents that act at random, and returns per step
-    /// agent 0's observations (every agent gets the same lanes, checked) and the outcome.
-    fn drive_stages(server: &mut EnvServer, start: &Message) -> (Vec<Observations>, PhaseDone) {
+    /// agent 0's observations (every agent gets the same lanes, checked) and the outcome; also
+    /// checks that the stages every run has finished only grow, and gives the most seen.
+    fn drive_stages(server: &mut EnvServer, start: &Message) -> (Vec<Observations>, PhaseDone, u32) {
+        let mut stages_done = 0;
         let agents = server.config().predators as usize;
         let mut rng = ChaCha8Rng::seed_from_u64(11);
         let mut replies = server.on_message(start).expect("phase start accepted");
@@ -1597,8 +1599,11 @@ mod tests {
                 let last = steps.last().expect("a step");
                 assert!(last.last && last.lanes.iter().all(|l| !l.act), "the phase ends with its last step");
                 assert_eq!(server.current_step(), None);
-                return (steps, done);
+                assert_eq!(server.stages_done(), 0, "outside a phase");
+                return (steps, done, stages_done);
             }
+            assert!(server.stages_done() >= stages_done, "stages done only grow");
+            stages_done = server.stages_done();
             let step = &obs[obs.len() - agents..];
             assert!(!step[0].last, "a last step ends the phase");
             assert!(step[0].lanes.iter().any(|l| l.act), "the env-server waits only on steps in which a lane acts");
@@ -1641,7 +1646,9 @@ mod tests {
                 }
             }
             let p = PhaseStart { header: Header::new(RUN, 10, 0), stages: stages.clone(), order: vec![0, 1], lanes };
-            let (steps, done) = drive_stages(&mut server(&c, 8), &Message::PhaseStart(p.clone()));
+            let (steps, done, stages_done) = drive_stages(&mut server(&c, 8), &Message::PhaseStart(p.clone()));
+            // Every run gets to its last stage before the phase ends; none is finished then.
+            assert_eq!(stages_done, 2, "stages every run has finished");
             // Each lane is present in one run of steps.
             let span = |l: usize| {
                 let at: Vec<usize> = (0..steps.len()).filter(|&k| steps[k].lane_ids.contains(&(l as u32))).collect();

@@ -668,11 +668,11 @@ pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> 
                     bar.set_length(t);
                 }
                 bar.set_position(v["points"].as_u64().unwrap_or(0));
-                bar.set_message(format!(
-                    "episode {} capture time {:.2}",
-                    v["episode"].as_u64().unwrap_or(0),
-                    v["capture_time"].as_f64().unwrap_or(0.0)
-                ));
+                let episode = v["episode"].as_u64().unwrap_or(0);
+                bar.set_message(match v["capture_time"].as_f64() {
+                    Some(c) => format!("episode {episode} capture time {c:.2}"),
+                    None => format!("episode {episode}"),
+                });
             }
         }
         if last_prune.elapsed() >= Duration::from_secs(1) {

@@ -734,10 +734,13 @@ impl Agent {
         // resetting (members are agents), not all MAX_AGENTS of each array.
         let n = self.topology.agents();
         self.lanes.resize(m.lane_ids.len(), Lane::BLANK);
+        let mut step_trains = false;
         for (lane, &l) in self.lanes.iter_mut().zip(&m.lane_ids) {
-            lane.reset(self.lane_runs[l as usize], self.lane_trains[l as usize], n);
+            let trains = self.lane_trains[l as usize];
+            lane.reset(self.lane_runs[l as usize], trains, n);
+            step_trains |= trains;
         }
-        self.step_trains = self.lanes.iter().any(|l| l.trains);
+        self.step_trains = step_trains;
         self.last_step = m.last;
         self.cur_buckets.clear();
         self.cur_buckets.resize(m.lanes.len() * self.npat(), NO_BUCKET);
