@@ -241,6 +241,8 @@ struct Phase {
     lane_group: Vec<u32>,
     /// Groups whose lanes have not started.
     groups_waiting: usize,
+    /// Some lane acts in the current step (every acting lane is present).
+    acting: bool,
     /// The number of stages.
     stages: u32,
     /// Lanes that ended and lanes that started in the step being built (buffers kept).
@@ -342,9 +344,9 @@ impl Phase {
         self.ended.clear();
     }
 
-    /// Whether some lane still acts or waits for its stage (every acting lane is present).
+    /// Whether some lane still acts or waits for its stage.
     fn busy(&self) -> bool {
-        self.groups_waiting > 0 || self.present.iter().any(|&l| self.lanes[l as usize].acting)
+        self.groups_waiting > 0 || self.acting
     }
 }
 
@@ -640,6 +642,7 @@ impl EnvServer {
             step: 0,
             lanes,
             groups_waiting: groups.len(),
+            acting: false,
             groups,
             stages: p.stages.len() as u32,
             group_lanes: by_group,
@@ -678,6 +681,7 @@ impl EnvServer {
                 obs.push(LaneObservation { act: true, obs: lane.world.observe(i), ..LaneObservation::idle() });
             }
         }
+        phase.acting = !phase.started.is_empty();
         phase.started.clear();
         phase.present = present;
         self.phase = Some(phase);
@@ -836,7 +840,7 @@ impl EnvServer {
             self.step_lanes(out);
             self.finish_if_idle(out);
             let Some(p) = self.phase.as_ref() else { return };
-            if p.present.iter().any(|&l| p.lanes[l as usize].acting) {
+            if p.acting {
                 return;
             }
         }
@@ -853,6 +857,7 @@ impl EnvServer {
             *obs = out.spares.take();
         }
         let mut present: Vec<u32> = out.spares.take();
+        let mut acting = false;
         for &l in &phase.present {
             let (lane, joint) = (&mut phase.lanes[l as usize], &mut phase.joint[l as usize]);
             if !lane.acting {
@@ -874,6 +879,7 @@ impl EnvServer {
                 }
                 lane.world.reset_random();
                 lane.episode_steps = 0;
+                acting = true;
                 present.push(l);
                 for (i, obs) in per_agent[..agents].iter_mut().enumerate() {
                     obs.push(LaneObservation {
@@ -946,6 +952,7 @@ impl EnvServer {
                 phase.ended.push(l);
                 continue;
             }
+            acting |= lane.acting;
             present.push(l);
             for (i, obs) in per_agent[..agents].iter_mut().enumerate() {
                 obs.push(LaneObservation {
@@ -963,6 +970,7 @@ impl EnvServer {
                 RunWorlds { worlds: &mut self.run_worlds, cfg: &self.cfg, seed: self.seed, first_run: self.first_run };
             phase.end_lanes(&mut worlds);
             if !phase.started.is_empty() {
+                acting = true;
                 for &l in &phase.started {
                     let lane = &phase.lanes[l as usize];
                     present.push(l);
@@ -976,6 +984,7 @@ impl EnvServer {
         }
         phase.step += 1;
         phase.received = [false; MAX_AGENTS];
+        phase.acting = acting;
         out.spares.give(std::mem::replace(&mut phase.present, present));
 
         self.send(&mut per_agent, out);

@@ -92,7 +92,9 @@ impl<T: LaneCount> Slots<T> {
 }
 
 impl<T: Spare> Slots<T> {
-    /// Empties the filled slots, handing what they held to `spares`.
+    /// Empties the filled slots, handing what they held to `spares`. Inlined: it runs for
+    /// every round every step, mostly with nothing filled (a call cost 1.5% of a step).
+    #[inline]
     pub(super) fn recycle(&mut self, spares: &mut Spares) {
         while self.filled != 0 {
             let k = self.filled.trailing_zeros() as usize;
