@@ -187,6 +187,8 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
                     episodes,
                     steps,
                     rounds,
+                    train_rounds = d.train_rounds,
+                    train_steps = d.train_steps,
                     "phase done"
                 );
             }

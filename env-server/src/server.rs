@@ -243,6 +243,8 @@ struct Phase {
     groups_waiting: usize,
     /// Some lane acts in the current step (every acting lane is present).
     acting: bool,
+    /// Steps in which a training lane acts (see [`PhaseDone::train_rounds`]).
+    train_rounds: u32,
     /// The number of stages.
     stages: u32,
     /// Lanes that ended and lanes that started in the step being built (buffers kept).
@@ -643,6 +645,7 @@ impl EnvServer {
             lanes,
             groups_waiting: groups.len(),
             acting: false,
+            train_rounds: 0,
             groups,
             stages: p.stages.len() as u32,
             group_lanes: by_group,
@@ -682,6 +685,8 @@ impl EnvServer {
             }
         }
         phase.acting = !phase.started.is_empty();
+        phase.train_rounds =
+            u32::from(phase.started.iter().any(|&l| matches!(phase.lanes[l as usize].kind, PhaseKind::Train { .. })));
         phase.started.clear();
         phase.present = present;
         self.phase = Some(phase);
@@ -857,7 +862,7 @@ impl EnvServer {
             *obs = out.spares.take();
         }
         let mut present: Vec<u32> = out.spares.take();
-        let mut acting = false;
+        let (mut acting, mut trains) = (false, false);
         for &l in &phase.present {
             let (lane, joint) = (&mut phase.lanes[l as usize], &mut phase.joint[l as usize]);
             if !lane.acting {
@@ -880,6 +885,7 @@ impl EnvServer {
                 lane.world.reset_random();
                 lane.episode_steps = 0;
                 acting = true;
+                trains = true;
                 present.push(l);
                 for (i, obs) in per_agent[..agents].iter_mut().enumerate() {
                     obs.push(LaneObservation {
@@ -953,6 +959,7 @@ impl EnvServer {
                 continue;
             }
             acting |= lane.acting;
+            trains |= lane.acting && matches!(lane.kind, PhaseKind::Train { .. });
             present.push(l);
             for (i, obs) in per_agent[..agents].iter_mut().enumerate() {
                 obs.push(LaneObservation {
@@ -973,6 +980,7 @@ impl EnvServer {
                 acting = true;
                 for &l in &phase.started {
                     let lane = &phase.lanes[l as usize];
+                    trains |= matches!(lane.kind, PhaseKind::Train { .. });
                     present.push(l);
                     for (i, obs) in per_agent[..agents].iter_mut().enumerate() {
                         obs.push(LaneObservation { act: true, obs: lane.world.observe(i), ..LaneObservation::idle() });
@@ -985,6 +993,7 @@ impl EnvServer {
         phase.step += 1;
         phase.received = [false; MAX_AGENTS];
         phase.acting = acting;
+        phase.train_rounds += u32::from(trains);
         out.spares.give(std::mem::replace(&mut phase.present, present));
 
         self.send(&mut per_agent, out);
@@ -1070,8 +1079,13 @@ impl EnvServer {
             }
         }
         let outcomes: Vec<LaneOutcome> = phase.lanes.iter().map(|l| l.outcome).collect();
+        let train_steps =
+            phase.lanes.iter().filter(|l| matches!(l.kind, PhaseKind::Train { .. })).map(|l| l.outcome.steps).sum();
         tracing::debug!(phase = phase.id, steps = phase.step, "phase done");
-        out.send(Endpoint::Coordinator, Message::PhaseDone(PhaseDone { header, lanes: outcomes }));
+        out.send(
+            Endpoint::Coordinator,
+            Message::PhaseDone(PhaseDone { header, lanes: outcomes, train_rounds: phase.train_rounds, train_steps }),
+        );
     }
 }
 
@@ -1658,6 +1672,14 @@ mod tests {
             let (steps, done, stages_done) = drive_stages(&mut server(&c, 8), &Message::PhaseStart(p.clone()));
             // Every run gets to its last stage before the phase ends; none is finished then.
             assert_eq!(stages_done, 2, "stages every run has finished");
+            let trains = |l: &usize| p.lanes[*l].stage != 1;
+            let train_steps: u64 = (0..p.lanes.len()).filter(trains).map(|l| done.lanes[l].steps).sum();
+            assert_eq!(done.train_steps, train_steps);
+            let stepped =
+                |o: &Observations| o.lanes.iter().zip(&o.lane_ids).any(|(r, &l)| r.act && trains(&(l as usize)));
+            let rounds = steps.iter().filter(|o| stepped(o)).count() as u32;
+            assert_eq!(done.train_rounds, rounds, "rounds in which a training lane acted");
+            assert!(done.train_rounds < done.header.step, "the tests take rounds of their own");
             // Each lane is present in one run of steps.
             let span = |l: usize| {
                 let at: Vec<usize> = (0..steps.len()).filter(|&k| steps[k].lane_ids.contains(&(l as u32))).collect();

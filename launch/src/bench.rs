@@ -560,21 +560,21 @@ pub struct ScaleRow {
     pub largest_built: Option<u64>,
 }
 
-/// A launch's step rounds (every phase's steps with all its lanes at once) and its training
-/// phases' rounds and lane-steps, from the env-server's "phase done" lines.
+/// A launch's step rounds (every phase's steps with all its lanes at once), and the rounds in
+/// which a training lane stepped with the training lanes' steps, from the env-server's "phase
+/// done" lines.
 fn rounds_of(logs: &std::path::Path) -> Result<(u64, u64, u64)> {
     let path = logs.join("env-server.log");
     let text = std::fs::read_to_string(&path).map_err(|e| anyhow!("{}: {e}", path.display()))?;
     let (mut all, mut train_rounds, mut train_steps) = (0u64, 0u64, 0u64);
     for line in text.lines().filter(|l| l.contains("phase done")) {
-        let (Some(rounds), Some(steps)) = (log_number(line, " rounds="), log_number(line, " steps=")) else {
-            return Err(anyhow!("{}: a \"phase done\" line without rounds= and steps=: {line}", path.display()));
+        let field = |name: &str| {
+            log_number(line, name)
+                .ok_or_else(|| anyhow!("{}: a \"phase done\" line without{name}N: {line}", path.display()))
         };
-        all += rounds;
-        if line.contains(" kind=\"train\"") {
-            train_rounds += rounds;
-            train_steps += steps;
-        }
+        all += field(" rounds=")?;
+        train_rounds += field(" train_rounds=")?;
+        train_steps += field(" train_steps=")?;
     }
     Ok((all, train_rounds, train_steps))
 }

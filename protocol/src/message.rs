@@ -705,10 +705,15 @@ pub struct LaneOutcome {
 /// env → coordinator: a phase has ended.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PhaseDone {
-    /// Header.
+    /// Header (its step: the phase's step rounds).
     pub header: Header,
     /// Per lane.
     pub lanes: Vec<LaneOutcome>,
+    /// The rounds in which a training lane acted, and the training lanes' steps (a phase of
+    /// several stages steps test and training lanes in the same rounds).
+    pub train_rounds: u32,
+    /// See `train_rounds`.
+    pub train_steps: u64,
 }
 
 /// agent → coordinator: the agent has finished all work of a phase.
