@@ -459,7 +459,7 @@ impl Schedule {
     }
 
     fn finish_phase(&mut self, done: &PhaseDone) -> Result<(), String> {
-        let stages = std::mem::take(&mut self.current);
+        let stages = &self.current;
         if stages.is_empty() {
             return Err("no phase was running".into());
         }
@@ -470,6 +470,22 @@ impl Schedule {
         if done.lanes.len() != expected {
             return Err(format!("the phase reported {} lanes, expected {expected}", done.lanes.len()));
         }
+        // Checked whole before anything is counted, so that a bad report changes nothing.
+        let mut at = 0;
+        for kind in stages {
+            match *kind {
+                PhaseKind::Test { .. } => at += per_run * runs,
+                PhaseKind::Train { episodes, .. } => {
+                    if let Some((run, o)) =
+                        done.lanes[at..at + runs].iter().enumerate().find(|(_, o)| o.episodes != episodes)
+                    {
+                        return Err(format!("run {run} trained {} episodes, expected {episodes}", o.episodes));
+                    }
+                    at += runs;
+                }
+            }
+        }
+        let stages = std::mem::take(&mut self.current);
         let mut lanes = &done.lanes[..];
         for kind in &stages {
             match *kind {
@@ -492,9 +508,6 @@ impl Schedule {
                     let (these, rest) = lanes.split_at(runs);
                     lanes = rest;
                     for (run, o) in these.iter().enumerate() {
-                        if o.episodes != episodes {
-                            return Err(format!("run {run} trained {} episodes, expected {episodes}", o.episodes));
-                        }
                         self.results[run].training_steps += o.steps;
                         self.results[run].capped_training_episodes += u64::from(o.capped);
                     }
@@ -525,6 +538,8 @@ impl Schedule {
 
 #[cfg(test)]
 mod tests {
+    use protocol::LaneOutcome;
+
     use super::*;
 
     #[test]
@@ -542,6 +557,17 @@ mod tests {
         assert_eq!(at, vec![(0, 0), (1, 0), (1, 100), (2, 100), (2, 200)]);
         assert_eq!(s.progress_within_phase(9), (2, 200), "past the last stage");
         assert!(s.next_phase().is_none(), "one phase at a time");
+        // A report whose last training stage is short changes nothing.
+        let mut lanes: Vec<LaneOutcome> =
+            p.lanes.iter().map(|_| LaneOutcome { episodes: 100, steps: 7, capped: 0 }).collect();
+        let last = lanes.len() - 1;
+        lanes[last].episodes = 99;
+        let done = PhaseDone { header: p.header, lanes, train_rounds: 0, train_steps: 0 };
+        let err = s.finish_phase(&done).expect_err("a short training stage");
+        assert!(err.contains("run 1 trained 99 episodes, expected 100"), "{err}");
+        assert!(s.results().iter().all(|r| r.points.is_empty() && r.training_steps == 0));
+        assert_eq!((s.trained(), s.progress().point), (0, 0));
+        assert_eq!(s.progress_within_phase(4), (2, 200), "the phase is still running");
     }
 
     #[test]

@@ -346,15 +346,33 @@ impl Phase {
         self.ended.clear();
     }
 
+    /// Adds the lanes that started (`started`, emptied) to the step being built: their ids to
+    /// `present` and their first observations to `per_agent`, in ascending lane order. Returns
+    /// whether one of them trains.
+    fn add_started(&mut self, present: &mut Vec<u32>, per_agent: &mut [Vec<LaneObservation>]) -> bool {
+        let mut trains = false;
+        for &l in &self.started {
+            let lane = &self.lanes[l as usize];
+            trains |= matches!(lane.kind, PhaseKind::Train { .. });
+            present.push(l);
+            for (i, obs) in per_agent.iter_mut().enumerate() {
+                obs.push(LaneObservation { act: true, obs: lane.world.observe(i), ..LaneObservation::idle() });
+            }
+        }
+        self.started.clear();
+        merge_started(present, per_agent);
+        trains
+    }
+
     /// Whether some lane still acts or waits for its stage.
     fn busy(&self) -> bool {
         self.groups_waiting > 0 || self.acting
     }
 }
 
-/// Adds the lanes that started this step (`started`, whose observations are at the ends of
-/// `per_agent`) to `present`, keeping both in ascending lane order. Only in steps where a
-/// run moved on to its next stage.
+/// Puts `present` and the observations in `per_agent` (one per present lane, in the same
+/// order) in ascending lane order, after lanes that started were added at their ends. Only in
+/// steps where a run moved on to its next stage (and at a phase's start).
 fn merge_started(present: &mut Vec<u32>, per_agent: &mut [Vec<LaneObservation>]) {
     if present.windows(2).all(|w| w[0] < w[1]) {
         return;
@@ -676,18 +694,8 @@ impl EnvServer {
             *obs = out.spares.take();
         }
         let mut present: Vec<u32> = out.spares.take();
-        phase.started.sort_unstable();
-        for &l in &phase.started {
-            let lane = &phase.lanes[l as usize];
-            present.push(l);
-            for (i, obs) in per_agent[..self.agents as usize].iter_mut().enumerate() {
-                obs.push(LaneObservation { act: true, obs: lane.world.observe(i), ..LaneObservation::idle() });
-            }
-        }
         phase.acting = !phase.started.is_empty();
-        phase.train_rounds =
-            u32::from(phase.started.iter().any(|&l| matches!(phase.lanes[l as usize].kind, PhaseKind::Train { .. })));
-        phase.started.clear();
+        phase.train_rounds = u32::from(phase.add_started(&mut present, &mut per_agent[..self.agents as usize]));
         phase.present = present;
         self.phase = Some(phase);
         self.send(&mut per_agent, out);
@@ -978,16 +986,7 @@ impl EnvServer {
             phase.end_lanes(&mut worlds);
             if !phase.started.is_empty() {
                 acting = true;
-                for &l in &phase.started {
-                    let lane = &phase.lanes[l as usize];
-                    trains |= matches!(lane.kind, PhaseKind::Train { .. });
-                    present.push(l);
-                    for (i, obs) in per_agent[..agents].iter_mut().enumerate() {
-                        obs.push(LaneObservation { act: true, obs: lane.world.observe(i), ..LaneObservation::idle() });
-                    }
-                }
-                phase.started.clear();
-                merge_started(&mut present, &mut per_agent[..agents]);
+                trains |= phase.add_started(&mut present, &mut per_agent[..agents]);
             }
         }
         phase.step += 1;
