@@ -84,8 +84,9 @@ pub fn run(cfg: &AgentProcessConfig) -> Result<(), String> {
     };
     let mut agent: Agent = s.build(rules.clone(), topology).map_err(|e| e.to_string())?;
     // Between processes a hop costs a wake-up: the env gets my strategy without waiting for
-    // the backward pass.
+    // the backward pass, or it rides with my payoffs to the agent that fixes my action.
     agent.set_strategies(true);
+    agent.set_riding(true);
     info!(members = ?agent.rules().map(|r| r.members.clone()), "topology received");
     let name = format!("agent-{}", s.me);
     if let Some(path) = cfg.checkpoint.resume_path(&name) {

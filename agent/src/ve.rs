@@ -20,13 +20,13 @@
 //! same answer, and any tied choice keeps the joint action a maximiser.
 
 use protocol::{
-    Assignment, Endpoint, Envelope, FactorBatch, FactorRound, Factors, Header, Message, Outbox, ProtocolError,
-    NO_ACTION, NO_ORIGIN,
+    riding_record_len, Assignment, Endpoint, Envelope, FactorBatch, FactorRound, Factors, Header, Message, Outbox,
+    ProtocolError, NO_ACTION, NO_ORIGIN, PENDING,
 };
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
 use smallvec::SmallVec;
-use world::{AgentId, MAX_AGENTS};
+use world::{AgentId, MAX_AGENTS, NUM_ACTIONS};
 
 use crate::maxplus::PairDistances;
 use crate::rules::Scope;
@@ -315,6 +315,14 @@ impl StepPlanner {
         Ok(!plans.first().is_some_and(|p| p.learning_on_the_way))
     }
 
+    /// The agents that send their own actions in every step of a phase with elimination
+    /// `order` that follows the phase's plan, a bit each: those without a forward message, whose
+    /// strategies cannot ride to another agent (see [`Eliminator::set_riding`]). Errors if
+    /// `order` is not a permutation of the agents.
+    pub fn phase_roots(&self, order: &[AgentId]) -> Result<u32, String> {
+        Ok(roots(&self.topology.plan(order)?))
+    }
+
     /// Starts a step: no lane added yet.
     pub fn clear_lanes(&mut self) {
         self.distances = PairDistances::far();
@@ -339,6 +347,12 @@ impl StepPlanner {
         self.topology.plan_step(order, sets.map(|&(k, m, _)| (k, m)), on_the_way, &mut self.scratch);
         &self.scratch.plans
     }
+}
+
+/// The agents of `plans` (one per agent) without a forward message, a bit each: whatever
+/// rides, each of them sends the env its own actions.
+pub fn roots(plans: &[AgentPlan]) -> u32 {
+    plans.iter().enumerate().filter(|(_, p)| p.bundle_to.is_none()).fold(0, |m, (k, _)| m | 1 << k)
 }
 
 /// A set of agents as a bit per agent.
@@ -777,6 +791,21 @@ pub struct Eliminator {
     step_part: protocol::PlanPart,
     /// Each agent's position in the order.
     pos: Vec<u8>,
+    /// Whether strategies may ride with the forward pass (see [`Eliminator::set_riding`]).
+    riding: bool,
+    /// This step's executed action per lane where exploration chose it, [`PENDING`] where it
+    /// is the greedy action ([`NO_ACTION`] in idle lanes); empty: my strategy cannot ride.
+    coins: Vec<u8>,
+    /// Strategies that rode to me this step, over my actions ([`Factors::riding`]), and
+    /// their agents (a bit each).
+    ride_in: Vec<u8>,
+    ride_in_agents: u32,
+    /// This step my strategy (and those that rode to me) rode on with my forward message.
+    ridden: bool,
+    /// Once decided without riding on: the actions of the agents whose strategies rode to me,
+    /// as [`Actions::lanes`] carries them, and those agents.
+    carried: Vec<u8>,
+    carried_agents: u32,
 }
 
 impl Eliminator {
@@ -820,6 +849,13 @@ impl Eliminator {
             ties: TieStreams::default(),
             refusal: None,
             max_entries: MAX_ELIMINATION_ENTRIES,
+            riding: false,
+            coins: Vec::new(),
+            ride_in: Vec::new(),
+            ride_in_agents: 0,
+            ridden: false,
+            carried: Vec::new(),
+            carried_agents: 0,
         })
     }
 
@@ -924,6 +960,43 @@ impl Eliminator {
         }
     }
 
+    /// With `on`, an agent whose best response depends in every lane on at most
+    /// the agent its forward message goes to sends its strategy along with that message
+    /// ([`Factors::riding`]), with those that rode to it composed in; the receiver fixes their
+    /// actions once it knows its own, and sends them to the env with its own
+    /// ([`Actions::carries`]). Only the agents that end a chain of strategies write to the
+    /// env, and the actions are the same.
+    pub fn set_riding(&mut self, on: bool) {
+        self.riding = on;
+    }
+
+    /// This step's exploration, drawn before the elimination: per lane the executed action
+    /// where exploration chose it, [`PENDING`] where it is the greedy action, [`NO_ACTION`] in
+    /// lanes that do not act. Given before [`Eliminator::start`] of each step in which my
+    /// strategy may ride; without it, it does not.
+    pub fn set_coins(&mut self, coins: impl IntoIterator<Item = u8>) {
+        self.coins.clear();
+        self.coins.extend(coins);
+    }
+
+    /// Whether my strategy rode with my forward message this step: my actions reach the env
+    /// through an agent after me, and I send it none.
+    pub fn ridden(&self) -> bool {
+        self.ridden
+    }
+
+    /// Whether strategies rode to me this step (I must fix their actions, so mine cannot go to
+    /// the env before I know my own).
+    pub fn carrying(&self) -> bool {
+        self.ride_in_agents != 0
+    }
+
+    /// Once decided: the agents whose actions I carry (a bit each) and their actions as
+    /// [`Actions::lanes`] carries them after mine.
+    pub fn carried(&self) -> (u32, &[u8]) {
+        (self.carried_agents, &self.carried)
+    }
+
     /// This agent's part of the message plan.
     pub fn plan(&self) -> &AgentPlan {
         &self.plan
@@ -1000,6 +1073,11 @@ impl Eliminator {
         for r in self.received_actions.iter_mut() {
             *r = false;
         }
+        self.ride_in.clear();
+        self.ride_in_agents = 0;
+        self.ridden = false;
+        self.carried.clear();
+        self.carried_agents = 0;
         // Pre-round: factors whose first member in the order comes before me go to that member.
         if !self.plan.local_to.is_empty() {
             let local = std::mem::take(&mut self.own);
@@ -1038,6 +1116,7 @@ impl Eliminator {
                     to: self.plan.local_to[k],
                     round: FactorRound::Local,
                     batch,
+                    riding: Vec::new(),
                 }));
                 out.send(Endpoint::Agent(self.plan.local_to[k]), msg);
             }
@@ -1079,9 +1158,16 @@ impl Eliminator {
                     .iter()
                     .position(|&o| o == m.from)
                     .ok_or_else(|| bad(format!("agent {} expects no conditional payoffs from it", self.me)))?;
-                if self.received_bundle[k].replace(std::mem::take(&mut m.batch)).is_some() {
+                if self.received_bundle[k].is_some() {
                     return Err(bad("conditional payoffs sent twice in one step".into()));
                 }
+                if !m.riding.is_empty() {
+                    let agents =
+                        self.check_riding(&m.riding).map_err(|what| bad(format!("riding strategies: {what}")))?;
+                    self.ride_in.extend_from_slice(&m.riding);
+                    self.ride_in_agents |= agents;
+                }
+                self.received_bundle[k] = Some(std::mem::take(&mut m.batch));
             }
         }
         self.try_eliminate(out);
@@ -1188,6 +1274,12 @@ impl Eliminator {
         }
         self.state = VeState::Eliminated;
         if let Some(next) = self.plan.bundle_to {
+            let mut riding = Vec::new();
+            if self.may_ride(next) {
+                riding = out.spares.take();
+                self.write_riding(&mut riding);
+                self.ridden = true;
+            }
             let env = Envelope {
                 to: Endpoint::Agent(next),
                 msg: Message::Factors(out.spares.boxed(Factors {
@@ -1196,6 +1288,7 @@ impl Eliminator {
                     to: next,
                     round: FactorRound::Bundle,
                     batch: forward,
+                    riding,
                 })),
             };
             if self.hold {
@@ -1215,6 +1308,118 @@ impl Eliminator {
             out.spares.give(forward);
         }
         self.try_decide(out);
+    }
+
+    /// Whether my strategy can ride with my forward message to `next`: riding is on, my
+    /// exploration is drawn, and in every acting lane my best response depends on nothing or
+    /// on `next` alone.
+    fn may_ride(&self, next: AgentId) -> bool {
+        let lanes = self.active.len();
+        // A scope is ascending without repeats: all of it `next` means `next` or nothing.
+        self.riding
+            && self.coins.len() == lanes
+            && (self.actions[next as usize] as usize) <= NUM_ACTIONS
+            && (0..lanes).all(|l| !self.active[l] || self.strategy_scope[l].as_slice().iter().all(|&a| a == next))
+    }
+
+    /// My best response in lane `l` to each action of the agent my strategy rides to (padded
+    /// to [`NUM_ACTIONS`] with its first entry, never read for actions that agent lacks).
+    fn response_row(&self, l: usize) -> [u8; NUM_ACTIONS] {
+        let start = self.strategy_offset[l] as usize;
+        let mut row = [self.best[start]; NUM_ACTIONS];
+        if self.strategy_scope[l].len == 1 {
+            let n = self.actions[self.strategy_scope[l].agents[0] as usize] as usize;
+            row[..n].copy_from_slice(&self.best[start..start + n]);
+        }
+        row
+    }
+
+    /// Writes my strategy over the actions of the agent it rides to into `riding`, then every
+    /// strategy that rode to me, composed with mine so that it too is a function of that
+    /// agent's greedy action.
+    fn write_riding(&self, riding: &mut Vec<u8>) {
+        let lanes = self.active.len();
+        riding.clear();
+        riding.push(self.me);
+        riding.extend_from_slice(&self.coins);
+        for l in 0..lanes {
+            riding.extend_from_slice(&if self.active[l] { self.response_row(l) } else { [0; NUM_ACTIONS] });
+        }
+        let len = riding_record_len(lanes);
+        for record in self.ride_in.chunks_exact(len) {
+            let start = riding.len();
+            riding.extend_from_slice(&record[..1 + lanes]);
+            let responses = &record[1 + lanes..];
+            for l in 0..lanes {
+                let theirs = &responses[l * NUM_ACTIONS..(l + 1) * NUM_ACTIONS];
+                if self.active[l] {
+                    let mine = self.response_row(l);
+                    riding.extend(mine.iter().map(|&x| theirs[x as usize]));
+                } else {
+                    riding.extend_from_slice(theirs);
+                }
+            }
+            debug_assert_eq!(riding.len() - start, len);
+        }
+    }
+
+    /// Checks strategies that rode to me: whole records, each of an agent before me in the
+    /// order that has not ridden to me yet this step, with valid actions and responses over my
+    /// actions. Returns their agents, a bit each.
+    fn check_riding(&self, riding: &[u8]) -> Result<u32, String> {
+        let lanes = self.active.len();
+        let len = riding_record_len(lanes);
+        if !riding.len().is_multiple_of(len) {
+            return Err(format!("{} bytes, not whole records of {len} for {lanes} lanes", riding.len()));
+        }
+        let mine = self.actions[self.me as usize];
+        let mut agents = 0u32;
+        for record in riding.chunks_exact(len) {
+            let a = record[0];
+            let before = self.pos.get(a as usize).is_some_and(|&p| p < self.pos[self.me as usize]);
+            if !before {
+                return Err(format!("agent {a} is not an agent before {} in the elimination order", self.me));
+            }
+            if (agents | self.ride_in_agents) & (1 << a) != 0 {
+                return Err(format!("agent {a}'s strategy rode twice"));
+            }
+            agents |= 1 << a;
+            let n = self.actions[a as usize];
+            for l in 0..lanes {
+                let coin = record[1 + l];
+                let fine = if self.active[l] { coin == PENDING || coin < n } else { coin == NO_ACTION };
+                let responses = &record[1 + lanes + l * NUM_ACTIONS..][..NUM_ACTIONS];
+                if !fine || (self.active[l] && responses[..mine as usize].iter().any(|&r| r >= n)) {
+                    return Err(format!("lane {l}: agent {a}'s action {coin} or responses {responses:?} out of range"));
+                }
+            }
+        }
+        Ok(agents)
+    }
+
+    /// Fixes the actions of the agents whose strategies rode to me from my greedy actions, as
+    /// [`Actions::lanes`] carries them: per agent in ascending order, its executed actions,
+    /// then its greedy ones.
+    fn resolve_riding(&mut self) {
+        let lanes = self.active.len();
+        let len = riding_record_len(lanes);
+        self.carried.clear();
+        let mut agents = self.ride_in_agents;
+        while agents != 0 {
+            let a = agents.trailing_zeros() as AgentId;
+            agents &= agents - 1;
+            let Some(record) = self.ride_in.chunks_exact(len).find(|r| r[0] == a) else { continue };
+            let greedy = |l: usize| {
+                if self.active[l] {
+                    record[1 + lanes + l * NUM_ACTIONS + self.assignment[l][self.me as usize] as usize]
+                } else {
+                    NO_ACTION
+                }
+            };
+            self.carried.extend((0..lanes).map(|l| if record[1 + l] == PENDING { greedy(l) } else { record[1 + l] }));
+            self.carried.extend((0..lanes).map(greedy));
+        }
+        self.carried_agents = self.ride_in_agents;
     }
 
     /// Whether this step's elimination would build more than the bound: per lane, the table over
@@ -1342,6 +1547,9 @@ impl Eliminator {
             }
         }
         self.state = VeState::Decided;
+        if self.ride_in_agents != 0 && !self.ridden {
+            self.resolve_riding();
+        }
         for &to in &self.plan.actions_to {
             let env = Envelope {
                 to: Endpoint::Agent(to),
@@ -1425,6 +1633,7 @@ impl Eliminator {
     /// Marks the step as finished (the caller has read the results).
     pub fn finish(&mut self) {
         self.state = VeState::Idle;
+        self.coins.clear();
     }
 }
 
@@ -1592,6 +1801,185 @@ mod tests {
             fewer > STEPS / 3,
             "fewer messages in only {fewer} of {STEPS} steps ({per_step} against {planned_once})"
         );
+    }
+
+    /// Per agent, per lane, the payoff functions it holds (scope and table).
+    type LaneFactors = Vec<Vec<Vec<(Vec<AgentId>, Vec<f64>)>>>;
+
+    /// One step of VE over `lanes` lanes (`factors[k][l]`: agent k's functions in lane l; lanes
+    /// not `active` have none) with each agent's exploration `coins`, riding on or off. Returns
+    /// per agent and lane what reaches the env (its executed action, from its own message or
+    /// carried by another) and its greedy action from the backward pass, with how many agents
+    /// write to the env and the bytes of strategies that rode.
+    #[allow(clippy::type_complexity)]
+    fn one_riding_step(
+        topology: &Topology,
+        factors: &LaneFactors,
+        active: &[bool],
+        coins: &[Vec<u8>],
+        riding: bool,
+    ) -> (Vec<Vec<u8>>, Vec<Vec<u8>>, usize, usize) {
+        let n = topology.agents();
+        let lanes = active.len();
+        let order: Vec<AgentId> = (0..n as AgentId).collect();
+        let mut elim: Vec<Eliminator> =
+            (0..n).map(|k| Eliminator::new(k as AgentId, topology, &order).unwrap()).collect();
+        let mut router = protocol::Router::new();
+        for (k, e) in elim.iter_mut().enumerate() {
+            e.set_riding(riding);
+            e.set_coins(coins[k].iter().copied());
+            let batch = e.local_mut();
+            for (l, &on) in active.iter().enumerate() {
+                for (scope, table) in factors[k].get(l).filter(|_| on).into_iter().flatten() {
+                    batch.push(scope, table);
+                }
+                batch.end_lane(0.0);
+            }
+            e.start(Header::new(0, 0, 0), active, &mut router.outbox);
+        }
+        let mut rode = 0;
+        router
+            .run_until_quiet(|env, out| {
+                let Endpoint::Agent(to) = env.to else { return Err("message to a non-agent".to_string()) };
+                let e = &mut elim[to as usize];
+                match &mut env.msg {
+                    Message::Factors(m) => {
+                        rode += m.riding.len();
+                        e.on_factors(m, out).map_err(|e| e.to_string())?
+                    }
+                    Message::Assignment(m) => e.on_assignment(m, out).map_err(|e| e.to_string())?,
+                    _ => return Err("unexpected message".into()),
+                }
+                Ok(())
+            })
+            .unwrap();
+        // Not reported (neither an action, nor NO_ACTION, nor PENDING).
+        const UNSEEN: u8 = 200;
+        let mut executed = vec![vec![UNSEEN; lanes]; n];
+        let mut writers = 0;
+        for (k, e) in elim.iter().enumerate() {
+            assert_eq!(e.state(), VeState::Decided, "agent {k}");
+            if e.ridden() {
+                continue;
+            }
+            writers += 1;
+            for l in 0..lanes {
+                executed[k][l] = if coins[k][l] == PENDING { e.greedy(l) } else { coins[k][l] };
+            }
+            let (carries, carried) = e.carried();
+            let mut parts = carried.chunks_exact(2 * lanes);
+            for a in (0..n).filter(|&a| carries & (1 << a) != 0) {
+                let part = parts.next().expect("an array pair per carried agent");
+                assert!(executed[a].iter().all(|&x| x == UNSEEN), "agent {a} reported twice");
+                executed[a].copy_from_slice(&part[..lanes]);
+                assert_eq!(&part[lanes..], (0..lanes).map(|l| elim[a].greedy(l)).collect::<Vec<_>>(), "agent {a}");
+            }
+            assert!(parts.next().is_none());
+        }
+        let greedy = elim.iter().map(|e| (0..lanes).map(|l| e.greedy(l)).collect()).collect();
+        (executed, greedy, writers, rode)
+    }
+
+    #[test]
+    fn strategies_riding_with_the_forward_pass_give_every_agent_its_action_once() {
+        use rand::SeedableRng;
+        let mut rng = ChaCha8Rng::seed_from_u64(41);
+        let (mut fewer, mut chained) = (0, 0);
+        const STEPS: usize = 1_000;
+        for _ in 0..STEPS {
+            // Random pairs over 2–7 agents of 2–5 actions, three lanes, the middle one idle at times.
+            let n = rng.random_range(2..=7usize);
+            let actions: Vec<u8> = (0..n).map(|_| rng.random_range(2..=5)).collect();
+            let mut scopes = vec![Vec::new(); n];
+            for (k, mine) in scopes.iter_mut().enumerate() {
+                mine.push(vec![k as AgentId]);
+                for j in k + 1..n {
+                    if rng.random_bool(0.4) {
+                        mine.push(vec![k as AgentId, j as AgentId]);
+                    }
+                }
+            }
+            let topology = Topology::new(actions.clone(), scopes.clone());
+            let lanes = 3;
+            let active = [true, rng.random_bool(0.7), true];
+            let mut factors: LaneFactors = vec![vec![Vec::new(); lanes]; n];
+            for k in 0..n {
+                for lane in factors[k].iter_mut() {
+                    for s in scopes[k].iter() {
+                        if s.len() == 1 || rng.random_bool(0.7) {
+                            let len: usize = s.iter().map(|&a| actions[a as usize] as usize).product();
+                            lane.push((s.clone(), (0..len).map(|_| rng.random_range(0..4) as f64 / 4.0).collect()));
+                        }
+                    }
+                }
+            }
+            let coins: Vec<Vec<u8>> = (0..n)
+                .map(|k| {
+                    (0..lanes)
+                        .map(|l| match (active[l], rng.random_bool(0.3)) {
+                            (false, _) => NO_ACTION,
+                            (true, true) => rng.random_range(0..actions[k]),
+                            (true, false) => PENDING,
+                        })
+                        .collect()
+                })
+                .collect();
+            let (off, greedy_off, writers_off, rode_off) = one_riding_step(&topology, &factors, &active, &coins, false);
+            let (on, greedy_on, writers_on, rode_on) = one_riding_step(&topology, &factors, &active, &coins, true);
+            assert_eq!(writers_off, n);
+            assert_eq!(rode_off, 0);
+            assert_eq!(greedy_on, greedy_off, "{scopes:?}");
+            assert_eq!(on, off, "{scopes:?} {coins:?}");
+            assert!(on.iter().flatten().all(|&x| x < 5 || x == NO_ACTION), "{on:?}");
+            fewer += usize::from(writers_on < n);
+            // A strategy composed on its way: more than one record in some forward message.
+            chained += usize::from(rode_on > (n - writers_on) * riding_record_len(lanes));
+        }
+        assert!(fewer > STEPS / 2, "riding saved messages in only {fewer} of {STEPS} steps");
+        assert!(chained > STEPS / 10, "strategies rode on composed in only {chained} of {STEPS} steps");
+    }
+
+    #[test]
+    fn malformed_riding_strategies_are_refused() {
+        // Agents 0 → 1 over a pair: agent 1 gets agent 0's payoffs with a riding strategy.
+        let topology = Topology::new(vec![5, 5], vec![vec![vec![0], vec![0, 1]], vec![vec![1]]]);
+        let order = [0, 1];
+        let send = |riding: Vec<u8>| -> Result<(), String> {
+            let mut e0 = Eliminator::new(0, &topology, &order).unwrap();
+            let mut e1 = Eliminator::new(1, &topology, &order).unwrap();
+            let mut out = Outbox::new();
+            e0.set_riding(true);
+            e0.set_coins([PENDING]);
+            let b = e0.local_mut();
+            b.push(&[0, 1], &[1.0; 25]);
+            b.end_lane(0.0);
+            e0.start(Header::new(0, 0, 0), &[true], &mut out);
+            assert!(e0.ridden());
+            let b = e1.local_mut();
+            b.push(&[1], &[0.0; 5]);
+            b.end_lane(0.0);
+            e1.start(Header::new(0, 0, 0), &[true], &mut out);
+            let Some(Message::Factors(mut f)) = out.drain().map(|e| e.msg).find(|m| matches!(m, Message::Factors(_)))
+            else {
+                panic!("no payoffs sent")
+            };
+            assert_eq!(f.riding.len(), riding_record_len(1));
+            f.riding = riding;
+            e1.on_factors(&mut f, &mut out).map_err(|e| e.to_string())
+        };
+        assert_eq!(send(vec![0, PENDING, 0, 1, 2, 3, 4]), Ok(()));
+        assert_eq!(send(vec![]), Ok(()));
+        for (riding, why) in [
+            (vec![0, PENDING, 0, 1, 2, 3], "not whole records"),
+            (vec![1, PENDING, 0, 1, 2, 3, 4], "not an agent before 1"),
+            (vec![7, PENDING, 0, 1, 2, 3, 4], "not an agent before 1"),
+            (vec![0, 5, 0, 1, 2, 3, 4], "out of range"),
+            (vec![0, PENDING, 0, 1, 9, 3, 4], "out of range"),
+            (vec![0, PENDING, 0, 1, 2, 3, 4, 0, PENDING, 0, 1, 2, 3, 4], "rode twice"),
+        ] {
+            let err = send(riding.clone()).expect_err(why);
+            assert!(err.contains(why), "{riding:?}: {err}");
+        }
     }
 
     /// Runs one step of VE over `factors` (per agent: the functions it holds) with the plan of

@@ -26,6 +26,8 @@ struct Harness {
     actions: Vec<Vec<u8>>,
     /// The agents that sent the env their strategy in the last step.
     strategies: Vec<AgentId>,
+    /// Last step: per agent, the agent whose message carried its actions to the env.
+    carried_by: Vec<Option<AgentId>>,
 }
 
 impl Harness {
@@ -59,7 +61,14 @@ impl Harness {
                 a
             })
             .collect();
-        let mut h = Harness { agents, compiled, router: Router::new(), actions: vec![vec![]; n], strategies: vec![] };
+        let mut h = Harness {
+            agents,
+            compiled,
+            router: Router::new(),
+            actions: vec![vec![]; n],
+            strategies: vec![],
+            carried_by: vec![],
+        };
         let start = Message::PhaseStart(PhaseStart {
             header: Header::new(RUN, 0, 0),
             stages: vec![PhaseKind::Train { episodes: 1, max_steps: 0 }],
@@ -72,6 +81,13 @@ impl Harness {
             assert!(out.is_empty());
         }
         h
+    }
+
+    /// Strategies ride with VE's forward messages, or go to the env (the default).
+    fn set_riding(&mut self, on: bool) {
+        for a in self.agents.iter_mut() {
+            a.set_riding(on);
+        }
     }
 
     fn set_values(&mut self, values: &[Vec<f64>]) {
@@ -119,6 +135,7 @@ impl Harness {
         }
         let agents = &mut self.agents;
         let mut sent: Vec<Option<Actions>> = vec![None; agents.len()];
+        let mut carried_by = vec![None; agents.len()];
         let mut delivered = Vec::new();
         let routed = self.router.run_until_quiet(|e, out| {
             match (e.to, &mut e.msg) {
@@ -126,7 +143,18 @@ impl Harness {
                     delivered.push((msg.from(), k, msg.kind()));
                     agents[k as usize].on(msg, out)?
                 }
-                (Endpoint::Env, Message::Actions(a)) => sent[a.from as usize] = Some(a.clone()),
+                (Endpoint::Env, Message::Actions(a)) => {
+                    // Carried actions count as their agents' own, with their greedy actions.
+                    for (c, executed, greedy) in a.carried() {
+                        let mut own = Actions::fixed(a.header, c, executed.to_vec());
+                        own.strategy = greedy.to_vec();
+                        sent[c as usize] = Some(own);
+                        carried_by[c as usize] = Some(a.from);
+                    }
+                    let mut own = a.clone();
+                    (own.carries, own.lanes) = (0, a.own().to_vec());
+                    sent[a.from as usize] = Some(own);
+                }
                 _ => {}
             }
             Ok::<(), agent::learner::AgentError>(())
@@ -155,6 +183,7 @@ impl Harness {
         }
         self.strategies =
             (0..n as AgentId).filter(|&k| sent[k as usize].as_ref().is_some_and(|a| !a.depends().is_empty())).collect();
+        self.carried_by = carried_by;
         if sent.iter().all(Option::is_some) {
             let order: Vec<AgentId> = (0..n as AgentId).collect();
             protocol::resolve_lane(&mut executed, &mut greedy, &depends, &responses, &order).unwrap();
@@ -184,23 +213,34 @@ fn paper_figure_3_worked_example() {
     let world = WorldConfig { predators: 3, ..WorldConfig::default() };
     let learn = LearnConfig { epsilon: 0.0, ..LearnConfig::default() };
     let (alpha, gamma) = (learn.alpha, learn.gamma);
-    let mut h = Harness::new(&world, sets, 2, learn);
-    let at = |idx| (0..3).map(|k| obs_with_prey_index(k, 3, idx)).collect::<Vec<_>>();
-    h.step(0, &at(s), Learn::Nothing, &[0.0; 3], &[]);
-    let (r1, r2, r3) = (1.0, -0.5, 2.0);
-    h.step(1, &at(s2), Learn::Bootstrap, &[r1, r2, r3], &[1, 1, 1]);
-    // The greedy joint action in s' is a* = {a1, ā2, ā3}.
-    assert_eq!(h.actions.iter().map(|a| a[0]).collect::<Vec<_>>(), vec![1, 0, 0]);
-    // Agents 0 and 1 sent their strategies to the env as soon as they had eliminated
-    // themselves (agent 0 its best response to agent 1's action; agent 1, whose rules do not
-    // hold in s', its action), before the actions came back to them.
-    assert_eq!(h.strategies, vec![0, 1]);
-    let v = h.values();
-    let rho1 = v1 + alpha * (r1 + gamma * v3 / 2.0 - v1 / 1.0);
-    let rho5 = v5 + alpha * (r2 + gamma * v3 / 2.0 - v5 / 2.0 + r3 + gamma * v6 / 1.0 - v5 / 2.0);
-    assert_eq!(v[0], vec![rho1, v2, v3, v4]);
-    assert_eq!(v[1], vec![rho5]);
-    assert_eq!(v[2], vec![v6]);
+    for riding in [true, false] {
+        let mut h = Harness::new(&world, sets.clone(), 2, learn.clone());
+        h.set_riding(riding);
+        let at = |idx| (0..3).map(|k| obs_with_prey_index(k, 3, idx)).collect::<Vec<_>>();
+        h.step(0, &at(s), Learn::Nothing, &[0.0; 3], &[]);
+        let (r1, r2, r3) = (1.0, -0.5, 2.0);
+        h.step(1, &at(s2), Learn::Bootstrap, &[r1, r2, r3], &[1, 1, 1]);
+        // The greedy joint action in s' is a* = {a1, ā2, ā3}.
+        assert_eq!(h.actions.iter().map(|a| a[0]).collect::<Vec<_>>(), vec![1, 0, 0]);
+        if riding {
+            // Agent 0's best response to agent 1's action rode with its payoffs to agent 1;
+            // agent 1's (its rules do not hold in s': an action) rode on to agent 2 with agent
+            // 0's composed into it; agent 2 sent all three actions to the env.
+            assert_eq!(h.carried_by, vec![Some(2), Some(2), None]);
+            assert!(h.strategies.is_empty(), "{:?}", h.strategies);
+        } else {
+            // Agents 0 and 1 sent their strategies to the env as soon as they had eliminated
+            // themselves, before the actions came back to them.
+            assert_eq!(h.strategies, vec![0, 1]);
+            assert_eq!(h.carried_by, vec![None; 3]);
+        }
+        let v = h.values();
+        let rho1 = v1 + alpha * (r1 + gamma * v3 / 2.0 - v1 / 1.0);
+        let rho5 = v5 + alpha * (r2 + gamma * v3 / 2.0 - v5 / 2.0 + r3 + gamma * v6 / 1.0 - v5 / 2.0);
+        assert_eq!(v[0], vec![rho1, v2, v3, v4]);
+        assert_eq!(v[1], vec![rho5]);
+        assert_eq!(v[2], vec![v6]);
+    }
 }
 
 /// Fig. 3's rules: agent 0 owns rules over (0, 1), agent 1 over (1, 2), and agent 2 over itself.

@@ -21,7 +21,7 @@ use std::collections::BTreeMap;
 
 use ::world::{Action, WorldConfig, MAX_AGENTS, NUM_ACTIONS};
 use agent::ve::{AgentPlan, StepPlanner, Topology};
-use protocol::resolve_lane;
+use protocol::{resolve_lane, strategy_parts};
 use protocol::{
     Actions, Endpoint, Envelope, Header, LaneObservation, LaneOutcome, Learn, Message, Observations, Outbox, PhaseDone,
     PhaseKind, PhaseStart, ProtocolError, NO_ACTION, NO_AGENT, PENDING,
@@ -104,6 +104,23 @@ pub enum EnvError {
         agent: u8,
         /// The current step.
         step: u32,
+    },
+    /// A phase's elimination order that is not a permutation of the agents.
+    #[error("elimination order {order:?} is not an order of the {agents} agents")]
+    Order {
+        /// The order received.
+        order: Vec<u8>,
+        /// Agents of the world.
+        agents: u8,
+    },
+    /// Carried actions (see [`Actions::carries`]) that name agents that cannot be carried, or
+    /// whose arrays do not fit the step's lanes.
+    #[error("agent {agent}: carried actions {what}")]
+    CarriedActions {
+        /// The sender.
+        agent: u8,
+        /// What was wrong.
+        what: String,
     },
     /// A message with another number of lanes than the phase has.
     #[error("{from} sent {got} lanes, the step has {expected} present lanes")]
@@ -260,6 +277,12 @@ struct Phase {
     /// This step: the agents that sent greedy actions, and those some strategy depends on.
     gave_greedy: u32,
     needs_greedy: u32,
+    /// Some action received this step is [`PENDING`]: it follows from a strategy.
+    pending: bool,
+    /// The agents that send their own actions in a step that follows the phase's plan (the
+    /// others' may ride with another's: [`Actions::carries`]), and those of the current step.
+    phase_roots: u32,
+    roots: u32,
     /// The phase's elimination order, and each agent's place in it (`u8::MAX` for agents it
     /// does not name: they cannot be depended on).
     order: [u8; MAX_AGENTS],
@@ -542,11 +565,23 @@ impl EnvServer {
         done.min(p.stages)
     }
 
-    /// How many agents' actions the current step still waits for (0 outside a phase). Each
-    /// agent sends one message a step, so the step cannot go on before that many come.
+    /// How many messages the current step still waits for at least (0 outside a phase): one
+    /// from each awaited agent that sends its own actions in any case (the roots of the step's
+    /// elimination plan; every agent without a plan), since the others' may ride with theirs;
+    /// one while any agent is awaited. The step cannot go on before that many come.
     pub fn awaited_agents(&self) -> u32 {
         let agents = self.agents as usize;
-        self.phase.as_ref().map_or(0, |p| p.received[..agents].iter().filter(|&&r| !r).count() as u32)
+        self.phase.as_ref().map_or(0, |p| {
+            let awaited = (0..agents).filter(|&k| !p.received[k]);
+            // Only the roots of the step's plan surely send a message of their own (the others'
+            // actions may be carried); one at least while any is awaited.
+            let (all, roots) = awaited.fold((0, 0), |(a, r), k| (a + 1, r + (p.roots >> k & 1)));
+            if all > 0 {
+                roots.max(1)
+            } else {
+                0
+            }
+        })
     }
 
     /// Handles one message and returns what to send: [`Observations`] to the agents in index
@@ -577,10 +612,21 @@ impl EnvServer {
             return Err(EnvError::PhaseRunning { running: running.id, requested: id });
         }
         p.check_stages().map_err(EnvError::Stages)?;
+        let seen = p.order.iter().filter(|&&k| k < self.agents).fold(0u32, |m, &k| m | 1 << k);
+        let permutation = p.order.len() == self.agents as usize && seen.count_ones() == self.agents as u32;
+        if !permutation {
+            return Err(EnvError::Order { order: p.order.clone(), agents: self.agents });
+        }
         // Validate everything before touching the persistent worlds.
         let plans_steps = match &self.planner {
             Some(planner) => planner.plans_phase(&p.order).map_err(EnvError::Plan)?,
             None => false,
+        };
+        // Without a plan (max-plus), every agent sends its own actions.
+        let all = (1u32 << self.agents) - 1;
+        let roots = match &self.planner {
+            Some(planner) => planner.phase_roots(&p.order).map_err(EnvError::Plan)?,
+            None => all,
         };
         let mut first_lane = BTreeMap::new();
         let mut lanes = Vec::with_capacity(p.lanes.len());
@@ -676,6 +722,9 @@ impl EnvServer {
             responses: vec![[[0; NUM_ACTIONS]; MAX_AGENTS]; nlanes],
             gave_greedy: 0,
             needs_greedy: 0,
+            pending: false,
+            phase_roots: roots,
+            roots,
             order,
             rank,
             received: [false; MAX_AGENTS],
@@ -725,71 +774,47 @@ impl EnvServer {
         if phase.received[agent as usize] {
             return Err(EnvError::DuplicateActions { agent, step: phase.step });
         }
-        if a.lanes.len() != phase.present.len() {
-            return Err(EnvError::LaneCount {
-                from: Endpoint::Agent(agent),
-                got: a.lanes.len(),
-                expected: phase.present.len(),
-            });
-        }
         let n = phase.present.len();
-        let strategy = |what: String| EnvError::Strategy { agent, what };
-        let (greedy, depends, responses) = (a.greedy(), a.depends(), a.responses());
-        let has_greedy = !greedy.is_empty();
-        let responding = depends.iter().filter(|&&d| d != NO_AGENT).count();
-        let whole = match a.strategy.len() {
-            0 => true,
-            len if len == n => true,
-            len => len == 2 * n + responding * NUM_ACTIONS,
-        };
-        if !whole {
-            return Err(strategy(format!(
-                "of {} bytes for {n} lanes with {responding} dependent ones",
-                a.strategy.len()
-            )));
-        }
-        if let Some(bad) = responses.iter().position(|&x| x as usize >= NUM_ACTIONS) {
-            return Err(strategy(format!("response {bad} is action {}", responses[bad])));
-        }
-        // Agents this message's strategy depends on (each must send its greedy actions).
-        let mut needs = 0u32;
-        for (k, (&l, &value)) in phase.present.iter().zip(&a.lanes).enumerate() {
-            let lane = &phase.lanes[l as usize];
-            let valid = if lane.acting {
-                (value as usize) < NUM_ACTIONS || (value == PENDING && has_greedy)
-            } else {
-                value == NO_ACTION
-            };
-            if !valid {
-                return Err(EnvError::InvalidAction { agent, lane: l as usize, value, acting: lane.acting });
-            }
-            if !has_greedy {
-                continue;
-            }
-            let (greedy, depends) = (greedy[k], depends.get(k).copied().unwrap_or(NO_AGENT));
-            let fine = match (lane.acting, depends) {
-                (false, NO_AGENT) => greedy == NO_ACTION,
-                (true, NO_AGENT) => (greedy as usize) < NUM_ACTIONS,
-                // Only on an agent after the sender in the elimination order: no cycles.
-                (true, j) => {
-                    greedy == PENDING && j < self.agents && phase.rank[j as usize] > phase.rank[agent as usize]
-                }
-                (false, _) => false,
-            };
-            if !fine {
-                return Err(strategy(format!(
-                    "lane {l}: greedy action {greedy} depending on {depends} (elimination order {:?})",
-                    &phase.order[..self.agents as usize]
+        if a.carries != 0 {
+            let carried = |what: String| EnvError::CarriedActions { agent, what };
+            let known = (1u32 << self.agents) - 1;
+            if a.carries & !known != 0 || a.carries & (1 << agent) != 0 {
+                return Err(carried(format!(
+                    "carries agents {:#b}: itself or agents that do not exist ({} agents)",
+                    a.carries, self.agents
                 )));
             }
-            if depends != NO_AGENT {
-                needs |= 1 << depends;
+            if a.lane_count() != Some(n) {
+                return Err(carried(format!(
+                    "{} action bytes for {n} lanes and {} carried agents{}",
+                    a.lanes.len(),
+                    a.carries.count_ones(),
+                    if a.carries_greedy { " with their greedy actions" } else { "" }
+                )));
+            }
+            if let Some(c) = (0..self.agents).find(|&c| a.carries & (1 << c) != 0 && phase.received[c as usize]) {
+                return Err(EnvError::DuplicateActions { agent: c, step: phase.step });
+            }
+        } else if a.lanes.len() != n {
+            return Err(EnvError::LaneCount { from: Endpoint::Agent(agent), got: a.lanes.len(), expected: n });
+        }
+        // Every part is checked before any is kept: a rejected message changes nothing.
+        let own = &a.lanes[..n];
+        let (mut needs, has_greedy) = check_part(phase, self.agents, agent, own, &a.strategy)?;
+        needs |= phase.needs_greedy;
+        let mut gave = phase.gave_greedy | if has_greedy { 1 << agent } else { 0 };
+        if a.carries != 0 {
+            for (k, lanes, strategy) in a.carried() {
+                let (needed, has_greedy) = check_part(phase, self.agents, k, lanes, strategy)?;
+                needs |= needed;
+                if has_greedy {
+                    gave |= 1 << k;
+                }
             }
         }
         let agents = self.agents as usize;
-        let last = (0..agents).all(|k| k == agent as usize || phase.received[k]);
-        let gave = phase.gave_greedy | if has_greedy { 1 << agent } else { 0 };
-        let needs = phase.needs_greedy | needs;
+        let sending = a.carries | 1 << agent;
+        let last = (0..agents).all(|k| sending & (1 << k) != 0 || phase.received[k]);
         if last && needs & !gave != 0 {
             let j = (needs & !gave).trailing_zeros() as u8;
             return Err(EnvError::Strategy {
@@ -797,23 +822,12 @@ impl EnvServer {
                 what: "another agent's strategy depends on its greedy actions, which it did not send".into(),
             });
         }
-
-        let mut responses = responses.chunks_exact(NUM_ACTIONS);
-        for (k, &l) in phase.present.iter().enumerate() {
-            let l = l as usize;
-            phase.joint[l][agent as usize] = a.lanes[k];
-            if has_greedy {
-                phase.greedy[l][agent as usize] = greedy[k];
-                let depends = depends.get(k).copied().unwrap_or(NO_AGENT);
-                phase.depends[l][agent as usize] = depends;
-                if depends != NO_AGENT {
-                    if let Some(r) = responses.next() {
-                        phase.responses[l][agent as usize].copy_from_slice(r);
-                    }
-                }
+        phase.pending |= commit_part(phase, agent, own, &a.strategy);
+        if a.carries != 0 {
+            for (k, lanes, strategy) in a.carried() {
+                phase.pending |= commit_part(phase, k, lanes, strategy);
             }
         }
-        phase.received[agent as usize] = true;
         phase.gave_greedy = gave;
         phase.needs_greedy = needs;
         if last {
@@ -821,7 +835,8 @@ impl EnvServer {
                 let order = &phase.order[..agents];
                 for &l in &phase.present {
                     let l = l as usize;
-                    if phase.lanes[l].acting {
+                    // Without a pending action every executed action is known already.
+                    if phase.pending && phase.lanes[l].acting {
                         // Validated on receipt (dependencies only on later agents, each of
                         // which sent its greedy actions): cannot fail.
                         resolve_lane(
@@ -839,6 +854,7 @@ impl EnvServer {
             }
             phase.gave_greedy = 0;
             phase.needs_greedy = 0;
+            phase.pending = false;
             self.advance(out);
         }
         Ok(())
@@ -1022,6 +1038,9 @@ impl EnvServer {
                 plans = Some(planner.plan(&p.order[..agents]));
             }
         }
+        if let Some(p) = self.phase.as_mut() {
+            p.roots = plans.map_or(p.phase_roots, agent::ve::roots);
+        }
         let present = self.phase.as_ref().map_or(&[][..], |p| &p.present[..]);
         let last = !self.phase.as_ref().is_some_and(Phase::busy);
         for (i, lanes) in per_agent[..agents].iter_mut().enumerate() {
@@ -1086,6 +1105,92 @@ impl EnvServer {
             Message::PhaseDone(PhaseDone { header, lanes: outcomes, train_rounds: phase.train_rounds, train_steps }),
         );
     }
+}
+
+/// Checks one agent's part of an [`Actions`] message — its executed actions, one per present
+/// lane, and its strategy array (see [`Actions::strategy`]) — against the step, without
+/// changing it. Returns the agents its strategy depends on (a bit each) and whether it gives
+/// its greedy actions.
+#[inline(always)]
+fn check_part(phase: &Phase, agents: u8, agent: u8, lanes: &[u8], strategy: &[u8]) -> Result<(u32, bool), EnvError> {
+    let n = lanes.len();
+    let bad_strategy = |what: String| EnvError::Strategy { agent, what };
+    let (greedy, depends, responses) = strategy_parts(strategy, n);
+    let has_greedy = !greedy.is_empty();
+    let responding = depends.iter().filter(|&&d| d != NO_AGENT).count();
+    let whole = match strategy.len() {
+        0 => true,
+        len if len == n => true,
+        len => len == 2 * n + responding * NUM_ACTIONS,
+    };
+    if !whole {
+        return Err(bad_strategy(format!(
+            "of {} bytes for {n} lanes with {responding} dependent ones",
+            strategy.len()
+        )));
+    }
+    if let Some(bad) = responses.iter().position(|&x| x as usize >= NUM_ACTIONS) {
+        return Err(bad_strategy(format!("response {bad} is action {}", responses[bad])));
+    }
+    // Agents this part's strategy depends on (each must send its greedy actions).
+    let mut needs = 0u32;
+    for (k, (&l, &value)) in phase.present.iter().zip(lanes).enumerate() {
+        let lane = &phase.lanes[l as usize];
+        let valid = if lane.acting {
+            (value as usize) < NUM_ACTIONS || (value == PENDING && has_greedy)
+        } else {
+            value == NO_ACTION
+        };
+        if !valid {
+            return Err(EnvError::InvalidAction { agent, lane: l as usize, value, acting: lane.acting });
+        }
+        if !has_greedy {
+            continue;
+        }
+        let (greedy, depends) = (greedy[k], depends.get(k).copied().unwrap_or(NO_AGENT));
+        let fine = match (lane.acting, depends) {
+            (false, NO_AGENT) => greedy == NO_ACTION,
+            (true, NO_AGENT) => (greedy as usize) < NUM_ACTIONS,
+            // Only on an agent after the sender in the elimination order: no cycles.
+            (true, j) => greedy == PENDING && j < agents && phase.rank[j as usize] > phase.rank[agent as usize],
+            (false, _) => false,
+        };
+        if !fine {
+            return Err(bad_strategy(format!(
+                "lane {l}: greedy action {greedy} depending on {depends} (elimination order {:?})",
+                &phase.order[..agents as usize]
+            )));
+        }
+        if depends != NO_AGENT {
+            needs |= 1 << depends;
+        }
+    }
+    Ok((needs, has_greedy))
+}
+
+/// Keeps one agent's part of an [`Actions`] message, checked by [`check_part`]. Returns
+/// whether some lane's action is [`PENDING`] (to be resolved from a strategy).
+#[inline(always)]
+fn commit_part(phase: &mut Phase, agent: u8, lanes: &[u8], strategy: &[u8]) -> bool {
+    let (greedy, depends, responses) = strategy_parts(strategy, lanes.len());
+    let has_greedy = !greedy.is_empty();
+    let mut responses = responses.chunks_exact(NUM_ACTIONS);
+    for (k, &l) in phase.present.iter().enumerate() {
+        let l = l as usize;
+        phase.joint[l][agent as usize] = lanes[k];
+        if has_greedy {
+            phase.greedy[l][agent as usize] = greedy[k];
+            let depends = depends.get(k).copied().unwrap_or(NO_AGENT);
+            phase.depends[l][agent as usize] = depends;
+            if depends != NO_AGENT {
+                if let Some(r) = responses.next() {
+                    phase.responses[l][agent as usize].copy_from_slice(r);
+                }
+            }
+        }
+    }
+    phase.received[agent as usize] = true;
+    has_greedy && lanes.contains(&PENDING)
 }
 
 #[cfg(test)]
@@ -1896,6 +2001,73 @@ mod tests {
         assert_eq!(obs[0].lanes[0].joint_action[..2], [4, 0]);
     }
 
+    /// Agent `from`'s executed actions with those of the agents it `carries`, each given as
+    /// (executed, greedy) per lane.
+    fn carrying(phase: u32, step: u32, from: u8, own: Vec<u8>, carried: &[(u8, Vec<u8>, Vec<u8>)]) -> Message {
+        let mut a = Actions::fixed(Header::new(RUN, phase, step), from, own);
+        for (agent, executed, greedy) in carried {
+            a.carries |= 1 << agent;
+            a.carries_greedy |= !greedy.is_empty();
+            a.lanes.extend_from_slice(executed);
+            a.lanes.extend_from_slice(greedy);
+        }
+        Message::Actions(a)
+    }
+
+    #[test]
+    fn an_agent_may_carry_the_actions_of_agents_whose_strategies_rode_to_it() {
+        let c = WorldConfig { predators: 3, ..cfg(10) };
+        let mut s = EnvServer::new(RUN, c.clone(), 1, 3);
+        let mut start = train(0, 1, [0, 1]);
+        // The helper's order is of two agents: refused for three.
+        rejected(&mut s, &start, |e| matches!(e, EnvError::Order { agents: 3, .. }));
+        if let Message::PhaseStart(p) = &mut start {
+            p.order = vec![0, 1, 0];
+            rejected(&mut s, &Message::PhaseStart(p.clone()), |e| matches!(e, EnvError::Order { agents: 3, .. }));
+            p.order = vec![0, 1, 2];
+        }
+        s.on_message(&start).unwrap();
+        // Agent 2 carries agent 0 (explored 4 in lane 1) and agent 1; nothing else is awaited.
+        let both = carrying(0, 0, 2, vec![3, 2], &[(0, vec![1, 4], vec![1, 0]), (1, vec![0, 2], vec![0, 2])]);
+        let (obs, _) = split(s.on_message(&both).unwrap(), 3);
+        assert_eq!(obs[0].lanes[0].joint_action[..3], [1, 0, 3]);
+        assert_eq!(obs[2].lanes[1].joint_action[..3], [4, 2, 2]);
+
+        // Carried and own messages mix: agent 1 alone, then agent 2 carrying agent 0.
+        s.on_message(&actions(0, 1, 1, vec![1, 1])).unwrap();
+        // Malformed carried actions change nothing.
+        let is_carried = |e: &EnvError| matches!(e, EnvError::CarriedActions { agent: 2, .. });
+        rejected(&mut s, &carrying(0, 1, 2, vec![0, 0], &[(2, vec![0, 0], vec![0, 0])]), is_carried);
+        rejected(&mut s, &carrying(0, 1, 2, vec![0, 0], &[(5, vec![0, 0], vec![0, 0])]), is_carried);
+        rejected(&mut s, &carrying(0, 1, 2, vec![0, 0], &[(0, vec![0], vec![0, 0])]), is_carried);
+        rejected(&mut s, &carrying(0, 1, 2, vec![0, 0], &[(1, vec![0, 0], vec![0, 0])]), |e| {
+            matches!(e, EnvError::DuplicateActions { agent: 1, step: 1 })
+        });
+        // A bad action of the carried agent is refused as that agent's, and the sender's own part
+        // (valid) is not kept either.
+        rejected(&mut s, &carrying(0, 1, 2, vec![0, 0], &[(0, vec![0, 7], vec![0, 0])]), |e| {
+            matches!(e, EnvError::InvalidAction { agent: 0, lane: 1, value: 7, .. })
+        });
+        let (obs, _) = split(s.on_message(&carrying(0, 1, 2, vec![3, 3], &[(0, vec![2, 2], vec![2, 2])])).unwrap(), 3);
+        assert_eq!(obs[1].lanes[0].joint_action[..3], [2, 1, 3]);
+        // Without the greedy actions (nothing depends on them): one array per carried agent.
+        rejected(&mut s, &carrying(0, 2, 2, vec![0, 0], &[(0, vec![1, 1], vec![]), (1, vec![0], vec![])]), is_carried);
+        let two = carrying(0, 2, 2, vec![0, 4], &[(0, vec![1, 1], vec![]), (1, vec![3, 0], vec![])]);
+        let (obs, _) = split(s.on_message(&two).unwrap(), 3);
+        assert_eq!(obs[0].lanes[1].joint_action[..3], [1, 0, 4]);
+        // A strategy that depends on a carried agent needs its greedy actions.
+        let zero = strategy(0, 3, 0, &[(PENDING, PENDING, 1, [0, 1, 2, 3, 4]), (1, 1, NO_AGENT, [0; NUM_ACTIONS])]);
+        s.on_message(&zero).unwrap();
+        rejected(
+            &mut s,
+            &carrying(0, 3, 2, vec![0, 0], &[(1, vec![3, 0], vec![])]),
+            |e| matches!(e, EnvError::Strategy { agent: 1, what } if what.contains("did not send")),
+        );
+        let (obs, _) = split(s.on_message(&carrying(0, 3, 2, vec![0, 0], &[(1, vec![3, 0], vec![4, 0])])).unwrap(), 3);
+        // Lane 0: agent 0's response to agent 1's greedy 4 is 4, though agent 1 executes 3.
+        assert_eq!(obs[0].lanes[0].joint_action[..3], [4, 3, 0]);
+    }
+
     #[test]
     fn idle_lanes_take_only_no_action() {
         // Training: a lane that has finished its episodes is present once more (to learn its
@@ -2059,7 +2231,7 @@ mod tests {
         s.plan_steps(pair_topology(3)).expect("a topology of 4 agents");
         let Message::PhaseStart(mut p) = train(0, 6, 0..1) else { unreachable!() };
         p.order = vec![0, 1, 1, 3];
-        rejected(&mut s, &Message::PhaseStart(p), |e| matches!(e, EnvError::Plan(w) if w.contains("permutation")));
+        rejected(&mut s, &Message::PhaseStart(p), |e| matches!(e, EnvError::Order { agents: 4, .. }));
     }
 
     #[test]

@@ -98,7 +98,15 @@ fn real_frame() -> (Vec<u8>, Vec<Message>) {
     batch.end_lane(0.25);
     let messages = vec![
         Message::ContributionTables(Box::new(ContributionTables { header, from: 0, to: 1, batch: batch.clone() })),
-        Message::Factors(Box::new(Factors { header, from: 0, to: 1, round: FactorRound::Bundle, batch })),
+        // With agent 0's strategy riding along: explored action 2, responses to agent 1.
+        Message::Factors(Box::new(Factors {
+            header,
+            from: 0,
+            to: 1,
+            round: FactorRound::Bundle,
+            batch,
+            riding: vec![0, 2, 4, 3, 2, 1, 0],
+        })),
         Message::Deltas(Deltas { header, from: 1, to: 0, lanes: vec![0.125] }),
         Message::Assignment(Assignment { header, from: 1, to: 0, lanes: vec![[NO_ACTION; world::MAX_AGENTS]] }),
     ];

@@ -250,13 +250,25 @@ impl PlanPart {
 /// action if its exploration coin has already chosen another one. The env-server then resolves
 /// it from that agent's greedy action ([`resolve_lane`]), so a step's critical path skips the
 /// hop back to the earlier agent.
+///
+/// An agent may also **carry** the actions of agents whose strategies rode to it with their
+/// conditional payoffs ([`Factors::riding`]): it resolved them once it knew its own greedy
+/// action, so those agents send no message to the env at all.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Actions {
     /// Header.
     pub header: Header,
     /// Sending agent.
     pub from: AgentId,
-    /// One executed action per lane, or [`PENDING`]: the greedy action, once resolved.
+    /// The agents whose actions this message carries besides the sender's, a bit each.
+    pub carries: u32,
+    /// Whether the carried agents' greedy actions go along (for strategies sent to the env that
+    /// depend on them; see [`Actions::carried`]).
+    pub carries_greedy: bool,
+    /// One executed action per lane, or [`PENDING`]: the greedy action, once resolved. Then,
+    /// for each carried agent in ascending order, its executed actions and, with
+    /// [`Actions::carries_greedy`], its greedy actions, one per lane each ([`Actions::own`],
+    /// [`Actions::carried`]).
     #[serde(with = "crate::wire::lanes")]
     pub lanes: Vec<u8>,
     /// Empty; or, with `n` lanes, `n` bytes: the sender's greedy action per lane (for the agents
@@ -275,38 +287,80 @@ pub struct Actions {
 impl Actions {
     /// Fixed actions, one per lane, without a strategy.
     pub fn fixed(header: Header, from: AgentId, lanes: Vec<u8>) -> Actions {
-        Actions { header, from, lanes, strategy: Vec::new() }
+        Actions { header, from, carries: 0, carries_greedy: false, lanes, strategy: Vec::new() }
+    }
+
+    /// The lanes of the step: [`Actions::lanes`] holds the sender's actions and one array per
+    /// carried agent (two with [`Actions::carries_greedy`]), one action per lane each. `None`
+    /// if its length does not divide so.
+    #[inline]
+    pub fn lane_count(&self) -> Option<usize> {
+        if self.carries == 0 {
+            return Some(self.lanes.len());
+        }
+        let parts = 1 + (1 + self.carries_greedy as usize) * self.carries.count_ones() as usize;
+        self.lanes.len().is_multiple_of(parts).then_some(self.lanes.len() / parts)
+    }
+
+    /// The sender's executed actions (all of [`Actions::lanes`] when it carries nothing).
+    #[inline]
+    pub fn own(&self) -> &[u8] {
+        &self.lanes[..self.lane_count().unwrap_or(0)]
+    }
+
+    /// The carried agents in ascending order, each with its executed actions and its greedy
+    /// actions (empty without [`Actions::carries_greedy`]).
+    #[inline]
+    pub fn carried(&self) -> impl Iterator<Item = (AgentId, &[u8], &[u8])> + Clone + '_ {
+        let n = self.lane_count().unwrap_or(0);
+        let width = if self.carries_greedy { 2 * n } else { n };
+        let agents = Bits(if n == 0 { 0 } else { self.carries });
+        let parts = self.lanes[n.min(self.lanes.len())..].chunks_exact(width.max(1));
+        agents.zip(parts).map(move |(a, p)| (a, &p[..n], &p[n..]))
     }
 
     /// The greedy actions, one per lane, or none.
     pub fn greedy(&self) -> &[u8] {
-        let n = self.lanes.len();
-        if n > 0 && self.strategy.len() >= n {
-            &self.strategy[..n]
-        } else {
-            &[]
-        }
+        strategy_parts(&self.strategy, self.own().len()).0
     }
 
     /// The agents the sender's greedy actions depend on, one per lane, or none.
     pub fn depends(&self) -> &[u8] {
-        let n = self.lanes.len();
-        if n > 0 && self.strategy.len() >= 2 * n {
-            &self.strategy[n..2 * n]
-        } else {
-            &[]
-        }
+        strategy_parts(&self.strategy, self.own().len()).1
     }
 
     /// The best responses of the lanes with a dependency, [`world::NUM_ACTIONS`] each.
     pub fn responses(&self) -> &[u8] {
-        let n = self.lanes.len();
-        if n > 0 && self.strategy.len() >= 2 * n {
-            &self.strategy[2 * n..]
-        } else {
-            &[]
-        }
+        strategy_parts(&self.strategy, self.own().len()).2
     }
+}
+
+/// The agents of a mask, ascending.
+#[derive(Clone, Copy)]
+struct Bits(u32);
+
+impl Iterator for Bits {
+    type Item = AgentId;
+    fn next(&mut self) -> Option<AgentId> {
+        (self.0 != 0).then(|| {
+            let a = self.0.trailing_zeros() as AgentId;
+            self.0 &= self.0 - 1;
+            a
+        })
+    }
+}
+
+/// A strategy array of `n` lanes (see [`Actions::strategy`]) split into its greedy actions,
+/// the agents they depend on and the responses; each empty where the array holds none.
+#[inline]
+pub fn strategy_parts(strategy: &[u8], n: usize) -> (&[u8], &[u8], &[u8]) {
+    if n == 0 || strategy.len() < n {
+        return (&[], &[], &[]);
+    }
+    if strategy.len() < 2 * n {
+        return (&strategy[..n], &[], &[]);
+    }
+    (&strategy[..n], &strategy[n..2 * n], &strategy[2 * n..])
 }
 
 /// In [`Actions::lanes`] and [`Actions::greedy`]: not known yet, follows from the strategy.
@@ -499,6 +553,19 @@ pub struct Factors {
     pub round: FactorRound,
     /// Payload.
     pub batch: FactorBatch,
+    /// Strategies riding with a forward message: the sender's and those that rode to it, each
+    /// a function of the receiver's greedy action, so that the receiver fixes their actions
+    /// once it knows its own (see [`Actions::carries`]). Per agent [`riding_record_len`] bytes:
+    /// the agent, then per lane its executed action ([`PENDING`]: its greedy action;
+    /// [`NO_ACTION`] in a lane that does not act), then per lane [`world::NUM_ACTIONS`]
+    /// entries: its greedy action for each action of the receiver.
+    #[serde(with = "crate::wire::lanes")]
+    pub riding: Vec<u8>,
+}
+
+/// The bytes of one agent's strategy in [`Factors::riding`], for `lanes` lanes.
+pub const fn riding_record_len(lanes: usize) -> usize {
+    1 + lanes * (1 + world::NUM_ACTIONS)
 }
 
 /// agent → agent (backward pass): the actions fixed so far, per lane.

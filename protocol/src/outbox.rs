@@ -102,6 +102,9 @@ impl Boxed for Factors {
     }
     fn give_arrays(&mut self, spares: &mut Spares) {
         spares.give(std::mem::take(&mut self.batch));
+        if self.riding.capacity() > 0 {
+            spares.give(std::mem::take(&mut self.riding));
+        }
     }
 }
 

@@ -148,7 +148,9 @@ fn the_scaling_study_measures_every_row_in_one_process_and_as_processes() {
         // The processes' own count of what they sent: max-plus sends what it sends in one
         // process (up to the test phases, whose iterations depend on the values learned). VE
         // follows the env-server's step plans in both; between processes it also sends
-        // strategies to the env-server (a few more messages).
+        // strategies to the env-server (a few more messages), or they ride with the payoffs to
+        // the agent that fixes the action, which then sends the env both actions (one message
+        // fewer for each: at 2 predators, agent 0's strategy rides to agent 1 in every step).
         // VE: the largest table a lane its plan allows, and the largest one its steps built.
         if r[3] == "ve" {
             let (planned, built) = r[4].split_once(" / ").unwrap_or_else(|| panic!("planned / built in {r:?}"));
@@ -158,7 +160,8 @@ fn the_scaling_study_measures_every_row_in_one_process_and_as_processes() {
         let (inside, launched): (f64, f64) = (r[6].parse().unwrap(), r[11].parse().unwrap());
         match (r[0], r[3]) {
             (_, "max-plus") => assert!((launched - inside).abs() <= 0.02 * inside, "{r:?}"),
-            _ => assert!((launched - inside).abs() <= 0.1 * inside, "{r:?}"),
+            ("2", _) => assert!((launched - (inside - 1.0)).abs() <= 0.02 * inside, "{r:?}"),
+            _ => assert!(launched <= 1.1 * inside && launched >= inside - r[0].parse::<f64>().unwrap() + 1.0, "{r:?}"),
         }
     }
     // What the messages are, by kind: each agent gets one observation and sends one actions

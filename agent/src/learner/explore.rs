@@ -10,7 +10,8 @@ impl Agent {
     /// Draws this step's exploration coin (and random action) of every acting lane, once per
     /// step and in lane order, whether the greedy action is known yet or not: the draws do not
     /// depend on it, so drawing early or late gives the same streams.
-    fn draw_exploration(&mut self) {
+    #[inline]
+    pub(super) fn draw_exploration(&mut self) {
         if self.explored {
             return;
         }
@@ -57,12 +58,27 @@ impl Agent {
                 lane.greedy
             };
         }
-        if self.strategy_sent || !self.lanes.iter().any(|l| l.act) {
+        let ridden = self.riding && self.elim.as_ref().is_some_and(|e| e.ridden());
+        if self.strategy_sent || ridden || !self.lanes.iter().any(|l| l.act) {
             return;
         }
         let mut actions: Vec<u8> = out.spares.take();
         actions.extend(self.lanes.iter().map(|l| l.executed));
+        let mut carries = 0;
+        if let Some(e) = self.elim.as_ref().filter(|_| self.riding) {
+            let carried;
+            (carries, carried) = e.carried();
+            // The carried agents' greedy actions matter only to strategies sent to the env.
+            let n = self.lanes.len();
+            if self.strategies {
+                actions.extend_from_slice(carried);
+            } else {
+                carried.chunks_exact(2 * n.max(1)).for_each(|c| actions.extend_from_slice(&c[..n]));
+            }
+        }
         let mut msg = Actions::fixed(self.header, self.me, actions);
+        msg.carries = carries;
+        msg.carries_greedy = self.strategies && carries != 0;
         if self.strategies && self.elim.as_ref().is_some_and(|e| !e.plan().actions_to.is_empty()) {
             msg.strategy = out.spares.take();
             msg.strategy.extend(self.lanes.iter().map(|l| if l.act { l.greedy } else { NO_ACTION }));
@@ -80,7 +96,9 @@ impl Agent {
             return;
         }
         let Some(e) = self.elim.as_ref() else { return };
-        if e.state() != VeState::Eliminated || !self.lanes.iter().any(|l| l.act) {
+        if e.state() != VeState::Eliminated || !self.lanes.iter().any(|l| l.act) || e.ridden() || e.carrying() {
+            // A strategy that rode on, or one that others' strategies ride on: its actions go
+            // with the actions of the agent that fixes them.
             return;
         }
         // Greedy actions, dependencies, then the responses (see `Actions::strategy`).

@@ -272,6 +272,8 @@ pub struct Agent {
     strategy_sent: bool,
     /// Whether to send strategies at all (see [`Agent::set_strategies`]).
     strategies: bool,
+    /// Whether my strategy may ride with my forward message (see [`Agent::set_riding`]).
+    riding: bool,
 }
 
 /// One step's peers within reach of an agent, a bit per agent: `as_owner` bit j when a rule of
@@ -443,6 +445,7 @@ impl Agent {
             explored: false,
             strategy_sent: false,
             strategies: false,
+            riding: false,
         };
         for (j, r) in agent.pair_reach.iter().enumerate() {
             agent.reach_over_me[j] = r[me as usize];
@@ -459,6 +462,19 @@ impl Agent {
     /// strategy only work, so it is off by default. The results are the same bits either way.
     pub fn set_strategies(&mut self, on: bool) {
         self.strategies = on;
+    }
+
+    /// With `on`, VE's strategies ride with its forward messages where they can
+    /// ([`Eliminator::set_riding`]), so that only the agents at the end of a chain of strategies
+    /// send the env actions; from the next step on. In one process a message costs less than
+    /// the riding (at 2 predators a training step 5.9% more instructions with it), so it is
+    /// off by default; the agents' processes turn it on. The results are the same bits either
+    /// way.
+    pub fn set_riding(&mut self, on: bool) {
+        self.riding = on;
+        if let Some(e) = self.elim.as_mut() {
+            e.set_riding(on);
+        }
     }
 
     /// This agent's id.
@@ -661,6 +677,7 @@ impl Agent {
                     }
                     // Whether learning rides on the messages is decided step by step.
                     e.set_hold(false);
+                    e.set_riding(self.riding);
                     self.elim = Some(e);
                 }
                 Maximizer::MaxPlus => {
@@ -854,6 +871,11 @@ impl Agent {
                 self.acting.clear();
                 self.acting.extend(m.lanes.iter().map(|lo| lo.act));
                 if self.acting.iter().any(|&a| a) {
+                    if self.riding && self.elim.is_some() {
+                        // Drawn before the elimination, so that my strategy can ride with my
+                        // forward message (the same draws as drawn later).
+                        self.draw_exploration();
+                    }
                     let rounds = self.training() && !self.on_the_way;
                     if self.bounded_reach && rounds && self.maxplus.is_none() {
                         // The rounds need only my own pairs' reach: read off my offsets.
@@ -889,6 +911,13 @@ impl Agent {
                             None => e.use_phase_plan(out),
                         }
                         e.set_step_lanes(&self.lane_ids);
+                        if self.riding && e.plan().bundle_to.is_some() {
+                            e.set_coins(self.lanes.iter().map(|l| match (l.act, l.explore) {
+                                (false, _) => NO_ACTION,
+                                (true, NO_ACTION) => protocol::PENDING,
+                                (true, x) => x,
+                            }));
+                        }
                         e.start(self.header, &self.acting, out);
                         if let Some(why) = e.take_refusal() {
                             return Err(AgentError::Config(why));
