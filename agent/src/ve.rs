@@ -1141,6 +1141,9 @@ impl Eliminator {
         m.batch.validate(&self.actions, self.active.len()).map_err(bad)?;
         match m.round {
             FactorRound::Local => {
+                if !m.riding.is_empty() {
+                    return Err(bad("strategies riding with local payoffs (they ride only forward)".into()));
+                }
                 let k = self
                     .plan
                     .local_from
@@ -1944,7 +1947,7 @@ mod tests {
         // Agents 0 → 1 over a pair: agent 1 gets agent 0's payoffs with a riding strategy.
         let topology = Topology::new(vec![5, 5], vec![vec![vec![0], vec![0, 1]], vec![vec![1]]]);
         let order = [0, 1];
-        let send = |riding: Vec<u8>| -> Result<(), String> {
+        let send_as = |riding: Vec<u8>, round: FactorRound| -> Result<(), String> {
             let mut e0 = Eliminator::new(0, &topology, &order).unwrap();
             let mut e1 = Eliminator::new(1, &topology, &order).unwrap();
             let mut out = Outbox::new();
@@ -1964,9 +1967,12 @@ mod tests {
                 panic!("no payoffs sent")
             };
             assert_eq!(f.riding.len(), riding_record_len(1));
-            f.riding = riding;
+            (f.riding, f.round) = (riding, round);
             e1.on_factors(&mut f, &mut out).map_err(|e| e.to_string())
         };
+        let send = |riding| send_as(riding, FactorRound::Bundle);
+        let local = send_as(vec![0, PENDING, 0, 1, 2, 3, 4], FactorRound::Local);
+        assert!(local.as_ref().is_err_and(|e| e.contains("riding with local payoffs")), "{local:?}");
         assert_eq!(send(vec![0, PENDING, 0, 1, 2, 3, 4]), Ok(()));
         assert_eq!(send(vec![]), Ok(()));
         for (riding, why) in [

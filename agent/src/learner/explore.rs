@@ -64,10 +64,9 @@ impl Agent {
         }
         let mut actions: Vec<u8> = out.spares.take();
         actions.extend(self.lanes.iter().map(|l| l.executed));
-        let mut carries = 0;
-        if let Some(e) = self.elim.as_ref().filter(|_| self.riding) {
-            let carried;
-            (carries, carried) = e.carried();
+        // Strategies that rode to me (whether mine may ride or not): their actions go with mine.
+        let (carries, carried) = self.elim.as_ref().map_or((0, &[][..]), |e| e.carried());
+        if carries != 0 {
             // The carried agents' greedy actions matter only to strategies sent to the env.
             let n = self.lanes.len();
             if self.strategies {
