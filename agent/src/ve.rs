@@ -303,24 +303,17 @@ impl StepPlanner {
         StepPlanner { topology, sets, scratch: PlanScratch::default(), distances: PairDistances::far() }
     }
 
-    /// Whether the steps of a phase with elimination `order` are worth planning one by one: some
-    /// pair's rules hold only within a distance, and learning does not ride on the phase's
-    /// plan (which then must stay as it is; see [`AgentPlan::learning_on_the_way`]). Errors if
-    /// `order` is not a permutation of the agents.
-    pub fn plans_phase(&self, order: &[AgentId]) -> Result<bool, String> {
-        if !self.topology.bounded_reach() {
-            return Ok(false);
-        }
+    /// For a phase with elimination `order`: whether its steps are worth planning one by one
+    /// (some pair's rules hold only within a distance, and learning does not ride on the
+    /// phase's plan, which then must stay as it is; see [`AgentPlan::learning_on_the_way`]),
+    /// and the agents that send their own actions in every step that follows the phase's plan,
+    /// a bit each ([`roots`]: those without a forward message, whose strategies cannot ride to
+    /// another agent; see [`Eliminator::set_riding`]). Errors if `order` is not a permutation
+    /// of the agents.
+    pub fn plans_phase(&self, order: &[AgentId]) -> Result<(bool, u32), String> {
         let plans = self.topology.plan(order)?;
-        Ok(!plans.first().is_some_and(|p| p.learning_on_the_way))
-    }
-
-    /// The agents that send their own actions in every step of a phase with elimination
-    /// `order` that follows the phase's plan, a bit each: those without a forward message, whose
-    /// strategies cannot ride to another agent (see [`Eliminator::set_riding`]). Errors if
-    /// `order` is not a permutation of the agents.
-    pub fn phase_roots(&self, order: &[AgentId]) -> Result<u32, String> {
-        Ok(roots(&self.topology.plan(order)?))
+        let step_by_step = self.topology.bounded_reach() && !plans.first().is_some_and(|p| p.learning_on_the_way);
+        Ok((step_by_step, roots(&plans)))
     }
 
     /// Starts a step: no lane added yet.

@@ -618,15 +618,10 @@ impl EnvServer {
             return Err(EnvError::Order { order: p.order.clone(), agents: self.agents });
         }
         // Validate everything before touching the persistent worlds.
-        let plans_steps = match &self.planner {
-            Some(planner) => planner.plans_phase(&p.order).map_err(EnvError::Plan)?,
-            None => false,
-        };
         // Without a plan (max-plus), every agent sends its own actions.
-        let all = (1u32 << self.agents) - 1;
-        let roots = match &self.planner {
-            Some(planner) => planner.phase_roots(&p.order).map_err(EnvError::Plan)?,
-            None => all,
+        let (plans_steps, roots) = match &self.planner {
+            Some(planner) => planner.plans_phase(&p.order).map_err(EnvError::Plan)?,
+            None => (false, (1u32 << self.agents) - 1),
         };
         let mut first_lane = BTreeMap::new();
         let mut lanes = Vec::with_capacity(p.lanes.len());
