@@ -715,17 +715,46 @@ fn maximise_rows<T: TieBreak>(
     best: &mut Vec<u8>,
     ties: &mut T,
 ) {
-    for x in 0..n_rest {
-        let mut b = BestAction::new();
-        for a in 0..n_me {
-            let mut v = 0.0;
-            for ((_, table), (&st_me, &st_rest)) in factors.iter().zip(me_stride.iter().zip(rest_stride)) {
-                v += table[x * st_rest + a * st_me];
+    // One and two factors are the usual cases (an agent's own table and one sent to it, or a
+    // pair table): their loops without the walk over a factor list. Each sum starts at 0.0
+    // and adds the factors in order, as the general loop does, so the bits are the same.
+    match (factors, me_stride, rest_stride) {
+        ([(_, t0)], &[m0], &[r0]) => {
+            for x in 0..n_rest {
+                let row0 = &t0[x * r0..];
+                let mut b = BestAction::new();
+                for a in 0..n_me {
+                    b.offer(a as u8, 0.0 + row0[a * m0], ties);
+                }
+                values.push(b.value);
+                best.push(b.action);
             }
-            b.offer(a as u8, v, ties);
         }
-        values.push(b.value);
-        best.push(b.action);
+        ([(_, t0), (_, t1)], &[m0, m1], &[r0, r1]) => {
+            for x in 0..n_rest {
+                let (row0, row1) = (&t0[x * r0..], &t1[x * r1..]);
+                let mut b = BestAction::new();
+                for a in 0..n_me {
+                    b.offer(a as u8, 0.0 + row0[a * m0] + row1[a * m1], ties);
+                }
+                values.push(b.value);
+                best.push(b.action);
+            }
+        }
+        _ => {
+            for x in 0..n_rest {
+                let mut b = BestAction::new();
+                for a in 0..n_me {
+                    let mut v = 0.0;
+                    for ((_, table), (&st_me, &st_rest)) in factors.iter().zip(me_stride.iter().zip(rest_stride)) {
+                        v += table[x * st_rest + a * st_me];
+                    }
+                    b.offer(a as u8, v, ties);
+                }
+                values.push(b.value);
+                best.push(b.action);
+            }
+        }
     }
 }
 

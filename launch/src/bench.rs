@@ -340,9 +340,20 @@ pub fn bench(methods: &[String], episodes: u64, runs: u16, full: bool) -> Result
         let t = Instant::now();
         let mut ip = InProcess::new(&cfg, cfg.schedule.clone(), starts)?;
         ip.run(|_| {})?;
+        let seconds = t.elapsed().as_secs_f64();
         println!(
-            "full SCQ protocol run (500,000 episodes, 1,001 test points, 1 run): {:.2} s",
-            t.elapsed().as_secs_f64()
+            "full SCQ protocol run (500,000 episodes, 1,001 test points, 1 run): {seconds:.2} s, {} training steps",
+            ip.training_steps()
+        );
+        // The floor under that figure on this machine: the hand-written loop through the same
+        // training episodes, without the test points (a full run cannot take less on one thread).
+        let floor = scq_baseline(cfg.schedule.episodes, 7)?;
+        println!(
+            "hand-written SCQ loop, the same {} training episodes without test points: {:.2} s, {} steps; the full run takes {:.1}× it",
+            cfg.schedule.episodes,
+            floor.seconds,
+            floor.steps,
+            seconds / floor.seconds
         );
     }
     Ok(())

@@ -308,7 +308,7 @@ struct BenchArgs {
     /// Runs (lanes) per measurement.
     #[arg(long, default_value_t = 10)]
     runs: u16,
-    /// Also time one full paper protocol run of SCQ (500k episodes, 1,001 test points).
+    /// Also time one full paper protocol run of SCQ (500k episodes, 1,001 test points), and the hand-written SCQ loop through the same training episodes (its floor on this machine)
     #[arg(long)]
     full: bool,
     /// Measure the inter-process messages instead: raw round trip, message round trips, and
