@@ -354,55 +354,100 @@ mod tests {
         Problem { agents: counts.iter().map(|&actions| ProblemAgent { actions }).collect(), rules, order: None }
     }
 
+    /// Random trees of 1 to 16 agents: max-plus, given one iteration more than the agents,
+    /// finds the optimum.
     #[test]
     fn max_plus_is_exact_on_trees() {
         use rand::{RngExt, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(31);
         for case in 0..200 {
-            let n = rng.random_range(1..=8usize);
+            let n = rng.random_range(1..=16usize);
             // A random tree: each agent after the first hangs on an earlier one.
             let edges: Vec<(usize, usize)> = (1..n).map(|j| (rng.random_range(0..j), j)).collect();
-            let p = pairwise(n, &edges, &mut rng);
-            let exact = p.brute_force().unwrap().payoff;
+            let mut p = pairwise(n, &edges, &mut rng);
+            // Exact: brute force where it is cheap, else VE in a min-degree order (on a tree its
+            // tables are over one other agent).
+            let exact = if n <= 8 {
+                p.brute_force().unwrap().payoff
+            } else {
+                p.order = Some(min_degree_order(n, &edges));
+                p.solve().unwrap().payoff
+            };
             let mp = p.solve_max_plus(n as u32 + 1).unwrap();
             assert!((mp.payoff - exact).abs() < 1e-9, "case {case}: max-plus {} against {exact} on a tree", mp.payoff);
             assert!((p.payoff(&mp.actions) - mp.payoff).abs() < 1e-12);
         }
     }
 
-    /// Held-out random graphs with cycles (8 agents — the most a problem has until the agent
-    /// bound is raised — each pair an edge with probability 0.3 plus a spanning chain): max-plus
-    /// never claims more than the optimum, and its median relative gap to the exact payoff is
-    /// below 1%.
+    /// A min-degree elimination order of the graph of `edges` over `n` agents (ties to the
+    /// lowest agent): eliminating an agent joins its remaining neighbours, as VE does.
+    fn min_degree_order(n: usize, edges: &[(usize, usize)]) -> Vec<usize> {
+        let mut adj = vec![0u32; n];
+        for &(i, j) in edges {
+            adj[i] |= 1 << j;
+            adj[j] |= 1 << i;
+        }
+        let mut left = (1u32 << n) - 1;
+        let mut order = vec![];
+        while left != 0 {
+            let a = (0..n).filter(|&a| left >> a & 1 != 0).min_by_key(|&a| (adj[a] & left).count_ones()).unwrap();
+            let nb = adj[a] & left & !(1 << a);
+            for b in (0..n).filter(|&b| nb >> b & 1 != 0) {
+                adj[b] |= nb & !(1 << b);
+            }
+            left &= !(1 << a);
+            order.push(a);
+        }
+        order
+    }
+
+    /// Held-out random graphs with cycles of 8 to 16 agents (each pair an edge with probability
+    /// 0.3, plus a spanning chain so that the graph is connected): max-plus never claims more
+    /// than the optimum, and its median relative gap to the exact payoff is below 1% at every
+    /// size. The exact payoff comes from VE in a min-degree order, checked against brute force
+    /// where that is cheap (8 agents).
     #[test]
     fn max_plus_on_graphs_with_cycles_is_close_to_exact() {
         use rand::{RngExt, SeedableRng};
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(77);
-        let mut gaps = vec![];
-        for _ in 0..60 {
-            let n = 8;
-            let mut edges: Vec<(usize, usize)> = (1..n).map(|j| (j - 1, j)).collect();
-            for i in 0..n {
-                for j in i + 2..n {
-                    if rng.random_bool(0.3) {
-                        edges.push((i, j));
+        let mut all = vec![];
+        for n in [8, 10, 12, 14, 16] {
+            let mut gaps = vec![];
+            for _ in 0..20 {
+                let mut edges: Vec<(usize, usize)> = (1..n).map(|j| (j - 1, j)).collect();
+                for i in 0..n {
+                    for j in i + 2..n {
+                        if rng.random_bool(0.3) {
+                            edges.push((i, j));
+                        }
                     }
                 }
+                let mut p = pairwise(n, &edges, &mut rng);
+                p.order = Some(min_degree_order(n, &edges));
+                let exact = p.solve().unwrap();
+                assert!((p.payoff(&exact.actions) - exact.payoff).abs() < 1e-9);
+                if n <= 8 {
+                    assert!((p.brute_force().unwrap().payoff - exact.payoff).abs() < 1e-9);
+                }
+                let mp = p.solve_max_plus(30).unwrap();
+                assert!(mp.payoff <= exact.payoff + 1e-9);
+                gaps.push((exact.payoff - mp.payoff) / exact.payoff.abs().max(1e-9));
             }
-            let p = pairwise(n, &edges, &mut rng);
-            let exact = p.brute_force().unwrap().payoff;
-            let mp = p.solve_max_plus(30).unwrap();
-            assert!(mp.payoff <= exact + 1e-9);
-            gaps.push((exact - mp.payoff) / exact.abs().max(1e-9));
+            gaps.sort_by(f64::total_cmp);
+            let median = gaps[gaps.len() / 2];
+            eprintln!(
+                "max-plus on cyclic graphs of {n} agents: median gap {:.4}%, mean {:.4}%, worst {:.4}%, optimal in {} of {}",
+                100.0 * median,
+                100.0 * gaps.iter().sum::<f64>() / gaps.len() as f64,
+                100.0 * gaps[gaps.len() - 1],
+                gaps.iter().filter(|&&g| g < 1e-12).count(),
+                gaps.len()
+            );
+            assert!(median < 0.01, "{n} agents: median gap {median}");
+            all.extend(gaps);
         }
-        gaps.sort_by(f64::total_cmp);
-        let median = gaps[gaps.len() / 2];
-        eprintln!(
-            "max-plus on cyclic graphs: median gap {:.4}%, worst {:.4}%",
-            100.0 * median,
-            100.0 * gaps[gaps.len() - 1]
-        );
-        assert!(median < 0.01, "median gap {median}");
+        all.sort_by(f64::total_cmp);
+        eprintln!("all {} graphs: median gap {:.4}%", all.len(), 100.0 * all[all.len() / 2]);
     }
 
     #[test]
