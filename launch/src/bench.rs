@@ -288,47 +288,81 @@ pub fn scq_baseline(episodes: u64, seed: u64) -> Result<Throughput> {
     })
 }
 
-/// `scq bench`.
-pub fn bench(methods: &[String], episodes: u64, runs: u16, full: bool) -> Result<()> {
-    let mut rows = Vec::new();
+/// The hand-written counterpart of `method` (its name in the table, and a measurement of it).
+fn hand_written(method: &str, episodes: u64) -> Result<Option<Throughput>> {
+    Ok(match method {
+        "scq" => Some(scq_baseline(episodes, 7)?),
+        "mdp" => Some(table_baseline(true, episodes, 7)),
+        "il" => Some(table_baseline(false, episodes, 7)),
+        _ => None,
+    })
+}
+
+/// The fastest of several measurements of the same work (the least disturbed by other load).
+fn fastest(measured: Vec<Throughput>) -> Option<Throughput> {
+    measured.into_iter().min_by(|a, b| a.seconds.total_cmp(&b.seconds))
+}
+
+/// A row of `scq bench`'s table: a measurement, its speed against the hand-written loop, and
+/// the range of the ratios of the pairs measured back to back.
+type BenchRow = (Throughput, Option<f64>, Option<(f64, f64)>);
+
+/// `scq bench`: each method at 1 lane and at `runs` lanes, and next to it its hand-written
+/// counterpart. On a shared machine one measurement's time can vary twofold, so the 1-lane
+/// measurement and its counterpart run `repeats` times, alternating, and the table gives the
+/// fastest of each, their ratio, and the range of the ratios of the pairs measured back to back.
+pub fn bench(methods: &[String], episodes: u64, runs: u16, full: bool, repeats: u32) -> Result<()> {
+    let repeats = repeats.max(1);
+    let mut rows: Vec<BenchRow> = Vec::new();
+    let mut baselines = Vec::new();
     for m in methods {
         agent::generators::Method::parse(m).ok_or_else(|| anyhow!("unknown method `{m}`"))?;
-        for lanes in [1, runs] {
-            let per_lane = (episodes / lanes as u64).max(1);
-            rows.push(engine_throughput(m, per_lane, lanes)?);
+        let (mut engine, mut hand, mut ratios) = (Vec::new(), Vec::new(), Vec::new());
+        for _ in 0..repeats {
+            let e = engine_throughput(m, episodes, 1)?;
+            if let Some(h) = hand_written(m, episodes)? {
+                ratios.push(e.steps_per_second / h.steps_per_second);
+                hand.push(h);
+            }
+            engine.push(e);
         }
+        let (engine, hand) = (fastest(engine), fastest(hand));
+        let ratio = engine.as_ref().zip(hand.as_ref()).map(|(e, h)| e.steps_per_second / h.steps_per_second);
+        let range = (!ratios.is_empty()).then(|| {
+            (ratios.iter().copied().fold(f64::INFINITY, f64::min), ratios.iter().copied().fold(0.0, f64::max))
+        });
+        rows.extend(engine.map(|e| (e, ratio, range)));
+        if runs != 1 {
+            let per_lane = (episodes / runs as u64).max(1);
+            rows.push((engine_throughput(m, per_lane, runs)?, None, None));
+        }
+        baselines.extend(hand);
     }
-    rows.push(scq_baseline(episodes, 7)?);
-    rows.push(table_baseline(true, episodes, 7));
-    rows.push(table_baseline(false, episodes, 7));
-    // Each method at 1 lane against its hand-written counterpart, measured in this same run.
-    let baseline = |name: &str| -> Option<f64> {
-        let key = match name {
-            "scq" => "scq (hand-written)",
-            "mdp" => "table-mdp (hand-written)",
-            "il" => "table-il (hand-written)",
-            _ => return None,
-        };
-        rows.iter().find(|r| r.name == key).map(|r| r.steps_per_second)
-    };
+    rows.extend(baselines.into_iter().map(|h| (h, None, None)));
     println!(
-        "{:<28} {:>6} {:>12} {:>9} {:>11} {:>15} {:>13}",
-        "method", "lanes", "steps", "seconds", "M steps/s", "× hand-written", "allocs/step"
+        "{:<28} {:>6} {:>12} {:>9} {:>11} {:>15} {:>13} {:>13}",
+        "method", "lanes", "steps", "seconds", "M steps/s", "× hand-written", "pairs' range", "allocs/step"
     );
-    for r in &rows {
-        let ratio = baseline(&r.name)
-            .filter(|_| r.lanes == 1)
-            .map_or(String::new(), |b| format!("{:.2}", r.steps_per_second / b));
+    for (r, ratio, range) in &rows {
+        let ratio = ratio.map_or(String::new(), |x| format!("{x:.2}"));
+        let range = range.map_or(String::new(), |(lo, hi)| format!("{lo:.2}–{hi:.2}"));
         let allocs = r.allocations_per_step.map_or(String::new(), |a| format!("{a:.3}"));
         println!(
-            "{:<28} {:>6} {:>12} {:>9.3} {:>11.2} {:>15} {:>13}",
+            "{:<28} {:>6} {:>12} {:>9.3} {:>11.2} {:>15} {:>13} {:>13}",
             r.name,
             r.lanes,
             r.steps,
             r.seconds,
             r.steps_per_second / 1e6,
             ratio,
+            range,
             allocs
+        );
+    }
+    if repeats > 1 {
+        println!(
+            "(1 lane: the fastest of {repeats} measurements each, the method and its hand-written loop alternating; \
+             the range is that of the {repeats} ratios measured back to back)"
         );
     }
     if full {

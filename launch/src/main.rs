@@ -308,6 +308,10 @@ struct BenchArgs {
     /// Runs (lanes) per measurement.
     #[arg(long, default_value_t = 10)]
     runs: u16,
+    /// How often each 1-lane measurement and its hand-written loop run, alternating (the table
+    /// gives the fastest of each: a shared machine's load varies between measurements).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..))]
+    repeats: u32,
     /// Also time one full paper protocol run of SCQ (500k episodes, 1,001 test points), and the hand-written SCQ loop through the same training episodes (its floor on this machine)
     #[arg(long)]
     full: bool,
@@ -623,7 +627,7 @@ fn run() -> Result<()> {
             launch::bench::bench_scale(&scale, a.episodes.unwrap_or(20), a.curves, a.out.as_deref())?
         }
         Command::Bench(a) if a.ipc => launch::bench::bench_ipc(a.round_trips, a.episodes.unwrap_or(20_000))?,
-        Command::Bench(a) => launch::bench::bench(&a.methods, a.episodes.unwrap_or(20_000), a.runs, a.full)?,
+        Command::Bench(a) => launch::bench::bench(&a.methods, a.episodes.unwrap_or(20_000), a.runs, a.full, a.repeats)?,
         Command::BenchEcho { run_id } => launch::bench::ipc_echo(run_id)?,
     }
     Ok(())
