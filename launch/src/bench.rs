@@ -661,6 +661,9 @@ fn logged_total(logs: &std::path::Path, name: &str, what: &str) -> Result<u64> {
     Ok(total)
 }
 
+/// Random starting states per predator count in the scaling study's max-plus gap.
+const GAP_STATES: usize = 200;
+
 /// `scq bench --scale`: SCQ (the paper's pairwise rules for every pair) with 2, 4, 8, … predators
 /// on a `size`×`size` torus, with VE and with max-plus: rules per agent, the largest table VE
 /// would build, training steps/s in one process, messages and bytes per step. Training
@@ -896,6 +899,28 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
             r.messages_by_kind.iter().filter(|(_, m)| *m >= 0.05).map(|(k, m)| format!("{k} {m:.1}")).collect();
         md.push_str(&format!("- {}, {}: {}\n", scale.label(r.predators), r.maximizer, kinds.join(", ")));
     }
+    // Max-plus against exact VE on the study's coordination graphs, with random values.
+    md.push_str(
+        "\nMax-plus against exact VE on the study's coordination graphs (states of the manual policy's hunts from random \
+         starts; every rule a random value in [−1, 1); VE in a min-degree order; the gap is (VE − max-plus) / |VE| on the states whose graph has \
+         a cycle, max-plus being exact on the others):\n\n",
+    );
+    for &n in predators {
+        let mut cfg = scale.config("scq", n);
+        cfg.learning.maximizer = Maximizer::MaxPlus;
+        let g = max_plus_gap(&cfg, GAP_STATES, 1)?;
+        let mean = if g.gaps.is_empty() { 0.0 } else { g.gaps.iter().sum::<f64>() / g.gaps.len() as f64 };
+        md.push_str(&format!(
+            "- {}: {} of {} states with a cycle; max-plus optimal in {} of them; gap median {:.3}%, mean {:.3}%, worst {:.3}%\n",
+            scale.label(n),
+            g.cyclic,
+            g.states,
+            g.optimal,
+            100.0 * g.median(),
+            100.0 * mean,
+            100.0 * g.gaps.last().copied().unwrap_or(0.0),
+        ));
+    }
     if let Some(budget) = curves {
         let svg = out.map(|p| p.with_extension("svg"));
         md.push_str(&bench_scale_curves(scale, budget, svg.as_deref())?);
@@ -906,6 +931,136 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
         println!("written to {}", path.display());
     }
     Ok(())
+}
+
+/// Max-plus against exact VE on the scaling study's own coordination graphs (issue: "VE
+/// against max-plus, payoff gap"): in each of `states` states of `cfg`'s world met while the
+/// manual policy hunts (episodes from random starts, where the predators crowd around the prey
+/// as a learned policy's do), every agent conditions its rules, holding random values in
+/// [−1, 1), on its observation; the state's payoff functions make one
+/// [`agent::solve::Problem`], which VE (in a min-degree order) solves exactly and max-plus with
+/// `cfg`'s iterations.
+#[derive(Clone, Debug, Default)]
+pub struct MaxPlusGap {
+    /// States drawn.
+    pub states: usize,
+    /// Of those, the states whose coordination graph has a cycle (on the others, a forest,
+    /// max-plus is exact).
+    pub cyclic: usize,
+    /// Of the cyclic states, those where max-plus found the optimum.
+    pub optimal: usize,
+    /// Relative gaps `(exact − max-plus) / |exact|` on the cyclic states, ascending.
+    pub gaps: Vec<f64>,
+}
+
+impl MaxPlusGap {
+    /// The median gap on the cyclic states (0 without any).
+    pub fn median(&self) -> f64 {
+        self.gaps.get(self.gaps.len() / 2).copied().unwrap_or(0.0)
+    }
+}
+
+/// Measures [`MaxPlusGap`] for `cfg` (pairwise rules) in `states` random states, seeded by `seed`.
+pub fn max_plus_gap(cfg: &ExperimentConfig, states: usize, seed: u64) -> Result<MaxPlusGap> {
+    use agent::rules::{ConditionScratch, NO_BUCKET};
+    use agent::solve::{Problem, ProblemAgent, ProblemRule};
+    let compiled = crate::experiment::compile_all(cfg)?;
+    let n = compiled.len();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let values: Vec<Vec<f64>> =
+        compiled.iter().map(|c| (0..c.len()).map(|_| rng.random_range(-1.0..1.0)).collect()).collect();
+    let (view, radius) = (cfg.world.view(), cfg.rules.coordination_radius);
+    let mut world = PredatorPrey::new(&cfg.world, seed);
+    let mut scratch = ConditionScratch::default();
+    let mut batch = protocol::FactorBatch::default();
+    let mut gap = MaxPlusGap { states, ..MaxPlusGap::default() };
+    let (grid, mut episode_steps) = (cfg.world.grid(), None::<u32>);
+    for _ in 0..states {
+        // The next state of the manual policy's hunt (a new episode after a capture or 100 steps).
+        match episode_steps {
+            Some(k) if k < 100 => {
+                let joint = agent::manual::manual_joint_action(&world.observe(0), grid);
+                episode_steps = if world.step(&joint[..n]).done { None } else { Some(k + 1) };
+            }
+            _ => episode_steps = None,
+        }
+        if episode_steps.is_none() {
+            world.reset_random();
+            episode_steps = Some(0);
+        }
+        let mut rules = Vec::new();
+        let mut scopes: Vec<Vec<Vec<world::AgentId>>> = vec![Vec::new(); n];
+        for (i, c) in compiled.iter().enumerate() {
+            let mut buckets = vec![NO_BUCKET; c.patterns()];
+            c.matching(&world.observe(i).features_for(&view, Some(radius)), &mut buckets);
+            batch.clear();
+            c.condition_into(&buckets, &values[i], &mut batch, &mut scratch);
+            for h in &batch.factors {
+                let scope = h.agents();
+                scopes[i].push(scope.to_vec());
+                let len = NUM_ACTIONS.pow(scope.len() as u32);
+                for (e, &value) in batch.values[h.offset as usize..][..len].iter().enumerate() {
+                    // Row-major over the scope, its last agent fastest.
+                    let mut rest = e;
+                    let mut actions: Vec<(usize, usize)> = scope
+                        .iter()
+                        .rev()
+                        .map(|&a| {
+                            let x = rest % NUM_ACTIONS;
+                            rest /= NUM_ACTIONS;
+                            (a as usize, x)
+                        })
+                        .collect();
+                    actions.reverse();
+                    if !actions.is_empty() {
+                        rules.push(ProblemRule { actions, value, owner: Some(i) });
+                    }
+                }
+            }
+        }
+        // A cycle: more edges than a forest over the agents they join holds.
+        let mut parent: Vec<usize> = (0..n).collect();
+        fn root(parent: &mut [usize], mut a: usize) -> usize {
+            while parent[a] != a {
+                parent[a] = parent[parent[a]];
+                a = parent[a];
+            }
+            a
+        }
+        let mut edges: Vec<(usize, usize)> =
+            scopes.iter().flatten().filter(|s| s.len() == 2).map(|s| (s[0] as usize, s[1] as usize)).collect();
+        edges.sort_unstable();
+        edges.dedup();
+        let cyclic = edges.iter().any(|&(a, b)| {
+            let (ra, rb) = (root(&mut parent, a), root(&mut parent, b));
+            parent[ra] = rb;
+            ra == rb
+        });
+        if !cyclic {
+            continue;
+        }
+        let order = coordinator::schedule::min_degree_order(&scopes);
+        let problem = Problem {
+            agents: vec![ProblemAgent { actions: NUM_ACTIONS as u8 }; n],
+            rules,
+            order: Some(order.iter().map(|&a| a as usize).collect()),
+        };
+        let exact = problem.solve().map_err(|e| anyhow!("VE on a state of {n} predators: {e}"))?;
+        let mp = problem
+            .solve_max_plus(cfg.learning.max_plus_iterations)
+            .map_err(|e| anyhow!("max-plus on a state of {n} predators: {e}"))?;
+        if mp.payoff > exact.payoff + 1e-9 * (1.0 + exact.payoff.abs()) {
+            return Err(anyhow!("max-plus claims {} above VE's optimum {}", mp.payoff, exact.payoff));
+        }
+        gap.cyclic += 1;
+        let g = (exact.payoff - mp.payoff).max(0.0) / exact.payoff.abs().max(1e-12);
+        if g <= 1e-12 {
+            gap.optimal += 1;
+        }
+        gap.gaps.push(g);
+    }
+    gap.gaps.sort_by(f64::total_cmp);
+    Ok(gap)
 }
 
 /// The scaling study's experiment: `method` with `n` predators on a `size`×`size` torus seen
@@ -1190,6 +1345,32 @@ mod tests {
         assert!(e.contains("switches_voluntary=N"), "{e}");
         let e = missing.expect_err("a log without a count must be refused").to_string();
         assert!(e.contains("coordinator.log") && e.contains("sent=N"), "{e}");
+        Ok(())
+    }
+
+    /// On the states of 6 predators' hunts (15×15, view 4, partners by place) many graphs have
+    /// cycles; max-plus never claims more than VE's optimum, finds it in most of them, and its
+    /// median gap is below 1%. On 2 predators there is no cycle to find.
+    #[test]
+    fn max_plus_comes_close_to_exact_ve_on_the_studys_graphs() -> Result<()> {
+        let scale = Scale {
+            predators: vec![2, 6],
+            size: 15,
+            cells_per_predator: None,
+            view_radius: Some(4),
+            predators_per_prey: 0,
+            max_steps: 200,
+            partners: agent::generators::Partners::Place,
+            launched: false,
+        };
+        let mut cfg = scale.config("scq", 6);
+        cfg.learning.maximizer = agent::learner::Maximizer::MaxPlus;
+        let g = max_plus_gap(&cfg, 120, 3)?;
+        assert!(g.cyclic >= 20, "{g:?}");
+        assert!(g.optimal * 2 > g.cyclic && g.median() < 0.01, "{g:?}");
+        assert!(g.gaps.iter().all(|&x| (0.0..1.0).contains(&x)), "{g:?}");
+        let two = max_plus_gap(&scale.config("scq", 2), 50, 3)?;
+        assert_eq!((two.cyclic, two.states), (0, 50));
         Ok(())
     }
 

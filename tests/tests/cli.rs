@@ -184,6 +184,26 @@ fn the_scaling_study_measures_every_row_in_one_process_and_as_processes() {
         let (sum, total): (f64, f64) = (kinds.iter().map(|k| k.1).sum(), r[6].parse().unwrap());
         assert!(sum <= total + 0.05 * kinds.len() as f64 && sum >= total - 0.5, "{line} against {total}");
     }
+    // Max-plus against exact VE on the study's own graphs: two predators make no cycle; every
+    // count is within the states drawn.
+    for n in ["2", "3"] {
+        let head = format!("- {n}: ");
+        let line = text
+            .lines()
+            .find(|l| l.starts_with(&head) && l.contains("states with a cycle"))
+            .unwrap_or_else(|| panic!("no max-plus gap line for {n} in {text}"));
+        let numbers: Vec<usize> = line[head.len()..]
+            .split(|c: char| !c.is_ascii_digit())
+            .filter(|w| !w.is_empty())
+            .take(4)
+            .map(|w| w.parse().unwrap())
+            .collect();
+        let (cyclic, states, optimal) = (numbers[0], numbers[1], numbers[2]);
+        assert!(optimal <= cyclic && cyclic <= states && states == 200, "{line}");
+        if n == "2" {
+            assert_eq!(cyclic, 0, "{line}");
+        }
+    }
     // Partners by place: the third predator adds one agent's rules, not a pair's.
     let total = |r: &Vec<&str>| r[2].parse::<usize>().unwrap();
     let (two, three) = (total(&rows[0]), total(&rows[2]));
