@@ -379,26 +379,11 @@ mod tests {
         }
     }
 
-    /// A min-degree elimination order of the graph of `edges` over `n` agents (ties to the
-    /// lowest agent): eliminating an agent joins its remaining neighbours, as VE does.
+    /// The coordinator's min-degree elimination order for the graph of `edges` over `n` agents.
     fn min_degree_order(n: usize, edges: &[(usize, usize)]) -> Vec<usize> {
-        let mut adj = vec![0u32; n];
-        for &(i, j) in edges {
-            adj[i] |= 1 << j;
-            adj[j] |= 1 << i;
-        }
-        let mut left = (1u32 << n) - 1;
-        let mut order = vec![];
-        while left != 0 {
-            let a = (0..n).filter(|&a| left >> a & 1 != 0).min_by_key(|&a| (adj[a] & left).count_ones()).unwrap();
-            let nb = adj[a] & left & !(1 << a);
-            for b in (0..n).filter(|&b| nb >> b & 1 != 0) {
-                adj[b] |= nb & !(1 << b);
-            }
-            left &= !(1 << a);
-            order.push(a);
-        }
-        order
+        let mut scopes = vec![Vec::new(); n];
+        scopes[0] = edges.iter().map(|&(i, j)| vec![i as AgentId, j as AgentId]).collect();
+        coordinator::schedule::min_degree_order(&scopes).into_iter().map(usize::from).collect()
     }
 
     /// Held-out random graphs with cycles of 8 to 16 agents (each pair an edge with probability

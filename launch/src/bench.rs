@@ -288,7 +288,7 @@ pub fn scq_baseline(episodes: u64, seed: u64) -> Result<Throughput> {
     })
 }
 
-/// The hand-written counterpart of `method` (its name in the table, and a measurement of it).
+/// A measurement of `method`'s hand-written counterpart, if it has one.
 fn hand_written(method: &str, episodes: u64) -> Result<Option<Throughput>> {
     Ok(match method {
         "scq" => Some(scq_baseline(episodes, 7)?),
@@ -960,7 +960,8 @@ impl MaxPlusGap {
     }
 }
 
-/// Measures [`MaxPlusGap`] for `cfg` (pairwise rules) in `states` random states, seeded by `seed`.
+/// Measures [`MaxPlusGap`] for `cfg` (pairwise rules) in `states` states of the manual policy's
+/// hunts, with world and rule values seeded by `seed`.
 pub fn max_plus_gap(cfg: &ExperimentConfig, states: usize, seed: u64) -> Result<MaxPlusGap> {
     use agent::rules::{ConditionScratch, NO_BUCKET};
     use agent::solve::{Problem, ProblemAgent, ProblemRule};
