@@ -1729,6 +1729,12 @@ mod tests {
         }
     }
 
+    /// One eliminator per agent of `topology`, eliminating in the order 0, 1, …, n−1.
+    fn eliminators_in_order(topology: &Topology) -> Vec<Eliminator> {
+        let order: Vec<AgentId> = (0..topology.agents() as AgentId).collect();
+        (0..order.len()).map(|k| Eliminator::new(k as AgentId, topology, &order).unwrap()).collect()
+    }
+
     /// [`one_step`] with every agent planning the step over the pairs within reach in
     /// `distances` (`None`: the plan made once): the joint action and the messages sent.
     fn one_planned_step(
@@ -1736,10 +1742,7 @@ mod tests {
         factors: &[Vec<(Vec<AgentId>, Vec<f64>)>],
         distances: Option<&PairDistances>,
     ) -> (Vec<u8>, Vec<Vec<u8>>, usize) {
-        let n = topology.agents();
-        let order: Vec<AgentId> = (0..n as AgentId).collect();
-        let mut elim: Vec<Eliminator> =
-            (0..n).map(|k| Eliminator::new(k as AgentId, topology, &order).unwrap()).collect();
+        let mut elim = eliminators_in_order(topology);
         let mut router = protocol::Router::new();
         for (k, e) in elim.iter_mut().enumerate() {
             if let Some(d) = distances {
@@ -1846,9 +1849,7 @@ mod tests {
     ) -> (Vec<Vec<u8>>, Vec<Vec<u8>>, usize, usize) {
         let n = topology.agents();
         let lanes = active.len();
-        let order: Vec<AgentId> = (0..n as AgentId).collect();
-        let mut elim: Vec<Eliminator> =
-            (0..n).map(|k| Eliminator::new(k as AgentId, topology, &order).unwrap()).collect();
+        let mut elim = eliminators_in_order(topology);
         let mut router = protocol::Router::new();
         for (k, e) in elim.iter_mut().enumerate() {
             e.set_riding(riding);
@@ -2017,10 +2018,7 @@ mod tests {
         factors: &[Vec<(Vec<AgentId>, Vec<f64>)>],
         max_entries: u64,
     ) -> Result<Vec<u8>, String> {
-        let n = topology.agents();
-        let order: Vec<AgentId> = (0..n as AgentId).collect();
-        let mut elim: Vec<Eliminator> =
-            (0..n).map(|k| Eliminator::new(k as AgentId, topology, &order).unwrap()).collect();
+        let mut elim = eliminators_in_order(topology);
         let mut router = protocol::Router::new();
         for (k, e) in elim.iter_mut().enumerate() {
             e.set_max_entries(max_entries);
