@@ -100,6 +100,32 @@ impl Partners {
     }
 }
 
+/// What an independent learner's (and DVF's) rules see of the state.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum IlState {
+    /// The whole relative state, as the paper (§3.2): the prey and every other predator, through
+    /// the view if there is one. Default. Grows as cells^n, so it does not fit beyond a few
+    /// predators.
+    #[default]
+    Full,
+    /// The nearest prey and the nearest other predator (through the view if there is one),
+    /// whichever predator that is ([`Feature::NearestPredator`]): with two predators the
+    /// paper's state, with more a bounded one (values² × 5 rules an agent).
+    Nearest,
+    /// The nearest prey only (through the view if there is one), the state SCQ's individual
+    /// rules see: one rule per (prey value, own action) whatever the number of predators, so
+    /// that independent learners can be compared with SCQ at any size. They do not see the
+    /// other predators at all.
+    Prey,
+}
+
+impl IlState {
+    fn is_full(&self) -> bool {
+        *self == IlState::Full
+    }
+}
+
 /// Parameters of the rule construction.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -115,6 +141,9 @@ pub struct RuleConfig {
     /// How SCQ's pair rules name the partner (`id` or `place`); no effect on other methods.
     #[serde(skip_serializing_if = "Partners::is_id")]
     pub partners: Partners,
+    /// What the rules of `il` and `dvf` see (`full` or `prey`); no effect on other methods.
+    #[serde(skip_serializing_if = "IlState::is_full")]
+    pub il_state: IlState,
 }
 
 impl Default for RuleConfig {
@@ -125,6 +154,7 @@ impl Default for RuleConfig {
             individual_rules: IndividualRules::Uncoordinated,
             max_rules_per_agent: 20_000_000,
             partners: Partners::Id,
+            il_state: IlState::Full,
         }
     }
 }
@@ -228,12 +258,19 @@ fn for_each_full_state(world: &WorldConfig, me: AgentId, view: &View, mut f: imp
     if view.radius().is_none() {
         return for_each_state(world, me, |obs| f(&full_state(obs, view)));
     }
-    let centre = view.value(Offset::default());
-    let visible_end = view.value_count_visible();
-    let values: Vec<u16> = (0..view.domain() as u16).filter(|&v| v != centre).collect();
     let features: Vec<Feature> = std::iter::once(Feature::Prey)
         .chain((0..world.predators).filter(|&j| j != me).map(Feature::Predator))
         .collect();
+    for_each_context(&features, view, f);
+}
+
+/// Every state context over `features` (offset features) that an observer can have through
+/// `view`, calling `f` with it: each feature on a value other than the observer's own cell, the
+/// visible ones on distinct cells.
+fn for_each_context(features: &[Feature], view: &View, mut f: impl FnMut(&StateContext)) {
+    let centre = view.value(Offset::default());
+    let visible_end = view.value_count_visible();
+    let values: Vec<u16> = (0..view.domain() as u16).filter(|&v| v != centre).collect();
     fn rec(
         k: usize,
         features: &[Feature],
@@ -256,7 +293,7 @@ fn for_each_full_state(world: &WorldConfig, me: AgentId, view: &View, mut f: imp
             state.pop();
         }
     }
-    rec(0, &features, &values, visible_end, &mut Vec::new(), &mut f);
+    rec(0, features, &values, visible_end, &mut Vec::new(), &mut f);
 }
 
 /// The distinct values `offsets` take through `view`, in first-seen order.
@@ -301,6 +338,8 @@ pub fn paper_rules(method: Method, world: &WorldConfig, rc: &RuleConfig, me: Age
         _ => Vec::new(),
     };
     let estimate = match method {
+        Method::Il | Method::Dvf if rc.il_state == IlState::Prey => others * NUM_ACTIONS as f64,
+        Method::Il | Method::Dvf if rc.il_state == IlState::Nearest => others * others * NUM_ACTIONS as f64,
         Method::Il | Method::Dvf | Method::Hybrid => states_full * NUM_ACTIONS as f64,
         Method::Mdp if me == 0 => states_full * (NUM_ACTIONS as f64).powi(n as i32),
         Method::Scq => {
@@ -348,6 +387,23 @@ pub fn paper_rules(method: Method, world: &WorldConfig, rc: &RuleConfig, me: Age
                     }
                 }
             }
+        }
+        Method::Il | Method::Dvf if rc.il_state == IlState::Prey => {
+            for p in distinct_values(&view, valid_offsets(grid)) {
+                for a in 0..NUM_ACTIONS as u8 {
+                    rules.push(ValueRule { state: vec![(Feature::Prey, p)], actions: vec![(me, a)], value: v });
+                }
+            }
+        }
+        Method::Il | Method::Dvf if rc.il_state == IlState::Nearest => {
+            if n < 2 {
+                return Err("rules.il_state = nearest needs another predator to be near".into());
+            }
+            for_each_context(&[Feature::Prey, Feature::NearestPredator], &view, |state| {
+                for a in 0..NUM_ACTIONS as u8 {
+                    rules.push(ValueRule { state: state.to_vec(), actions: vec![(me, a)], value: v });
+                }
+            });
         }
         Method::Il | Method::Dvf => {
             for_each_full_state(world, me, &view, |state| {
@@ -440,6 +496,63 @@ mod tests {
         let w = WorldConfig { width: 20, height: 20, view_radius: Some(4), ..Default::default() };
         assert_eq!(paper_rules(Method::Il, &w, &rc, 0).unwrap().len(), (44 * 43 + 4) * 5);
         assert!(paper_rules(Method::Hybrid, &w, &rc, 0).unwrap_err().contains("full observation"));
+    }
+
+    #[test]
+    fn independent_learners_over_a_bounded_state_have_the_same_rules_at_every_size() {
+        let prey = RuleConfig { il_state: IlState::Prey, ..RuleConfig::default() };
+        // The paper's 10×10 with full observation: the prey on one of the 99 other cells × 5
+        // actions, SCQ's 495 individual rules without `coordinated = false`.
+        let paper = WorldConfig::default();
+        for method in [Method::Il, Method::Dvf] {
+            for me in 0..2 {
+                let rules = paper_rules(method, &paper, &prey, me).unwrap();
+                assert_eq!(rules.len(), 495);
+                assert!(rules.rules.iter().all(|r| r.state.len() == 1
+                    && r.state[0].0 == Feature::Prey
+                    && r.actions.len() == 1
+                    && r.actions[0].0 == me));
+            }
+        }
+        // Through a view of 4: 44 values of the prey × 5 = 220 an agent, at 4 and 16 predators,
+        // on any grid, where the full state would not fit (44^16 · 5 at 16).
+        for (n, side) in [(4u8, 12u16), (16, 20), (16, 64)] {
+            let w = WorldConfig {
+                predators: n,
+                width: side,
+                height: side,
+                view_radius: Some(4),
+                prey: 4,
+                ..Default::default()
+            };
+            let counts: Vec<usize> = (0..n).map(|i| paper_rules(Method::Il, &w, &prey, i).unwrap().len()).collect();
+            assert_eq!(counts, vec![220; n as usize]);
+            if n == 16 {
+                let full = paper_rules(Method::Il, &w, &RuleConfig::default(), 0);
+                assert!(full.unwrap_err().contains("max_rules_per_agent"));
+            }
+        }
+        // The nearest prey and the nearest other predator: with two predators the paper's
+        // 99 · 98 states × 5; through a view of 4, 44 · 43 visible pairs + 4 shared directions
+        // × 5 = 9,480 an agent, at 4 and 16 predators alike.
+        let nearest = RuleConfig { il_state: IlState::Nearest, ..RuleConfig::default() };
+        assert_eq!(paper_rules(Method::Il, &paper, &nearest, 1).unwrap().len(), 48_510);
+        for n in [4u8, 16] {
+            let w = WorldConfig {
+                predators: n,
+                width: 20,
+                height: 20,
+                view_radius: Some(4),
+                prey: 4,
+                ..Default::default()
+            };
+            let rules = paper_rules(Method::Dvf, &w, &nearest, n - 1).unwrap();
+            assert_eq!(rules.len(), (44 * 43 + 4) * 5);
+            assert!(rules.rules.iter().all(|r| r.state.len() == 2 && r.state[1].0 == Feature::NearestPredator));
+        }
+        // Other methods do not read it.
+        let scq = |rc: &RuleConfig| paper_rules(Method::Scq, &paper, rc, 0).unwrap().len();
+        assert_eq!(scq(&prey), scq(&RuleConfig::default()));
     }
 
     #[test]

@@ -108,7 +108,7 @@ pub fn rule_sets(file: &RuleFile, world: &WorldConfig) -> Result<Vec<RuleSet>, S
             let f = Feature::parse(name).ok_or_else(|| format!("rules[{r}]: unknown feature `{name}`"))?;
             let value = match (f, v) {
                 (Feature::Coordinated, StateValue::Flag(b)) => *b as u16,
-                (Feature::Prey | Feature::Predator(_), StateValue::Offset([dx, dy])) => {
+                (Feature::Prey | Feature::Predator(_) | Feature::NearestPredator, StateValue::Offset([dx, dy])) => {
                     let (w, h) = (grid.width as i64, grid.height as i64);
                     let (x, y) = (*dx as i64, *dy as i64);
                     if x.abs() >= w || y.abs() >= h {

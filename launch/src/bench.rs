@@ -1197,7 +1197,9 @@ struct CurveCell {
 }
 
 /// The learning half of `scq bench --scale --curves EPISODES`: at every predator count, SCQ with
-/// VE (where its tables fit) and with max-plus, independent learners (where their rules fit) and
+/// VE (where its tables fit) and with max-plus, independent learners over the whole state (where
+/// their rules fit) and over the nearest prey and predator (`rules.il_state = nearest`, at every
+/// size), and
 /// the manual policy, trained for `episodes` episodes of at most `max_steps` steps (one run,
 /// seed 1, tested every tenth of the budget greedily on 50 starts capped at 500 steps). Writes
 /// a markdown table of the final capture times (returned) and, with `svg`, one panel of curves
@@ -1211,15 +1213,18 @@ pub fn bench_scale_curves(scale: &Scale, episodes: u64, svg: Option<&std::path::
     let mut panels = Vec::new();
     for &n in predators {
         let mut series = Vec::new();
-        let methods: [(&'static str, &str, Maximizer); 4] = [
-            ("SCQ, VE", "scq", Maximizer::Ve),
-            ("SCQ, max-plus", "scq", Maximizer::MaxPlus),
-            ("IL", "il", Maximizer::Ve),
-            ("manual", "manual", Maximizer::Ve),
+        use agent::generators::IlState;
+        let methods: [(&'static str, &str, Maximizer, IlState); 5] = [
+            ("SCQ, VE", "scq", Maximizer::Ve, IlState::Full),
+            ("SCQ, max-plus", "scq", Maximizer::MaxPlus, IlState::Full),
+            ("IL", "il", Maximizer::Ve, IlState::Full),
+            ("IL, nearest", "il", Maximizer::Ve, IlState::Nearest),
+            ("manual", "manual", Maximizer::Ve, IlState::Full),
         ];
-        for (label, method, maximizer) in methods {
+        for (label, method, maximizer, il_state) in methods {
             let mut cfg = scale.config(method, n);
             cfg.learning.maximizer = maximizer;
+            cfg.rules.il_state = il_state;
             // Independent learners' full-state rules grow as cells^n: refused beyond 4 M an agent.
             cfg.rules.max_rules_per_agent = 4_000_000;
             cfg.starts.count = 50;
@@ -1234,7 +1239,7 @@ pub fn bench_scale_curves(scale: &Scale, episodes: u64, svg: Option<&std::path::
                 ..ScheduleConfig::default()
             };
             cfg.validate().map_err(|e| anyhow!("{e}"))?;
-            let out = scratch.join(format!("{n}-{method}-{maximizer:?}"));
+            let out = scratch.join(format!("{n}-{method}-{maximizer:?}-{il_state:?}"));
             let trained = crate::experiment::train(&cfg, &out, &crate::experiment::TrainOptions::default());
             let cell = match trained {
                 Ok(t) => {

@@ -127,10 +127,14 @@ pub enum Feature {
     /// Manhattan distance between them is ≤ r, or both are within r of the prey (paper §7, r=2;
     /// with several prey, of the same prey).
     Coordinated,
+    /// The offset of the other predator nearest to the observer (the lowest-numbered among
+    /// equally near ones), whichever it is: what an independent learner that sees one
+    /// neighbour sees (`rules.il_state = nearest`). With two predators, the other one.
+    NearestPredator,
 }
 
 /// Number of feature slots in a [`FeatureVec`].
-pub const FEATURE_SLOTS: usize = MAX_AGENTS + 2;
+pub const FEATURE_SLOTS: usize = MAX_AGENTS + 3;
 
 impl Feature {
     /// The slot of this feature in a [`FeatureVec`].
@@ -139,23 +143,25 @@ impl Feature {
             Feature::Prey => 0,
             Feature::Predator(j) => 1 + j as usize,
             Feature::Coordinated => 1 + MAX_AGENTS,
+            Feature::NearestPredator => 2 + MAX_AGENTS,
         }
     }
 
     /// Number of values the feature takes through `view`.
     pub fn domain(self, view: &View) -> u32 {
         match self {
-            Feature::Prey | Feature::Predator(_) => view.domain(),
+            Feature::Prey | Feature::Predator(_) | Feature::NearestPredator => view.domain(),
             Feature::Coordinated => 2,
         }
     }
 
-    /// Name used in rule files: `prey`, `pred1`, `coordinated`.
+    /// Name used in rule files: `prey`, `pred1`, `coordinated`, `nearest_pred`.
     pub fn name(self) -> String {
         match self {
             Feature::Prey => "prey".into(),
             Feature::Predator(j) => format!("pred{j}"),
             Feature::Coordinated => "coordinated".into(),
+            Feature::NearestPredator => "nearest_pred".into(),
         }
     }
 
@@ -164,6 +170,7 @@ impl Feature {
         match s {
             "prey" => Some(Feature::Prey),
             "coordinated" => Some(Feature::Coordinated),
+            "nearest_pred" => Some(Feature::NearestPredator),
             _ => {
                 s.strip_prefix("pred")?.parse::<u8>().ok().filter(|j| (*j as usize) < MAX_AGENTS).map(Feature::Predator)
             }
@@ -342,10 +349,19 @@ impl Observation {
         let mut f = [NO_VALUE; FEATURE_SLOTS];
         let nearest_prey = self.nearest_prey();
         f[Feature::Prey.slot()] = view.value(nearest_prey);
+        let mut nearest: Option<(u32, Offset)> = None;
         for j in 0..self.predators {
             if j != self.me {
-                f[Feature::Predator(j).slot()] = view.value(self.others[j as usize]);
+                let o = self.others[j as usize];
+                f[Feature::Predator(j).slot()] = view.value(o);
+                let d = Grid::manhattan(o);
+                if nearest.is_none_or(|(best, _)| d < best) {
+                    nearest = Some((d, o));
+                }
             }
+        }
+        if let Some((_, o)) = nearest {
+            f[Feature::NearestPredator.slot()] = view.value(o);
         }
         if let Some(radius) = coordination_radius {
             f[Feature::Coordinated.slot()] = self.coordinated_given(grid, radius, nearest_prey) as u16;
@@ -498,5 +514,16 @@ mod tests {
         assert_eq!(o.features_for(&v, Some(2))[Feature::Coordinated.slot()], 1);
         // Full observation is the paper's encoding.
         assert_eq!(o.features(g, 2)[Feature::Predator(1).slot()], g.offset_index(off(-9, 2)));
+        // The nearest other predator is 2, 2 away (1 is 11 away, beyond the view).
+        assert_eq!(f[Feature::NearestPredator.slot()], f[Feature::Predator(2).slot()]);
+        // Equally near: the lower-numbered; the observer itself is never its own neighbour.
+        o.others[1] = off(2, 0);
+        assert_eq!(o.features_for(&v, None)[Feature::NearestPredator.slot()], v.value(off(2, 0)));
+        // With two predators, the other one.
+        let mut two = Observation::with_prey(1, 2, off(1, 1));
+        two.others[0] = off(-9, 2);
+        let f = two.features(g, 2);
+        assert_eq!(f[Feature::NearestPredator.slot()], f[Feature::Predator(0).slot()]);
+        assert_eq!(Feature::parse(&Feature::NearestPredator.name()), Some(Feature::NearestPredator));
     }
 }
