@@ -993,7 +993,7 @@ pub fn max_plus_gap(cfg: &ExperimentConfig, states: usize, seed: u64) -> Result<
         let mut scopes: Vec<Vec<Vec<world::AgentId>>> = vec![Vec::new(); n];
         for (i, c) in compiled.iter().enumerate() {
             let mut buckets = vec![NO_BUCKET; c.patterns()];
-            c.matching(&world.observe(i).features_for(&view, Some(radius)), &mut buckets);
+            c.matching(&world.observe(i).features_for(&view, world::DerivedFeatures::all(radius)), &mut buckets);
             batch.clear();
             c.condition_into(&buckets, &values[i], &mut batch, &mut scratch);
             for h in &batch.factors {

@@ -11,7 +11,7 @@ use coordinator::schedule::ScheduleConfig;
 use env_server::{EpisodeRecord, PredatorPrey, WorldSnapshot};
 use rand::SeedableRng;
 use viz::{Episode, Frame};
-use world::{Pos, StartConfig};
+use world::{DerivedFeatures, Pos, StartConfig};
 
 use crate::config::ExperimentConfig;
 use crate::experiment::{self, InProcess};
@@ -116,7 +116,7 @@ fn episode(cfg: &ExperimentConfig, ip: &InProcess, rec: &EpisodeRecord, title: &
         let world = PredatorPrey::from_snapshot(&cfg.world, snapshot).context("a recorded state")?;
         let mut pairs = Vec::new();
         for (i, rules) in ip.compiled.iter().enumerate().take(n) {
-            let features = world.observe(i).features_for(&view, Some(radius));
+            let features = world.observe(i).features_for(&view, DerivedFeatures::all(radius));
             for members in rules.active_member_sets(&features) {
                 for (a, &x) in members.iter().enumerate() {
                     pairs.extend(members[a + 1..].iter().map(|&y| (x, y)));

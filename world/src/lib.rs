@@ -15,7 +15,9 @@ pub mod observation;
 pub use config::{CaptureSupport, ConfigError, MoveOrder, PenaltyReplacement, WorldConfig};
 pub use dynamics::{validate_start, PredatorPrey, StepOutcome, WorldError, WorldSnapshot};
 pub use grid::{Action, Grid, Offset, Pos, NUM_ACTIONS};
-pub use observation::{Feature, FeatureVec, Observation, View, FEATURE_SLOTS, NO_VALUE, VIEW_DIRECTIONS};
+pub use observation::{
+    DerivedFeatures, Feature, FeatureVec, Observation, View, FEATURE_SLOTS, NO_VALUE, VIEW_DIRECTIONS,
+};
 use serde::{Deserialize, Serialize};
 
 /// Largest number of predators (agents) in one world, and so in the protocol. Fixed so that

@@ -335,38 +335,53 @@ impl Observation {
         })
     }
 
-    /// The feature vector rules condition on, with full observation.
+    /// The feature vector rules condition on, with full observation (every feature).
     pub fn features(&self, grid: Grid, radius: u32) -> FeatureVec {
-        self.features_for(&View::full(grid), Some(radius))
+        self.features_for(&View::full(grid), DerivedFeatures::all(radius))
     }
 
-    /// The feature vector through `view`, with [`Feature::Coordinated`] computed only given a
-    /// coordination radius (it is [`NO_VALUE`] without one): for rule sets that never read it,
-    /// it is the dearest feature to compute. `coordinated` is judged on the exact offsets.
+    /// The feature vector through `view`, with the derived features `derived` asks for (the
+    /// others are [`NO_VALUE`]): for rule sets that never read [`Feature::Coordinated`] it is
+    /// the dearest feature to compute, and [`Feature::NearestPredator`] is one more pass over
+    /// the predators. `coordinated` and the nearest predator are judged on the exact offsets.
     #[inline]
-    pub fn features_for(&self, view: &View, coordination_radius: Option<u32>) -> FeatureVec {
+    pub fn features_for(&self, view: &View, derived: DerivedFeatures) -> FeatureVec {
         let grid = view.grid();
         let mut f = [NO_VALUE; FEATURE_SLOTS];
         let nearest_prey = self.nearest_prey();
         f[Feature::Prey.slot()] = view.value(nearest_prey);
-        let mut nearest: Option<(u32, Offset)> = None;
         for j in 0..self.predators {
             if j != self.me {
-                let o = self.others[j as usize];
-                f[Feature::Predator(j).slot()] = view.value(o);
-                let d = Grid::manhattan(o);
-                if nearest.is_none_or(|(best, _)| d < best) {
-                    nearest = Some((d, o));
-                }
+                f[Feature::Predator(j).slot()] = view.value(self.others[j as usize]);
             }
         }
-        if let Some((_, o)) = nearest {
-            f[Feature::NearestPredator.slot()] = view.value(o);
-        }
-        if let Some(radius) = coordination_radius {
+        if let Some(radius) = derived.coordination_radius {
             f[Feature::Coordinated.slot()] = self.coordinated_given(grid, radius, nearest_prey) as u16;
         }
+        if derived.nearest_predator {
+            let others = (0..self.predators).filter(|&j| j != self.me).map(|j| self.others[j as usize]);
+            // `min_by_key` keeps the first of equally near ones: the lowest-numbered.
+            if let Some(o) = others.min_by_key(|&o| Grid::manhattan(o)) {
+                f[Feature::NearestPredator.slot()] = view.value(o);
+            }
+        }
         f
+    }
+}
+
+/// Which derived features [`Observation::features_for`] computes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct DerivedFeatures {
+    /// [`Feature::Coordinated`] with this coordination radius.
+    pub coordination_radius: Option<u32>,
+    /// [`Feature::NearestPredator`].
+    pub nearest_predator: bool,
+}
+
+impl DerivedFeatures {
+    /// Every derived feature, `coordinated` with `radius`.
+    pub fn all(radius: u32) -> DerivedFeatures {
+        DerivedFeatures { coordination_radius: Some(radius), nearest_predator: true }
     }
 }
 
@@ -471,7 +486,10 @@ mod tests {
         o.prey[2] = off(2, 1);
         // (−1,2) and (2,1) are both 3 away: the lower-numbered wins.
         assert_eq!(o.nearest_prey(), off(-1, 2));
-        assert_eq!(o.features_for(&View::full(g), None)[Feature::Prey.slot()], g.offset_index(off(-1, 2)));
+        assert_eq!(
+            o.features_for(&View::full(g), DerivedFeatures::default())[Feature::Prey.slot()],
+            g.offset_index(off(-1, 2))
+        );
         // Predator 0 at (6,5) is next to prey 0, predator 2 at (4,6) is 2 from it, and the two
         // are 3 apart.
         o.others[0] = off(6, 5);
@@ -505,20 +523,25 @@ mod tests {
         let mut o = Observation::with_prey(0, 3, off(1, 1));
         o.others[1] = off(-9, 2);
         o.others[2] = off(0, 2);
-        let f = o.features_for(&v, None);
+        let f = o.features_for(&v, DerivedFeatures { nearest_predator: true, ..DerivedFeatures::default() });
         assert_eq!(f[Feature::Prey.slot()], v.value(off(1, 1)));
         assert!(f[Feature::Prey.slot()] < v.value_count_visible());
         assert_eq!(f[Feature::Predator(1).slot()], v.value_count_visible() + 1, "far west");
         assert!(f[Feature::Predator(2).slot()] < v.value_count_visible());
         assert_eq!(f[Feature::Coordinated.slot()], NO_VALUE, "not asked for");
-        assert_eq!(o.features_for(&v, Some(2))[Feature::Coordinated.slot()], 1);
+        assert_eq!(o.features_for(&v, DerivedFeatures::all(2))[Feature::Coordinated.slot()], 1);
+        assert_eq!(
+            o.features_for(&v, DerivedFeatures::default())[Feature::NearestPredator.slot()],
+            NO_VALUE,
+            "not asked for"
+        );
         // Full observation is the paper's encoding.
         assert_eq!(o.features(g, 2)[Feature::Predator(1).slot()], g.offset_index(off(-9, 2)));
         // The nearest other predator is 2, 2 away (1 is 11 away, beyond the view).
         assert_eq!(f[Feature::NearestPredator.slot()], f[Feature::Predator(2).slot()]);
         // Equally near: the lower-numbered; the observer itself is never its own neighbour.
         o.others[1] = off(2, 0);
-        assert_eq!(o.features_for(&v, None)[Feature::NearestPredator.slot()], v.value(off(2, 0)));
+        assert_eq!(o.features_for(&v, DerivedFeatures::all(2))[Feature::NearestPredator.slot()], v.value(off(2, 0)));
         // With two predators, the other one.
         let mut two = Observation::with_prey(1, 2, off(1, 1));
         two.others[0] = off(-9, 2);

@@ -169,8 +169,9 @@ pub struct Agent {
     world: WorldConfig,
     /// What my rules see of the world (`world.view_radius`).
     view: world::View,
-    /// The coordination radius, if some rule reads [`world::Feature::Coordinated`].
-    radius: Option<u32>,
+    /// The derived features my rules read (the coordination radius if some rule reads
+    /// [`world::Feature::Coordinated`]), computed for each observation.
+    derived: world::DerivedFeatures,
     learn: LearnConfig,
     behaviour: Behaviour,
     topology: Topology,
@@ -371,9 +372,12 @@ impl Agent {
             run_id,
             view: world.view(),
             world,
-            radius: match &behaviour {
-                Behaviour::Rules(c) if c.reads(world::Feature::Coordinated) => Some(radius),
-                _ => None,
+            derived: match &behaviour {
+                Behaviour::Rules(c) => world::DerivedFeatures {
+                    coordination_radius: c.reads(world::Feature::Coordinated).then_some(radius),
+                    nearest_predator: c.reads(world::Feature::NearestPredator),
+                },
+                _ => world::DerivedFeatures::default(),
             },
             learn,
             behaviour,
@@ -827,7 +831,7 @@ impl Agent {
             lane.active_end = self.active_rules.len() as u32;
             let buckets = &mut self.cur_buckets[l * np..(l + 1) * np];
             if lo.act {
-                let features = lo.obs.features_for(&self.view, self.radius);
+                let features = lo.obs.features_for(&self.view, self.derived);
                 rules.matching(&features, buckets);
                 rules.condition_into(buckets, &self.tables[lane.run as usize], &mut local, &mut self.scratch);
             } else {
