@@ -1282,7 +1282,7 @@ pub fn bench_scale_curves(scale: &Scale, episodes: u64, svg: Option<&std::path::
     let _ = std::fs::remove_dir_all(&scratch);
     let (torus, flag) = (scale.torus(), scale.flags());
     let mut md = format!(
-        "\nLearning on the same {torus}: one run (seed 1) of {episodes} training episodes capped at \
+        "\nLearning on {torus}, as above: one run (seed 1) of {episodes} training episodes capped at \
          {max_steps} steps, the greedy policy tested on 50 starts capped at 500 steps (`scq bench --scale{flag} \
          --curves {episodes}`):\n\n| predators | method | rules in all | final capture time | capped test episodes | \
          training steps | wall s |\n|---:|---|---:|---:|---:|---:|---:|\n"
