@@ -116,6 +116,9 @@ fn launch_equals_train_with_a_view_radius() {
     let view = ["--set", "world.view_radius=4", "--set", "world.width=12", "--set", "world.height=12"];
     same_as_train_with("eq-view-3", "scq", "3", "150", 1, &view);
     same_as_train_with("eq-view-il", "il", "2", "200", 1, &view);
+    // Independent learners that see the nearest other predator, whichever it is.
+    let nearest = [&view[..], &["--set", "rules.il_state=\"nearest\"", "--set", "world.prey=2"]].concat();
+    same_as_train_with("eq-view-il-nearest", "il", "4", "60", 1, &nearest);
 }
 
 #[test]
