@@ -40,7 +40,8 @@ pub struct Problem {
     pub agents: Vec<ProblemAgent>,
     /// The rules.
     pub rules: Vec<ProblemRule>,
-    /// Elimination order (default `0..n`).
+    /// Elimination order (default `0..n`; `scq solve` gives a problem without one the
+    /// coordinator's min-degree order instead).
     #[serde(default)]
     pub order: Option<Vec<usize>>,
 }

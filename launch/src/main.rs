@@ -599,8 +599,11 @@ fn run() -> Result<()> {
         }
         Command::Solve { file, maximizer, iterations } => {
             let text = std::fs::read_to_string(&file).with_context(|| format!("cannot read {}", file.display()))?;
-            let problem: agent::solve::Problem =
+            let mut problem: agent::solve::Problem =
                 serde_json::from_str(&text).with_context(|| format!("{} is not a valid problem", file.display()))?;
+            if problem.order.is_none() {
+                problem.order = min_degree_order(&problem);
+            }
             let s = match maximizer.as_str() {
                 "ve" => problem.solve(),
                 "max-plus" => problem.solve_max_plus(iterations),
@@ -631,4 +634,22 @@ fn run() -> Result<()> {
         Command::BenchEcho { run_id } => launch::bench::ipc_echo(run_id)?,
     }
     Ok(())
+}
+
+/// `scq solve`'s elimination order for a problem that names none: the coordinator's min-degree
+/// heuristic on the problem's rules, as a training run's (two agents are adjacent when a rule
+/// involves both). None when the problem is malformed, so that solving reports what is wrong.
+fn min_degree_order(problem: &agent::solve::Problem) -> Option<Vec<usize>> {
+    let n = problem.agents.len();
+    if n == 0 || n > world::MAX_AGENTS {
+        return None;
+    }
+    // One list of member sets is enough: the heuristic reads only which agents share a rule.
+    let mut sets = vec![Vec::new(); n];
+    for rule in &problem.rules {
+        let set: Option<Vec<world::AgentId>> =
+            rule.actions.iter().map(|&(a, _)| (a < n).then_some(a as world::AgentId)).collect();
+        sets[0].push(set?);
+    }
+    Some(coordinator::schedule::min_degree_order(&sets).into_iter().map(usize::from).collect())
 }

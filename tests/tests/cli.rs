@@ -232,6 +232,36 @@ fn solve_prints_the_optimal_joint_action() {
 }
 
 #[test]
+fn solve_picks_an_elimination_order_that_fits_when_the_problem_names_none() {
+    // A star of 16 agents: eliminating the hub first needs a table over the 15 leaves
+    // (5^15 entries, refused); the min-degree order takes the leaves first.
+    let dir = scratch("solve-star");
+    let f = dir.join("star.json");
+    let mut rules: Vec<serde_json::Value> =
+        (1..16).map(|leaf| serde_json::json!({"actions": [[0, 1], [leaf, 2]], "value": 1})).collect();
+    rules.push(serde_json::json!({"actions": [[0, 3]], "value": 2}));
+    let agents = vec![serde_json::json!({"actions": 5}); 16];
+    let problem = |order: Option<Vec<usize>>| {
+        let mut p = serde_json::json!({"agents": agents, "rules": rules});
+        if let Some(o) = order {
+            p["order"] = serde_json::json!(o);
+        }
+        p.to_string()
+    };
+    std::fs::write(&f, problem(None)).unwrap();
+    let out: serde_json::Value = serde_json::from_str(&run_ok(&["solve", f.to_str().unwrap()])).unwrap();
+    let mut best = vec![2; 16];
+    best[0] = 1;
+    assert_eq!(out["actions"], serde_json::json!(best));
+    assert_eq!(out["payoff"], 15.0);
+    // An order the problem names is kept, and this one does not fit.
+    std::fs::write(&f, problem(Some((0..16).collect()))).unwrap();
+    let refused = run(&["solve", f.to_str().unwrap()]);
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("needs a table of"));
+}
+
+#[test]
 fn config_errors_name_the_key() {
     let dir = scratch("config");
     let out = run(&["train", "--set", "world.widht=12", "--out", dir.to_str().unwrap()]);
