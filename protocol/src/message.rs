@@ -335,9 +335,9 @@ impl Actions {
     }
 }
 
-/// The agents of a mask, ascending.
-#[derive(Clone, Copy)]
-struct Bits(u32);
+/// The agents of a mask (bit `a` for agent `a`), ascending.
+#[derive(Clone, Copy, Debug)]
+pub struct Bits(pub u32);
 
 impl Iterator for Bits {
     type Item = AgentId;

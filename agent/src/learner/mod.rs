@@ -45,7 +45,7 @@ mod rounds;
 mod snapshot;
 
 pub use config::{Exploration, LearnConfig, Maximizer, Target, Ties, Update, DEFAULT_MAX_PLUS_ITERATIONS};
-use rounds::{slots_due, Slots};
+use rounds::{Peers, Slots};
 pub use snapshot::AgentRunSnapshot;
 
 /// How an agent chooses actions.
@@ -203,10 +203,10 @@ pub struct Agent {
     /// Whether every pair whose distance I read has me as a member (then only my own
     /// distances are computed): true unless one of my rules is over a pair without me.
     distances_of_me_only: bool,
-    members: Vec<AgentId>,
-    owners: Vec<AgentId>,
-    decision_to: Vec<AgentId>,
-    decision_from: Vec<AgentId>,
+    members: Peers,
+    owners: Peers,
+    decision_to: Peers,
+    decision_from: Peers,
     tables: Vec<Vec<f64>>,
     explore: Vec<ChaCha8Rng>,
     // Phase.
@@ -384,10 +384,10 @@ impl Agent {
             got_decisions: Slots::new(decision_from.len()),
             got_contributions: Slots::new(n_owners),
             got_deltas: Slots::new(members.len()),
-            members,
-            owners,
-            decision_to,
-            decision_from,
+            members: Peers::new(members),
+            owners: Peers::new(owners),
+            decision_to: Peers::new(decision_to),
+            decision_from: Peers::new(decision_from),
             bounded_reach: topology.bounded_reach(),
             pair_distances: Box::new(crate::maxplus::PairDistances::far()),
             prev_distances: Box::new(crate::maxplus::PairDistances::near()),
@@ -524,8 +524,10 @@ impl Agent {
     pub fn on_message(&mut self, msg: &mut Message, out: &mut Outbox) -> Result<(), AgentError> {
         msg.check(self.run_id)?;
         self.handle(msg, out)?;
-        // Messages of a later step that arrived early, now that their step may have begun.
-        while let Some(pos) = self.deferred.iter().position(|m| self.ready(m)) {
+        // Messages of a later step that arrived early, now that their step may have begun
+        // (in one process there are none: the emptiness test spares the search its setup).
+        while !self.deferred.is_empty() {
+            let Some(pos) = self.deferred.iter().position(|m| self.ready(m)) else { break };
             let Some(mut m) = self.deferred.remove(pos) else { break };
             self.handle(&mut m, out)?;
             m.recycle(&mut out.spares);
@@ -1008,7 +1010,7 @@ impl Agent {
                     }
                     self.send_decisions(out);
                     self.stage = Stage::Decisions;
-                    self.pending = slots_due(&self.decision_from, |j| self.decision_due(j));
+                    self.pending = self.decision_from.slots(self.decisions_due());
                 }
                 Stage::Decisions => {
                     if self.got_decisions.still_pending(&mut self.pending) {
@@ -1016,7 +1018,7 @@ impl Agent {
                     }
                     self.send_contributions(out);
                     self.stage = Stage::Contributions;
-                    self.pending = slots_due(&self.owners, |o| self.contribution_from_due(o));
+                    self.pending = self.owners.slots(self.contributions_from_owners_due());
                 }
                 Stage::Contributions => {
                     if self.got_contributions.still_pending(&mut self.pending) {
@@ -1024,7 +1026,7 @@ impl Agent {
                     }
                     self.send_deltas(out);
                     self.stage = Stage::Deltas;
-                    self.pending = slots_due(&self.members, |m| self.delta_from_due(m));
+                    self.pending = self.members.slots(self.deltas_from_members_due());
                 }
                 Stage::Deltas => {
                     if self.got_deltas.still_pending(&mut self.pending) {
@@ -1044,10 +1046,8 @@ impl Agent {
         let update = self.learn.update;
         let nscopes = rules.scopes.len();
         for l in 0..self.lanes.len() {
-            for (k, &m) in self.members.iter().enumerate() {
-                if let Some(d) = self.got_deltas.get(k) {
-                    self.lanes[l].delta[m as usize] = d[l];
-                }
+            for (k, d) in self.got_deltas.iter_slots() {
+                self.lanes[l].delta[self.members[k] as usize] = d[l];
             }
             let lane = &self.lanes[l];
             if lane.learn == Learn::Nothing {
@@ -1173,53 +1173,51 @@ impl Agent {
         near
     }
 
-    /// Whether my decision a*_me in s' reaches owner `o` this step: only if a rule of `o` over
-    /// me can hold in s', and the maximiser does not bring `o` my action (VE: `o`'s scope
-    /// holds me, so `o` decides after me and knows a*_me, from my actions message or relayed;
-    /// max-plus: `o` gets my history).
-    pub(super) fn decision_to_owner_due(&self, o: AgentId) -> bool {
-        self.near.as_member >> o & 1 != 0 && self.actions_by_maximiser.to_owners >> o & 1 == 0
+    /// The owners my decision a*_me in s' reaches this step, as bits: with the sparse target
+    /// only those with a rule over me that can hold in s', and to which the maximiser does not
+    /// bring my action (VE: the owner's scope holds me, so it decides after me and knows
+    /// a*_me, from my actions message or relayed; max-plus: it gets my history).
+    fn decisions_to_owners_due(&self) -> u32 {
+        if self.learn.target != Target::Sparse {
+            return u32::MAX;
+        }
+        self.near.as_member & !self.actions_by_maximiser.to_owners
     }
 
-    /// Whether I (an owner) wait for member `j`'s decision this step: with the sparse target
-    /// only if a rule of mine over `j` can hold in s' and the maximiser did not bring me
-    /// a*_j (its a*_j is the one j's decision would carry).
-    fn decision_due(&self, j: AgentId) -> bool {
-        self.learn.target != Target::Sparse || self.decision_by_reach(j) && !self.decision_by_maximiser(j)
+    /// The members whose decisions I (an owner) wait for this step, as bits: with the sparse
+    /// target only those that a rule of mine over them can hold for in s', and whose a* the
+    /// maximiser did not bring me (VE: my scope holds them; max-plus: they send me their
+    /// histories), since that a* is the one their decision would carry.
+    fn decisions_due(&self) -> u32 {
+        if self.learn.target != Target::Sparse {
+            return u32::MAX;
+        }
+        self.near.as_owner & !self.actions_by_maximiser.from_members
     }
 
-    /// Whether a rule of mine over member `j` can hold in s' (so that its a*_j matters).
-    pub(super) fn decision_by_reach(&self, j: AgentId) -> bool {
-        self.near.as_owner >> j & 1 != 0
+    /// The members I (an owner) send my part of Q_m(s, a) and Q_m(s', a*), as bits: those a
+    /// rule of mine over them can hold for in s or in s'.
+    fn contributions_to_members_due(&self) -> u32 {
+        self.prev_near.as_owner | self.near.as_owner
     }
 
-    /// Whether this step's maximiser brings me member `j`'s a* (VE: my scope holds `j`;
-    /// max-plus: `j` sends me its history).
-    pub(super) fn decision_by_maximiser(&self, j: AgentId) -> bool {
-        self.actions_by_maximiser.from_members >> j & 1 != 0
+    /// The owners whose contributions I (a member) wait for this step, as bits.
+    fn contributions_from_owners_due(&self) -> u32 {
+        self.prev_near.as_member | self.near.as_member
     }
 
-    /// Whether I (an owner) send member `m` my part of Q_m(s, a) and Q_m(s', a*): only if a
-    /// rule of mine over `m` can hold in s or in s'.
-    pub(super) fn contribution_to_due(&self, m: AgentId) -> bool {
-        (self.prev_near.as_owner | self.near.as_owner) >> m & 1 != 0
+    /// The owners I (a member) send my δ, as bits: those with a rule over me that can hold in
+    /// s and did in a lane that learns (they said so with their contributions, which come
+    /// first).
+    fn deltas_to_owners_due(&self) -> u32 {
+        self.prev_near.as_member & self.deltas_wanted.by_owners
     }
 
-    /// Whether I (a member) wait for owner `o`'s contributions this step.
-    fn contribution_from_due(&self, o: AgentId) -> bool {
-        (self.prev_near.as_member | self.near.as_member) >> o & 1 != 0
-    }
-
-    /// Whether I (a member) send owner `o` my δ: only if a rule of `o` over me can hold in s,
-    /// and one did in a lane that learns (`o` said so with its contributions, which come first).
-    pub(super) fn delta_to_due(&self, o: AgentId) -> bool {
-        self.prev_near.as_member >> o & 1 != 0 && self.deltas_wanted.by_owners >> o & 1 != 0
-    }
-
-    /// Whether I (an owner) wait for member `m`'s δ this step: only if one of my rules over
-    /// `m` held in (s, a) in a lane that learns (only those rules read it in the update).
-    fn delta_from_due(&self, m: AgentId) -> bool {
-        self.prev_near.as_owner >> m & 1 != 0 && self.deltas_wanted.from_members >> m & 1 != 0
+    /// The members whose δ I (an owner) wait for this step, as bits: those one of my rules
+    /// over them held for in (s, a) in a lane that learns (only those rules read it in the
+    /// update).
+    fn deltas_from_members_due(&self) -> u32 {
+        self.prev_near.as_owner & self.deltas_wanted.from_members
     }
 
     fn finish_step(&mut self, out: &mut Outbox) {

@@ -35,14 +35,22 @@ impl<T> Slots<T> {
 
     /// The messages that have come, in slot order.
     pub(super) fn iter(&self) -> impl Iterator<Item = &T> {
+        self.iter_slots().map(|(_, m)| m)
+    }
+
+    /// The messages that have come with their slots, in slot order.
+    #[inline]
+    pub(super) fn iter_slots(&self) -> impl Iterator<Item = (usize, &T)> {
         let mut bits = self.filled;
         std::iter::from_fn(move || {
-            if bits == 0 {
-                return None;
+            while bits != 0 {
+                let k = bits.trailing_zeros() as usize;
+                bits &= bits - 1;
+                if let Some(m) = &self.slots[k] {
+                    return Some((k, m));
+                }
             }
-            let k = bits.trailing_zeros() as usize;
-            bits &= bits - 1;
-            self.slots[k].as_ref()
+            None
         })
     }
 }
@@ -106,10 +114,44 @@ impl<T: Spare> Slots<T> {
     }
 }
 
-/// The slots of a round's `senders` whose message is `due` this step, as bits (a sender list
-/// names each agent at most once, so it has fewer than [`MAX_AGENTS`] entries).
-pub(super) fn slots_due(senders: &[AgentId], due: impl Fn(AgentId) -> bool) -> u32 {
-    senders.iter().enumerate().filter(|&(_, &a)| due(a)).fold(0, |bits, (k, _)| bits | 1 << k)
+/// The peers of a learning round, ascending (a message slot each, in this order), and the
+/// same as bits, so that a step visits only the peers a message is due to or from (with 16
+/// predators a round has 15 possible peers, most of them out of reach in a given step).
+#[derive(Clone, Debug, Default)]
+pub(super) struct Peers {
+    ids: Vec<AgentId>,
+    bits: u32,
+}
+
+impl Peers {
+    /// The peers `ids`, ascending and each once.
+    pub(super) fn new(ids: Vec<AgentId>) -> Peers {
+        debug_assert!(ids.windows(2).all(|w| w[0] < w[1]) && ids.len() < MAX_AGENTS);
+        let bits = ids.iter().fold(0, |b, &a| b | 1 << a);
+        Peers { ids, bits }
+    }
+
+    /// Those of `agents` (bits) that are peers, ascending: the order of [`Peers::new`]'s list.
+    pub(super) fn among(&self, agents: u32) -> protocol::Bits {
+        protocol::Bits(self.bits & agents)
+    }
+
+    /// The slot of peer `a`: its place in the list.
+    pub(super) fn slot(&self, a: AgentId) -> usize {
+        (self.bits & ((1u32 << a) - 1)).count_ones() as usize
+    }
+
+    /// The slots of those of `agents` (bits) that are peers, as bits.
+    pub(super) fn slots(&self, agents: u32) -> u32 {
+        self.among(agents).fold(0, |slots, a| slots | 1 << self.slot(a))
+    }
+}
+
+impl std::ops::Deref for Peers {
+    type Target = [AgentId];
+    fn deref(&self) -> &[AgentId] {
+        &self.ids
+    }
 }
 
 impl Agent {
@@ -141,10 +183,7 @@ impl Agent {
             greedy: self.lanes[l].greedy,
             value: if self.learn.target == Target::MixedValues { self.own_next_value(l) } else { 0.0 },
         }));
-        for &to in &self.decision_to {
-            if self.learn.target == Target::Sparse && !self.decision_to_owner_due(to) {
-                continue;
-            }
+        for to in self.decision_to.among(self.decisions_to_owners_due()) {
             let lanes = out.spares.copy_of(&lanes);
             out.send(
                 Endpoint::Agent(to),
@@ -171,16 +210,20 @@ impl Agent {
             // a* restricted to my rules' members: mine and the decisions I received.
             let mut joint = [0u8; MAX_AGENTS];
             joint[self.me as usize] = lane.greedy;
-            for (k, &j) in self.decision_from.iter().enumerate() {
-                if let Some(d) = self.got_decisions.get(k) {
-                    joint[j as usize] = d[l].greedy;
-                } else if sparse && self.decision_by_reach(j) && self.decision_by_maximiser(j) {
-                    // What j's decision would have said (see `Agent::decision_due`).
-                    joint[j as usize] = match (&self.elim, &self.maxplus) {
-                        (Some(e), _) => e.assignment()[l][j as usize],
-                        (None, Some(m)) => m.action_of(l, j),
-                        (None, None) => NO_ACTION,
-                    };
+            for (k, d) in self.got_decisions.iter_slots() {
+                joint[self.decision_from[k] as usize] = d[l].greedy;
+            }
+            if sparse {
+                // What the decisions not sent would have said (see `Agent::decisions_due`).
+                let by_maximiser = self.near.as_owner & self.actions_by_maximiser.from_members;
+                for j in self.decision_from.among(by_maximiser) {
+                    if self.got_decisions.get(self.decision_from.slot(j)).is_none() {
+                        joint[j as usize] = match (&self.elim, &self.maxplus) {
+                            (Some(e), _) => e.assignment()[l][j as usize],
+                            (None, Some(m)) => m.action_of(l, j),
+                            (None, None) => NO_ACTION,
+                        };
+                    }
                 }
             }
             if self.members.iter().chain(std::iter::once(&self.me)).any(|&j| joint[j as usize] == NO_ACTION) {
@@ -224,10 +267,7 @@ impl Agent {
                 counts.push(edges);
             }
         }
-        for &to in &self.members {
-            if !self.contribution_to_due(to) {
-                continue;
-            }
+        for to in self.members.among(self.contributions_to_members_due()) {
             let deltas_wanted = self.deltas_wanted.from_members >> to & 1 != 0;
             let mut lanes: Vec<LaneContribution> = out.spares.take();
             lanes.extend(self.lanes.iter().enumerate().map(|(l, lane)| LaneContribution {
@@ -281,10 +321,7 @@ impl Agent {
             self.lanes[l].own_share = share;
             deltas.push(share);
         }
-        for &to in &self.owners {
-            if !self.delta_to_due(to) {
-                continue;
-            }
+        for to in self.owners.among(self.deltas_to_owners_due()) {
             let lanes = out.spares.copy_of(&deltas);
             out.send(Endpoint::Agent(to), Message::Deltas(Deltas { header: self.header, from: self.me, to, lanes }));
         }
