@@ -162,6 +162,166 @@ impl PairDistances {
     }
 }
 
+/// The iterations max-plus needs in one step, per agent, counted once for all agents by the
+/// env-server from the cells of every acting lane (it sends each agent its count with its
+/// observations; see [`protocol::Observations::max_plus_iterations`]).
+///
+/// In lockstep on a tree, a message from `i` to `j` depends only on the part of the tree
+/// behind `i`, and is fixed from the iteration after the messages into `i` are: on a tree of
+/// diameter D (in edges) every message, hence every action, is the same from iteration D on,
+/// bit for bit (the same operations on the same values). Later iterations repeat iteration D,
+/// so the anytime choice, which takes the earliest of equal payoffs, never picks one of them,
+/// and the decoded action reads the same messages. A step's graph in a lane is within the pairs
+/// inside their rules' reach there, so a component of those that is a tree of diameter D
+/// needs at most D iterations; one with a cycle needs them all. Agents that exchange messages
+/// in some lane must iterate alike: each agent gets the largest need of the agents it is
+/// connected to over all the step's lanes. A step of lanes that are all forests of short
+/// trees — two predators, or predators spread over several prey — then takes one to a few
+/// iterations instead of `learning.max_plus_iterations`, with the same results.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct IterationCounter {
+    agents: usize,
+    iterations: u32,
+    /// Distinct pairs of agents with a function over both, and the largest reach of those
+    /// functions (the pair is an edge in a lane if any of them can hold there).
+    pairs: Vec<(AgentId, AgentId, u32)>,
+    /// Per agent, its need so far (largest over the lanes added), and the union of the
+    /// lanes' edges.
+    need: [u32; world::MAX_AGENTS],
+    joined: [u32; world::MAX_AGENTS],
+    counts: Vec<u32>,
+}
+
+impl IterationCounter {
+    /// A counter for the agents of `topology`, `iterations` being the most a decision runs.
+    pub fn new(topology: &Topology, iterations: u32) -> IterationCounter {
+        let mut pairs: Vec<(AgentId, AgentId, u32)> = Vec::new();
+        for (k, scopes) in topology.scopes.iter().enumerate() {
+            for (i, scope) in scopes.iter().enumerate() {
+                if let &[a, b] = scope.as_slice() {
+                    let reach = topology.reach_of(k, i);
+                    match pairs.iter_mut().find(|p| (p.0, p.1) == (a, b)) {
+                        Some(p) => p.2 = p.2.max(reach),
+                        None => pairs.push((a, b, reach)),
+                    }
+                }
+            }
+        }
+        let agents = topology.agents().min(world::MAX_AGENTS);
+        IterationCounter {
+            agents,
+            iterations: iterations.max(1),
+            pairs,
+            need: [1; world::MAX_AGENTS],
+            joined: [0; world::MAX_AGENTS],
+            counts: vec![0; agents],
+        }
+    }
+
+    /// Starts a step: no lane added yet.
+    pub fn clear_lanes(&mut self) {
+        self.need = [1; world::MAX_AGENTS];
+        self.joined = [0; world::MAX_AGENTS];
+    }
+
+    /// Adds one acting lane: the agents' cells (`cells[a]`: agent a's) on `grid`.
+    pub fn add_lane_cells(&mut self, grid: world::Grid, cells: &[world::Pos]) {
+        let n = self.agents.min(cells.len());
+        let mut adjacent = [0u32; world::MAX_AGENTS];
+        for &(a, b, reach) in &self.pairs {
+            let (a, b) = (a as usize, b as usize);
+            if a >= n || b >= n {
+                continue;
+            }
+            // What `PairDistances::pair_within` decides from the same lane.
+            let d = grid.distance(cells[a], cells[b]).min(u16::MAX as u32);
+            if reach == u32::MAX || d <= reach {
+                adjacent[a] |= 1 << b;
+                adjacent[b] |= 1 << a;
+            }
+        }
+        let mut seen = 0u32;
+        for a in 0..n {
+            if seen >> a & 1 != 0 {
+                continue;
+            }
+            let component = reachable(&adjacent, 1 << a);
+            seen |= component;
+            let size = component.count_ones();
+            let edges: u32 = bits(component).map(|x| (adjacent[x] & component).count_ones()).sum::<u32>() / 2;
+            let need = if size == 1 {
+                1
+            } else if edges == size - 1 {
+                // A tree: its diameter is the eccentricity of a node farthest from any node.
+                let (far, _) = eccentricity(&adjacent, a);
+                eccentricity(&adjacent, far).1.min(self.iterations)
+            } else {
+                self.iterations
+            };
+            for x in bits(component) {
+                self.need[x] = self.need[x].max(need);
+                self.joined[x] |= adjacent[x];
+            }
+        }
+    }
+
+    /// Every agent's iterations for the step of the lanes added: the largest need among the
+    /// agents it is connected to in some lane (1 for an agent alone in every lane).
+    pub fn counts(&mut self) -> &[u32] {
+        let mut seen = 0u32;
+        for a in 0..self.agents {
+            if seen >> a & 1 != 0 {
+                continue;
+            }
+            let group = reachable(&self.joined, 1 << a);
+            seen |= group;
+            let need = bits(group).map(|x| self.need[x]).max().unwrap_or(1);
+            for x in bits(group) {
+                self.counts[x] = need;
+            }
+        }
+        &self.counts
+    }
+}
+
+/// The agents of a bit mask, ascending.
+fn bits(mut m: u32) -> impl Iterator<Item = usize> {
+    std::iter::from_fn(move || {
+        (m != 0).then(|| {
+            let x = m.trailing_zeros() as usize;
+            m &= m - 1;
+            x
+        })
+    })
+}
+
+/// The agents connected to `from` (a mask) through `adjacent`, `from` included.
+fn reachable(adjacent: &[u32; world::MAX_AGENTS], from: u32) -> u32 {
+    let (mut all, mut frontier) = (from, from);
+    while frontier != 0 {
+        let next = bits(frontier).fold(0, |m, x| m | adjacent[x]) & !all;
+        all |= next;
+        frontier = next;
+    }
+    all
+}
+
+/// The lowest of the agents farthest from `a` (in edges) through `adjacent`, and that distance.
+fn eccentricity(adjacent: &[u32; world::MAX_AGENTS], a: usize) -> (usize, u32) {
+    let (mut all, mut frontier, mut depth) = (1u32 << a, 1u32 << a, 0);
+    let mut last = frontier;
+    loop {
+        let next = bits(frontier).fold(0, |m, x| m | adjacent[x]) & !all;
+        if next == 0 {
+            return (last.trailing_zeros() as usize, depth);
+        }
+        all |= next;
+        frontier = next;
+        last = next;
+        depth += 1;
+    }
+}
+
 /// A conditioned payoff function: a table over ascending agents (row-major, first agent
 /// slowest; the empty scope is a constant).
 #[derive(Clone, Debug, PartialEq)]
@@ -200,6 +360,8 @@ pub struct MaxPlus {
     agents: usize,
     actions: Vec<u8>,
     iterations: u32,
+    /// This step's iterations (see [`MaxPlus::set_step_iterations`]).
+    step_iterations: u32,
     /// The member sets of my functions (shared with their other members every step).
     my_scopes: Vec<Vec<AgentId>>,
     /// Every agent's member sets (to check what is shared with me).
@@ -269,8 +431,10 @@ pub struct MaxPlus {
     /// Per agent of `histories_due`, its history.
     histories: Vec<Vec<u8>>,
     got_histories: Vec<bool>,
-    /// Agent 0: per agent, the payoffs of its functions per lane and iteration.
+    /// Agent 0: per agent, the payoffs of its functions per lane and iteration, and how many
+    /// candidates per lane it sent (its step's iterations and the decoded action).
     payoffs: Vec<Vec<f64>>,
+    payoff_candidates: Vec<usize>,
     got_payoffs: Vec<bool>,
     /// Per lane, the action decided.
     decision: Vec<u8>,
@@ -366,6 +530,7 @@ impl MaxPlus {
             agents: n,
             actions: topology.actions.clone(),
             iterations,
+            step_iterations: iterations,
             my_scopes: topology.scopes[me_u].clone(),
             scopes: topology.scopes.clone(),
             shares_due_now: shares_due,
@@ -398,6 +563,7 @@ impl MaxPlus {
             neighbours,
             history: Vec::new(),
             payoffs: vec![Vec::new(); n],
+            payoff_candidates: vec![0; n],
             got_payoffs: vec![false; n],
             decision: Vec::new(),
             best: Vec::new(),
@@ -413,6 +579,19 @@ impl MaxPlus {
     /// empty: ties go to the lowest action).
     pub fn set_tie_streams(&mut self, streams: Vec<ChaCha8Rng>) {
         self.ties = TieStreams::new(streams);
+    }
+
+    /// Runs the next step's decision for `iterations` iterations, as the env-server counted
+    /// them for the agents connected to me in the step (see [`IterationCounter`]; 0: all of
+    /// them). A count the step needs gives the same actions as all of them. With random ties
+    /// the step keeps all: every iteration's choice draws from the lanes' streams. Errors on
+    /// a count above the configured iterations.
+    pub fn set_step_iterations(&mut self, iterations: u32) -> Result<(), String> {
+        if iterations > self.iterations {
+            return Err(format!("{iterations} max-plus iterations for a step, above the phase's {}", self.iterations));
+        }
+        self.step_iterations = if iterations == 0 || self.ties.are_random() { self.iterations } else { iterations };
+        Ok(())
     }
 
     /// Says which lane of the phase each lane of the next step is (see
@@ -492,8 +671,14 @@ impl MaxPlus {
         self.active.len()
     }
 
-    /// Joint actions the anytime choice compares: one per iteration, then the decoded one.
+    /// Joint actions of this step's history: one per iteration, then the decoded one.
     fn candidates(&self) -> usize {
+        self.step_iterations as usize + 1
+    }
+
+    /// Joint actions the anytime choice compares: one per configured iteration, then the
+    /// decoded one (agents that stopped earlier repeat their last iteration's).
+    fn all_candidates(&self) -> usize {
         self.iterations as usize + 1
     }
 
@@ -810,7 +995,7 @@ impl MaxPlus {
                             self.history[l * iters + t as usize - 1] = self.local_action(l);
                         }
                     }
-                    if t < self.iterations {
+                    if t < self.step_iterations {
                         self.send_messages(t + 1, true, out);
                         std::mem::swap(&mut self.mu_now, &mut self.mu_next);
                         std::mem::swap(&mut self.got_now, &mut self.got_next);
@@ -858,6 +1043,7 @@ impl MaxPlus {
                     }
                     if self.me == 0 {
                         self.payoffs[0] = values;
+                        self.payoff_candidates[0] = iters;
                         self.got_payoffs[0] = true;
                         self.stage = Stage::Payoffs;
                     } else {
@@ -870,11 +1056,16 @@ impl MaxPlus {
                         return;
                     }
                     let mut best_of: Vec<u32> = out.spares.take();
+                    let all = self.all_candidates();
                     for l in 0..lanes {
-                        let total = |t: usize| self.payoffs.iter().map(|p| p[l * iters + t]).sum::<f64>();
+                        // Every agent's candidate t, as if all had run every iteration.
+                        let total = |t: usize| {
+                            let sent = self.payoffs.iter().zip(&self.payoff_candidates);
+                            sent.map(|(p, &c)| p[l * c + candidate_of(t, all, c)]).sum::<f64>()
+                        };
                         let mut best = 0;
                         let mut best_total = total(0);
-                        for t in 1..iters {
+                        for t in 1..all {
                             let v = total(t);
                             if v > best_total {
                                 best = t;
@@ -882,8 +1073,9 @@ impl MaxPlus {
                             }
                         }
                         self.best_payoff[l] = best_total;
-                        self.decision[l] = self.history[l * iters + best];
-                        self.best[l] = best as u32;
+                        let mine = candidate_of(best, all, iters);
+                        self.decision[l] = self.history[l * iters + mine];
+                        self.best[l] = mine as u32;
                         best_of.push(best as u32 + 1);
                     }
                     for a in 1..self.agents as AgentId {
@@ -990,13 +1182,17 @@ impl MaxPlus {
                 self.histories[k].extend_from_slice(actions);
             }
             MaxPlusBody::Payoffs { values } => {
+                // One per candidate of the sender's step: 1..=iterations and the decoded one.
+                let candidates = values.len().checked_div(lanes).unwrap_or(self.all_candidates());
                 if self.me != 0
-                    || values.len() != lanes * iters
+                    || values.len() != lanes * candidates
+                    || !(2..=self.all_candidates()).contains(&candidates)
                     || values.iter().any(|v| !v.is_finite())
                     || std::mem::replace(&mut self.got_payoffs[from as usize], true)
                 {
                     return Err(bad("payoffs not for agent 0, of the wrong size, or twice".into()));
                 }
+                self.payoff_candidates[from as usize] = candidates;
                 self.payoffs[from as usize].clear();
                 self.payoffs[from as usize].extend_from_slice(values);
             }
@@ -1004,19 +1200,32 @@ impl MaxPlus {
                 if self.stage != Stage::Best
                     || from != 0
                     || iterations.len() != lanes
-                    || iterations.iter().any(|&t| t == 0 || t as usize > iters)
+                    || iterations.iter().any(|&t| t == 0 || t as usize > self.all_candidates())
                 {
                     return Err(bad(format!("best iterations at {:?}", self.stage)));
                 }
+                let all = self.all_candidates();
                 for (l, &t) in iterations.iter().enumerate() {
-                    self.decision[l] = self.history[l * iters + t as usize - 1];
-                    self.best[l] = t - 1;
+                    let mine = candidate_of(t as usize - 1, all, iters);
+                    self.decision[l] = self.history[l * iters + mine];
+                    self.best[l] = mine as u32;
                 }
                 self.stage = Stage::Done;
             }
         }
         self.advance(out);
         Ok(())
+    }
+}
+
+/// An agent's own candidate (0-based, of `candidates`: its iterations, then its decoded action)
+/// for candidate `t` of `all` (every configured iteration, then the decoded action): an agent
+/// that stopped iterating early repeats its last iteration.
+fn candidate_of(t: usize, all: usize, candidates: usize) -> usize {
+    if t + 1 < all {
+        t.min(candidates - 2)
+    } else {
+        candidates - 1
     }
 }
 
@@ -1071,23 +1280,26 @@ mod tests {
     /// Runs max-plus for every agent of `topology` on per-agent batches; returns per lane the
     /// joint action and agent 0's payoff of it.
     fn run(topology: &Topology, batches: Vec<FactorBatch>, lanes: usize, iterations: u32) -> Vec<(Vec<u8>, f64)> {
-        run_with(topology, batches, lanes, iterations, None).0
+        run_with(topology, batches, lanes, iterations, None, None).0
     }
 
-    /// [`run`] on the step graph of `distances`; also counts the messages.
+    /// [`run`] on the step graph of `distances`, each agent iterating `counts[a]` times (none:
+    /// all iterations); also counts the messages.
     fn run_with(
         topology: &Topology,
         batches: Vec<FactorBatch>,
         lanes: usize,
         iterations: u32,
         distances: Option<&PairDistances>,
+        counts: Option<&[u32]>,
     ) -> (Vec<(Vec<u8>, f64)>, usize) {
         let mut agents: Vec<MaxPlus> =
             (0..topology.agents()).map(|k| MaxPlus::new(k as AgentId, topology, iterations).unwrap()).collect();
         let mut router = Router::new();
         let active = vec![true; lanes];
         let mut messages = 0;
-        for (a, b) in agents.iter_mut().zip(batches) {
+        for (k, (a, b)) in agents.iter_mut().zip(batches).enumerate() {
+            a.set_step_iterations(counts.map_or(0, |c| c[k])).unwrap();
             a.put_local(b);
             a.start(Header::new(0, 0, 0), &active, distances, &mut router.outbox);
         }
@@ -1168,8 +1380,8 @@ mod tests {
         given[2].push(&[2], &f2);
         given[3].push(&[3], &f3);
         given.iter_mut().for_each(|b| b.end_lane(0.0));
-        let (everywhere, all_messages) = run_with(&topology, given.clone(), 1, 5, None);
-        let (within, fewer) = run_with(&topology, given, 1, 5, Some(&distances));
+        let (everywhere, all_messages) = run_with(&topology, given.clone(), 1, 5, None, None);
+        let (within, fewer) = run_with(&topology, given, 1, 5, Some(&distances), None);
         assert_eq!(everywhere, within);
         // The shares to 2 (from 0) and to 3 (from 1), and the histories back, are not sent.
         assert_eq!(all_messages - fewer, 4, "{all_messages} against {fewer}");
@@ -1207,5 +1419,109 @@ mod tests {
             assert_eq!(value(joint[0] as usize, joint[1] as usize), best, "lane {l}: {joint:?}");
             assert_eq!(payoff, best, "lane {l}");
         }
+    }
+
+    /// A topology of `n` agents whose pairs `pairs` (owned by their first agent) hold within 2.
+    fn pairs_within_two(n: usize, pairs: &[(AgentId, AgentId)]) -> Topology {
+        let mut scopes: Vec<Vec<Vec<AgentId>>> = (0..n as AgentId).map(|a| vec![vec![a]]).collect();
+        let mut reach: Vec<Vec<u32>> = vec![vec![0]; n];
+        for &(o, m) in pairs {
+            scopes[o as usize].push(if o < m { vec![o, m] } else { vec![m, o] });
+            reach[o as usize].push(2);
+        }
+        Topology::with_reach(vec![5; n], scopes, reach).unwrap()
+    }
+
+    #[test]
+    fn the_iterations_counted_are_each_trees_diameter_and_all_on_a_cycle() {
+        let topology = pairs_within_two(6, &[(0, 1), (1, 2), (0, 2), (3, 4), (4, 5)]);
+        let grid = world::Grid { width: 20, height: 20 };
+        let at = |x, y| world::Pos { x, y };
+        // 0 – 1 – 2 a path (0 and 2 are 4 apart), 3 – 4 a pair, 5 alone.
+        let path = [at(0, 0), at(2, 0), at(4, 0), at(10, 10), at(11, 10), at(15, 15)];
+        // 0, 1 and 2 a triangle; the others as before.
+        let triangle = [at(0, 0), at(2, 0), at(1, 1), at(10, 10), at(11, 10), at(15, 15)];
+        let mut c = IterationCounter::new(&topology, 10);
+        let count = |lanes: &[&[world::Pos]], c: &mut IterationCounter| {
+            c.clear_lanes();
+            lanes.iter().for_each(|cells| c.add_lane_cells(grid, cells));
+            c.counts().to_vec()
+        };
+        assert_eq!(count(&[&path], &mut c), [2, 2, 2, 1, 1, 1]);
+        assert_eq!(count(&[&path, &triangle], &mut c), [10, 10, 10, 1, 1, 1]);
+        // Lanes whose trees are short: agents connected only across lanes iterate alike.
+        let left = [at(0, 0), at(2, 0), at(9, 0), at(10, 10), at(18, 10), at(19, 10)];
+        let right = [at(0, 0), at(5, 0), at(6, 0), at(10, 10), at(11, 10), at(19, 19)];
+        assert_eq!(count(&[&left, &right], &mut c), [1, 1, 1, 1, 1, 1]);
+        // 3 – 4 – 5 a path in one lane, 4 – 5 in the other.
+        let chain = [at(0, 0), at(9, 9), at(18, 18), at(10, 10), at(11, 10), at(12, 10)];
+        assert_eq!(count(&[&left, &chain], &mut c), [1, 1, 1, 2, 2, 2]);
+        // Never more than the phase's.
+        let mut one = IterationCounter::new(&topology, 1);
+        assert_eq!(count(&[&path, &triangle], &mut one), [1; 6]);
+    }
+
+    #[test]
+    fn the_iterations_counted_give_the_same_actions_and_payoffs_as_all_of_them() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(29);
+        let (mut shorter, mut cyclic, mut saved) = (0, 0, 0);
+        for case in 0..300 {
+            let n = rng.random_range(2..=10usize);
+            let mut pairs = Vec::new();
+            for a in 0..n as AgentId {
+                for b in a + 1..n as AgentId {
+                    if rng.random_bool(0.5) {
+                        pairs.push(if rng.random_bool(0.5) { (a, b) } else { (b, a) });
+                    }
+                }
+            }
+            let topology = pairs_within_two(n, &pairs);
+            let grid = world::Grid { width: 8, height: 8 };
+            let lanes = rng.random_range(1..=3);
+            let cells: Vec<Vec<world::Pos>> = (0..lanes)
+                .map(|_| {
+                    (0..n)
+                        .map(|_| world::Pos { x: rng.random_range(0..grid.width), y: rng.random_range(0..grid.height) })
+                        .collect()
+                })
+                .collect();
+            let iterations = rng.random_range(1..=12);
+            let mut counter = IterationCounter::new(&topology, iterations);
+            counter.clear_lanes();
+            let mut distances = PairDistances::far();
+            for c in &cells {
+                counter.add_lane_cells(grid, c);
+                distances.add_lane_cells(grid, c);
+            }
+            let counts = counter.counts().to_vec();
+            // Every agent's functions, a pair's only in the lanes where its members are within
+            // its reach (where its rules can hold); ties common, as when learning starts.
+            let mut batches: Vec<FactorBatch> = (0..n).map(|_| FactorBatch::default()).collect();
+            batches.iter_mut().for_each(FactorBatch::clear);
+            for (l, c) in cells.iter().enumerate() {
+                for (k, b) in batches.iter_mut().enumerate() {
+                    for scope in &topology.scopes[k] {
+                        let near = scope.len() == 1 || grid.distance(c[scope[0] as usize], c[scope[1] as usize]) <= 2;
+                        if near {
+                            let len = 5usize.pow(scope.len() as u32);
+                            let table: Vec<f64> = (0..len).map(|_| rng.random_range(-3..3) as f64 * 0.5).collect();
+                            b.push(scope, &table);
+                        }
+                    }
+                    b.end_lane(l as f64);
+                }
+            }
+            let (all, all_messages) = run_with(&topology, batches.clone(), lanes, iterations, Some(&distances), None);
+            let (counted, messages) = run_with(&topology, batches, lanes, iterations, Some(&distances), Some(&counts));
+            for (l, (a, b)) in all.iter().zip(&counted).enumerate() {
+                assert_eq!(a.0, b.0, "case {case}, lane {l}: counts {counts:?} of {iterations}");
+                assert_eq!(a.1.to_bits(), b.1.to_bits(), "case {case}, lane {l}");
+            }
+            shorter += usize::from(counts.iter().any(|&c| c < iterations));
+            cyclic += usize::from(counts.iter().any(|&c| c == iterations && iterations > 2));
+            saved += all_messages - messages;
+        }
+        assert!(shorter > 100 && cyclic > 30, "{shorter} steps with fewer iterations, {cyclic} with a cycle");
+        assert!(saved > 1_000, "{saved} messages saved");
     }
 }

@@ -77,6 +77,14 @@ impl AgentSetup {
         Ok(!manual && self.learning.maximizer == crate::learner::Maximizer::Ve)
     }
 
+    /// With max-plus over rules, its iterations per decision: the env-server then counts each
+    /// step's (see `env_server::EnvServer::count_max_plus_iterations`).
+    pub fn max_plus_iterations(&self) -> Result<Option<u32>, AgentError> {
+        let manual = self.method()? == Method::Manual && self.rule_file.is_none();
+        let max_plus = self.learning.maximizer == crate::learner::Maximizer::MaxPlus;
+        Ok((!manual && max_plus).then_some(self.learning.max_plus_iterations))
+    }
+
     /// The agent state machine, given its compiled rules and the topology of all agents.
     pub fn build(&self, rules: Arc<CompiledRules>, topology: Topology) -> Result<Agent, AgentError> {
         let behaviour = if self.method()? == Method::Manual && self.rule_file.is_none() {

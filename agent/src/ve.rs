@@ -555,6 +555,11 @@ impl TieStreams {
         }
     }
 
+    /// Whether ties are random (drawn from the lanes' streams).
+    pub fn are_random(&self) -> bool {
+        !self.streams.is_empty()
+    }
+
     /// The stream of the step's lane `l`, if ties are random.
     pub fn of_lane(&mut self, l: usize) -> Option<&mut ChaCha8Rng> {
         let phase_lane = self.step_lanes.get(l).map_or(l, |&p| p as usize);

@@ -129,6 +129,7 @@ impl Harness {
                     lane_ids: vec![0],
                     lanes: vec![lane],
                     plan: None,
+                    max_plus_iterations: 0,
                     last: false,
                 }),
             );

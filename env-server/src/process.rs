@@ -37,6 +37,11 @@ pub struct EnvProcessConfig {
     /// eliminate by VE.
     #[serde(default)]
     pub plan_steps: bool,
+    /// With max-plus: the phase's iterations per decision, for counting each step's for the
+    /// agents (see [`EnvServer::count_max_plus_iterations`]), from the topology the
+    /// coordinator sends.
+    #[serde(default)]
+    pub max_plus_iterations: Option<u32>,
     /// The experiment's index of this process's run 0: `scq launch --groups` gives each group
     /// of processes its own runs, with their own seeds and worlds (see
     /// [`EnvServer::with_first_run`]).
@@ -156,11 +161,17 @@ pub fn run(cfg: &EnvProcessConfig) -> Result<(), String> {
             continue;
         }
         if let Message::Topology(info) = &msg {
-            if cfg.plan_steps {
+            if cfg.plan_steps || cfg.max_plus_iterations.is_some() {
                 let topology = Topology::with_reach(info.actions.clone(), info.scopes.clone(), info.reach.clone())
                     .map_err(|e| format!("the topology from the coordinator: {e}"))?;
-                env.plan_steps(topology).map_err(|e| format!("env-server: {e}"))?;
-                info!("planning each step's elimination for the agents");
+                if let Some(iterations) = cfg.max_plus_iterations {
+                    env.count_max_plus_iterations(&topology, iterations).map_err(|e| format!("env-server: {e}"))?;
+                    info!(iterations, "counting each step's max-plus iterations for the agents");
+                }
+                if cfg.plan_steps {
+                    env.plan_steps(topology).map_err(|e| format!("env-server: {e}"))?;
+                    info!("planning each step's elimination for the agents");
+                }
             }
             continue;
         }

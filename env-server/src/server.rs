@@ -20,6 +20,7 @@
 use std::collections::BTreeMap;
 
 use ::world::{Action, WorldConfig, MAX_AGENTS, NUM_ACTIONS};
+use agent::maxplus::IterationCounter;
 use agent::ve::{AgentPlan, StepPlanner, Topology};
 use protocol::{resolve_lane, strategy_parts};
 use protocol::{
@@ -425,6 +426,9 @@ pub struct EnvServer {
     /// When set ([`EnvServer::plan_steps`]): plans each step's variable elimination for all
     /// agents.
     planner: Option<Box<StepPlanner>>,
+    /// When set ([`EnvServer::count_max_plus_iterations`]): counts each step's max-plus
+    /// iterations for all agents.
+    iteration_counter: Option<Box<IterationCounter>>,
 }
 
 /// What happened in one step of a recorded test episode, as the world saw it.
@@ -490,6 +494,7 @@ impl EnvServer {
             phase: None,
             recorder: None,
             planner: None,
+            iteration_counter: None,
         })
     }
 
@@ -1036,15 +1041,40 @@ impl EnvServer {
         if let Some(p) = self.phase.as_mut() {
             p.roots = plans.map_or(p.phase_roots, agent::ve::roots);
         }
+        let mut counts = None;
+        if let (Some(p), Some(counter)) = (self.phase.as_ref(), self.iteration_counter.as_mut()) {
+            counter.clear_lanes();
+            let grid = self.cfg.grid();
+            let mut acting = false;
+            for &l in &p.present {
+                let lane = &p.lanes[l as usize];
+                if lane.acting {
+                    counter.add_lane_cells(grid, &lane.world.predators()[..agents]);
+                    acting = true;
+                }
+            }
+            if acting {
+                counts = Some(counter.counts());
+            }
+        }
         let present = self.phase.as_ref().map_or(&[][..], |p| &p.present[..]);
         let last = !self.phase.as_ref().is_some_and(Phase::busy);
         for (i, lanes) in per_agent[..agents].iter_mut().enumerate() {
             let lanes = std::mem::take(lanes);
             let lane_ids = out.spares.copy_of(present);
             let plan = plans.and_then(|p| p.get(i)).map(AgentPlan::part);
+            let max_plus_iterations = counts.and_then(|c| c.get(i)).copied().unwrap_or(0);
             out.send(
                 Endpoint::Agent(i as u8),
-                Message::Observations(Observations { header, to: i as u8, lane_ids, lanes, plan, last }),
+                Message::Observations(Observations {
+                    header,
+                    to: i as u8,
+                    lane_ids,
+                    lanes,
+                    plan,
+                    max_plus_iterations,
+                    last,
+                }),
             );
         }
     }
@@ -1065,6 +1095,29 @@ impl EnvServer {
         }
         self.planner = Some(Box::new(StepPlanner::new(topology)));
         Ok(())
+    }
+
+    /// Counts each step's max-plus iterations for the agents of `topology` (those of this
+    /// server), `iterations` being the phase's, from the pairs within reach in every acting
+    /// lane, and sends each agent its count with its observations (see
+    /// [`IterationCounter`]): a step whose graph is a forest of short trees then takes fewer
+    /// iterations, with the same results. For agents that decide by max-plus.
+    pub fn count_max_plus_iterations(&mut self, topology: &Topology, iterations: u32) -> Result<(), EnvError> {
+        if topology.agents() != self.agents as usize {
+            return Err(EnvError::Plan(format!(
+                "a topology of {} agents for a server of {}",
+                topology.agents(),
+                self.agents
+            )));
+        }
+        self.iteration_counter = Some(Box::new(IterationCounter::new(topology, iterations)));
+        Ok(())
+    }
+
+    /// Stops counting max-plus iterations: from the next step on every decision runs the
+    /// phase's (the same results, more messages; for comparisons).
+    pub fn stop_counting_max_plus_iterations(&mut self) {
+        self.iteration_counter = None;
     }
 
     /// Stops planning steps: from the next step on the agents follow the plan made once for

@@ -460,6 +460,7 @@ pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
             lane_ids: (0..lanes as u32).collect(),
             lanes: vec![LaneObservation::idle(); lanes],
             plan: None,
+            max_plus_iterations: 0,
             last: false,
         });
         let mut bytes = vec![1u8];

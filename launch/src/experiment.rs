@@ -103,8 +103,12 @@ impl InProcess {
             .collect::<Result<Vec<_>>>()?;
         let mut env =
             EnvServer::try_new(id, cfg.world.clone(), cfg.seed, cfg.world.predators)?.with_first_run(first_run);
-        if agent_setup(cfg, 0, id, runs).eliminates_by_ve()? {
+        let setup = agent_setup(cfg, 0, id, runs);
+        if setup.eliminates_by_ve()? {
             env.plan_steps(topo.clone())?;
+        }
+        if let Some(iterations) = setup.max_plus_iterations()? {
+            env.count_max_plus_iterations(&topo, iterations)?;
         }
         let mut schedule = Schedule::new_part(id, cfg.seed, cfg.world.predators as usize, schedule, starts, first_run);
         schedule.set_default_order(coordinator::schedule::min_degree_order(&topo.scopes));

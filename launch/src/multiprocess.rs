@@ -484,7 +484,9 @@ pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> 
     }
     let wait = cfg.ipc.clone();
     let all_starts = starts(cfg)?;
-    let plan_steps = agent_setup(cfg, 0, base_run_id, cfg.schedule.runs as usize).eliminates_by_ve()?;
+    let setup = agent_setup(cfg, 0, base_run_id, cfg.schedule.runs as usize);
+    let plan_steps = setup.eliminates_by_ve()?;
+    let max_plus_iterations = setup.max_plus_iterations()?;
 
     // One configuration file per process: each gets what it needs, no agent another's rules.
     for (((g, &run_id), resume_from), _) in
@@ -524,6 +526,7 @@ pub fn launch_once(cfg: &ExperimentConfig, out: &Path, opts: &LaunchOptions) -> 
             runs: g.runs,
             checkpoint: plan.clone(),
             plan_steps,
+            max_plus_iterations,
             first_run: g.first_run,
         };
         write_json(&run_dir.join("env-server.json"), &env)?;

@@ -2,12 +2,14 @@
 //! training with VE does: with two predators the coordination graph is one edge (a tree), where
 //! max-plus with its spanning-tree decoding is exact, so both go from the 1,000-step cap of the
 //! untrained policy to short capture times on the same budget; with four predators (every pair coordinating, a graph with cycles) max-plus
-//! still learns.
+//! still learns. The iterations the env-server counts for each step give the same bits as all
+//! of them, with fewer messages.
 
 use agent::learner::Maximizer;
 use coordinator::schedule::ScheduleConfig;
 use launch::config::ExperimentConfig;
-use launch::experiment::{train, TrainOptions};
+use launch::experiment::{train, InProcess, TrainOptions};
+use protocol::{Endpoint, MaxPlusBody, Message};
 
 fn final_capture_time(predators: u8, size: u16, maximizer: Maximizer, episodes: u64, name: &str) -> f64 {
     let mut cfg = ExperimentConfig { method: "scq".into(), seed: 3, ..ExperimentConfig::default() };
@@ -47,4 +49,75 @@ fn max_plus_learns_as_ve_does_with_two_predators() {
 fn max_plus_learns_with_four_predators_on_a_graph_with_cycles() {
     let mp = final_capture_time(4, 6, Maximizer::MaxPlus, 1500, "mp4");
     assert!(mp < 100.0, "max-plus with 4 predators: {mp}");
+}
+
+/// The learned tables, the test points and the training steps of `cfg`, and the number of μ
+/// messages, with or without the iterations counted for each step.
+fn run_counting(cfg: &ExperimentConfig, counted: bool) -> (Vec<Vec<Vec<f64>>>, String, u64, u64) {
+    let starts = launch::experiment::starts(cfg).expect("starts");
+    let mut ip = InProcess::new(cfg, cfg.schedule.clone(), starts).expect("in-process experiment");
+    if !counted {
+        ip.env.stop_counting_max_plus_iterations();
+    }
+    let mut mu = 0u64;
+    while ip
+        .run_next_phase_with(|e| {
+            if let (Endpoint::Agent(_), Message::MaxPlus(m)) = (e.to, &e.msg) {
+                mu += u64::from(matches!(m.body, MaxPlusBody::Mu { .. }));
+            }
+            true
+        })
+        .expect("phase")
+        .is_some()
+    {}
+    let points = format!("{:?}", ip.schedule.results());
+    (ip.tables(), points, ip.training_steps(), mu)
+}
+
+/// The same bits with the iterations counted, and at most `share` of the μ messages.
+fn same_bits_fewer_iterations(cfg: &ExperimentConfig, name: &str, share: f64) {
+    let (tables, points, steps, all) = run_counting(cfg, false);
+    let (counted_tables, counted_points, counted_steps, counted) = run_counting(cfg, true);
+    println!("{name}: {steps} training steps; μ messages: {all} with every iteration, {counted} counted");
+    assert!(steps > 1_000, "{name}: only {steps} training steps");
+    assert_eq!(steps, counted_steps, "{name}: training steps");
+    assert_eq!(points, counted_points, "{name}: test points");
+    let bits = |t: &Vec<Vec<Vec<f64>>>| -> Vec<u64> { t.iter().flatten().flatten().map(|v| v.to_bits()).collect() };
+    assert!(bits(&tables) == bits(&counted_tables), "{name}: the learned tables differ");
+    assert!(
+        counted < all && counted as f64 <= share * all as f64,
+        "{name}: {counted} μ messages counted against {all}"
+    );
+}
+
+#[test]
+fn counted_iterations_give_the_same_bits_with_fewer_messages() {
+    let config = |predators: u8, prey: u8, side: u16, episodes: u64| {
+        let mut cfg = ExperimentConfig { method: "scq".into(), seed: 7, ..ExperimentConfig::default() };
+        cfg.world.predators = predators;
+        cfg.world.prey = prey;
+        cfg.world.width = side;
+        cfg.world.height = side;
+        cfg.learning.maximizer = Maximizer::MaxPlus;
+        cfg.starts.count = 6;
+        cfg.schedule = ScheduleConfig {
+            runs: 2,
+            episodes,
+            test_interval: episodes / 2,
+            test_repeats: 1,
+            final_window: 1,
+            train_max_steps: 100,
+            test_max_steps: 60,
+            ..ScheduleConfig::default()
+        };
+        cfg
+    };
+    // The paper's two predators: one edge, one iteration instead of ten.
+    same_bits_fewer_iterations(&config(2, 1, 10, 150), "2 predators", 0.1);
+    // 8 predators and 2 prey on 16×16 seeing within 4, partners by place: crowded, so most
+    // steps have a cycle somewhere among the two runs' lanes (then all iterate), some do not.
+    let mut many = config(8, 2, 16, 60);
+    many.world.view_radius = Some(4);
+    many.rules.partners = agent::generators::Partners::Place;
+    same_bits_fewer_iterations(&many, "8 predators", 0.95);
 }

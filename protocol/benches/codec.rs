@@ -28,6 +28,7 @@ fn observations() -> Message {
         lane_ids: (0..LANES as u32).collect(),
         lanes,
         plan: None,
+        max_plus_iterations: 0,
         last: false,
     })
 }

@@ -176,6 +176,11 @@ pub struct Observations {
     /// step over the pairs within reach in it (see [`PlanPart`]); `None`: the receiver follows
     /// the plan made once for the phase.
     pub plan: Option<PlanPart>,
+    /// With max-plus, the iterations of this step's decision for the receiver and every agent
+    /// connected to it in the step, when the env-server counts them from the lanes' worlds (a
+    /// forest of short trees needs fewer than the phase's, with the same results; see
+    /// `agent::maxplus::IterationCounter`); 0: the phase's `learning.max_plus_iterations`.
+    pub max_plus_iterations: u32,
     /// The phase's last step: no lane acts in it, nor will any (the agents end the phase with
     /// it). A step without acting lanes that is not the last only learns transitions, while a
     /// run's next stage waits for them to be learnt (see [`PhaseStart`]).

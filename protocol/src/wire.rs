@@ -380,6 +380,7 @@ mod tests {
                 actions_from: 0b1000,
                 ..crate::PlanPart::default()
             }),
+            max_plus_iterations: 3,
             last: true,
         });
         let bytes = crate::codec::encode(&msg, "test").unwrap();

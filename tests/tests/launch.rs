@@ -71,6 +71,10 @@ fn launch_equals_train_with_random_ties() {
 fn launch_equals_train_with_max_plus() {
     let mp = ["--set", "learning.maximizer=\"max-plus\""];
     same_as_train_with("eq-mp-2", "scq", "2", "300", 2, &mp);
+    // The env-server process counts each step's iterations for the agents, as in one process.
+    let dir = std::env::temp_dir().join(format!("scq-test-{}-eq-mp-2", std::process::id()));
+    let log = std::fs::read_to_string(dir.join("launch/logs/env-server.log")).unwrap();
+    assert!(log.contains("counting each step's max-plus iterations"), "{log}");
     // Three predators: every pair coordinates, so the graph is a cycle.
     same_as_train_with("eq-mp-3", "scq", "3", "150", 1, &mp);
     let mp_ties = ["--set", "learning.maximizer=\"max-plus\"", "--set", "learning.ties=\"random\""];

@@ -935,7 +935,11 @@ impl Agent {
                         };
                     }
                     let distances = distances.filter(|_| self.maxplus.is_some());
+                    let iterations = m.max_plus_iterations;
                     if let Some(m) = self.maxplus.as_mut() {
+                        m.set_step_iterations(iterations).map_err(|what| {
+                            AgentError::Protocol(ProtocolError::Malformed { from: Endpoint::Env, what })
+                        })?;
                         m.set_step_lanes(&self.lane_ids);
                         m.start(self.header, &self.acting, distances, out);
                         // The anytime choice's histories carry the decisions of their senders.
