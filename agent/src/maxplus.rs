@@ -227,14 +227,18 @@ impl IterationCounter {
     /// Adds one acting lane: the agents' cells (`cells[a]`: agent a's) on `grid`.
     pub fn add_lane_cells(&mut self, grid: world::Grid, cells: &[world::Pos]) {
         let n = self.agents.min(cells.len());
+        let (w, h) = (grid.width as u32, grid.height as u32);
         let mut adjacent = [0u32; world::MAX_AGENTS];
         for &(a, b, reach) in &self.pairs {
             let (a, b) = (a as usize, b as usize);
             if a >= n || b >= n {
                 continue;
             }
-            // What `PairDistances::pair_within` decides from the same lane.
-            let d = grid.distance(cells[a], cells[b]).min(u16::MAX as u32);
+            // What `PairDistances::pair_within` decides from the same lane (cells are within
+            // a lap of each other on each axis, as in `PairDistances::add_lane_cells`).
+            let dx = (cells[a].x as u32).abs_diff(cells[b].x as u32);
+            let dy = (cells[a].y as u32).abs_diff(cells[b].y as u32);
+            let d = (dx.min(w - dx) + dy.min(h - dy)).min(u16::MAX as u32);
             if reach == u32::MAX || d <= reach {
                 adjacent[a] |= 1 << b;
                 adjacent[b] |= 1 << a;
