@@ -1466,6 +1466,21 @@ mod tests {
     }
 
     #[test]
+    fn a_step_count_above_the_phases_is_refused_and_random_ties_keep_them_all() {
+        let topology = pairs_within_two(2, &[(0, 1)]);
+        let mut m = MaxPlus::new(0, &topology, 10).unwrap();
+        let err = m.set_step_iterations(11).unwrap_err();
+        assert!(err.contains("11 max-plus iterations for a step, above the phase's 10"), "{err}");
+        m.set_step_iterations(3).unwrap();
+        assert_eq!(m.candidates(), 4);
+        m.set_step_iterations(0).unwrap();
+        assert_eq!(m.candidates(), 11);
+        m.set_tie_streams(vec![rand_chacha::ChaCha8Rng::seed_from_u64(1)]);
+        m.set_step_iterations(3).unwrap();
+        assert_eq!(m.candidates(), 11, "random ties draw at every iteration");
+    }
+
+    #[test]
     fn the_iterations_counted_give_the_same_actions_and_payoffs_as_all_of_them() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(29);
         let (mut shorter, mut cyclic, mut saved) = (0, 0, 0);

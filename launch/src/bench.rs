@@ -604,6 +604,10 @@ pub struct ScaleRow {
     /// With VE: the most entries of one lane's table an agent maximised over in the training
     /// phases (what the steps' graphs needed, where `largest_table` is what the plan allows).
     pub largest_built: Option<u64>,
+    /// With max-plus: the mean iterations of an agent's decision in the training phases, as
+    /// the env-server counted them for each step's graph, and the phase's
+    /// (`learning.max_plus_iterations`).
+    pub max_plus_iterations: Option<(f64, u32)>,
 }
 
 /// A launch's step rounds (every phase's steps with all its lanes at once), and the rounds in
@@ -717,6 +721,7 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
                 launched_messages_per_step: None,
                 launched_switches_per_step: None,
                 largest_built: None,
+                max_plus_iterations: None,
             };
             let starts = env_server::random_starts(&cfg.world, 1, 1);
             // Timed, counting messages only.
@@ -761,12 +766,20 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
             let mut ip = InProcess::new(&cfg, cfg.schedule.clone(), starts)?;
             let (mut bytes, mut buf) = (0u64, Vec::new());
             let mut by_kind = std::collections::BTreeMap::<&'static str, u64>::new();
+            let (mut decisions, mut iterations) = (0u64, 0u64);
             loop {
                 let mut b = 0u64;
                 let mut failed = None;
                 let mut phase_kinds = std::collections::BTreeMap::<&'static str, u64>::new();
+                let (mut phase_decisions, mut phase_iterations) = (0u64, 0u64);
                 let Some(kind) = ip.run_next_phase_with(|e| {
                     *phase_kinds.entry(e.msg.kind()).or_default() += 1;
+                    if let protocol::Message::Observations(o) = &e.msg {
+                        if o.max_plus_iterations > 0 {
+                            phase_decisions += 1;
+                            phase_iterations += u64::from(o.max_plus_iterations);
+                        }
+                    }
                     buf.clear();
                     match protocol::codec::encode_into(&e.msg, &mut buf, "message") {
                         Ok(()) => b += buf.len() as u64,
@@ -785,7 +798,13 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
                     for (k, m) in phase_kinds {
                         *by_kind.entry(k).or_default() += m;
                     }
+                    decisions += phase_decisions;
+                    iterations += phase_iterations;
                 }
+            }
+            if maximizer == Maximizer::MaxPlus && decisions > 0 {
+                row.max_plus_iterations =
+                    Some((iterations as f64 / decisions as f64, cfg.learning.max_plus_iterations));
             }
             if !training || steps == 0 {
                 return Err(anyhow!("{n} predators: no training step was measured"));
@@ -898,7 +917,11 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
     for r in rows.iter().filter(|r| r.refused.is_none()) {
         let kinds: Vec<String> =
             r.messages_by_kind.iter().filter(|(_, m)| *m >= 0.05).map(|(k, m)| format!("{k} {m:.1}")).collect();
-        md.push_str(&format!("- {}, {}: {}\n", scale.label(r.predators), r.maximizer, kinds.join(", ")));
+        let iterations = match r.max_plus_iterations {
+            Some((mean, of)) => format!("; {mean:.2} iterations a decision of {of} (counted for each step's graph)"),
+            None => String::new(),
+        };
+        md.push_str(&format!("- {}, {}: {}{iterations}\n", scale.label(r.predators), r.maximizer, kinds.join(", ")));
     }
     // Max-plus against exact VE on the study's coordination graphs, with random values.
     md.push_str(

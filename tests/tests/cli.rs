@@ -170,7 +170,21 @@ fn the_scaling_study_measures_every_row_in_one_process_and_as_processes() {
     for r in &rows {
         let head = format!("- {}, {}: ", r[0], r[3]);
         let line = text.lines().find(|l| l.starts_with(&head)).unwrap_or_else(|| panic!("{head}in {text}"));
-        let kinds: Vec<(&str, f64)> = line[head.len()..]
+        // Max-plus rows end with the iterations its decisions took, as counted for each step.
+        let (body, iterations) = match line[head.len()..].split_once("; ") {
+            Some((body, it)) => (body, Some(it)),
+            None => (&line[head.len()..], None),
+        };
+        match (r[3], iterations) {
+            ("max-plus", Some(it)) => {
+                let words: Vec<&str> = it.split(' ').collect();
+                let (mean, of): (f64, f64) = (words[0].parse().unwrap(), words[5].parse().unwrap());
+                assert!(words[1..5] == ["iterations", "a", "decision", "of"] && (1.0..=of).contains(&mean), "{line}");
+            }
+            ("ve", None) => {}
+            _ => panic!("iterations only for max-plus rows: {line}"),
+        }
+        let kinds: Vec<(&str, f64)> = body
             .split(", ")
             .map(|k| {
                 let (name, v) = k.rsplit_once(' ').unwrap_or_else(|| panic!("{k} in {line}"));
