@@ -956,6 +956,21 @@ impl MaxPlus {
         }
     }
 
+    /// Whether the pair with agent `a` holds a rule in some lane of this step.
+    fn edge_active_with(&self, a: AgentId) -> bool {
+        let k = self.neighbour_slot.get(a as usize).copied().unwrap_or(usize::MAX);
+        self.edge_any.get(k).copied().unwrap_or(false)
+    }
+
+    /// Whether my parent's decoded action counts in this step: the pair with it holds a rule
+    /// in some lane. Otherwise its pairwise table is zero in every lane, so my decoded action is
+    /// the same with any action of the parent's: the parent sends none and I do not wait for
+    /// it (with partners possible everywhere the spanning tree is a star around agent 0, whose
+    /// 15 decoded actions a step at 16 predators were mostly of this kind).
+    fn parent_active(&self) -> bool {
+        self.parent.is_some_and(|k| self.edge_any.get(k).copied().unwrap_or(false))
+    }
+
     /// The payoff of my functions in lane `l` at candidate joint action `t` (0-based).
     fn owned_payoff(&self, l: usize, t: usize) -> f64 {
         let iters = self.candidates();
@@ -1015,7 +1030,7 @@ impl MaxPlus {
                     }
                 }
                 Stage::Decode => {
-                    if self.parent.is_some() && !self.got_parent {
+                    if self.parent_active() && !self.got_parent {
                         return;
                     }
                     let mut fixed: Vec<u8> = out.spares.take();
@@ -1025,8 +1040,11 @@ impl MaxPlus {
                         fixed.push(a);
                     }
                     for &c in &self.children {
-                        let actions = out.spares.copy_of(&fixed);
-                        self.send(c, MaxPlusBody::Fixed { actions }, out);
+                        // Over a pair that is zero in every lane the action would change nothing.
+                        if self.edge_active_with(c) {
+                            let actions = out.spares.copy_of(&fixed);
+                            self.send(c, MaxPlusBody::Fixed { actions }, out);
+                        }
                     }
                     out.spares.give(fixed);
                     for &o in &self.history_to_now {
@@ -1113,11 +1131,12 @@ impl MaxPlus {
             MaxPlusBody::Fixed { actions } => {
                 let parent = self.parent.map(|k| self.neighbours[k]);
                 if parent != Some(from)
+                    || !self.parent_active()
                     || actions.len() != lanes
                     || actions.iter().any(|&a| a >= self.actions[from as usize])
                 {
                     return Err(bad(format!(
-                        "a decoded action from {from}, whose child this agent is not, or of bad size"
+                        "a decoded action from {from}, whose child this agent is not in this step's graph, or of bad size"
                     )));
                 }
                 if std::mem::replace(&mut self.got_parent, true) {
@@ -1463,6 +1482,41 @@ mod tests {
         // Never more than the phase's.
         let mut one = IterationCounter::new(&topology, 1);
         assert_eq!(count(&[&path, &triangle], &mut one), [1; 6]);
+    }
+
+    #[test]
+    fn decoded_actions_go_only_over_pairs_with_a_rule_this_step() {
+        // A star around 0 (the spanning tree of every pair possible); only 0's pair with 1 has
+        // a table this step, so 2 and 3 decode without 0's action and 0 sends only 1 its own.
+        let topology = pairs_within_two(4, &[(0, 1), (0, 2), (0, 3)]);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut table = |len: usize| -> Vec<f64> { (0..len).map(|_| rng.random_range(-1.0..1.0)).collect() };
+        let mut batches: Vec<FactorBatch> = (0..4).map(|_| FactorBatch::default()).collect();
+        batches.iter_mut().for_each(FactorBatch::clear);
+        batches[0].push(&[0, 1], &table(25));
+        for (k, b) in batches.iter_mut().enumerate() {
+            b.push(&[k as AgentId], &table(5));
+            b.end_lane(0.0);
+        }
+        let mut agents: Vec<MaxPlus> = (0..4).map(|k| MaxPlus::new(k, &topology, 4).unwrap()).collect();
+        let mut router = Router::new();
+        for (a, b) in agents.iter_mut().zip(batches) {
+            a.put_local(b);
+            a.start(Header::new(0, 0, 0), &[true], None, &mut router.outbox);
+        }
+        let mut fixed = Vec::new();
+        router
+            .run_until_quiet(|env, out| {
+                let Endpoint::Agent(to) = env.to else { return Err("not an agent".to_string()) };
+                let Message::MaxPlus(m) = &env.msg else { return Err("not max-plus".to_string()) };
+                if matches!(m.body, MaxPlusBody::Fixed { .. }) {
+                    fixed.push((m.from, to));
+                }
+                agents[to as usize].on_message(m, out).map_err(|e| e.to_string())
+            })
+            .unwrap();
+        assert!(agents.iter().all(MaxPlus::decided));
+        assert_eq!(fixed, [(0, 1)]);
     }
 
     #[test]
