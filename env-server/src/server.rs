@@ -1020,42 +1020,43 @@ impl EnvServer {
         let (phase, step) = self.current_step().unwrap_or_default();
         let header = Header::new(self.run_id, phase, step);
         let agents = self.agents as usize;
-        let mut plans = None;
-        if let (Some(p), Some(planner)) = (self.phase.as_ref().filter(|p| p.plans_steps), self.planner.as_mut()) {
+        let (mut plans, mut counts) = (None, None);
+        if let Some(p) = self.phase.as_ref() {
             // The lanes whose agents act in this step, as the agents see them: every agent
-            // places every predator, so the pairs within reach are the same from here.
-            planner.clear_lanes();
-            let grid = self.cfg.grid();
-            let mut acting = false;
-            for &l in &p.present {
-                let lane = &p.lanes[l as usize];
-                if lane.acting {
-                    planner.add_lane_cells(grid, &lane.world.predators()[..agents]);
-                    acting = true;
+            // places every predator, so the pairs within reach are the same from here. They
+            // give VE's step plan and max-plus's iterations, whichever the agents need.
+            let mut planner = self.planner.as_deref_mut().filter(|_| p.plans_steps);
+            let mut counter = self.iteration_counter.as_deref_mut();
+            if planner.is_some() || counter.is_some() {
+                if let Some(planner) = planner.as_deref_mut() {
+                    planner.clear_lanes();
                 }
-            }
-            if acting {
-                plans = Some(planner.plan(&p.order[..agents]));
+                if let Some(counter) = counter.as_deref_mut() {
+                    counter.clear_lanes();
+                }
+                let grid = self.cfg.grid();
+                let mut acting = false;
+                for &l in &p.present {
+                    let lane = &p.lanes[l as usize];
+                    if lane.acting {
+                        let cells = &lane.world.predators()[..agents];
+                        if let Some(planner) = planner.as_deref_mut() {
+                            planner.add_lane_cells(grid, cells);
+                        }
+                        if let Some(counter) = counter.as_deref_mut() {
+                            counter.add_lane_cells(grid, cells);
+                        }
+                        acting = true;
+                    }
+                }
+                if acting {
+                    plans = planner.map(|planner| planner.plan(&p.order[..agents]));
+                    counts = counter.map(IterationCounter::counts);
+                }
             }
         }
         if let Some(p) = self.phase.as_mut() {
             p.roots = plans.map_or(p.phase_roots, agent::ve::roots);
-        }
-        let mut counts = None;
-        if let (Some(p), Some(counter)) = (self.phase.as_ref(), self.iteration_counter.as_mut()) {
-            counter.clear_lanes();
-            let grid = self.cfg.grid();
-            let mut acting = false;
-            for &l in &p.present {
-                let lane = &p.lanes[l as usize];
-                if lane.acting {
-                    counter.add_lane_cells(grid, &lane.world.predators()[..agents]);
-                    acting = true;
-                }
-            }
-            if acting {
-                counts = Some(counter.counts());
-            }
         }
         let present = self.phase.as_ref().map_or(&[][..], |p| &p.present[..]);
         let last = !self.phase.as_ref().is_some_and(Phase::busy);
