@@ -440,6 +440,8 @@ pub struct MaxPlus {
     payoffs: Vec<Vec<f64>>,
     payoff_candidates: Vec<usize>,
     got_payoffs: Vec<bool>,
+    /// Agent 0: per agent, whether it wants the best iterations (see [`MaxPlusBody::Payoffs`]).
+    wants_best: Vec<bool>,
     /// Per lane, the action decided.
     decision: Vec<u8>,
     /// Per lane, the candidate chosen (0-based; see [`MaxPlus::action_of`]).
@@ -568,6 +570,7 @@ impl MaxPlus {
             history: Vec::new(),
             payoffs: vec![Vec::new(); n],
             payoff_candidates: vec![0; n],
+            wants_best: vec![true; n],
             got_payoffs: vec![false; n],
             decision: Vec::new(),
             best: Vec::new(),
@@ -1069,8 +1072,21 @@ impl MaxPlus {
                         self.got_payoffs[0] = true;
                         self.stage = Stage::Payoffs;
                     } else {
-                        self.send(0, MaxPlusBody::Payoffs { values }, out);
-                        self.stage = Stage::Best;
+                        // Candidates that are all one action, with no history of another's to
+                        // read: the choice cannot change what I play or what I learn.
+                        let settled = self.histories_from_now == 0
+                            && (0..lanes).all(|l| {
+                                let h = &self.history[l * iters..(l + 1) * iters];
+                                !self.active[l] || h.iter().all(|&a| a == h[0])
+                            });
+                        if settled {
+                            for l in 0..lanes {
+                                self.decision[l] = self.history[l * iters];
+                                self.best[l] = 0;
+                            }
+                        }
+                        self.send(0, MaxPlusBody::Payoffs { values, wants_best: !settled }, out);
+                        self.stage = if settled { Stage::Done } else { Stage::Best };
                     }
                 }
                 Stage::Payoffs => {
@@ -1101,8 +1117,10 @@ impl MaxPlus {
                         best_of.push(best as u32 + 1);
                     }
                     for a in 1..self.agents as AgentId {
-                        let iterations = out.spares.copy_of(&best_of);
-                        self.send(a, MaxPlusBody::Best { iterations }, out);
+                        if self.wants_best[a as usize] {
+                            let iterations = out.spares.copy_of(&best_of);
+                            self.send(a, MaxPlusBody::Best { iterations }, out);
+                        }
                     }
                     out.spares.give(best_of);
                     self.stage = Stage::Done;
@@ -1204,7 +1222,7 @@ impl MaxPlus {
                 self.histories[k].clear();
                 self.histories[k].extend_from_slice(actions);
             }
-            MaxPlusBody::Payoffs { values } => {
+            MaxPlusBody::Payoffs { values, wants_best } => {
                 // One per candidate of the sender's step: 1..=iterations and the decoded one.
                 let candidates = values.len().checked_div(lanes).unwrap_or(self.all_candidates());
                 if self.me != 0
@@ -1216,6 +1234,7 @@ impl MaxPlus {
                     return Err(bad("payoffs not for agent 0, of the wrong size, or twice".into()));
                 }
                 self.payoff_candidates[from as usize] = candidates;
+                self.wants_best[from as usize] = *wants_best;
                 self.payoffs[from as usize].clear();
                 self.payoffs[from as usize].extend_from_slice(values);
             }
@@ -1406,8 +1425,10 @@ mod tests {
         let (everywhere, all_messages) = run_with(&topology, given.clone(), 1, 5, None, None);
         let (within, fewer) = run_with(&topology, given, 1, 5, Some(&distances), None);
         assert_eq!(everywhere, within);
-        // The shares to 2 (from 0) and to 3 (from 1), and the histories back, are not sent.
-        assert_eq!(all_messages - fewer, 4, "{all_messages} against {fewer}");
+        // The shares to 2 (from 0) and to 3 (from 1), and the histories back, are not sent; nor
+        // the best iterations to 1, which then reads no history and whose candidates here are
+        // one action (2 and 3 read none either way).
+        assert_eq!(all_messages - fewer, 5, "{all_messages} against {fewer}");
     }
 
     #[test]
@@ -1485,7 +1506,7 @@ mod tests {
     }
 
     #[test]
-    fn decoded_actions_go_only_over_pairs_with_a_rule_this_step() {
+    fn decoded_actions_and_best_iterations_go_only_where_they_count() {
         // A star around 0 (the spanning tree of every pair possible); only 0's pair with 1 has
         // a table this step, so 2 and 3 decode without 0's action and 0 sends only 1 its own.
         let topology = pairs_within_two(4, &[(0, 1), (0, 2), (0, 3)]);
@@ -1504,19 +1525,28 @@ mod tests {
             a.put_local(b);
             a.start(Header::new(0, 0, 0), &[true], None, &mut router.outbox);
         }
-        let mut fixed = Vec::new();
+        let (mut fixed, mut best) = (Vec::new(), Vec::new());
         router
             .run_until_quiet(|env, out| {
                 let Endpoint::Agent(to) = env.to else { return Err("not an agent".to_string()) };
                 let Message::MaxPlus(m) = &env.msg else { return Err("not max-plus".to_string()) };
-                if matches!(m.body, MaxPlusBody::Fixed { .. }) {
-                    fixed.push((m.from, to));
+                match m.body {
+                    MaxPlusBody::Fixed { .. } => fixed.push((m.from, to)),
+                    MaxPlusBody::Best { .. } => best.push(to),
+                    _ => {}
                 }
                 agents[to as usize].on_message(m, out).map_err(|e| e.to_string())
             })
             .unwrap();
         assert!(agents.iter().all(MaxPlus::decided));
         assert_eq!(fixed, [(0, 1)]);
+        // 2 and 3 exchange nothing: every candidate is one action, and they read no history,
+        // so agent 0 does not send them the best iterations.
+        assert!(!best.contains(&2) && !best.contains(&3), "{best:?}");
+        for (k, a) in agents.iter().enumerate().skip(2) {
+            let alone = argmax(&a.unary[..5], &mut LowestAction);
+            assert_eq!(a.greedy(0), alone, "agent {k}");
+        }
     }
 
     #[test]

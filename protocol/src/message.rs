@@ -925,6 +925,10 @@ pub enum MaxPlusBody {
     Payoffs {
         /// Per lane, one value per iteration.
         values: Vec<f64>,
+        /// Whether the sender needs the best iterations: not when its candidates are one
+        /// action in every lane and it reads no other agent's history, so that it plays that
+        /// action whichever is chosen.
+        wants_best: bool,
     },
     /// Per lane, the iteration whose joint action is best: everyone plays its action of it.
     Best {

@@ -184,7 +184,9 @@ impl Message {
                     spares.give(scope);
                     spares.give(tables);
                 }
-                crate::MaxPlusBody::Mu { values, .. } | crate::MaxPlusBody::Payoffs { values } => spares.give(values),
+                crate::MaxPlusBody::Mu { values, .. } | crate::MaxPlusBody::Payoffs { values, .. } => {
+                    spares.give(values)
+                }
                 crate::MaxPlusBody::History { actions } | crate::MaxPlusBody::Fixed { actions } => spares.give(actions),
                 crate::MaxPlusBody::Best { iterations } => spares.give(iterations),
             },
