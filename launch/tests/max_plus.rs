@@ -11,13 +11,21 @@ use launch::config::ExperimentConfig;
 use launch::experiment::{train, InProcess, TrainOptions};
 use protocol::{Endpoint, MaxPlusBody, Message};
 
-fn final_capture_time(predators: u8, size: u16, maximizer: Maximizer, episodes: u64, name: &str) -> f64 {
-    let mut cfg = ExperimentConfig { method: "scq".into(), seed: 3, ..ExperimentConfig::default() };
+/// SCQ with `predators` predators and `prey` prey on a `side`×`side` torus, deciding by
+/// `maximizer`, from `starts` test starts (the schedule is each test's own).
+fn scq(seed: u64, predators: u8, prey: u8, side: u16, maximizer: Maximizer, starts: usize) -> ExperimentConfig {
+    let mut cfg = ExperimentConfig { method: "scq".into(), seed, ..ExperimentConfig::default() };
     cfg.world.predators = predators;
-    cfg.world.width = size;
-    cfg.world.height = size;
+    cfg.world.prey = prey;
+    cfg.world.width = side;
+    cfg.world.height = side;
     cfg.learning.maximizer = maximizer;
-    cfg.starts.count = 20;
+    cfg.starts.count = starts;
+    cfg
+}
+
+fn final_capture_time(predators: u8, size: u16, maximizer: Maximizer, episodes: u64, name: &str) -> f64 {
+    let mut cfg = scq(3, predators, 1, size, maximizer, 20);
     cfg.schedule = ScheduleConfig {
         runs: 2,
         episodes,
@@ -93,13 +101,7 @@ fn same_bits_fewer_iterations(cfg: &ExperimentConfig, name: &str, share: f64) {
 #[test]
 fn counted_iterations_give_the_same_bits_with_fewer_messages() {
     let config = |predators: u8, prey: u8, side: u16, episodes: u64| {
-        let mut cfg = ExperimentConfig { method: "scq".into(), seed: 7, ..ExperimentConfig::default() };
-        cfg.world.predators = predators;
-        cfg.world.prey = prey;
-        cfg.world.width = side;
-        cfg.world.height = side;
-        cfg.learning.maximizer = Maximizer::MaxPlus;
-        cfg.starts.count = 6;
+        let mut cfg = scq(7, predators, prey, side, Maximizer::MaxPlus, 6);
         cfg.schedule = ScheduleConfig {
             runs: 2,
             episodes,
