@@ -845,6 +845,9 @@ impl MaxPlus {
 
     /// The message to neighbour `k` in lane `l` (written to `out`, over j's actions), from my
     /// received messages of this iteration (`with_mu`) or from none.
+    // Out of line, as are the other per-lane helpers of a step below: inlined into `advance`
+    // they made a 16-predator step about 1% dearer (callgrind).
+    #[inline(never)]
     fn message_to(&mut self, k: usize, l: usize, with_mu: bool, out: &mut [f64]) {
         let ni = self.n_me();
         let nj = self.actions[self.neighbours[k] as usize] as usize;
@@ -862,8 +865,17 @@ impl MaxPlus {
             }
         }
         let p = &self.pair[k][l * ni * nj..(l + 1) * ni * nj];
-        for (aj, o) in out.iter_mut().enumerate().take(nj) {
-            *o = (0..ni).map(|ai| self.belief[ai] + p[ai * nj + aj]).fold(f64::NEG_INFINITY, f64::max);
+        // out[aj] = max over ai of belief[ai] + p[ai][aj], row by row: each out[aj] takes the
+        // same maxima in the same order (ai ascending, from −∞) as a fold over ai would, so
+        // the values are the same bits, without an index check per entry.
+        let out = &mut out[..nj];
+        if !max_over_rows::<{ world::NUM_ACTIONS }, { world::NUM_ACTIONS }>(&self.belief, p, out) {
+            out.fill(f64::NEG_INFINITY);
+            for (&b, row) in self.belief.iter().zip(p.chunks_exact(nj)) {
+                for (o, &v) in out.iter_mut().zip(row) {
+                    *o = f64::max(*o, b + v);
+                }
+            }
         }
         let mean = out.iter().sum::<f64>() / nj as f64;
         out.iter_mut().for_each(|x| *x -= mean);
@@ -871,6 +883,7 @@ impl MaxPlus {
 
     /// Once every table is in: which pairs hold a rule in which lanes. A μ of iteration 1 can
     /// only have come over an active pair (its sender knows the same table).
+    #[inline(never)]
     fn find_active_edges(&mut self) {
         let lanes = self.lanes();
         let ni = self.n_me();
@@ -903,10 +916,9 @@ impl MaxPlus {
     /// Sends iteration `t`'s messages to every neighbour it has an active pair with.
     fn send_messages(&mut self, t: u32, with_mu: bool, out: &mut Outbox) {
         let lanes = self.lanes();
-        for k in 0..self.neighbours.len() {
-            if !self.edge_any[k] {
-                continue;
-            }
+        // This step's edges, ascending: the neighbours with `edge_any`, in neighbour order.
+        for e in 0..self.edges_now.len() {
+            let k = self.edges_now[e];
             let nj = self.actions[self.neighbours[k] as usize] as usize;
             let mut values: Vec<f64> = out.spares.take();
             values.resize(lanes * nj, 0.0);
@@ -920,6 +932,7 @@ impl MaxPlus {
     }
 
     /// My best action in lane `l` on this iteration's messages.
+    #[inline(never)]
     fn local_action(&mut self, l: usize) -> u8 {
         let ni = self.n_me();
         self.belief.clear();
@@ -935,6 +948,7 @@ impl MaxPlus {
 
     /// My decoded action in lane `l`: the best on the last messages, with the pairwise table
     /// at the parent's decoded action in place of the parent's message.
+    #[inline(never)]
     fn decoded_action(&mut self, l: usize) -> u8 {
         let ni = self.n_me();
         self.belief.clear();
@@ -974,24 +988,43 @@ impl MaxPlus {
         self.parent.is_some_and(|k| self.edge_any.get(k).copied().unwrap_or(false))
     }
 
-    /// The payoff of my functions in lane `l` at candidate joint action `t` (0-based).
-    fn owned_payoff(&self, l: usize, t: usize) -> f64 {
+    /// Appends the payoff of my functions in lane `l` at every candidate joint action of this
+    /// step (0-based, in order). Each candidate's sum adds my functions in their order, from
+    /// 0.0, then the lane's constant, as a sum per candidate would; function by function, the
+    /// scope and table are looked up once for all candidates.
+    #[inline(never)]
+    fn owned_payoffs_into(&self, l: usize, values: &mut Vec<f64>) {
         let iters = self.candidates();
-        let action = |a: AgentId| -> usize {
-            if a == self.me {
-                self.history[l * iters + t] as usize
+        let base = values.len();
+        values.resize(base + iters, 0.0);
+        let sums = &mut values[base..];
+        // Per agent, its actions in lane `l` by candidate (none: read as action 0).
+        let history_of = |a: AgentId| -> Option<&[u8]> {
+            let h = if a == self.me {
+                &self.history
             } else {
                 let k = self.history_slot.get(a as usize).copied().unwrap_or(usize::MAX);
-                self.histories.get(k).and_then(|h| h.get(l * iters + t)).map_or(0, |&a| a as usize)
-            }
+                self.histories.get(k)?
+            };
+            h.get(l * iters..(l + 1) * iters)
         };
-        let mut sum = 0.0;
         for h in self.own.lane(l) {
             let scope = h.agents();
-            let idx = scope.iter().fold(0, |i, &a| i * self.actions[a as usize] as usize + action(a));
-            sum += self.own.table(h, self.table_len(scope))[idx];
+            let table = self.own.table(h, self.table_len(scope));
+            let mut histories: [Option<&[u8]>; world::MAX_AGENTS] = [None; world::MAX_AGENTS];
+            for (slot, &a) in histories.iter_mut().zip(scope) {
+                *slot = history_of(a);
+            }
+            for (t, sum) in sums.iter_mut().enumerate() {
+                let idx = scope
+                    .iter()
+                    .zip(&histories)
+                    .fold(0, |i, (&a, h)| i * self.actions[a as usize] as usize + h.map_or(0, |h| h[t] as usize));
+                *sum += table[idx];
+            }
         }
-        sum + self.own.constants[l]
+        let constant = self.own.constants[l];
+        sums.iter_mut().for_each(|s| *s += constant);
     }
 
     fn advance(&mut self, out: &mut Outbox) {
@@ -1062,8 +1095,10 @@ impl MaxPlus {
                     }
                     let mut values: Vec<f64> = out.spares.take();
                     for l in 0..lanes {
-                        for t in 0..iters {
-                            values.push(if self.active[l] { self.owned_payoff(l, t) } else { 0.0 });
+                        if self.active[l] {
+                            self.owned_payoffs_into(l, &mut values);
+                        } else {
+                            values.resize(values.len() + iters, 0.0);
                         }
                     }
                     if self.me == 0 {
@@ -1305,6 +1340,29 @@ fn spanning_forest(n: usize, scopes: &[Vec<Vec<AgentId>>], me: AgentId) -> (Opti
 }
 
 /// The best action of `values`, ties broken by `ties` (as VE breaks them).
+/// `out[aj] = max over ai of belief[ai] + p[ai · NJ + aj]` for tables of NI × NJ entries (the
+/// world's 5 × 5, unrolled by the compiler), each maximum taken in the order of the general loop
+/// in [`MaxPlus::message_to`] (ai ascending from −∞), so the bits are the same. False, with
+/// `out` untouched, for tables of other sizes.
+#[inline]
+fn max_over_rows<const NI: usize, const NJ: usize>(belief: &[f64], p: &[f64], out: &mut [f64]) -> bool {
+    let (Ok(belief), Ok(out)) = (<&[f64; NI]>::try_from(belief), <&mut [f64; NJ]>::try_from(out)) else {
+        return false;
+    };
+    if p.len() != NI * NJ {
+        return false;
+    }
+    let mut acc = [f64::NEG_INFINITY; NJ];
+    for (ai, &b) in belief.iter().enumerate() {
+        for (aj, a) in acc.iter_mut().enumerate() {
+            *a = f64::max(*a, b + p[ai * NJ + aj]);
+        }
+    }
+    *out = acc;
+    true
+}
+
+#[inline(never)]
 fn argmax<T: TieBreak>(values: &[f64], ties: &mut T) -> u8 {
     let mut b = BestAction::new();
     for (a, &v) in values.iter().enumerate() {
@@ -1562,6 +1620,36 @@ mod tests {
         m.set_tie_streams(vec![rand_chacha::ChaCha8Rng::seed_from_u64(1)]);
         m.set_step_iterations(3).unwrap();
         assert_eq!(m.candidates(), 11, "random ties draw at every iteration");
+    }
+
+    /// The unrolled 5 × 5 kernel gives the general loop's maxima bit for bit, ties, signed
+    /// zeros and infinities included, and declines other sizes.
+    #[test]
+    fn the_unrolled_kernel_is_the_general_loop() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let pick = [0.0, -0.0, 1.5, -1.5, 2.0, f64::NEG_INFINITY, f64::INFINITY, 1e-300];
+        for case in 0..2_000 {
+            let mut value = || -> f64 {
+                if case % 2 == 0 {
+                    pick[rng.random_range(0..pick.len())]
+                } else {
+                    rng.random_range(-3.0..3.0)
+                }
+            };
+            let belief: Vec<f64> = (0..5).map(|_| value()).collect();
+            let p: Vec<f64> = (0..25).map(|_| value()).collect();
+            let general: Vec<f64> = (0..5)
+                .map(|aj| (0..5).map(|ai| belief[ai] + p[ai * 5 + aj]).fold(f64::NEG_INFINITY, f64::max))
+                .collect();
+            let mut out = [9.0; 5];
+            assert!(max_over_rows::<5, 5>(&belief, &p, &mut out));
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&out), bits(&general), "case {case}: {belief:?} {p:?}");
+        }
+        let mut out = [9.0; 4];
+        assert!(!max_over_rows::<5, 5>(&[0.0; 5], &[0.0; 20], &mut out));
+        assert!(!max_over_rows::<5, 5>(&[0.0; 4], &[0.0; 25], &mut [0.0; 5]));
+        assert_eq!(out, [9.0; 4]);
     }
 
     #[test]
