@@ -404,6 +404,15 @@ pub struct MaxPlus {
     mu_next: Vec<Vec<f64>>,
     got_now: Vec<bool>,
     got_next: Vec<bool>,
+    /// Per neighbour, the iteration of its last μ this step (see [`MaxPlusBody::Mu`]; 0: not
+    /// yet), and that μ, read in place of the later ones that are not sent.
+    last_from: Vec<u32>,
+    last_mu: Vec<Vec<f64>>,
+    /// Per neighbour, whether my last μ to it this step went.
+    last_sent: Vec<bool>,
+    /// Whether μ that can no longer change are sent once, marked last (see
+    /// [`MaxPlus::set_last_messages`]).
+    send_last: bool,
     /// How many of this step's edges have not sent the current iteration's μ, and the next's
     /// (counted, not searched for, on every message).
     missing_now: usize,
@@ -557,6 +566,10 @@ impl MaxPlus {
             mu_next: vec![Vec::new(); k],
             got_now: vec![false; k],
             got_next: vec![false; k],
+            last_from: vec![0; k],
+            last_mu: vec![Vec::new(); k],
+            last_sent: vec![false; k],
+            send_last: true,
             missing_now: 0,
             missing_next: 0,
             neighbour_slot,
@@ -580,6 +593,15 @@ impl MaxPlus {
             belief: Vec::new(),
             ties: TieStreams::default(),
         })
+    }
+
+    /// Whether a μ that can no longer change is sent once, marked last, and not again in later
+    /// iterations (on by default): a leaf's μ to its one neighbour is the same every iteration,
+    /// and a μ all of whose inputs are last is last too. The receiver reads the last one in
+    /// place of the later ones, so the values, and the actions, are the same bits either way;
+    /// off, every iteration sends every μ (for comparisons). Every agent of a step must agree.
+    pub fn set_last_messages(&mut self, on: bool) {
+        self.send_last = on;
     }
 
     /// Breaks ties in lane `l` with `streams[l]` from now on (one stream per lane of the phase;
@@ -766,6 +788,8 @@ impl MaxPlus {
         }
         self.touched.clear();
         self.got_now.iter_mut().chain(self.got_next.iter_mut()).for_each(|g| *g = false);
+        self.last_from.iter_mut().for_each(|f| *f = 0);
+        self.last_sent.iter_mut().for_each(|s| *s = false);
         self.got_payoffs.iter_mut().for_each(|g| *g = false);
         self.shares_got = 0;
         // This step's graph: the pairs within their rules' reach in some lane.
@@ -919,6 +943,18 @@ impl MaxPlus {
         // This step's edges, ascending: the neighbours with `edge_any`, in neighbour order.
         for e in 0..self.edges_now.len() {
             let k = self.edges_now[e];
+            if self.last_sent[k] {
+                continue;
+            }
+            // Iteration t's μ to k reads the others' μ of iteration t − 1 (the first reads none):
+            // if every one of those is last, so is this one, and it repeats from now on.
+            let others_last = if with_mu {
+                self.edges_now.iter().all(|&m| m == k || (self.last_from[m] != 0 && self.last_from[m] < t))
+            } else {
+                self.edges_now.len() == 1
+            };
+            let last = self.send_last && others_last;
+            self.last_sent[k] = last;
             let nj = self.actions[self.neighbours[k] as usize] as usize;
             let mut values: Vec<f64> = out.spares.take();
             values.resize(lanes * nj, 0.0);
@@ -927,7 +963,7 @@ impl MaxPlus {
                     self.message_to(k, l, with_mu, &mut values[l * nj..(l + 1) * nj]);
                 }
             }
-            self.send(self.neighbours[k], MaxPlusBody::Mu { iteration: t, values }, out);
+            self.send(self.neighbours[k], MaxPlusBody::Mu { iteration: t, values, last }, out);
         }
     }
 
@@ -1054,12 +1090,25 @@ impl MaxPlus {
                         self.send_messages(t + 1, true, out);
                         std::mem::swap(&mut self.mu_now, &mut self.mu_next);
                         std::mem::swap(&mut self.got_now, &mut self.got_next);
-                        // Nothing comes over a pair that is zero in every lane.
+                        // Nothing comes over a pair that is zero in every lane, nor after a last μ.
                         for (g, &any) in self.got_next.iter_mut().zip(&self.edge_any) {
                             *g = !any;
                         }
-                        self.missing_now = self.missing_next;
-                        self.missing_next = self.edges_now.len();
+                        let (mut missing_now, mut missing_next) = (0, 0);
+                        for &k in &self.edges_now {
+                            if self.last_from[k] != 0 {
+                                if self.last_from[k] <= t {
+                                    // Iteration t + 1's μ from k is its last one, not sent again.
+                                    self.mu_now[k].copy_from_slice(&self.last_mu[k]);
+                                    self.got_now[k] = true;
+                                }
+                                self.got_next[k] = true;
+                            }
+                            missing_now += usize::from(!self.got_now[k]);
+                            missing_next += usize::from(!self.got_next[k]);
+                        }
+                        self.missing_now = missing_now;
+                        self.missing_next = missing_next;
                         self.stage = Stage::Iterate(t + 1);
                     } else {
                         self.stage = Stage::Decode;
@@ -1214,10 +1263,16 @@ impl MaxPlus {
                 }
                 self.shares_got += 1;
             }
-            MaxPlusBody::Mu { iteration, values } => {
+            MaxPlusBody::Mu { iteration, values, last } => {
                 let k = self.neighbour_slot[from as usize];
                 if k == usize::MAX {
                     return Err(bad("not a neighbour".into()));
+                }
+                if self.last_from[k] != 0 {
+                    return Err(bad(format!(
+                        "iteration {iteration} after its last, of iteration {}",
+                        self.last_from[k]
+                    )));
                 }
                 if self.stage != Stage::Shares && !self.edge_any[k] {
                     return Err(bad("a message over a pair without an active rule".into()));
@@ -1243,6 +1298,11 @@ impl MaxPlus {
                     *m -= 1;
                 }
                 slot.copy_from_slice(values);
+                if *last {
+                    self.last_from[k] = *iteration;
+                    self.last_mu[k].clear();
+                    self.last_mu[k].extend_from_slice(values);
+                }
             }
             MaxPlusBody::History { actions } => {
                 let Some(k) = self.histories_due.iter().position(|&a| a == from) else {
@@ -1393,8 +1453,23 @@ mod tests {
         distances: Option<&PairDistances>,
         counts: Option<&[u32]>,
     ) -> (Vec<(Vec<u8>, f64)>, usize) {
+        run_sending_last(topology, batches, lanes, iterations, distances, counts, true)
+    }
+
+    /// [`run_with`], the last μ marked and not repeated or (`last` false) every μ sent in
+    /// every iteration.
+    fn run_sending_last(
+        topology: &Topology,
+        batches: Vec<FactorBatch>,
+        lanes: usize,
+        iterations: u32,
+        distances: Option<&PairDistances>,
+        counts: Option<&[u32]>,
+        last: bool,
+    ) -> (Vec<(Vec<u8>, f64)>, usize) {
         let mut agents: Vec<MaxPlus> =
             (0..topology.agents()).map(|k| MaxPlus::new(k as AgentId, topology, iterations).unwrap()).collect();
+        agents.iter_mut().for_each(|a| a.set_last_messages(last));
         let mut router = Router::new();
         let active = vec![true; lanes];
         let mut messages = 0;
@@ -1655,7 +1730,7 @@ mod tests {
     #[test]
     fn the_iterations_counted_give_the_same_actions_and_payoffs_as_all_of_them() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(29);
-        let (mut shorter, mut cyclic, mut saved) = (0, 0, 0);
+        let (mut shorter, mut cyclic, mut saved, mut saved_by_last, mut total) = (0, 0, 0, 0, 0);
         for case in 0..300 {
             let n = rng.random_range(2..=10usize);
             let mut pairs = Vec::new();
@@ -1702,17 +1777,27 @@ mod tests {
                     b.end_lane(l as f64);
                 }
             }
-            let (all, all_messages) = run_with(&topology, batches.clone(), lanes, iterations, Some(&distances), None);
-            let (counted, messages) = run_with(&topology, batches, lanes, iterations, Some(&distances), Some(&counts));
-            for (l, (a, b)) in all.iter().zip(&counted).enumerate() {
-                assert_eq!(a.0, b.0, "case {case}, lane {l}: counts {counts:?} of {iterations}");
-                assert_eq!(a.1.to_bits(), b.1.to_bits(), "case {case}, lane {l}");
+            // The reference: every iteration, every μ sent in each.
+            let d = Some(&distances);
+            let (all, all_messages) = run_sending_last(&topology, batches.clone(), lanes, iterations, d, None, false);
+            let (counted, counted_messages) =
+                run_sending_last(&topology, batches.clone(), lanes, iterations, d, Some(&counts), false);
+            let (all_last, _) = run_with(&topology, batches.clone(), lanes, iterations, d, None);
+            let (counted_last, messages) = run_with(&topology, batches, lanes, iterations, d, Some(&counts));
+            for (variant, got) in [("counted", &counted), ("last", &all_last), ("counted, last", &counted_last)] {
+                for (l, (a, b)) in all.iter().zip(got).enumerate() {
+                    assert_eq!(a.0, b.0, "case {case}, lane {l}, {variant}: counts {counts:?} of {iterations}");
+                    assert_eq!(a.1.to_bits(), b.1.to_bits(), "case {case}, lane {l}, {variant}");
+                }
             }
             shorter += usize::from(counts.iter().any(|&c| c < iterations));
             cyclic += usize::from(counts.iter().any(|&c| c == iterations && iterations > 2));
-            saved += all_messages - messages;
+            saved += all_messages - counted_messages;
+            saved_by_last += counted_messages - messages;
+            total += all_messages;
         }
         assert!(shorter > 100 && cyclic > 30, "{shorter} steps with fewer iterations, {cyclic} with a cycle");
-        assert!(saved > 1_000, "{saved} messages saved");
+        assert!(saved > 1_000, "{saved} messages saved by the counts");
+        assert!(saved_by_last > 300, "{saved_by_last} more saved by the last μ (of {total} messages)");
     }
 }

@@ -60,13 +60,15 @@ fn max_plus_learns_with_four_predators_on_a_graph_with_cycles() {
 }
 
 /// The learned tables, the test points and the training steps of `cfg`, and the number of μ
-/// messages, with or without the iterations counted for each step.
-fn run_counting(cfg: &ExperimentConfig, counted: bool) -> (Vec<Vec<Vec<f64>>>, String, u64, u64) {
+/// messages, with or without the iterations counted for each step, and with or without the
+/// last μ sent only once.
+fn run_counting(cfg: &ExperimentConfig, counted: bool, last: bool) -> (Vec<Vec<Vec<f64>>>, String, u64, u64) {
     let starts = launch::experiment::starts(cfg).expect("starts");
     let mut ip = InProcess::new(cfg, cfg.schedule.clone(), starts).expect("in-process experiment");
     if !counted {
         ip.env.stop_counting_max_plus_iterations();
     }
+    ip.agents.iter_mut().for_each(|a| a.set_max_plus_last_messages(last));
     let mut mu = 0u64;
     while ip
         .run_next_phase_with(|e| {
@@ -82,19 +84,32 @@ fn run_counting(cfg: &ExperimentConfig, counted: bool) -> (Vec<Vec<Vec<f64>>>, S
     (ip.tables(), points, ip.training_steps(), mu)
 }
 
-/// The same bits with the iterations counted, and at most `share` of the μ messages.
-fn same_bits_fewer_iterations(cfg: &ExperimentConfig, name: &str, share: f64) {
-    let (tables, points, steps, all) = run_counting(cfg, false);
-    let (counted_tables, counted_points, counted_steps, counted) = run_counting(cfg, true);
-    println!("{name}: {steps} training steps; μ messages: {all} with every iteration, {counted} counted");
+/// The same bits with the iterations counted, with at most `share` of the μ messages, and
+/// with the last μ sent once, with at most `last_share` of those.
+fn same_bits_fewer_iterations(cfg: &ExperimentConfig, name: &str, share: f64, last_share: f64) {
+    let (tables, points, steps, all) = run_counting(cfg, false, false);
+    let (counted_tables, counted_points, counted_steps, counted) = run_counting(cfg, true, false);
+    let (last_tables, last_points, last_steps, last) = run_counting(cfg, true, true);
+    println!(
+        "{name}: {steps} training steps; μ messages: {all} with every iteration, {counted} counted, {last} with the last ones sent once"
+    );
     assert!(steps > 1_000, "{name}: only {steps} training steps");
-    assert_eq!(steps, counted_steps, "{name}: training steps");
-    assert_eq!(points, counted_points, "{name}: test points");
     let bits = |t: &Vec<Vec<Vec<f64>>>| -> Vec<u64> { t.iter().flatten().flatten().map(|v| v.to_bits()).collect() };
-    assert!(bits(&tables) == bits(&counted_tables), "{name}: the learned tables differ");
+    for (variant, (t, p, s)) in [
+        ("counted", (&counted_tables, &counted_points, counted_steps)),
+        ("last", (&last_tables, &last_points, last_steps)),
+    ] {
+        assert_eq!(steps, s, "{name}, {variant}: training steps");
+        assert_eq!(&points, p, "{name}, {variant}: test points");
+        assert!(bits(&tables) == bits(t), "{name}, {variant}: the learned tables differ");
+    }
     assert!(
         counted < all && counted as f64 <= share * all as f64,
         "{name}: {counted} μ messages counted against {all}"
+    );
+    assert!(
+        last as f64 <= last_share * counted as f64,
+        "{name}: {last} μ messages with the last ones sent once against {counted}"
     );
 }
 
@@ -115,11 +130,12 @@ fn counted_iterations_give_the_same_bits_with_fewer_messages() {
         cfg
     };
     // The paper's two predators: one edge, one iteration instead of ten.
-    same_bits_fewer_iterations(&config(2, 1, 10, 150), "2 predators", 0.1);
+    same_bits_fewer_iterations(&config(2, 1, 10, 150), "2 predators", 0.1, 1.0);
     // 8 predators and 2 prey on 16×16 seeing within 4, partners by place: crowded, so most
-    // steps have a cycle somewhere among the two runs' lanes (then all iterate), some do not.
+    // steps have a cycle somewhere among the two runs' lanes (then all iterate), some do not;
+    // the μ of leaves, and of agents whose other μ are last, are sent once (497,026 → 250,796).
     let mut many = config(8, 2, 16, 60);
     many.world.view_radius = Some(4);
     many.rules.partners = agent::generators::Partners::Place;
-    same_bits_fewer_iterations(&many, "8 predators", 0.95);
+    same_bits_fewer_iterations(&many, "8 predators", 0.95, 0.6);
 }

@@ -20,7 +20,7 @@ pub use router::{Flow, Node, RouteError, Router};
 use world::{AgentId, StartConfig, MAX_AGENTS};
 
 /// Version of the message protocol; a message of another version is rejected.
-pub const PROTOCOL_VERSION: u32 = 13;
+pub const PROTOCOL_VERSION: u32 = 14;
 
 /// Derives a seed for one purpose (`a`, `b`) from a run seed: splitmix64 of a mix. Portable,
 /// so every process derives the same streams from the same run seed.

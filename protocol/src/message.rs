@@ -908,6 +908,10 @@ pub enum MaxPlusBody {
         iteration: u32,
         /// Per lane, one value per action of the receiver.
         values: Vec<f64>,
+        /// The sender's last μ to the receiver this step: every later iteration's would be the
+        /// same bits (it depends only on μ that cannot change any more), so none is sent and
+        /// the receiver reads this one in their place.
+        last: bool,
     },
     /// The sender's action decoded along the spanning tree of the graph (after the last
     /// iteration): sent by a parent to its children there, per lane.

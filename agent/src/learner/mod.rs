@@ -275,6 +275,9 @@ pub struct Agent {
     strategies: bool,
     /// Whether my strategy may ride with my forward message (see [`Agent::set_riding`]).
     riding: bool,
+    /// Whether max-plus sends a μ that can no longer change only once (see
+    /// [`Agent::set_max_plus_last_messages`]).
+    max_plus_last: bool,
 }
 
 /// One step's peers within reach of an agent, a bit per agent: `as_owner` bit j when a rule of
@@ -450,6 +453,7 @@ impl Agent {
             strategy_sent: false,
             strategies: false,
             riding: false,
+            max_plus_last: true,
         };
         for (j, r) in agent.pair_reach.iter().enumerate() {
             agent.reach_over_me[j] = r[me as usize];
@@ -479,6 +483,14 @@ impl Agent {
         if let Some(e) = self.elim.as_mut() {
             e.set_riding(on);
         }
+    }
+
+    /// With `on` (the default), max-plus sends a μ that can no longer change once, marked last
+    /// ([`MaxPlus::set_last_messages`]); off, every μ in every iteration, for comparisons. The
+    /// results are the same bits either way; every agent of a run must agree. From the next
+    /// phase on.
+    pub fn set_max_plus_last_messages(&mut self, on: bool) {
+        self.max_plus_last = on;
     }
 
     /// This agent's id.
@@ -692,6 +704,7 @@ impl Agent {
                     if self.learn.ties == Ties::Random {
                         m.set_tie_streams(self.tie_streams(p));
                     }
+                    m.set_last_messages(self.max_plus_last);
                     self.maxplus = Some(m);
                 }
             }
