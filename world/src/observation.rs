@@ -94,18 +94,6 @@ impl View {
         }
     }
 
-    /// [`View::value`] of every offset of `offsets`, into `out` (as many as both have).
-    #[inline]
-    pub fn values_into(&self, offsets: &[Offset], out: &mut [u16]) {
-        let grid = self.grid;
-        if self.radius.is_none() {
-            out.iter_mut().zip(offsets).for_each(|(v, &off)| *v = grid.offset_index(off));
-        } else {
-            let value_of = &self.value_of[..];
-            out.iter_mut().zip(offsets).for_each(|(v, &off)| *v = value_of[grid.offset_index(off) as usize]);
-        }
-    }
-
     /// How many values are visible cells (they come first; the directions follow).
     pub fn value_count_visible(&self) -> u16 {
         self.visible as u16
@@ -326,9 +314,8 @@ impl Observation {
         let some_prey_near = self.prey().iter().any(|&p| near(p));
         let my_prey = if some_prey_near { nearest_prey } else { Offset::default() };
         let my_prey_near = some_prey_near && near(my_prey);
-        let n = (self.predators as usize).min(MAX_AGENTS);
-        self.others[..n].iter().enumerate().filter(|&(j, _)| j != me as usize).any(|(j, &pj)| {
-            let j = j as AgentId;
+        (0..self.predators).filter(|&j| j != me).any(|j| {
+            let pj = self.others[j as usize];
             let d = Grid::manhattan(pj);
             if d <= radius {
                 return true;
@@ -363,13 +350,10 @@ impl Observation {
         let mut f = [NO_VALUE; FEATURE_SLOTS];
         let nearest_prey = self.nearest_prey();
         f[Feature::Prey.slot()] = view.value(nearest_prey);
-        // `pred<j>` is slot 1 + j: the predators' offsets go into their slots in one pass,
-        // then my own slot is emptied again.
-        let n = (self.predators as usize).min(MAX_AGENTS);
-        let slots = &mut f[Feature::Predator(0).slot()..Feature::Predator(0).slot() + n];
-        view.values_into(&self.others[..n], slots);
-        if let Some(own) = slots.get_mut(self.me as usize) {
-            *own = NO_VALUE;
+        for j in 0..self.predators {
+            if j != self.me {
+                f[Feature::Predator(j).slot()] = view.value(self.others[j as usize]);
+            }
         }
         if let Some(radius) = derived.coordination_radius {
             f[Feature::Coordinated.slot()] = self.coordinated_given(grid, radius, nearest_prey) as u16;
