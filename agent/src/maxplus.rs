@@ -1440,25 +1440,13 @@ mod tests {
     /// Runs max-plus for every agent of `topology` on per-agent batches; returns per lane the
     /// joint action and agent 0's payoff of it.
     fn run(topology: &Topology, batches: Vec<FactorBatch>, lanes: usize, iterations: u32) -> Vec<(Vec<u8>, f64)> {
-        run_with(topology, batches, lanes, iterations, None, None).0
+        run_with(topology, batches, lanes, iterations, None, None, true).0
     }
 
     /// [`run`] on the step graph of `distances`, each agent iterating `counts[a]` times (none:
-    /// all iterations); also counts the messages.
+    /// all iterations), a μ that cannot change sent once (`last`) or every μ in every
+    /// iteration; also counts the messages.
     fn run_with(
-        topology: &Topology,
-        batches: Vec<FactorBatch>,
-        lanes: usize,
-        iterations: u32,
-        distances: Option<&PairDistances>,
-        counts: Option<&[u32]>,
-    ) -> (Vec<(Vec<u8>, f64)>, usize) {
-        run_sending_last(topology, batches, lanes, iterations, distances, counts, true)
-    }
-
-    /// [`run_with`], the last μ marked and not repeated or (`last` false) every μ sent in
-    /// every iteration.
-    fn run_sending_last(
         topology: &Topology,
         batches: Vec<FactorBatch>,
         lanes: usize,
@@ -1555,8 +1543,8 @@ mod tests {
         given[2].push(&[2], &f2);
         given[3].push(&[3], &f3);
         given.iter_mut().for_each(|b| b.end_lane(0.0));
-        let (everywhere, all_messages) = run_with(&topology, given.clone(), 1, 5, None, None);
-        let (within, fewer) = run_with(&topology, given, 1, 5, Some(&distances), None);
+        let (everywhere, all_messages) = run_with(&topology, given.clone(), 1, 5, None, None, true);
+        let (within, fewer) = run_with(&topology, given, 1, 5, Some(&distances), None, true);
         assert_eq!(everywhere, within);
         // The shares to 2 (from 0) and to 3 (from 1), and the histories back, are not sent; nor
         // the best iterations to 1, which then reads no history and whose candidates here are
@@ -1779,11 +1767,11 @@ mod tests {
             }
             // The reference: every iteration, every μ sent in each.
             let d = Some(&distances);
-            let (all, all_messages) = run_sending_last(&topology, batches.clone(), lanes, iterations, d, None, false);
+            let (all, all_messages) = run_with(&topology, batches.clone(), lanes, iterations, d, None, false);
             let (counted, counted_messages) =
-                run_sending_last(&topology, batches.clone(), lanes, iterations, d, Some(&counts), false);
-            let (all_last, _) = run_with(&topology, batches.clone(), lanes, iterations, d, None);
-            let (counted_last, messages) = run_with(&topology, batches, lanes, iterations, d, Some(&counts));
+                run_with(&topology, batches.clone(), lanes, iterations, d, Some(&counts), false);
+            let (all_last, _) = run_with(&topology, batches.clone(), lanes, iterations, d, None, true);
+            let (counted_last, messages) = run_with(&topology, batches, lanes, iterations, d, Some(&counts), true);
             for (variant, got) in [("counted", &counted), ("last", &all_last), ("counted, last", &counted_last)] {
                 for (l, (a, b)) in all.iter().zip(got).enumerate() {
                     assert_eq!(a.0, b.0, "case {case}, lane {l}, {variant}: counts {counts:?} of {iterations}");
