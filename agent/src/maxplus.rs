@@ -1685,6 +1685,70 @@ mod tests {
         assert_eq!(m.candidates(), 11, "random ties draw at every iteration");
     }
 
+    /// On a path 0 – 1 – 2 with all four iterations, each leaf's μ is last from the first and
+    /// the middle's from the second: 6 μ instead of 16, the same actions and payoff; a μ after
+    /// a neighbour's last one is refused.
+    #[test]
+    fn a_last_mu_is_sent_once_and_nothing_after_it_is_taken() {
+        let topology = pairs_within_two(3, &[(0, 1), (1, 2)]);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(17);
+        let mut table = |len: usize| -> Vec<f64> { (0..len).map(|_| rng.random_range(-1.0..1.0)).collect() };
+        let mut batches: Vec<FactorBatch> = (0..3).map(|_| FactorBatch::default()).collect();
+        batches.iter_mut().for_each(FactorBatch::clear);
+        batches[0].push(&[0, 1], &table(25));
+        batches[1].push(&[1, 2], &table(25));
+        for (k, b) in batches.iter_mut().enumerate() {
+            b.push(&[k as AgentId], &table(5));
+            b.end_lane(0.0);
+        }
+        let run = |last: bool| {
+            let mut agents: Vec<MaxPlus> = (0..3).map(|k| MaxPlus::new(k, &topology, 4).unwrap()).collect();
+            let mut router = Router::new();
+            for (a, b) in agents.iter_mut().zip(batches.clone()) {
+                a.set_last_messages(last);
+                a.put_local(b);
+                a.start(Header::new(0, 0, 0), &[true], None, &mut router.outbox);
+            }
+            let mut mus = Vec::new();
+            router
+                .run_until_quiet(|env, out| {
+                    let Endpoint::Agent(to) = env.to else { return Err("not an agent".to_string()) };
+                    let Message::MaxPlus(m) = &env.msg else { return Err("not max-plus".to_string()) };
+                    if let MaxPlusBody::Mu { iteration, last, .. } = m.body {
+                        mus.push((m.from, to, iteration, last));
+                    }
+                    agents[to as usize].on_message(m, out).map_err(|e| e.to_string())
+                })
+                .unwrap();
+            let actions: Vec<u8> = agents.iter().map(|a| a.greedy(0)).collect();
+            (actions, agents[0].best_payoff(0).unwrap().to_bits(), mus, agents)
+        };
+        let (actions, payoff, every, _) = run(false);
+        let (last_actions, last_payoff, mut once, mut agents) = run(true);
+        assert_eq!((actions, payoff), (last_actions, last_payoff));
+        assert_eq!(every.len(), 16);
+        once.sort_unstable();
+        assert_eq!(
+            once,
+            vec![
+                (0, 1, 1, true),
+                (1, 0, 1, false),
+                (1, 0, 2, true),
+                (1, 2, 1, false),
+                (1, 2, 2, true),
+                (2, 1, 1, true)
+            ]
+        );
+        let again = MaxPlusMsg {
+            header: Header::new(0, 0, 0),
+            from: 0,
+            to: 1,
+            body: MaxPlusBody::Mu { iteration: 2, values: vec![0.0; 5], last: false },
+        };
+        let err = agents[1].on_message(&again, &mut Router::new().outbox).unwrap_err().to_string();
+        assert!(err.contains("iteration 2 after its last, of iteration 1"), "{err}");
+    }
+
     /// The unrolled 5 × 5 kernel gives the general loop's maxima bit for bit, ties, signed
     /// zeros and infinities included, and declines other sizes.
     #[test]
