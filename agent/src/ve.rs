@@ -20,8 +20,8 @@
 //! same answer, and any tied choice keeps the joint action a maximiser.
 
 use protocol::{
-    riding_record_len, Assignment, Endpoint, Envelope, FactorBatch, FactorRound, Factors, Header, Message, Outbox,
-    ProtocolError, NO_ACTION, NO_ORIGIN, PENDING,
+    riding_record_len, AgentSet, Assignment, Endpoint, Envelope, FactorBatch, FactorRound, Factors, Header, Message,
+    Outbox, PlanPart, ProtocolError, NO_ACTION, NO_ORIGIN, PENDING,
 };
 use rand::RngExt;
 use rand_chacha::ChaCha8Rng;
@@ -120,30 +120,28 @@ impl Topology {
             return Err(format!("elimination order {order:?} is not a permutation of 0..{n}"));
         }
         let mut scratch = PlanScratch::default();
-        let sets = self.scopes.iter().enumerate().flat_map(|(k, scopes)| scopes.iter().map(move |s| (k, mask(s))));
+        scratch.set_order(order, n);
+        let pos = &scratch.pos;
+        let sets: Vec<(usize, u32)> = self
+            .scopes
+            .iter()
+            .enumerate()
+            .flat_map(|(k, scopes)| scopes.iter().map(move |s| (k, positions(pos, mask(s)))))
+            .collect();
         self.plan_into(order, sets, None, &mut scratch);
-        Ok(scratch.plans)
+        Ok(scratch.parts.iter().map(|part| AgentPlan::of_part(part, scratch.learning_on_the_way)).collect())
     }
 
-    /// The plan of one step (or of any subset of the rules): as [`Topology::plan`], but only
-    /// over the member sets in `sets` (pairs of an owner and a member set, a bit per agent) —
-    /// those that can hold somewhere in this step — so that agents that do not coordinate in
-    /// it exchange nothing and a conditional payoff goes to the agent that eliminates it, not
-    /// along a chain planned for every state at once. `order` must be a valid order (see
-    /// [`Topology::plan`]); learning on the way is taken as `on_the_way` (decided once, from
-    /// the whole plan). Writes `scratch.plans`; allocates nothing once the buffers are warm.
-    pub fn plan_step(
-        &self,
-        order: &[AgentId],
-        sets: impl IntoIterator<Item = (usize, u32)>,
-        on_the_way: bool,
-        scratch: &mut PlanScratch,
-    ) {
-        self.plan_into(order, sets, Some(on_the_way), scratch);
-    }
-
-    /// The planning of [`Topology::plan`] and [`Topology::plan_step`]: symbolic elimination of
-    /// `sets`; `on_the_way` `None` decides learning on the way here.
+    /// The planning of [`Topology::plan`] and of [`StepPlanner`]: symbolic elimination of
+    /// `sets`, each an owner and its members as a bit per position in `order` (so that a
+    /// set's first member is its lowest bit; see [`positions`]), with `scratch`'s positions
+    /// set for `order` ([`PlanScratch::set_order`]); `on_the_way` `None` decides learning on
+    /// the way here. A step's plan passes only the member sets that can hold somewhere in the
+    /// step, so that agents that do not coordinate in it exchange nothing and a conditional
+    /// payoff goes to the agent that eliminates it, not along a chain planned for every state
+    /// at once; its learning on the way is the phase's (decided once, from the whole plan).
+    /// `order` must be a valid order (see [`Topology::plan`]). Writes `scratch.parts` and
+    /// `scratch.learning_on_the_way`; allocates nothing once the buffers are warm.
     fn plan_into(
         &self,
         order: &[AgentId],
@@ -152,15 +150,10 @@ impl Topology {
         scratch: &mut PlanScratch,
     ) {
         let n = self.agents();
-        let PlanScratch { pos, held, plans, forwards } = scratch;
-        pos.clear();
-        pos.resize(n, 0);
-        for (p, &a) in order.iter().enumerate() {
-            pos[a as usize] = p;
-        }
+        let PlanScratch { pos, held, parts, forwards, learning_on_the_way } = scratch;
         let pos = &pos[..];
         // Member sets are masks over positions in the order, so that a set's first member is
-        // its lowest bit (this runs every step, in every agent).
+        // its lowest bit; the plan's sets are a bit per agent (this runs every step).
         let first = |m: u32| order[m.trailing_zeros() as usize] as usize;
         let agents_of = |mut m: u32| {
             let mut agents = 0u32;
@@ -168,32 +161,23 @@ impl Topology {
                 agents |= 1 << order[m.trailing_zeros() as usize];
                 m &= m - 1;
             }
-            agents
+            agents as AgentSet
         };
-        plans.resize_with(n, AgentPlan::default);
-        for p in plans.iter_mut() {
-            p.clear();
-        }
+        let bit = |a: usize| (1u32 << a) as AgentSet;
+        parts.clear();
+        parts.resize(n, PlanPart { bundle_to: protocol::NO_AGENT, ..PlanPart::default() });
         held.resize_with(n, Vec::new);
         for h in held.iter_mut() {
             h.clear();
         }
-        for (k, set) in sets {
-            let mut m = 0u32;
-            let mut agents = set;
-            while agents != 0 {
-                m |= 1 << pos[agents.trailing_zeros() as usize];
-                agents &= agents - 1;
-            }
+        for (k, m) in sets {
             if m == 0 {
                 continue;
             }
             let f = first(m);
             if pos[f] < pos[k] {
-                if !plans[k].local_to.contains(&(f as AgentId)) {
-                    plans[k].local_to.push(f as AgentId);
-                    plans[f].local_from.push(k as AgentId);
-                }
+                parts[k].local_to |= bit(f);
+                parts[f].local_from |= bit(k);
                 held[f].push(m);
             } else {
                 held[k].push(m);
@@ -220,23 +204,22 @@ impl Topology {
             }
             if outgoing != 0 {
                 let t = first(outgoing);
-                plans[k].bundle_to = Some(t as AgentId);
-                plans[t].bundle_from.push(k as AgentId);
+                parts[k].bundle_to = t as AgentId;
+                parts[t].bundle_from |= bit(k);
                 held[t].extend_from_slice(forwards);
             }
-            let mut scope_agents = agents_of(scope);
-            while scope_agents != 0 {
-                let j = scope_agents.trailing_zeros() as usize;
-                plans[k].scope.push(j as AgentId);
-                plans[j].actions_to.push(k as AgentId);
-                plans[j].in_scope_of |= 1 << k;
-                scope_agents &= scope_agents - 1;
-            }
+            let scope_agents = agents_of(scope);
+            parts[k].scope = scope_agents;
+            for_each_bit(scope_agents, |j| {
+                parts[j].actions_to |= bit(k);
+                parts[j].in_scope_of |= bit(k);
+            });
         }
         let on_the_way = on_the_way.unwrap_or_else(|| {
             (0..n).all(|k| {
                 let members = self.members_of(k as AgentId);
-                members.len() <= 1 && members.iter().all(|&m| pos[m as usize] > pos[k] && plans[k].bundle_to == Some(m))
+                members.len() <= 1
+                    && members.iter().all(|&m| pos[m as usize] > pos[k] && parts[k].bundle_to == m)
             })
         });
         // The backward pass: an agent's message carries every action it knows, so my action
@@ -245,26 +228,30 @@ impl Topology {
         // graph this turns the n(n−1)/2 messages of a step into a chain of n−1. (Learning on
         // the way adds each member's δ to the message to its owner: every message stays.)
         if !on_the_way {
-            forwards.clear();
-            forwards.extend(plans.iter().map(|p| mask(&p.scope)));
-            for p in plans.iter_mut() {
-                let to = mask(&p.actions_to);
-                p.actions_to.retain(|&j| to & forwards[j as usize] == 0);
+            for k in 0..n {
+                let to = parts[k].actions_to;
+                let mut kept = 0;
+                for_each_bit(to, |j| {
+                    if to & parts[j].scope == 0 {
+                        kept |= bit(j);
+                    }
+                });
+                parts[k].actions_to = kept;
             }
         }
         for k in 0..n {
-            for i in 0..plans[k].actions_to.len() {
-                let j = plans[k].actions_to[i];
-                plans[j as usize].actions_from.push(k as AgentId);
-            }
+            for_each_bit(parts[k].actions_to, |j| parts[j].actions_from |= bit(k));
         }
-        for p in plans.iter_mut() {
-            p.local_from.sort_unstable();
-            p.bundle_from.sort_unstable();
-            p.actions_to.sort_unstable();
-            p.actions_from.sort_unstable();
-            p.learning_on_the_way = on_the_way;
-        }
+        *learning_on_the_way = on_the_way;
+    }
+}
+
+/// Calls `f(a)` for every agent `a` of `set`, ascending.
+#[inline]
+fn for_each_bit(mut set: AgentSet, mut f: impl FnMut(usize)) {
+    while set != 0 {
+        f(set.trailing_zeros() as usize);
+        set &= set - 1;
     }
 }
 
@@ -273,7 +260,7 @@ type Payoff<'a> = (&'a [AgentId], &'a [f64]);
 
 /// Plans steps over their own coordination graph: each step, only the member sets that can
 /// hold in it — those of more than two agents, and the pairs within their reach of each other
-/// in some lane — instead of every possible one (see [`Topology::plan_step`]). The env-server
+/// in some lane — instead of every possible one. The env-server
 /// runs one for all agents (it knows every lane's world) and sends each agent its part; an
 /// [`Eliminator`] can also plan its own steps from its observations
 /// ([`Eliminator::plan_step`], for `solve` and the tests). Allocates nothing once warm.
@@ -282,6 +269,22 @@ pub struct StepPlanner {
     topology: Topology,
     /// Every member set of the topology, as a step's plan reads them.
     sets: Vec<StepSet>,
+    /// The order the sets below were made for (empty: none yet).
+    order: Vec<AgentId>,
+    /// The member sets that can hold anywhere (not pairs within a reach), as (owner, members
+    /// as a bit per position in `order`), in `sets` order: made once per order (a phase's),
+    /// not per set in every step.
+    anywhere: Vec<(usize, u32)>,
+    /// The pairs' member sets with a reach, as (owner, members as a bit per position in
+    /// `order`, reach), grouped by pair: `pair_sets[pair_start[a * MAX_AGENTS + b]..][..]`
+    /// for the pair a < b, so that a step visits only the pairs near enough for some set.
+    pair_sets: Vec<(usize, u32, u32)>,
+    /// Where each pair's sets start in `pair_sets` (one more entry at the end).
+    pair_start: Vec<u32>,
+    /// The largest reach of a pair's set: pairs farther apart in every lane have none.
+    max_reach: u32,
+    /// The sets a step keeps (a buffer kept from step to step).
+    kept: Vec<(usize, u32)>,
     scratch: PlanScratch,
     distances: PairDistances,
 }
@@ -300,7 +303,18 @@ impl StepPlanner {
                 sets.push((k, mask(scope), pair));
             }
         }
-        StepPlanner { topology, sets, scratch: PlanScratch::default(), distances: PairDistances::far() }
+        StepPlanner {
+            topology,
+            sets,
+            order: Vec::new(),
+            anywhere: Vec::new(),
+            pair_sets: Vec::new(),
+            pair_start: Vec::new(),
+            max_reach: 0,
+            kept: Vec::new(),
+            scratch: PlanScratch::default(),
+            distances: PairDistances::far(),
+        }
     }
 
     /// For a phase with elimination `order`: whether its steps are worth planning one by one
@@ -313,7 +327,8 @@ impl StepPlanner {
     pub fn plans_phase(&self, order: &[AgentId]) -> Result<(bool, u32), String> {
         let plans = self.topology.plan(order)?;
         let step_by_step = self.topology.bounded_reach() && !plans.first().is_some_and(|p| p.learning_on_the_way);
-        Ok((step_by_step, roots(&plans)))
+        let parts: Vec<PlanPart> = plans.iter().map(AgentPlan::part).collect();
+        Ok((step_by_step, roots(&parts)))
     }
 
     /// Starts a step: no lane added yet.
@@ -328,29 +343,86 @@ impl StepPlanner {
 
     /// Plans the step in `order` (a valid order, see [`Topology::plan`]) over the lanes added
     /// since [`StepPlanner::clear_lanes`] and returns every agent's part.
-    pub fn plan(&mut self, order: &[AgentId]) -> &[AgentPlan] {
+    pub fn plan(&mut self, order: &[AgentId]) -> &[PlanPart] {
         self.plan_with(order, None, false)
     }
 
     /// [`StepPlanner::plan`] over `distances` (`None`: the lanes added) with learning on the
     /// way taken as `on_the_way`.
-    fn plan_with(&mut self, order: &[AgentId], distances: Option<&PairDistances>, on_the_way: bool) -> &[AgentPlan] {
+    fn plan_with(&mut self, order: &[AgentId], distances: Option<&PairDistances>, on_the_way: bool) -> &[PlanPart] {
+        if self.order != order {
+            self.sets_for(order);
+        }
         let d = distances.unwrap_or(&self.distances);
-        let sets = self.sets.iter().filter(|(_, _, (a, b, reach))| d.pair_within(*a, *b, *reach));
-        self.topology.plan_step(order, sets.map(|&(k, m, _)| (k, m)), on_the_way, &mut self.scratch);
-        &self.scratch.plans
+        let n = self.topology.agents();
+        // The sets of the pairs within the largest reach, visited by pair (the order of the
+        // sets does not change the plan: a plan's sets of agents are unions, its lists sorted).
+        let kept = &mut self.kept;
+        kept.clear();
+        kept.extend_from_slice(&self.anywhere);
+        for (a, row) in d.0[..n].iter().enumerate() {
+            for (b, &within) in row[..n].iter().enumerate().skip(a + 1) {
+                let within = u32::from(within);
+                if within <= self.max_reach {
+                    let p = a * MAX_AGENTS + b;
+                    let sets = &self.pair_sets[self.pair_start[p] as usize..self.pair_start[p + 1] as usize];
+                    kept.extend(sets.iter().filter(|&&(_, _, reach)| within <= reach).map(|&(k, m, _)| (k, m)));
+                }
+            }
+        }
+        let sets = self.kept.iter().copied();
+        self.topology.plan_into(order, sets, Some(on_the_way), &mut self.scratch);
+        &self.scratch.parts
+    }
+
+    /// Makes the sets in positions of `order`, grouped as a step reads them.
+    fn sets_for(&mut self, order: &[AgentId]) {
+        self.scratch.set_order(order, self.topology.agents());
+        let pos = &self.scratch.pos;
+        self.anywhere.clear();
+        self.pair_sets.clear();
+        self.pair_start.clear();
+        self.max_reach = 0;
+        for &(k, m, (_, _, reach)) in &self.sets {
+            if reach == u32::MAX {
+                self.anywhere.push((k, positions(pos, m)));
+            }
+        }
+        for p in 0..MAX_AGENTS * MAX_AGENTS {
+            self.pair_start.push(self.pair_sets.len() as u32);
+            let (a, b) = ((p / MAX_AGENTS) as AgentId, (p % MAX_AGENTS) as AgentId);
+            for &(k, m, (x, y, reach)) in &self.sets {
+                if reach != u32::MAX && (x.min(y), x.max(y)) == (a, b) {
+                    self.pair_sets.push((k, positions(pos, m), reach));
+                    self.max_reach = self.max_reach.max(reach);
+                }
+            }
+        }
+        self.pair_start.push(self.pair_sets.len() as u32);
+        self.order.clear();
+        self.order.extend_from_slice(order);
     }
 }
 
-/// The agents of `plans` (one per agent) without a forward message, a bit each: whatever
+/// The agents of `parts` (one per agent) without a forward message, a bit each: whatever
 /// rides, each of them sends the env its own actions.
-pub fn roots(plans: &[AgentPlan]) -> u32 {
-    plans.iter().enumerate().filter(|(_, p)| p.bundle_to.is_none()).fold(0, |m, (k, _)| m | 1 << k)
+pub fn roots(parts: &[PlanPart]) -> u32 {
+    parts.iter().enumerate().filter(|(_, p)| p.bundle_to == protocol::NO_AGENT).fold(0, |m, (k, _)| m | 1 << k)
 }
 
 /// A set of agents as a bit per agent.
 pub(crate) fn mask(s: &[AgentId]) -> u32 {
     s.iter().fold(0u32, |m, &a| m | 1 << a)
+}
+
+/// A set of agents (a bit per agent) as a bit per position, `pos[a]` being agent a's.
+fn positions(pos: &[usize], mut agents: u32) -> u32 {
+    let mut m = 0u32;
+    while agents != 0 {
+        m |= 1 << pos[agents.trailing_zeros() as usize];
+        agents &= agents - 1;
+    }
+    m
 }
 
 /// The topology's member sets as a step's plan reads them (see [`Eliminator::plan_step`]):
@@ -359,14 +431,28 @@ pub(crate) fn mask(s: &[AgentId]) -> u32 {
 type StepSet = (usize, u32, (AgentId, AgentId, u32));
 
 /// Buffers for planning, kept from step to step so that planning every step allocates
-/// nothing once they are warm (see [`Topology::plan_step`]).
+/// nothing once they are warm (see [`StepPlanner`]).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct PlanScratch {
     pos: Vec<usize>,
     held: Vec<Vec<u32>>,
-    /// Every agent's part of the last plan made.
-    pub plans: Vec<AgentPlan>,
+    /// Every agent's part of the last plan made, as sets of agents.
+    pub parts: Vec<PlanPart>,
     forwards: Vec<u32>,
+    /// Whether learning rides on the last plan's messages (see
+    /// [`AgentPlan::learning_on_the_way`]).
+    pub learning_on_the_way: bool,
+}
+
+impl PlanScratch {
+    /// Sets every agent's position in `order` (of `agents` agents).
+    fn set_order(&mut self, order: &[AgentId], agents: usize) {
+        self.pos.clear();
+        self.pos.resize(agents, 0);
+        for (p, &a) in order.iter().enumerate() {
+            self.pos[a as usize] = p;
+        }
+    }
 }
 
 /// One agent's part of the elimination plan.
@@ -406,17 +492,11 @@ pub struct AgentPlan {
 pub const MAX_ELIMINATION_ENTRIES: u64 = 1 << 27;
 
 impl AgentPlan {
-    /// Empties the plan, keeping its buffers.
-    fn clear(&mut self) {
-        self.local_to.clear();
-        self.local_from.clear();
-        self.bundle_from.clear();
-        self.bundle_to = None;
-        self.scope.clear();
-        self.actions_to.clear();
-        self.actions_from.clear();
-        self.in_scope_of = 0;
-        self.learning_on_the_way = false;
+    /// The plan `part` describes (its lists ascending), with `learning_on_the_way`.
+    fn of_part(part: &PlanPart, learning_on_the_way: bool) -> AgentPlan {
+        let mut plan = AgentPlan { learning_on_the_way, ..AgentPlan::default() };
+        plan.set_part(part);
+        plan
     }
 
     /// The plan as sets of agents (for the wire: see [`protocol::PlanPart`]).
@@ -930,13 +1010,13 @@ impl Eliminator {
     pub fn plan_step(&mut self, topology: &Topology, distances: &PairDistances, out: &mut Outbox) {
         let planner = self.planner.get_or_insert_with(|| Box::new(StepPlanner::new(topology.clone())));
         let on_the_way = self.plan.learning_on_the_way;
-        let Some(plan) = planner.plan_with(&self.order, Some(distances), on_the_way).get(self.me as usize) else {
+        let Some(&part) = planner.plan_with(&self.order, Some(distances), on_the_way).get(self.me as usize) else {
             return;
         };
-        self.plan.clone_from(plan);
+        self.plan.set_part(&part);
         self.adopt_plan(out);
         self.step_planned = true;
-        self.step_part = self.plan.part();
+        self.step_part = part;
     }
 
     /// Follows `part` in the next step: this agent's part of the step's plan, made by the
@@ -1732,6 +1812,74 @@ mod tests {
                 .fold(f64::NEG_INFINITY, f64::max);
             assert!((total(&got) - best).abs() < 1e-9, "{got:?}: {} against {best}", total(&got));
         }
+    }
+
+    /// The step planner visits only the pairs within the largest reach, grouped by pair; its
+    /// plans are those of planning over every member set that can hold, filtered one by one
+    /// (as it did before), on random topologies, orders and distances (several steps and two
+    /// orders per planner, so that its sets made for one order are remade for the next).
+    #[test]
+    fn a_step_plan_visits_the_near_pairs_and_plans_as_every_set_filtered() {
+        use rand::SeedableRng;
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let mut kept_fewer = 0;
+        for case in 0..300 {
+            let n = rng.random_range(2..=MAX_AGENTS);
+            let mut scopes: Vec<Vec<Vec<AgentId>>> = vec![Vec::new(); n];
+            let mut reach: Vec<Vec<u32>> = vec![Vec::new(); n];
+            for k in 0..n {
+                scopes[k].push(vec![k as AgentId]);
+                reach[k].push(u32::MAX);
+                for j in 0..n {
+                    if j != k && rng.random_bool(0.3) {
+                        scopes[k].push(vec![k.min(j) as AgentId, k.max(j) as AgentId]);
+                        reach[k].push(if rng.random_bool(0.2) { u32::MAX } else { rng.random_range(0..6) });
+                    }
+                }
+                if n > 2 && rng.random_bool(0.1) {
+                    let (a, b) = ((k + 1) % n, (k + 2) % n);
+                    let mut three = vec![k as AgentId, a as AgentId, b as AgentId];
+                    three.sort_unstable();
+                    scopes[k].push(three);
+                    reach[k].push(u32::MAX);
+                }
+            }
+            let t = Topology::with_reach(vec![3; n], scopes, reach).unwrap();
+            let mut planner = StepPlanner::new(t.clone());
+            for _ in 0..2 {
+                let mut order: Vec<AgentId> = (0..n as AgentId).collect();
+                for i in (1..n).rev() {
+                    order.swap(i, rng.random_range(0..=i));
+                }
+                let on_the_way = false;
+                for _ in 0..3 {
+                    let mut d = PairDistances::far();
+                    for a in 0..n {
+                        for b in a + 1..n {
+                            if rng.random_bool(0.7) {
+                                let v = rng.random_range(0..9u16);
+                                (d.0[a][b], d.0[b][a]) = (v, v);
+                            }
+                        }
+                    }
+                    let got = planner.plan_with(&order, Some(&d), on_the_way).to_vec();
+                    let mut scratch = PlanScratch::default();
+                    scratch.set_order(&order, n);
+                    let pos = scratch.pos.clone();
+                    let every: Vec<(usize, u32)> = planner
+                        .sets
+                        .iter()
+                        .filter(|(_, _, (a, b, r))| d.pair_within(*a, *b, *r))
+                        .map(|&(k, m, _)| (k, positions(&pos, m)))
+                        .collect();
+                    kept_fewer += usize::from(every.len() < planner.sets.len());
+                    t.plan_into(&order, every, Some(on_the_way), &mut scratch);
+                    let want = scratch.parts.clone();
+                    assert_eq!(got, want, "case {case}, order {order:?}");
+                }
+            }
+        }
+        assert!(kept_fewer > 1000, "{kept_fewer} steps left some set out");
     }
 
     /// One eliminator per agent of `topology`, eliminating in the order 0, 1, …, n−1.

@@ -21,7 +21,7 @@ use std::collections::BTreeMap;
 
 use ::world::{Action, WorldConfig, MAX_AGENTS, NUM_ACTIONS};
 use agent::maxplus::IterationCounter;
-use agent::ve::{AgentPlan, StepPlanner, Topology};
+use agent::ve::{StepPlanner, Topology};
 use protocol::{resolve_lane, strategy_parts};
 use protocol::{
     Actions, Endpoint, Envelope, Header, LaneObservation, LaneOutcome, Learn, Message, Observations, Outbox, PhaseDone,
@@ -1063,7 +1063,7 @@ impl EnvServer {
         for (i, lanes) in per_agent[..agents].iter_mut().enumerate() {
             let lanes = std::mem::take(lanes);
             let lane_ids = out.spares.copy_of(present);
-            let plan = plans.and_then(|p| p.get(i)).map(AgentPlan::part);
+            let plan = plans.and_then(|p| p.get(i)).copied();
             let max_plus_iterations = counts.and_then(|c| c.get(i)).copied().unwrap_or(0);
             out.send(
                 Endpoint::Agent(i as u8),
