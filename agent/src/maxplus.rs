@@ -134,6 +134,31 @@ impl PairDistances {
         self.add_lane_within_a_lap(grid, cells.iter().map(|p| (p.x as i32, p.y as i32)));
     }
 
+    /// [`PairDistances::add_lane_cells`] for the pairs a < b only, in row a (the entries below
+    /// the diagonal are left as they are): what a step's planner reads. Without the mirrored
+    /// store the loop over b is straight-line arithmetic the compiler can vectorise, where the
+    /// full matrix took a step of 16 predators about 4,000 instructions.
+    pub fn add_lane_cells_above(&mut self, grid: world::Grid, cells: &[world::Pos]) {
+        debug_assert!(cells.iter().all(|p| p.x < grid.width && p.y < grid.height));
+        let (w, h) = (grid.width as u32, grid.height as u32);
+        let n = cells.len().min(world::MAX_AGENTS);
+        let (mut xs, mut ys) = ([0u32; world::MAX_AGENTS], [0u32; world::MAX_AGENTS]);
+        for (k, p) in cells[..n].iter().enumerate() {
+            (xs[k], ys[k]) = (p.x as u32, p.y as u32);
+        }
+        for a in 0..n {
+            let (xa, ya) = (xs[a], ys[a]);
+            let row = &mut self.0[a];
+            for ((d, &xb), &yb) in row[a + 1..n].iter_mut().zip(&xs[a + 1..n]).zip(&ys[a + 1..n]) {
+                let dx = xa.abs_diff(xb);
+                let dy = ya.abs_diff(yb);
+                // Both axes are below 2^16, so the sum fits a u16's range before the cap.
+                let v = (dx.min(w - dx) + dy.min(h - dy)).min(u16::MAX as u32) as u16;
+                *d = (*d).min(v);
+            }
+        }
+    }
+
     /// Keeps the lesser of the pair's distance so far and its distance in this lane.
     #[inline]
     fn add_pair(&mut self, grid: world::Grid, (a, oa): (usize, world::Offset), (b, ob): (usize, world::Offset)) {
@@ -1493,6 +1518,7 @@ mod tests {
             let lanes = rng.random_range(1..=3);
             let (mut all, mut mine) = (PairDistances::far(), PairDistances::far());
             let (mut centred, mut from_cells) = (PairDistances::far(), PairDistances::far());
+            let mut above = PairDistances::far();
             for _ in 0..lanes {
                 let cell = |rng: &mut rand_chacha::ChaCha8Rng| world::Pos {
                     x: rng.random_range(0..grid.width),
@@ -1504,6 +1530,10 @@ mod tests {
                 mine.add_lane_of(grid, me as AgentId, &offsets);
                 centred.add_lane_centred(grid, &offsets);
                 from_cells.add_lane_cells(grid, &cells);
+                above.add_lane_cells_above(grid, &cells);
+            }
+            for a in 0..n {
+                assert_eq!(above.0[a][a + 1..n], all.0[a][a + 1..n], "{grid:?} row {a}");
             }
             for b in 0..n {
                 assert_eq!((mine.0[me][b], mine.0[b][me]), (all.0[me][b], all.0[b][me]), "{grid:?} {me} {b}");

@@ -338,7 +338,7 @@ impl StepPlanner {
 
     /// Adds one lane: the cells of the agents (`cells[a]`: agent a's) on `grid`.
     pub fn add_lane_cells(&mut self, grid: world::Grid, cells: &[world::Pos]) {
-        self.distances.add_lane_cells(grid, cells);
+        self.distances.add_lane_cells_above(grid, cells);
     }
 
     /// Plans the step in `order` (a valid order, see [`Topology::plan`]) over the lanes added
