@@ -1779,6 +1779,70 @@ mod tests {
         assert!(err.contains("iteration 2 after its last, of iteration 1"), "{err}");
     }
 
+    /// A μ is last only from the iteration after its inputs' last ones, even when a
+    /// neighbour's last μ of iteration t arrives before mine of t goes out (between processes
+    /// senders are not ordered). On the tree 3 – 2 – 1 – 0 with a leaf 4 at 1, agent 4's first
+    /// μ to 1 is held back until 2's second, last, μ to 1 has arrived: 1's second μ to 0 reads
+    /// 2's first, not its last, so it must not be marked last. The actions and payoff must be
+    /// those of every iteration sent in plain order, on random tables.
+    #[test]
+    fn a_last_mu_that_arrives_early_does_not_make_the_next_one_last() {
+        use std::collections::VecDeque;
+        let topology = pairs_within_two(5, &[(0, 1), (1, 2), (2, 3), (1, 4)]);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(23);
+        for case in 0..200 {
+            let mut table = |len: usize| -> Vec<f64> { (0..len).map(|_| rng.random_range(-1.0..1.0)).collect() };
+            let mut batches: Vec<FactorBatch> = (0..5).map(|_| FactorBatch::default()).collect();
+            batches.iter_mut().for_each(FactorBatch::clear);
+            for (o, m) in [(0, 1), (1, 2), (2, 3), (1, 4)] {
+                batches[o as usize].push(&[o.min(m), o.max(m)], &table(25));
+            }
+            for (k, b) in batches.iter_mut().enumerate() {
+                b.push(&[k as AgentId], &table(5));
+                b.end_lane(0.0);
+            }
+            // (from, to, iteration) of the μ held back, and of the μ whose arrival releases it.
+            let run = |last: bool, hold: Option<((AgentId, AgentId, u32), (AgentId, AgentId, u32))>| {
+                let mut agents: Vec<MaxPlus> = (0..5).map(|k| MaxPlus::new(k, &topology, 4).unwrap()).collect();
+                let mut out = Outbox::new();
+                for (a, b) in agents.iter_mut().zip(batches.clone()) {
+                    a.set_last_messages(last);
+                    a.put_local(b);
+                    a.start(Header::new(0, 0, 0), &[true], None, &mut out);
+                }
+                let mut queue: VecDeque<protocol::Envelope> = out.drain().collect();
+                let (mut held, mut released_early) = (Vec::new(), false);
+                while let Some(env) = queue.pop_front() {
+                    let Endpoint::Agent(to) = env.to else { panic!("not an agent") };
+                    let Message::MaxPlus(m) = &env.msg else { panic!("not max-plus") };
+                    let mu = match m.body {
+                        MaxPlusBody::Mu { iteration, .. } => Some((m.from, to, iteration)),
+                        _ => None,
+                    };
+                    if hold.is_some_and(|(held_mu, _)| mu == Some(held_mu)) && !released_early {
+                        held.push(env);
+                        continue;
+                    }
+                    agents[to as usize].on_message(m, &mut out).unwrap();
+                    queue.extend(out.drain());
+                    if let Some((_, release)) = hold {
+                        if mu == Some(release) && !held.is_empty() {
+                            released_early = true;
+                            held.drain(..).rev().for_each(|e| queue.push_front(e));
+                        }
+                    }
+                }
+                assert!(agents.iter().all(MaxPlus::decided), "case {case}");
+                assert!(hold.is_none() || released_early, "case {case}: the held μ was never overtaken");
+                let actions: Vec<u8> = agents.iter().map(|a| a.greedy(0)).collect();
+                (actions, agents[0].best_payoff(0).unwrap().to_bits())
+            };
+            let every = run(false, None);
+            assert_eq!(run(true, None), every, "case {case}");
+            assert_eq!(run(true, Some(((4, 1, 1), (2, 1, 2)))), every, "case {case}: out of order");
+        }
+    }
+
     /// The unrolled 5 × 5 kernel gives the general loop's maxima bit for bit, ties, signed
     /// zeros and infinities included, and declines other sizes.
     #[test]
