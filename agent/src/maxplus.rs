@@ -1802,7 +1802,8 @@ mod tests {
                 b.end_lane(0.0);
             }
             // (from, to, iteration) of the μ held back, and of the μ whose arrival releases it.
-            let run = |last: bool, hold: Option<((AgentId, AgentId, u32), (AgentId, AgentId, u32))>| {
+            type Mu = (AgentId, AgentId, u32);
+            let run = |last: bool, hold: Option<(Mu, Mu)>| {
                 let mut agents: Vec<MaxPlus> = (0..5).map(|k| MaxPlus::new(k, &topology, 4).unwrap()).collect();
                 let mut out = Outbox::new();
                 for (a, b) in agents.iter_mut().zip(batches.clone()) {
