@@ -140,21 +140,21 @@ impl PairDistances {
     /// full matrix took a step of 16 predators about 4,000 instructions.
     pub fn add_lane_cells_above(&mut self, grid: world::Grid, cells: &[world::Pos]) {
         debug_assert!(cells.iter().all(|p| p.x < grid.width && p.y < grid.height));
-        let (w, h) = (grid.width as u32, grid.height as u32);
+        // Grids are at most 64 a side, so cells and distances fit 16 bits, in which the
+        // machine's vector instructions take minima.
+        debug_assert!(grid.width <= i16::MAX as u16 / 2 && grid.height <= i16::MAX as u16 / 2);
+        let (w, h) = (grid.width as i16, grid.height as i16);
         let n = cells.len().min(world::MAX_AGENTS);
-        let (mut xs, mut ys) = ([0u32; world::MAX_AGENTS], [0u32; world::MAX_AGENTS]);
+        let (mut xs, mut ys) = ([0i16; world::MAX_AGENTS], [0i16; world::MAX_AGENTS]);
         for (k, p) in cells[..n].iter().enumerate() {
-            (xs[k], ys[k]) = (p.x as u32, p.y as u32);
+            (xs[k], ys[k]) = (p.x as i16, p.y as i16);
         }
         for a in 0..n {
             let (xa, ya) = (xs[a], ys[a]);
             let row = &mut self.0[a];
             for ((d, &xb), &yb) in row[a + 1..n].iter_mut().zip(&xs[a + 1..n]).zip(&ys[a + 1..n]) {
-                let dx = xa.abs_diff(xb);
-                let dy = ya.abs_diff(yb);
-                // Both axes are below 2^16, so the sum fits a u16's range before the cap.
-                let v = (dx.min(w - dx) + dy.min(h - dy)).min(u16::MAX as u32) as u16;
-                *d = (*d).min(v);
+                let (dx, dy) = (xa.max(xb) - xa.min(xb), ya.max(yb) - ya.min(yb));
+                *d = (*d).min((dx.min(w - dx) + dy.min(h - dy)) as u16);
             }
         }
     }
@@ -207,9 +207,12 @@ impl PairDistances {
 pub struct IterationCounter {
     agents: usize,
     iterations: u32,
-    /// Distinct pairs of agents with a function over both, and the largest reach of those
-    /// functions (the pair is an edge in a lane if any of them can hold there).
-    pairs: Vec<(AgentId, AgentId, u32)>,
+    /// Per agent a, the agents b > a with a function over both (a bit each): the pairs.
+    pairs_above: [u32; world::MAX_AGENTS],
+    /// For a pair a < b, the largest reach of its functions in `reach[a][b]` (the pair is an
+    /// edge in a lane if any of them can hold there), capped at `i16::MAX`, which is above
+    /// any distance on a grid (an unbounded reach: anywhere).
+    reach: Box<[[i16; world::MAX_AGENTS]; world::MAX_AGENTS]>,
     /// Per agent, its need so far (largest over the lanes added), and the union of the
     /// lanes' edges.
     need: [u32; world::MAX_AGENTS],
@@ -220,15 +223,18 @@ pub struct IterationCounter {
 impl IterationCounter {
     /// A counter for the agents of `topology`, `iterations` being the most a decision runs.
     pub fn new(topology: &Topology, iterations: u32) -> IterationCounter {
-        let mut pairs: Vec<(AgentId, AgentId, u32)> = Vec::new();
+        let mut pairs_above = [0u32; world::MAX_AGENTS];
+        let mut reach = Box::new([[0i16; world::MAX_AGENTS]; world::MAX_AGENTS]);
         for (k, scopes) in topology.scopes.iter().enumerate() {
             for (i, scope) in scopes.iter().enumerate() {
                 if let &[a, b] = scope.as_slice() {
-                    let reach = topology.reach_of(k, i);
-                    match pairs.iter_mut().find(|p| (p.0, p.1) == (a, b)) {
-                        Some(p) => p.2 = p.2.max(reach),
-                        None => pairs.push((a, b, reach)),
+                    let (a, b) = (a.min(b) as usize, a.max(b) as usize);
+                    if a == b || b >= world::MAX_AGENTS {
+                        continue;
                     }
+                    let r = topology.reach_of(k, i).min(i16::MAX as u32) as i16;
+                    reach[a][b] = if pairs_above[a] >> b & 1 != 0 { reach[a][b].max(r) } else { r };
+                    pairs_above[a] |= 1 << b;
                 }
             }
         }
@@ -236,7 +242,8 @@ impl IterationCounter {
         IterationCounter {
             agents,
             iterations: iterations.max(1),
-            pairs,
+            pairs_above,
+            reach,
             need: [1; world::MAX_AGENTS],
             joined: [0; world::MAX_AGENTS],
             counts: vec![0; agents],
@@ -252,21 +259,33 @@ impl IterationCounter {
     /// Adds one acting lane: the agents' cells (`cells[a]`: agent a's) on `grid`.
     pub fn add_lane_cells(&mut self, grid: world::Grid, cells: &[world::Pos]) {
         let n = self.agents.min(cells.len());
-        let (w, h) = (grid.width as u32, grid.height as u32);
+        // Grids are at most 64 a side, so cells and distances fit 16 bits, in which the
+        // machine's vector instructions take minima and compares.
+        debug_assert!(grid.width <= i16::MAX as u16 / 2 && grid.height <= i16::MAX as u16 / 2);
+        let (w, h) = (grid.width as i16, grid.height as i16);
+        let (mut xs, mut ys) = ([0i16; world::MAX_AGENTS], [0i16; world::MAX_AGENTS]);
+        for (k, p) in cells[..n].iter().enumerate() {
+            (xs[k], ys[k]) = (p.x as i16, p.y as i16);
+        }
         let mut adjacent = [0u32; world::MAX_AGENTS];
-        for &(a, b, reach) in &self.pairs {
-            let (a, b) = (a as usize, b as usize);
-            if a >= n || b >= n {
-                continue;
+        let present = if n >= 32 { u32::MAX } else { (1u32 << n) - 1 };
+        for a in 0..n {
+            // Every other agent's distance in one pass of fixed length, which the compiler
+            // vectorises (what `PairDistances::pair_within` decides from the same lane: cells
+            // are within a lap of each other on each axis, as in `PairDistances::add_lane_cells`,
+            // and an unbounded reach is above any distance), then only the pairs kept.
+            let (xa, ya, reach) = (xs[a], ys[a], &self.reach[a]);
+            let mut within_each = [false; world::MAX_AGENTS];
+            for (((within, &xb), &yb), &r) in within_each.iter_mut().zip(&xs).zip(&ys).zip(reach) {
+                let (dx, dy) = (xa.max(xb) - xa.min(xb), ya.max(yb) - ya.min(yb));
+                *within = dx.min(w - dx) + dy.min(h - dy) <= r;
             }
-            // What `PairDistances::pair_within` decides from the same lane (cells are within
-            // a lap of each other on each axis, as in `PairDistances::add_lane_cells`).
-            let dx = (cells[a].x as u32).abs_diff(cells[b].x as u32);
-            let dy = (cells[a].y as u32).abs_diff(cells[b].y as u32);
-            let d = (dx.min(w - dx) + dy.min(h - dy)).min(u16::MAX as u32);
-            if reach == u32::MAX || d <= reach {
-                adjacent[a] |= 1 << b;
-                adjacent[b] |= 1 << a;
+            let within = within_each.iter().enumerate().fold(0u32, |m, (b, &i)| m | u32::from(i) << b);
+            let mut edges = within & self.pairs_above[a] & present;
+            adjacent[a] |= edges;
+            while edges != 0 {
+                adjacent[edges.trailing_zeros() as usize] |= 1 << a;
+                edges &= edges - 1;
             }
         }
         let mut seen = 0u32;
@@ -1625,6 +1644,52 @@ mod tests {
             reach[o as usize].push(2);
         }
         Topology::with_reach(vec![5; n], scopes, reach).unwrap()
+    }
+
+    /// The counter's edges in a lane are the pairs with a function over both that
+    /// `PairDistances::pair_within` puts within their largest reach there: on random
+    /// topologies (pairs owned either way, several functions a pair, unbounded reaches),
+    /// grids and cells.
+    #[test]
+    fn the_counters_edges_are_the_pairs_within_reach() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(29);
+        let mut edges_seen = 0;
+        for case in 0..2_000 {
+            let n = rng.random_range(2..=world::MAX_AGENTS);
+            let grid = world::Grid { width: rng.random_range(3..=64), height: rng.random_range(3..=64) };
+            let mut scopes: Vec<Vec<Vec<AgentId>>> = (0..n as AgentId).map(|a| vec![vec![a]]).collect();
+            let mut reach: Vec<Vec<u32>> = vec![vec![0]; n];
+            for _ in 0..rng.random_range(0..3 * n) {
+                let (o, m) = (rng.random_range(0..n as AgentId), rng.random_range(0..n as AgentId));
+                if o != m {
+                    scopes[o as usize].push(vec![o.min(m), o.max(m)]);
+                    reach[o as usize].push(if rng.random_bool(0.1) { u32::MAX } else { rng.random_range(0..12) });
+                }
+            }
+            let topology = Topology::with_reach(vec![5; n], scopes.clone(), reach).unwrap();
+            let mut counter = IterationCounter::new(&topology, 10);
+            let cells: Vec<world::Pos> = (0..n)
+                .map(|_| world::Pos { x: rng.random_range(0..grid.width), y: rng.random_range(0..grid.height) })
+                .collect();
+            counter.clear_lanes();
+            counter.add_lane_cells(grid, &cells);
+            let mut d = PairDistances::far();
+            d.add_lane_cells(grid, &cells);
+            let mut want = [0u32; world::MAX_AGENTS];
+            for (k, own) in scopes.iter().enumerate() {
+                for (i, s) in own.iter().enumerate() {
+                    if let &[a, b] = s.as_slice() {
+                        if d.pair_within(a, b, topology.reach_of(k, i)) {
+                            want[a as usize] |= 1 << b;
+                            want[b as usize] |= 1 << a;
+                        }
+                    }
+                }
+            }
+            edges_seen += want.iter().map(|m| m.count_ones()).sum::<u32>();
+            assert_eq!(counter.joined, want, "case {case}");
+        }
+        assert!(edges_seen > 2_000, "{edges_seen}");
     }
 
     #[test]

@@ -218,8 +218,7 @@ impl Topology {
         let on_the_way = on_the_way.unwrap_or_else(|| {
             (0..n).all(|k| {
                 let members = self.members_of(k as AgentId);
-                members.len() <= 1
-                    && members.iter().all(|&m| pos[m as usize] > pos[k] && parts[k].bundle_to == m)
+                members.len() <= 1 && members.iter().all(|&m| pos[m as usize] > pos[k] && parts[k].bundle_to == m)
             })
         });
         // The backward pass: an agent's message carries every action it knows, so my action
