@@ -119,10 +119,20 @@ impl PairDistances {
     pub fn add_lane_of(&mut self, grid: world::Grid, me: AgentId, offsets: &[world::Offset]) {
         let a = me as usize;
         debug_assert!(offsets[a] == world::Offset::default() && offsets.iter().all(|&o| grid.is_offset(o)));
-        for (b, &ob) in offsets.iter().enumerate() {
-            if b != a {
-                self.keep(a, b, world::Grid::manhattan(ob));
-            }
+        // My row in one pass of fixed length, which the compiler vectorises (a length capped
+        // at u16::MAX as `keep` caps it; my own entry stays as it is), then my column.
+        let n = offsets.len().min(world::MAX_AGENTS);
+        let mut d = [u16::MAX; world::MAX_AGENTS];
+        for (d, o) in d.iter_mut().zip(&offsets[..n]) {
+            *d = o.dx.unsigned_abs().saturating_add(o.dy.unsigned_abs());
+        }
+        d[a] = u16::MAX;
+        let row = &mut self.0[a];
+        for (r, &v) in row.iter_mut().zip(&d) {
+            *r = (*r).min(v);
+        }
+        for b in 0..n {
+            self.0[b][a] = self.0[a][b];
         }
     }
 

@@ -1141,12 +1141,22 @@ impl Agent {
             return PeersNear::ALL;
         }
         // `within` unrolled: a distance (at most u16::MAX) is within an unbounded reach too.
+        // My row only, in one pass of fixed length the compiler vectorises: every way my
+        // distances are built keeps my row and my column alike (`PairDistances::add_lane_of`,
+        // `add_lane_centred`, `far`, `near`), and the others' reaches over me are a row too.
         let me = self.me as usize;
-        let mut near = PeersNear { as_owner: 0, as_member: 0 };
-        for j in 0..self.topology.agents() {
-            near.as_owner |= u32::from(u32::from(d.0[me][j]) <= self.pair_reach[me][j]) << j;
-            near.as_member |= u32::from(u32::from(d.0[j][me]) <= self.pair_reach[j][me]) << j;
+        let row = &d.0[me];
+        debug_assert!((0..self.topology.agents()).all(|j| d.0[j][me] == row[j]));
+        let (mine, over_me) = (&self.pair_reach[me], &self.reach_over_me);
+        let (mut as_owner, mut as_member) = ([false; MAX_AGENTS], [false; MAX_AGENTS]);
+        for (j, &dj) in row.iter().enumerate() {
+            as_owner[j] = u32::from(dj) <= mine[j];
+            as_member[j] = u32::from(dj) <= over_me[j];
         }
+        let bits =
+            |within: &[bool; MAX_AGENTS]| within.iter().enumerate().fold(0u32, |m, (j, &w)| m | u32::from(w) << j);
+        let all = if self.topology.agents() >= 32 { u32::MAX } else { (1u32 << self.topology.agents()) - 1 };
+        let near = PeersNear { as_owner: bits(&as_owner) & all, as_member: bits(&as_member) & all };
         debug_assert!((0..self.topology.agents() as AgentId).all(|j| {
             (near.as_owner >> j & 1 != 0) == self.within(d, self.me, j)
                 && (near.as_member >> j & 1 != 0) == self.within(d, j, self.me)
