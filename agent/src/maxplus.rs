@@ -119,18 +119,15 @@ impl PairDistances {
     pub fn add_lane_of(&mut self, grid: world::Grid, me: AgentId, offsets: &[world::Offset]) {
         let a = me as usize;
         debug_assert!(offsets[a] == world::Offset::default() && offsets.iter().all(|&o| grid.is_offset(o)));
-        // My row in one pass of fixed length, which the compiler vectorises (a length capped
-        // at u16::MAX as `keep` caps it; my own entry stays as it is), then my column.
+        // My row in one straight pass, which the compiler vectorises (a length capped at
+        // u16::MAX as `keep` caps it; my own entry stays as it is), then my column.
         let n = offsets.len().min(world::MAX_AGENTS);
-        let mut d = [u16::MAX; world::MAX_AGENTS];
-        for (d, o) in d.iter_mut().zip(&offsets[..n]) {
-            *d = o.dx.unsigned_abs().saturating_add(o.dy.unsigned_abs());
-        }
-        d[a] = u16::MAX;
+        let own = self.0[a][a];
         let row = &mut self.0[a];
-        for (r, &v) in row.iter_mut().zip(&d) {
-            *r = (*r).min(v);
+        for (r, o) in row[..n].iter_mut().zip(&offsets[..n]) {
+            *r = (*r).min(o.dx.unsigned_abs().saturating_add(o.dy.unsigned_abs()));
         }
+        row[a] = own;
         for b in 0..n {
             self.0[b][a] = self.0[a][b];
         }
