@@ -340,7 +340,7 @@ impl IterationCounter {
 }
 
 /// The agents of a bit mask, ascending.
-fn bits(mut m: u32) -> impl Iterator<Item = usize> {
+pub(crate) fn bits(mut m: u32) -> impl Iterator<Item = usize> {
     std::iter::from_fn(move || {
         (m != 0).then(|| {
             let x = m.trailing_zeros() as usize;

@@ -28,7 +28,7 @@ use rand_chacha::ChaCha8Rng;
 use smallvec::SmallVec;
 use world::{AgentId, MAX_AGENTS, NUM_ACTIONS};
 
-use crate::maxplus::PairDistances;
+use crate::maxplus::{bits, PairDistances};
 use crate::rules::Scope;
 
 /// The static shape of the coordination problem: action counts and the member sets of every
@@ -210,10 +210,10 @@ impl Topology {
             }
             let scope_agents = agents_of(scope);
             parts[k].scope = scope_agents;
-            for_each_bit(scope_agents, |j| {
+            for j in bits(u32::from(scope_agents)) {
                 parts[j].actions_to |= bit(k);
                 parts[j].in_scope_of |= bit(k);
-            });
+            }
         }
         let on_the_way = on_the_way.unwrap_or_else(|| {
             (0..n).all(|k| {
@@ -230,27 +230,20 @@ impl Topology {
             for k in 0..n {
                 let to = parts[k].actions_to;
                 let mut kept = 0;
-                for_each_bit(to, |j| {
+                for j in bits(u32::from(to)) {
                     if to & parts[j].scope == 0 {
                         kept |= bit(j);
                     }
-                });
+                }
                 parts[k].actions_to = kept;
             }
         }
         for k in 0..n {
-            for_each_bit(parts[k].actions_to, |j| parts[j].actions_from |= bit(k));
+            for j in bits(u32::from(parts[k].actions_to)) {
+                parts[j].actions_from |= bit(k);
+            }
         }
         *learning_on_the_way = on_the_way;
-    }
-}
-
-/// Calls `f(a)` for every agent `a` of `set`, ascending.
-#[inline]
-fn for_each_bit(mut set: AgentSet, mut f: impl FnMut(usize)) {
-    while set != 0 {
-        f(set.trailing_zeros() as usize);
-        set &= set - 1;
     }
 }
 
