@@ -354,24 +354,25 @@ impl PredatorPrey {
 
         let mut rewards = [0.0; MAX_AGENTS];
         rewards[..n].fill(self.cfg.step_reward);
-        let mut penalised = [false; MAX_AGENTS];
+        // Bit i: predator i. Masks rather than arrays of MAX_AGENTS flags, which the compiler
+        // would otherwise negate and load in full (all 16) for every step of 2 predators.
+        let mut penalised = 0u32;
 
         // 1. Collisions: equal target cells.
-        let mut colliding = [false; MAX_AGENTS];
+        let mut colliding = 0u32;
         for i in 0..n {
             for j in i + 1..n {
                 if target[i] == target[j] {
-                    colliding[i] = true;
-                    colliding[j] = true;
+                    colliding |= 1 << i | 1 << j;
                 }
             }
         }
-        for i in 0..n {
-            if colliding[i] {
-                rewards[i] = self.cfg.collision_reward;
-                penalised[i] = true;
+        for (i, r) in rewards[..n].iter_mut().enumerate() {
+            if colliding >> i & 1 != 0 {
+                *r = self.cfg.collision_reward;
             }
         }
+        penalised |= colliding;
 
         // 2./3. For each prey, the non-colliding predator moving onto it (at most one: two
         // would collide), and its support.
@@ -381,13 +382,14 @@ impl PredatorPrey {
         let staying_needed = self.cfg.capture_support == CaptureSupport::AdjacentAndStaying;
         for q in 0..self.alive {
             let prey = self.prey[q];
-            let Some(m) = (0..n).find(|&i| !colliding[i] && target[i] == prey) else { continue };
+            let Some(m) = (0..n).find(|&i| colliding >> i & 1 == 0 && target[i] == prey) else { continue };
             let adjacent = |j: usize| grid.distance(before[j], prey) == 1;
-            let supports =
-                |j: usize| j != m && !colliding[j] && adjacent(j) && (!staying_needed || actions[j] == Action::None);
+            let supports = |j: usize| {
+                j != m && colliding >> j & 1 == 0 && adjacent(j) && (!staying_needed || actions[j] == Action::None)
+            };
             for (j, r) in rewards[..n].iter_mut().enumerate() {
                 if supports(j) {
-                    if !penalised[j] {
+                    if penalised >> j & 1 == 0 {
                         *r = self.cfg.capture_reward;
                     }
                     captured |= 1 << q;
@@ -397,7 +399,7 @@ impl PredatorPrey {
                 rewards[m] = self.cfg.capture_reward;
             } else {
                 rewards[m] = self.cfg.unsupported_reward;
-                penalised[m] = true;
+                penalised |= 1 << m;
             }
         }
         let any_captured = captured != 0;
@@ -406,13 +408,14 @@ impl PredatorPrey {
 
         // Re-placements avoid every prey that was on the grid at the judgement, also one just
         // captured (whose cell the capturing predator holds unless it is re-placed itself).
-        let any_penalised = penalised[..n].iter().any(|&p| p);
+        let any_penalised = penalised != 0;
         if any_penalised {
-            let mut replace = penalised;
-            if self.cfg.penalty_replacement == PenaltyReplacement::AllPredators {
-                replace[..n].fill(true);
-            }
-            self.replace(&replace);
+            let replace = if self.cfg.penalty_replacement == PenaltyReplacement::AllPredators {
+                (1u32 << n) - 1
+            } else {
+                penalised
+            };
+            self.replace(replace);
         }
 
         // Captured prey leave the grid, except the last: it stays on its cell (under its
@@ -444,17 +447,17 @@ impl PredatorPrey {
         }
     }
 
-    /// Re-places the predators marked in `replace`, in index order, on uniformly random cells
+    /// Re-places the predators whose bits are set in `replace`, in index order, on uniformly random cells
     /// not occupied by a prey, a predator that stays, or one already re-placed.
-    fn replace(&mut self, replace: &[bool; MAX_AGENTS]) {
+    fn replace(&mut self, replace: u32) {
         let n = self.n;
         let mut occupied = [Pos::default(); MAX_AGENTS];
         let mut k = 0;
-        for i in (0..n).filter(|&i| !replace[i]) {
+        for i in (0..n).filter(|&i| replace >> i & 1 == 0) {
             occupied[k] = self.predators[i];
             k += 1;
         }
-        for i in (0..n).filter(|&i| replace[i]) {
+        for i in (0..n).filter(|&i| replace >> i & 1 != 0) {
             let p = random_free_cell(&mut self.rng, self.grid, &self.prey[..self.alive], &occupied[..k]);
             self.predators[i] = p;
             occupied[k] = p;
