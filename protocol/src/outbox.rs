@@ -228,12 +228,15 @@ impl Outbox {
         Outbox::default()
     }
 
-    /// Queues `msg` for `to`.
+    /// Queues `msg` for `to`. Inlined, so that a message is built once, in its slot: called,
+    /// the 104 bytes were copied twice through the stack, stalling on the store before.
+    #[inline]
     pub fn send(&mut self, to: Endpoint, msg: Message) {
         self.envelopes.push(Envelope { to, msg });
     }
 
     /// Queues an envelope.
+    #[inline]
     pub fn push(&mut self, envelope: Envelope) {
         self.envelopes.push(envelope);
     }
