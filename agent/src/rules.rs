@@ -177,6 +177,29 @@ pub struct Group {
     /// Whether the group has exactly one rule per table entry, in entry order (then entry e is
     /// value `start + e`, and conditioning is a copy).
     pub complete: bool,
+    /// Whether it is the last group of its bucket (a bucket's groups follow one another).
+    pub last: bool,
+}
+
+/// The groups of one bucket, in order (see [`CompiledRules::bucket_groups`]).
+#[derive(Clone, Debug)]
+pub struct BucketGroups<'a> {
+    rest: std::slice::Iter<'a, Group>,
+    done: bool,
+}
+
+impl<'a> Iterator for BucketGroups<'a> {
+    type Item = &'a Group;
+
+    #[inline]
+    fn next(&mut self) -> Option<&'a Group> {
+        if self.done {
+            return None;
+        }
+        let g = self.rest.next()?;
+        self.done = g.last;
+        Some(g)
+    }
 }
 
 #[derive(Clone, Debug)]
@@ -291,9 +314,9 @@ pub struct CompiledRules {
     /// Action count of every agent.
     pub actions: Vec<u8>,
     patterns: Vec<Pattern>,
-    /// Per bucket, its groups `group_start[b]..group_start[b+1]`.
-    group_start: Vec<u32>,
-    /// All groups.
+    /// All groups, bucket by bucket: a bucket is the index of its first group, so that a
+    /// lookup goes from the key's index straight to the groups, without an array of bucket
+    /// starts in between (one dependent load, mostly a cache miss, fewer).
     pub groups: Vec<Group>,
     /// Distinct member sets.
     pub scopes: Vec<Scope>,
@@ -430,8 +453,7 @@ impl CompiledRules {
             pattern.gate = Self::gate_of(&pattern_feats[p], &pattern.features, view, keys);
         }
 
-        let mut group_start = vec![0u32];
-        let mut groups = Vec::new();
+        let mut groups: Vec<Group> = Vec::new();
         // Per value (in compiled order): its entry, its definition rule and its initial value.
         // A definition rule has one value; the instances of a `PARTNER` rule are groups of other
         // buckets over the same value range.
@@ -442,7 +464,7 @@ impl CompiledRules {
         let mut i = 0;
         while i < keyed.len() {
             let (p, key, ..) = keyed[i];
-            let bucket = (group_start.len() - 1) as u32;
+            let bucket = groups.len() as u32;
             match &mut patterns[p].index {
                 KeyIndex::Dense(v) => v[key as usize] = bucket,
                 KeyIndex::Sparse(m) => {
@@ -489,9 +511,12 @@ impl CompiledRules {
                 let end = start + instances.len() as u32;
                 let len = scopes[s as usize].table_len(actions);
                 let complete = instances.len() == len && (start..end).all(|k| entry[k as usize] == k - start);
-                groups.push(Group { scope: s, start, end, complete });
+                groups.push(Group { scope: s, start, end, complete, last: false });
             }
-            group_start.push(groups.len() as u32);
+            // Every bucket has a group: it was made for a key some rule has.
+            if let Some(g) = groups.last_mut() {
+                g.last = true;
+            }
         }
         // Rules with no instance (a `PARTNER` rule of the highest-numbered owner) keep a value.
         for (def, v) in value_of.iter_mut().enumerate() {
@@ -510,7 +535,6 @@ impl CompiledRules {
             owner,
             actions: actions.to_vec(),
             patterns,
-            group_start,
             groups,
             scopes,
             entry,
@@ -616,18 +640,17 @@ impl CompiledRules {
         let mut scopes: Vec<u16> = buckets
             .iter()
             .filter(|&&b| b != NO_BUCKET)
-            .flat_map(|&b| self.bucket_groups(b).iter().map(|g| g.scope))
+            .flat_map(|&b| self.bucket_groups(b).map(|g| g.scope))
             .collect();
         scopes.sort_unstable();
         scopes.dedup();
         scopes.into_iter().map(|s| self.scopes[s as usize].as_slice().to_vec()).collect()
     }
 
-    /// The groups of a bucket.
+    /// The groups of a bucket (one at least).
     #[inline]
-    pub fn bucket_groups(&self, bucket: u32) -> &[Group] {
-        let b = bucket as usize;
-        &self.groups[self.group_start[b] as usize..self.group_start[b + 1] as usize]
+    pub fn bucket_groups(&self, bucket: u32) -> BucketGroups<'_> {
+        BucketGroups { rest: self.groups[bucket as usize..].iter(), done: false }
     }
 
     /// Like [`CompiledRules::for_each_active`], for the rules that have `member` among their
