@@ -637,11 +637,8 @@ impl CompiledRules {
     pub fn active_member_sets(&self, features: &FeatureVec) -> Vec<Vec<AgentId>> {
         let mut buckets = vec![NO_BUCKET; self.patterns.len()];
         self.matching(features, &mut buckets);
-        let mut scopes: Vec<u16> = buckets
-            .iter()
-            .filter(|&&b| b != NO_BUCKET)
-            .flat_map(|&b| self.bucket_groups(b).map(|g| g.scope))
-            .collect();
+        let mut scopes: Vec<u16> =
+            buckets.iter().filter(|&&b| b != NO_BUCKET).flat_map(|&b| self.bucket_groups(b).map(|g| g.scope)).collect();
         scopes.sort_unstable();
         scopes.dedup();
         scopes.into_iter().map(|s| self.scopes[s as usize].as_slice().to_vec()).collect()
