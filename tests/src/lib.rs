@@ -10,23 +10,34 @@ pub fn workspace() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).parent().map(Path::to_path_buf).unwrap_or_default()
 }
 
-/// The release `scq` binary, built once per test process (`cargo build --release --bins --tests`).
+/// The `scq` binary of the profile these tests were built with, built once per test process
+/// (`cargo build --profile P --workspace --bins --tests`): under README's test command
+/// (`--profile test-release`) the binaries in `target/test-release`, under `cargo test
+/// --release` those in `target/release`. A debug build of the tests runs release binaries.
 pub fn scq() -> &'static Path {
     static BIN: OnceLock<PathBuf> = OnceLock::new();
     BIN.get_or_init(|| {
+        // A test harness lives in `<target>/<profile>/deps/`.
+        let exe = std::env::current_exe().expect("cannot locate the test binary");
+        let profile_dir =
+            exe.parent().and_then(Path::parent).expect("the test binary is not in <target>/<profile>/deps");
+        let target = profile_dir.parent().expect("the profile folder has no parent");
+        let profile = match profile_dir.file_name().and_then(|n| n.to_str()) {
+            Some("debug") | None => "release",
+            Some(name) => name,
+        };
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let status = Command::new(cargo)
-            // `--tests` as well: the same feature set as `cargo test --workspace --release`
-            // (dev-dependencies unify features), so under the test command this finds the
-            // binary already built instead of rebuilding the workspace a second way.
-            .args(["build", "--release", "--quiet", "--workspace", "--bins", "--tests"])
+            // `--tests` as well: the same feature set as the test command (dev-dependencies
+            // unify features), so under it this finds the binary already built instead of
+            // rebuilding the workspace a second way.
+            .args(["build", "--profile", profile, "--quiet", "--workspace", "--bins", "--tests"])
+            .env("CARGO_TARGET_DIR", target)
             .current_dir(workspace())
             .status()
             .expect("cannot run cargo build");
-        assert!(status.success(), "cargo build --release -p scq failed");
-        let target =
-            std::env::var_os("CARGO_TARGET_DIR").map(PathBuf::from).unwrap_or_else(|| workspace().join("target"));
-        target.join("release").join("scq")
+        assert!(status.success(), "cargo build --profile {profile} --workspace failed");
+        target.join(profile).join("scq")
     })
 }
 
