@@ -9,7 +9,7 @@
 //! `learning.exploration = "joint"`, and the per-agent case keeps the old default's bits.
 //!
 //! A deliberate change of results (a documented bug fix) regenerates the file with
-//! `SCQ_BLESS=1 cargo test --release -p scq-tests --test bits` and says why in its commit.
+//! `SCQ_BLESS=1 cargo test --profile test-release -p scq-tests --test bits` and says why in its commit.
 
 use std::fmt::Write as _;
 
