@@ -56,6 +56,10 @@ pub struct CoordinatorProcessConfig {
     pub results: Option<PathBuf>,
 }
 
+/// How long the coordinator waits, after sending the shutdown, for the run's other processes
+/// to leave before it exits itself.
+const SHUTDOWN_LINGER: std::time::Duration = std::time::Duration::from_secs(5);
+
 /// The coordinator's checkpoint file: the schedule's position and the results so far.
 pub const COORDINATOR_CHECKPOINT: protocol::codec::FileKind =
     protocol::codec::FileKind { magic: *b"SCQCKCRD", version: 1, name: "coordinator checkpoint" };
@@ -309,6 +313,11 @@ pub fn run(cfg: &CoordinatorProcessConfig) -> Result<(), String> {
     t.send(Endpoint::Env, &bye).map_err(|e| e.to_string())?;
     for i in 0..n as AgentId {
         t.send(Endpoint::Agent(i), &bye).map_err(|e| e.to_string())?;
+    }
+    // Keep the publishers until every process has read its shutdown (see `Transport::linger`).
+    let lingering = t.linger(SHUTDOWN_LINGER);
+    if lingering > 0 {
+        tracing::warn!(lingering, "processes of the run still alive {:?} after the shutdown", SHUTDOWN_LINGER);
     }
     let switches = transport::process::context_switches().unwrap_or_default();
     info!(

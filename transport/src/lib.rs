@@ -707,6 +707,32 @@ impl Transport {
         found
     }
 
+    /// Waits until every other process of the run has closed its node, for at most `timeout`,
+    /// and returns how many are still alive. The process that sends the run's last messages
+    /// (the coordinator's shutdown) calls it before it drops its transport: iceoryx2 may discard
+    /// a sample that its subscriber has not yet received when the sample's publisher goes away
+    /// (iceoryx2's issue #39), and a peer not yet scheduled to read its shutdown would then wait
+    /// for it until its liveness check found some other process gone.
+    pub fn linger(&self, timeout: Duration) -> usize {
+        let started = Instant::now();
+        let me = *self.node.id();
+        loop {
+            let mut others = 0;
+            let listed = Node::<S>::list(self.node.config(), |state| {
+                if let NodeState::Alive(v) = &state {
+                    if *v.id() != me {
+                        others += 1;
+                    }
+                }
+                CallbackProgression::Continue
+            });
+            if listed.is_err() || others == 0 || started.elapsed() >= timeout {
+                return others;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+
     fn find_dead(&self) -> Result<(), TransportError> {
         let mut dead = Vec::new();
         let me = self.me;
