@@ -17,12 +17,12 @@ pub fn workspace() -> PathBuf {
 pub fn scq() -> &'static Path {
     static BIN: OnceLock<PathBuf> = OnceLock::new();
     BIN.get_or_init(|| {
-        // A test harness lives in `<target>/<profile>/deps/`.
-        let exe = std::env::current_exe().expect("cannot locate the test binary");
-        let profile_dir =
-            exe.parent().and_then(Path::parent).expect("the test binary is not in <target>/<profile>/deps");
-        let target = profile_dir.parent().expect("the profile folder has no parent");
-        let profile = match profile_dir.file_name().and_then(|n| n.to_str()) {
+        // A test harness lives in `<target>/<profile>/deps/`; anywhere else, the release
+        // binaries of the workspace's own target folder.
+        let exe = std::env::current_exe().ok();
+        let profile_dir = exe.as_deref().and_then(Path::parent).and_then(Path::parent);
+        let target = profile_dir.and_then(Path::parent).map_or_else(|| workspace().join("target"), Path::to_path_buf);
+        let profile = match profile_dir.and_then(Path::file_name).and_then(|n| n.to_str()) {
             Some("debug") | None => "release",
             Some(name) => name,
         };
@@ -32,7 +32,7 @@ pub fn scq() -> &'static Path {
             // unify features), so under it this finds the binary already built instead of
             // rebuilding the workspace a second way.
             .args(["build", "--profile", profile, "--quiet", "--workspace", "--bins", "--tests"])
-            .env("CARGO_TARGET_DIR", target)
+            .env("CARGO_TARGET_DIR", &target)
             .current_dir(workspace())
             .status()
             .expect("cannot run cargo build");
