@@ -14,9 +14,16 @@ pub fn workspace() -> PathBuf {
 /// (`cargo build --profile P --workspace --bins --tests`): under README's test command
 /// (`--profile test-release`) the binaries in `target/test-release`, under `cargo test
 /// --release` those in `target/release`. A debug build of the tests runs release binaries.
+/// With `SCQ_BINARIES=DIR` set, the binaries already built in `DIR` instead, unbuilt (how
+/// `scripts/build-pgo --check` tests the binaries it built).
 pub fn scq() -> &'static Path {
     static BIN: OnceLock<PathBuf> = OnceLock::new();
     BIN.get_or_init(|| {
+        if let Some(dir) = std::env::var_os("SCQ_BINARIES").filter(|d| !d.is_empty()) {
+            let bin = PathBuf::from(dir).join("scq");
+            assert!(bin.is_file(), "SCQ_BINARIES names {}, which holds no scq binary", bin.display());
+            return bin;
+        }
         // A test harness lives in `<target>/<profile>/deps/`; anywhere else, the release
         // binaries of the workspace's own target folder.
         let exe = std::env::current_exe().ok();
