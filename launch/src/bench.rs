@@ -33,6 +33,17 @@ pub struct Throughput {
     pub allocations_per_step: Option<f64>,
 }
 
+/// How this binary was built, printed above every benchmark's figures (figures of different
+/// builds are not comparable): `scripts/build-pgo` sets `SCQ_BUILD` when it builds with
+/// profile-guided optimisation.
+pub fn build_kind() -> &'static str {
+    match option_env!("SCQ_BUILD") {
+        Some(kind) if !kind.is_empty() => kind,
+        _ if cfg!(debug_assertions) => "debug (unoptimised)",
+        _ => "release",
+    }
+}
+
 /// Training throughput of `method` through the agent state machines (in-process driver).
 pub fn engine_throughput(method: &str, episodes: u64, runs: u16) -> Result<Throughput> {
     let cfg = ExperimentConfig { method: method.into(), ..ExperimentConfig::default() };
@@ -312,6 +323,7 @@ type BenchRow = (Throughput, Option<f64>, Option<(f64, f64)>);
 /// measurement and its counterpart run `repeats` times, alternating, and the table gives the
 /// fastest of each, their ratio, and the range of the ratios of the pairs measured back to back.
 pub fn bench(methods: &[String], episodes: u64, runs: u16, full: bool, repeats: u32) -> Result<()> {
+    println!("build: {}", build_kind());
     let repeats = repeats.max(1);
     let mut rows: Vec<BenchRow> = Vec::new();
     let mut baselines = Vec::new();
@@ -427,6 +439,7 @@ fn median(v: &mut [f64]) -> f64 {
 /// the round trip of real step messages of 1, 10 and 100 lanes, and multi-process against
 /// in-process training throughput for 1, 10 and 100 lanes.
 pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
+    println!("build: {}", build_kind());
     use protocol::{Endpoint, Header, LaneObservation, Message, Observations};
     use transport::{remove_run_files, Transport, WaitConfig};
     let run_id = protocol::derive_seed(std::process::id() as u64, 0xBE_4C, 1);
@@ -677,6 +690,7 @@ const GAP_STATES: usize = 200;
 /// episodes (their figure next to `out`, as .svg). Writes the table to `out` (markdown) when
 /// given.
 pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Option<&std::path::Path>) -> Result<()> {
+    println!("build: {}", build_kind());
     use agent::learner::Maximizer;
     let (predators, max_steps) = (&scale.predators[..], scale.max_steps);
     let mut rows = Vec::new();

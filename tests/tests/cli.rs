@@ -396,3 +396,17 @@ fn ablations_write_one_row_per_reading_and_reuse_finished_cells() {
     assert!(html.contains("`move_order`") || html.contains("move_order"));
     assert!(!html.contains("http://") && !html.contains("https://"));
 }
+
+#[test]
+fn bench_says_how_its_binary_was_built() {
+    // Figures of a plain and of a profile-guided build are not comparable: the first line
+    // says which build printed them (`scripts/build-pgo` names its own).
+    let out = run_ok(&["bench", "--methods", "manual", "--runs", "1", "--repeats", "1", "--episodes", "2"]);
+    let first = out.lines().next().unwrap_or_default();
+    if std::env::var_os("SCQ_BINARIES").is_some() {
+        assert!(first.starts_with("build: "), "{out}");
+    } else {
+        assert_eq!(first, "build: release", "{out}");
+    }
+    assert!(out.contains("manual"), "{out}");
+}
