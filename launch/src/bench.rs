@@ -439,9 +439,9 @@ fn median(v: &mut [f64]) -> f64 {
 /// the round trip of real step messages of 1, 10 and 100 lanes, and multi-process against
 /// in-process training throughput for 1, 10 and 100 lanes.
 pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
-    println!("build: {}", build_kind());
     use protocol::{Endpoint, Header, LaneObservation, Message, Observations};
     use transport::{remove_run_files, Transport, WaitConfig};
+    println!("build: {}", build_kind());
     let run_id = protocol::derive_seed(std::process::id() as u64, 0xBE_4C, 1);
     let mut t = Transport::open(Endpoint::Coordinator, run_id, 1, WaitConfig::default())?;
     let exe = std::env::current_exe()?;
@@ -690,8 +690,8 @@ const GAP_STATES: usize = 200;
 /// episodes (their figure next to `out`, as .svg). Writes the table to `out` (markdown) when
 /// given.
 pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Option<&std::path::Path>) -> Result<()> {
-    println!("build: {}", build_kind());
     use agent::learner::Maximizer;
+    println!("build: {}", build_kind());
     let (predators, max_steps) = (&scale.predators[..], scale.max_steps);
     let mut rows = Vec::new();
     for &n in predators {
