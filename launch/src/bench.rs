@@ -427,6 +427,194 @@ pub fn ipc_echo(run_id: u64) -> Result<()> {
     }
 }
 
+/// A token of `scq bench --ring`: its first byte says what it is.
+const RING_LAP: u8 = 0;
+/// Every member appends its context switches so far (voluntary, involuntary: 16 bytes).
+const RING_REPORT: u8 = 1;
+/// Every member passes it on and ends.
+const RING_QUIT: u8 = 2;
+
+/// Ring member `index`'s endpoint: the agents', then the env-server's (a ring of 18
+/// processes has 17 members).
+fn ring_endpoint(index: u8) -> protocol::Endpoint {
+    if (index as usize) < world::MAX_AGENTS {
+        protocol::Endpoint::Agent(index)
+    } else {
+        protocol::Endpoint::Env
+    }
+}
+
+/// The endpoint after ring member `index` of `members` (the last passes back to the bench,
+/// the coordinator's endpoint).
+fn ring_next(index: u8, members: u8) -> protocol::Endpoint {
+    if index + 1 < members {
+        ring_endpoint(index + 1)
+    } else {
+        protocol::Endpoint::Coordinator
+    }
+}
+
+/// The most members a ring can have: every endpoint but the bench's.
+const RING_MEMBERS: u8 = world::MAX_AGENTS as u8 + 1;
+
+/// The transport's waits in a ring: the launch's, yielding `yield_micros` before blocking.
+fn ring_wait(yield_micros: u64) -> transport::WaitConfig {
+    transport::WaitConfig { yield_micros, ..transport::WaitConfig::default() }
+}
+
+/// A member of `scq bench --ring` (a hidden subcommand): passes every token on to the next.
+pub fn ring_member(run_id: u64, index: u8, members: u8, yield_micros: u64) -> Result<()> {
+    use transport::Transport;
+    if index >= members || members > RING_MEMBERS {
+        return Err(anyhow!("ring member {index} of {members}: no such member (at most {RING_MEMBERS})"));
+    }
+    let agents = members.min(world::MAX_AGENTS as u8) as usize;
+    let mut t = Transport::open(ring_endpoint(index), run_id, agents, ring_wait(yield_micros))?;
+    let next = ring_next(index, members);
+    let long = Duration::from_secs(30);
+    loop {
+        let mut token = t.recv_bytes(long, &|| format!("the token from ring member {index}'s predecessor"))?;
+        match token.first().copied() {
+            Some(RING_LAP) => t.send_bytes(next, &token, "token")?,
+            Some(RING_REPORT) => {
+                let (voluntary, involuntary) = transport::process::context_switches().unwrap_or_default();
+                token.extend(voluntary.to_le_bytes());
+                token.extend(involuntary.to_le_bytes());
+                t.send_bytes(next, &token, "report")?;
+            }
+            Some(RING_QUIT) => {
+                t.send_bytes(next, &token, "quit")?;
+                return Ok(());
+            }
+            other => return Err(anyhow!("ring member {index}: a token of unknown kind {other:?}")),
+        }
+    }
+}
+
+/// One row of `scq bench --ring`.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct RingRow {
+    /// Processes in the ring, the bench's own included.
+    pub processes: usize,
+    /// Median over the measurements of µs per hop.
+    pub micros_per_hop: f64,
+    /// Context switches of the ring's members per hop (voluntary + involuntary), over all
+    /// measurements.
+    pub switches_per_hop: f64,
+}
+
+/// Sums the context switches that a report token collected, one (voluntary, involuntary) pair
+/// of little-endian u64 per member.
+fn ring_switches(token: &[u8], members: usize) -> Result<u64> {
+    let counts = token
+        .get(1..)
+        .filter(|c| c.len() == 16 * members)
+        .ok_or_else(|| anyhow!("a report token of {} bytes, not 1 + 16 × {members}", token.len()))?;
+    Ok(counts.chunks_exact(8).map(|b| u64::from_le_bytes(b.try_into().unwrap_or_default())).sum())
+}
+
+/// `scq bench --ring`: a token of 64 bytes passed around a ring of processes through the
+/// transport (the same waits as a launch: yield, then block on the futex), for each count of
+/// processes. On a machine with fewer cores than processes, every hop must hand a core to the
+/// next process; this is the floor under a launched step round with as many processes, whose
+/// hops are as many as its messages.
+pub fn bench_ring(process_counts: &[usize], hops: usize, yield_micros: u64) -> Result<Vec<RingRow>> {
+    println!("build: {}", build_kind());
+    let cores = crate::experiment::thread_count(None);
+    println!(
+        "a token of 64 bytes around a ring of processes through the transport (yield {yield_micros} µs, then block on the futex), {cores} cores"
+    );
+    println!("{:>10} {:>12} {:>16} {:>22}", "processes", "µs per hop", "switches / hop", "µs per hop × processes");
+    let mut rows = Vec::new();
+    for &processes in process_counts {
+        let row = ring_hop(processes, hops, yield_micros)?;
+        println!(
+            "{:>10} {:>12.2} {:>16.2} {:>22.1}",
+            row.processes,
+            row.micros_per_hop,
+            row.switches_per_hop,
+            row.micros_per_hop * processes as f64
+        );
+        rows.push(row);
+    }
+    Ok(rows)
+}
+
+/// One measurement of `scq bench --ring`: about `hops` hops around a ring of `processes`
+/// processes (this one and its children), timed in five parts (the median is the result).
+pub fn ring_hop(processes: usize, hops: usize, yield_micros: u64) -> Result<RingRow> {
+    use protocol::Endpoint;
+    use transport::{remove_run_files, Transport};
+    let members = u8::try_from(processes.saturating_sub(1))
+        .ok()
+        .filter(|&m| (1..=RING_MEMBERS).contains(&m))
+        .ok_or_else(|| anyhow!("--ring {processes}: a ring has 2 to {} processes", RING_MEMBERS + 1))?;
+    let run_id = protocol::derive_seed(std::process::id() as u64, 0x21_96, processes as u64);
+    let agents = members.min(world::MAX_AGENTS as u8) as usize;
+    let mut t = Transport::open(Endpoint::Coordinator, run_id, agents, ring_wait(yield_micros))?;
+    let exe = std::env::current_exe()?;
+    let mut children = Vec::new();
+    let mut spawned = Ok(());
+    for i in 0..members {
+        match std::process::Command::new(&exe)
+            .args(["bench-ring", "--run-id", &run_id.to_string(), "--index", &i.to_string()])
+            .args(["--members", &members.to_string(), "--yield-micros", &yield_micros.to_string()])
+            .spawn()
+        {
+            Ok(c) => children.push(c),
+            Err(e) => {
+                spawned = Err(anyhow!("starting ring member {i}: {e}"));
+                break;
+            }
+        }
+    }
+    let measured = spawned.and_then(|()| ring_laps(&mut t, processes, members, hops));
+    // Ends the ring (or, if it broke, its members end on their own when the bench's node is gone).
+    let quit = measured.is_ok() && ring_around(&mut t, &[RING_QUIT]).is_ok();
+    for mut c in children {
+        if !quit {
+            let _ = c.kill();
+        }
+        let _ = c.wait();
+    }
+    drop(t);
+    remove_run_files(run_id);
+    measured
+}
+
+/// Sends `token` around the ring and returns it as it comes back.
+fn ring_around(t: &mut transport::Transport, token: &[u8]) -> Result<Vec<u8>> {
+    t.send_bytes(protocol::Endpoint::Agent(0), token, "token")?;
+    Ok(t.recv_bytes(Duration::from_secs(30), &|| "the token back from the ring".into())?)
+}
+
+/// The timed laps of [`ring_hop`], between two reports of the members' context switches.
+fn ring_laps(t: &mut transport::Transport, processes: usize, members: u8, hops: usize) -> Result<RingRow> {
+    let mut lap = [RING_LAP; 64];
+    let laps = (hops / processes / 5).max(4);
+    let mut timed = |t: &mut transport::Transport, n: usize| -> Result<f64> {
+        let t0 = Instant::now();
+        for k in 0..n {
+            lap[1..9].copy_from_slice(&(k as u64).to_le_bytes());
+            if ring_around(t, &lap)? != lap {
+                return Err(anyhow!("the ring of {processes} returned another token than it was given"));
+            }
+        }
+        Ok(t0.elapsed().as_secs_f64() * 1e6 / (n * processes) as f64)
+    };
+    timed(t, laps / 2 + 1)?; // every member connected and warm
+    let before = ring_switches(&ring_around(t, &[RING_REPORT])?, members as usize)?;
+    let mut times: Vec<f64> = (0..5).map(|_| timed(t, laps)).collect::<Result<_>>()?;
+    let after = ring_switches(&ring_around(t, &[RING_REPORT])?, members as usize)?;
+    Ok(RingRow {
+        processes,
+        micros_per_hop: median(&mut times),
+        // The members' switches (the bench's own left out) over the timed hops; the report
+        // laps' own hops are few beside them.
+        switches_per_hop: after.saturating_sub(before) as f64 / (5 * laps * processes) as f64,
+    })
+}
+
 use std::time::Duration;
 
 fn median(v: &mut [f64]) -> f64 {
@@ -505,18 +693,28 @@ pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
         "hops on the critical path of an SCQ step with {} predators: {hops} (one-way floor {one_way:.2} µs)",
         cfg.world.predators
     );
+    // Between two processes a hop finds its receiver still yielding on the other core; a
+    // training round has the env-server and every agent taking turns on the cores (the
+    // coordinator waits for the phase's end), and a hop among as many costs more.
+    let active = cfg.world.predators as usize + 1;
+    let ring = ring_hop(active, RING_HOPS_IN_SCALE, WaitConfig::default().yield_micros)?;
+    println!(
+        "a hop around a ring of {active} processes (the env-server and the agents): {:.2} µs ({:.2} context switches a hop)",
+        ring.micros_per_hop, ring.switches_per_hop
+    );
     // `launch --groups` with a group per core, where there are runs to split: on a machine with
     // a core for each busy process, groups run side by side at the speed of one.
     let cores = crate::experiment::thread_count(None);
     let grouped = format!("in {cores} groups");
     println!(
-        "\n{:<8} {:>14} {:>14} {:>8} {:>16} {:>22} {:>20} {:>16}",
+        "\n{:<8} {:>14} {:>14} {:>8} {:>16} {:>22} {:>22} {:>20} {:>16}",
         "lanes",
         "train steps/s",
         "launch steps/s",
         "ratio",
         "µs/step round",
         "× (hops × one-way)",
+        "× (hops × ring hop)",
         "rounds ÷ balanced",
         grouped
     );
@@ -561,12 +759,13 @@ pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
             "–".into()
         };
         println!(
-            "{lanes:<8} {:>14.0} {:>14.0} {:>8.2} {:>16.2} {:>22.2} {:>20.2} {:>16}",
+            "{lanes:<8} {:>14.0} {:>14.0} {:>8.2} {:>16.2} {:>22.2} {:>22.2} {:>20.2} {:>16}",
             a,
             b,
             a / b,
             round,
             round / (hops as f64 * one_way),
+            round / (hops as f64 * ring.micros_per_hop),
             unbalanced,
             in_groups
         );
@@ -614,6 +813,9 @@ pub struct ScaleRow {
     /// Context switches a training step under `scq launch` (all processes, less those of the
     /// same launch without training), when measured.
     pub launched_switches_per_step: Option<f64>,
+    /// Launched: the floor of one hop with as many processes, measured just before
+    /// (`scq bench --ring`, µs).
+    pub hop_floor_micros: Option<f64>,
     /// With VE: the most entries of one lane's table an agent maximised over in the training
     /// phases (what the steps' graphs needed, where `largest_table` is what the plan allows).
     pub largest_built: Option<u64>,
@@ -679,6 +881,9 @@ fn logged_total(logs: &std::path::Path, name: &str, what: &str) -> Result<u64> {
     Ok(total)
 }
 
+/// Hops around the ring that measures a launched row's hop floor in the scaling study.
+const RING_HOPS_IN_SCALE: usize = 60_000;
+
 /// Random starting states per predator count in the scaling study's max-plus gap.
 const GAP_STATES: usize = 200;
 
@@ -715,6 +920,18 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
         let plans = topology.plan(&order).map_err(|e| anyhow!("{e}"))?;
         let ve_table =
             plans.iter().enumerate().map(|(k, p)| p.table_entries(k as u8, &topology.actions)).max().unwrap_or(1);
+        // The floor under a launched step's hops with as many processes (n agents, the
+        // env-server, the coordinator), measured beside the launches it explains.
+        let hop_floor = if scale.launched {
+            let ring = ring_hop(n as usize + 2, RING_HOPS_IN_SCALE, transport::WaitConfig::default().yield_micros)?;
+            println!(
+                "{n} predators: a hop around a ring of {} processes {:.2} µs ({:.2} context switches)",
+                ring.processes, ring.micros_per_hop, ring.switches_per_hop
+            );
+            Some(ring.micros_per_hop)
+        } else {
+            None
+        };
         for maximizer in [Maximizer::Ve, Maximizer::MaxPlus] {
             let mut cfg = cfg.clone();
             cfg.learning.maximizer = maximizer;
@@ -734,6 +951,7 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
                 launched_steps_per_second: None,
                 launched_messages_per_step: None,
                 launched_switches_per_step: None,
+                hop_floor_micros: hop_floor,
                 largest_built: None,
                 max_plus_iterations: None,
             };
@@ -892,8 +1110,13 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
          {max_steps} steps (`scq bench --scale{flag}`){}:\n\n| predators | rules per agent (min–max) | rules in all | maximiser | largest \
          table a lane (VE: planned / built) | training steps/s | messages / step | bytes / step |{}\n|---:|---:|---:|---|---:|---:|---:|---:|{}\n",
         if scale.launched { "; launched: the same as processes, one per agent with the env-server and the coordinator, and µs per step round" } else { "" },
-        if scale.launched { " launched steps/s | train / launch | µs per step launched | messages / step launched | context switches / step launched |" } else { "" },
-        if scale.launched { "---:|---:|---:|---:|---:|" } else { "" },
+        if scale.launched {
+            " launched steps/s | train / launch | µs per step launched | messages / step launched | context switches / step launched | \
+             µs a hop around a ring of as many processes | µs a step ÷ (messages × hop) |"
+        } else {
+            ""
+        },
+        if scale.launched { "---:|---:|---:|---:|---:|---:|---:|" } else { "" },
     );
     for r in &rows {
         let measured = |v: String| if r.refused.is_some() { "–".to_string() } else { v };
@@ -918,9 +1141,17 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
             md.push_str(
                 &match (r.launched_steps_per_second, r.launched_messages_per_step, r.launched_switches_per_step) {
                     (Some(l), Some(m), Some(c)) => {
-                        format!(" {l:.0} | {:.1} | {:.0} | {m:.1} | {c:.1} |\n", r.steps_per_second / l, 1e6 / l)
+                        let floor = match r.hop_floor_micros {
+                            Some(h) => format!("{h:.2} | {:.2}", 1e6 / l / (m * h)),
+                            None => "– | –".into(),
+                        };
+                        format!(
+                            " {l:.0} | {:.1} | {:.0} | {m:.1} | {c:.1} | {floor} |\n",
+                            r.steps_per_second / l,
+                            1e6 / l
+                        )
                     }
-                    _ => " – | – | – | – | – |\n".to_string(),
+                    _ => " – | – | – | – | – | – | – |\n".to_string(),
                 },
             );
         }
@@ -1360,6 +1591,23 @@ pub fn bench_scale_curves(scale: &Scale, episodes: u64, svg: Option<&std::path::
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A report token holds each ring member's two switch counts; one of another length is an
+    /// error that says what was expected.
+    #[test]
+    fn a_ring_report_sums_every_members_switches() -> Result<()> {
+        let mut token = vec![RING_REPORT];
+        for v in [3u64, 4, 10, 20] {
+            token.extend(v.to_le_bytes());
+        }
+        assert_eq!(ring_switches(&token, 2)?, 37);
+        let err = ring_switches(&token[..30], 2).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(err.contains("not 1 + 16 × 2"), "{err}");
+        assert_eq!(ring_next(0, 2), protocol::Endpoint::Agent(1));
+        assert_eq!(ring_next(1, 2), protocol::Endpoint::Coordinator);
+        assert_eq!(ring_endpoint(RING_MEMBERS - 1), protocol::Endpoint::Env);
+        Ok(())
+    }
 
     /// The launched message count sums every process's last logged `sent=`, and a log without
     /// one is an error that names it.

@@ -81,6 +81,22 @@ enum Command {
     /// Measure single-thread training throughput per method (steps per second); with --ipc,
     /// the cost of the processes' messages.
     Bench(BenchArgs),
+    /// A member of the ring of `scq bench --ring`.
+    #[command(hide = true)]
+    BenchRing {
+        /// Run id of the benchmark.
+        #[arg(long)]
+        run_id: u64,
+        /// This member's place in the ring (0 first).
+        #[arg(long)]
+        index: u8,
+        /// Members in the ring (the bench itself apart).
+        #[arg(long)]
+        members: u8,
+        /// The members' `ipc.yield_micros`.
+        #[arg(long)]
+        yield_micros: u64,
+    },
     /// The echo process of `scq bench --ipc`.
     #[command(hide = true)]
     BenchEcho {
@@ -319,6 +335,18 @@ struct BenchArgs {
     /// train against launch for 1, 10 and 100 lanes.
     #[arg(long)]
     ipc: bool,
+    /// Measure the floor of a hop with many processes instead: a token passed around a ring
+    /// of this many processes (the bench's own included) for each count given, e.g. --ring
+    /// 2,4,6,10,18 (a launch of 2, 4, 8 and 16 predators has 4, 6, 10 and 18).
+    #[arg(long, value_delimiter = ',', num_args = 1.., conflicts_with_all = ["scale", "ipc"])]
+    ring: Option<Vec<usize>>,
+    /// Hops per process count (--ring).
+    #[arg(long, default_value_t = 200_000)]
+    ring_hops: usize,
+    /// Microseconds that a waiting ring member yields before it blocks (--ring;
+    /// `ipc.yield_micros`, whose default it takes).
+    #[arg(long)]
+    yield_micros: Option<u64>,
     /// Round trips per measurement (--ipc).
     #[arg(long, default_value_t = 20_000)]
     round_trips: usize,
@@ -629,9 +657,16 @@ fn run() -> Result<()> {
             };
             launch::bench::bench_scale(&scale, a.episodes.unwrap_or(20), a.curves, a.out.as_deref())?
         }
+        Command::Bench(BenchArgs { ring: Some(counts), ring_hops, yield_micros, .. }) => {
+            let yield_micros = yield_micros.unwrap_or(transport::WaitConfig::default().yield_micros);
+            launch::bench::bench_ring(&counts, ring_hops, yield_micros)?;
+        }
         Command::Bench(a) if a.ipc => launch::bench::bench_ipc(a.round_trips, a.episodes.unwrap_or(20_000))?,
         Command::Bench(a) => launch::bench::bench(&a.methods, a.episodes.unwrap_or(20_000), a.runs, a.full, a.repeats)?,
         Command::BenchEcho { run_id } => launch::bench::ipc_echo(run_id)?,
+        Command::BenchRing { run_id, index, members, yield_micros } => {
+            launch::bench::ring_member(run_id, index, members, yield_micros)?
+        }
     }
     Ok(())
 }

@@ -410,3 +410,28 @@ fn bench_says_how_its_binary_was_built() {
     }
     assert!(out.contains("manual"), "{out}");
 }
+
+#[test]
+fn bench_ring_measures_a_hop_for_each_count_of_processes() {
+    // The floor under a launch's hops: a token around rings of 2 and 3 processes through the
+    // transport. Each count gets its row, with a hop that took some time and, beyond one
+    // process a core, context switches of its members.
+    let out = run_ok(&["bench", "--ring", "2,3", "--ring-hops", "3000"]);
+    let rows: Vec<Vec<f64>> = out
+        .lines()
+        .filter_map(|l| l.split_whitespace().map(|w| w.parse::<f64>().ok()).collect::<Option<Vec<f64>>>())
+        .filter(|r| r.len() == 4)
+        .collect();
+    assert_eq!(rows.iter().map(|r| r[0]).collect::<Vec<_>>(), [2.0, 3.0], "{out}");
+    for r in &rows {
+        assert!(r[1] > 0.0 && r[1] < 10_000.0, "µs per hop out of range: {out}");
+        assert!((r[3] - r[1] * r[0]).abs() < 0.1 + 0.01 * r[3], "the last column is µs per hop × processes: {out}");
+    }
+    // A ring needs another process, and has at most one per endpoint of a run.
+    for bad in ["1", "19"] {
+        let o = run(&["bench", "--ring", bad]);
+        assert!(!o.status.success());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(err.contains("a ring has 2 to 18 processes"), "{err}");
+    }
+}
