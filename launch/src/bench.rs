@@ -697,7 +697,7 @@ pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
     // training round has the env-server and every agent taking turns on the cores (the
     // coordinator waits for the phase's end), and a hop among as many costs more.
     let active = cfg.world.predators as usize + 1;
-    let ring = ring_hop(active, RING_HOPS_IN_SCALE, WaitConfig::default().yield_micros)?;
+    let ring = ring_hop(active, FLOOR_RING_HOPS, WaitConfig::default().yield_micros)?;
     println!(
         "a hop around a ring of {active} processes (the env-server and the agents): {:.2} µs ({:.2} context switches a hop)",
         ring.micros_per_hop, ring.switches_per_hop
@@ -881,8 +881,8 @@ fn logged_total(logs: &std::path::Path, name: &str, what: &str) -> Result<u64> {
     Ok(total)
 }
 
-/// Hops around the ring that measures a launched row's hop floor in the scaling study.
-const RING_HOPS_IN_SCALE: usize = 60_000;
+/// Hops around the ring that measures the floor beside the launches of `--scale` and `--ipc`.
+const FLOOR_RING_HOPS: usize = 60_000;
 
 /// Random starting states per predator count in the scaling study's max-plus gap.
 const GAP_STATES: usize = 200;
@@ -923,7 +923,7 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
         // The floor under a launched step's hops with as many processes (n agents, the
         // env-server, the coordinator), measured beside the launches it explains.
         let hop_floor = if scale.launched {
-            let ring = ring_hop(n as usize + 2, RING_HOPS_IN_SCALE, transport::WaitConfig::default().yield_micros)?;
+            let ring = ring_hop(n as usize + 2, FLOOR_RING_HOPS, transport::WaitConfig::default().yield_micros)?;
             println!(
                 "{n} predators: a hop around a ring of {} processes {:.2} µs ({:.2} context switches)",
                 ring.processes, ring.micros_per_hop, ring.switches_per_hop
