@@ -551,7 +551,10 @@ pub fn ring_hop(processes: usize, hops: usize, yield_micros: u64) -> Result<Ring
         .ok_or_else(|| anyhow!("--ring {processes}: a ring has 2 to {} processes", RING_MEMBERS + 1))?;
     let run_id = protocol::derive_seed(std::process::id() as u64, 0x21_96, processes as u64);
     let agents = members.min(world::MAX_AGENTS as u8) as usize;
-    let mut t = Transport::open(Endpoint::Coordinator, run_id, agents, ring_wait(yield_micros))?;
+    // A member that fails to start never opens its inbox: the bench gives up on it after a
+    // few seconds instead of a launch's ten minutes of start-up.
+    let wait = transport::WaitConfig { idle_timeout_s: 10, ..ring_wait(yield_micros) };
+    let mut t = Transport::open(Endpoint::Coordinator, run_id, agents, wait)?;
     let exe = std::env::current_exe()?;
     let mut children = Vec::new();
     let mut spawned = Ok(());
