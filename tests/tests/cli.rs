@@ -135,8 +135,18 @@ fn the_scaling_study_measures_every_row_in_one_process_and_as_processes() {
         .map(|l| l.split('|').map(str::trim).filter(|c| !c.is_empty()).collect())
         .collect();
     assert_eq!(rows.len(), 4, "{text}");
+    // The ring is measured once for each count of predators, for both maximisers.
+    assert_eq!(rows[0][13], rows[1][13], "{text}");
+    assert_eq!(rows[2][13], rows[3][13], "{text}");
     for r in &rows {
-        assert_eq!(r.len(), 13, "{r:?}");
+        assert_eq!(r.len(), 15, "{r:?}");
+        // The floor beside the launches: a hop around a ring of as many processes, and the
+        // launched step against its messages hopping at that floor (µs a step rounded to 1).
+        let (step, messages): (f64, f64) = (r[10].parse().unwrap(), r[11].parse().unwrap());
+        let (hop, ratio): (f64, f64) = (r[13].parse().unwrap(), r[14].parse().unwrap());
+        assert!(hop > 0.0 && hop < 10_000.0, "{r:?}");
+        let expected = step / (messages * hop);
+        assert!((ratio - expected).abs() <= 0.01 + 0.5 / (messages * hop) + 0.02 * expected, "{r:?}");
         for c in [5, 6, 7, 8, 9, 10, 11] {
             let v: f64 = r[c].parse().unwrap_or_else(|_| panic!("column {c} of {r:?}"));
             assert!(v > 0.0, "{r:?}");
