@@ -887,6 +887,40 @@ fn logged_total(logs: &std::path::Path, name: &str, what: &str) -> Result<u64> {
 /// Hops around the ring that measures the floor beside the launches of `--scale` and `--ipc`.
 const FLOOR_RING_HOPS: usize = 60_000;
 
+/// How the launched step a process and the floor's hop grew from the smallest to the largest
+/// predator count of the study, per maximiser (empty without two measured launched rows).
+fn floor_growth(rows: &[ScaleRow]) -> String {
+    let measured = |r: &&ScaleRow| r.refused.is_none() && r.launched_steps_per_second.is_some();
+    let mut lines = Vec::new();
+    for maximizer in ["ve", "max-plus"] {
+        let of: Vec<&ScaleRow> = rows.iter().filter(|r| r.maximizer == maximizer).filter(measured).collect();
+        let (Some(first), Some(last)) = (of.first(), of.last()) else { continue };
+        if first.predators == last.predators {
+            continue;
+        }
+        let per_process =
+            |r: &ScaleRow| 1e6 / r.launched_steps_per_second.unwrap_or(f64::NAN) / (r.predators as f64 + 2.0);
+        let (a, b) = (per_process(first), per_process(last));
+        let mut line = format!(
+            "{maximizer}: µs a step launched a process {a:.1} → {b:.1} ({:.1}×) from {} to {} processes",
+            b / a,
+            first.predators as usize + 2,
+            last.predators as usize + 2
+        );
+        if let (Some(h0), Some(h1)) = (first.hop_floor_micros, last.hop_floor_micros) {
+            line += &format!("; the ring's hop {h0:.2} → {h1:.2} µs ({:.1}×)", h1 / h0);
+        }
+        lines.push(line);
+    }
+    if lines.is_empty() {
+        return String::new();
+    }
+    format!(
+        "\nLaunched, beside the floor (a step round that grows linearly has a constant µs a process): {}.\n",
+        lines.join("; ")
+    )
+}
+
 /// Random starting states per predator count in the scaling study's max-plus gap.
 const GAP_STATES: usize = 200;
 
@@ -1158,6 +1192,9 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
                 },
             );
         }
+    }
+    if scale.launched {
+        md.push_str(&floor_growth(&rows));
     }
     // What the messages are: the step's observations and actions are one each per agent; the
     // rest is the maximiser's and the learning rounds'.

@@ -138,6 +138,14 @@ fn the_scaling_study_measures_every_row_in_one_process_and_as_processes() {
     // The ring is measured once for each count of predators, for both maximisers.
     assert_eq!(rows[0][13], rows[1][13], "{text}");
     assert_eq!(rows[2][13], rows[3][13], "{text}");
+    // How the launched step a process and the ring's hop grew from the first count to the
+    // last, for each maximiser, from the table's own figures.
+    let growth = text.lines().find(|l| l.starts_with("Launched, beside the floor")).unwrap_or_else(|| panic!("{text}"));
+    for maximizer in ["ve", "max-plus"] {
+        let hops = format!("the ring's hop {} → {} µs", rows[0][13], rows[2][13]);
+        assert!(growth.contains(&format!("{maximizer}: µs a step launched a process ")), "{growth}");
+        assert!(growth.contains("from 4 to 5 processes") && growth.contains(&hops), "{growth}");
+    }
     for r in &rows {
         assert_eq!(r.len(), 15, "{r:?}");
         // The floor beside the launches: a hop around a ring of as many processes, and the
