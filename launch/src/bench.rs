@@ -454,12 +454,20 @@ fn ring_next(index: u8, members: u8) -> protocol::Endpoint {
     }
 }
 
+/// The processes of a launch with `predators` agents: theirs, the env-server's and the
+/// coordinator's (a ring of as many measures the floor under its hops).
+fn launch_processes(predators: u8) -> usize {
+    predators as usize + 2
+}
+
 /// The most members a ring can have: every endpoint but the bench's.
 const RING_MEMBERS: u8 = world::MAX_AGENTS as u8 + 1;
 
-/// The transport's waits in a ring: the launch's, yielding `yield_micros` before blocking.
-fn ring_wait(yield_micros: u64) -> transport::WaitConfig {
-    transport::WaitConfig { yield_micros, ..transport::WaitConfig::default() }
+/// The transport's waits in a ring: the launch's, yielding `yield_micros` before blocking
+/// (`None`: the launch's default, `ipc.yield_micros`).
+fn ring_wait(yield_micros: Option<u64>) -> transport::WaitConfig {
+    let launch = transport::WaitConfig::default();
+    transport::WaitConfig { yield_micros: yield_micros.unwrap_or(launch.yield_micros), ..launch }
 }
 
 /// A member of `scq bench --ring` (a hidden subcommand): passes every token on to the next.
@@ -469,7 +477,7 @@ pub fn ring_member(run_id: u64, index: u8, members: u8, yield_micros: u64) -> Re
         return Err(anyhow!("ring member {index} of {members}: no such member (at most {RING_MEMBERS})"));
     }
     let agents = members.min(world::MAX_AGENTS as u8) as usize;
-    let mut t = Transport::open(ring_endpoint(index), run_id, agents, ring_wait(yield_micros))?;
+    let mut t = Transport::open(ring_endpoint(index), run_id, agents, ring_wait(Some(yield_micros)))?;
     let next = ring_next(index, members);
     let long = Duration::from_secs(30);
     loop {
@@ -518,11 +526,12 @@ fn ring_switches(token: &[u8], members: usize) -> Result<u64> {
 /// processes. On a machine with fewer cores than processes, every hop must hand a core to the
 /// next process; this is the floor under a launched step round with as many processes, whose
 /// hops are as many as its messages.
-pub fn bench_ring(process_counts: &[usize], hops: usize, yield_micros: u64) -> Result<Vec<RingRow>> {
+pub fn bench_ring(process_counts: &[usize], hops: usize, yield_micros: Option<u64>) -> Result<Vec<RingRow>> {
     println!("build: {}", build_kind());
     let cores = crate::experiment::thread_count(None);
     println!(
-        "a token of 64 bytes around a ring of processes through the transport (yield {yield_micros} µs, then block on the futex), {cores} cores"
+        "a token of 64 bytes around a ring of processes through the transport (yield {} µs, then block on the futex), {cores} cores",
+        ring_wait(yield_micros).yield_micros
     );
     println!("{:>10} {:>12} {:>16} {:>22}", "processes", "µs per hop", "switches / hop", "µs per hop × processes");
     let mut rows = Vec::new();
@@ -542,7 +551,7 @@ pub fn bench_ring(process_counts: &[usize], hops: usize, yield_micros: u64) -> R
 
 /// One measurement of `scq bench --ring`: about `hops` hops around a ring of `processes`
 /// processes (this one and its children), timed in five parts (the median is the result).
-pub fn ring_hop(processes: usize, hops: usize, yield_micros: u64) -> Result<RingRow> {
+pub fn ring_hop(processes: usize, hops: usize, yield_micros: Option<u64>) -> Result<RingRow> {
     use protocol::Endpoint;
     use transport::{remove_run_files, Transport};
     let members = u8::try_from(processes.saturating_sub(1))
@@ -554,6 +563,7 @@ pub fn ring_hop(processes: usize, hops: usize, yield_micros: u64) -> Result<Ring
     // A member that fails to start never opens its inbox: the bench gives up on it after a
     // few seconds instead of a launch's ten minutes of start-up.
     let wait = transport::WaitConfig { idle_timeout_s: 10, ..ring_wait(yield_micros) };
+    let member_yield = wait.yield_micros.to_string();
     let mut t = Transport::open(Endpoint::Coordinator, run_id, agents, wait)?;
     let exe = std::env::current_exe()?;
     let mut children = Vec::new();
@@ -561,7 +571,7 @@ pub fn ring_hop(processes: usize, hops: usize, yield_micros: u64) -> Result<Ring
     for i in 0..members {
         match std::process::Command::new(&exe)
             .args(["bench-ring", "--run-id", &run_id.to_string(), "--index", &i.to_string()])
-            .args(["--members", &members.to_string(), "--yield-micros", &yield_micros.to_string()])
+            .args(["--members", &members.to_string(), "--yield-micros", &member_yield])
             .spawn()
         {
             Ok(c) => children.push(c),
@@ -700,7 +710,7 @@ pub fn bench_ipc(round_trips: usize, episodes: u64) -> Result<()> {
     // training round has the env-server and every agent taking turns on the cores (the
     // coordinator waits for the phase's end), and a hop among as many costs more.
     let active = cfg.world.predators as usize + 1;
-    let ring = ring_hop(active, FLOOR_RING_HOPS, WaitConfig::default().yield_micros)?;
+    let ring = ring_hop(active, FLOOR_RING_HOPS, None)?;
     println!(
         "a hop around a ring of {active} processes (the env-server and the agents): {:.2} µs ({:.2} context switches a hop)",
         ring.micros_per_hop, ring.switches_per_hop
@@ -899,13 +909,13 @@ fn floor_growth(rows: &[ScaleRow]) -> String {
             continue;
         }
         let per_process =
-            |r: &ScaleRow| 1e6 / r.launched_steps_per_second.unwrap_or(f64::NAN) / (r.predators as f64 + 2.0);
+            |r: &ScaleRow| 1e6 / r.launched_steps_per_second.unwrap_or(f64::NAN) / launch_processes(r.predators) as f64;
         let (a, b) = (per_process(first), per_process(last));
         let mut line = format!(
             "{maximizer}: µs a step launched a process {a:.1} → {b:.1} ({:.1}×) from {} to {} processes",
             b / a,
-            first.predators as usize + 2,
-            last.predators as usize + 2
+            launch_processes(first.predators),
+            launch_processes(last.predators)
         );
         if let (Some(h0), Some(h1)) = (first.hop_floor_micros, last.hop_floor_micros) {
             line += &format!("; the ring's hop {h0:.2} → {h1:.2} µs ({:.1}×)", h1 / h0);
@@ -960,7 +970,7 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
         // The floor under a launched step's hops with as many processes (n agents, the
         // env-server, the coordinator), measured beside the launches it explains.
         let hop_floor = if scale.launched {
-            let ring = ring_hop(n as usize + 2, FLOOR_RING_HOPS, transport::WaitConfig::default().yield_micros)?;
+            let ring = ring_hop(launch_processes(n), FLOOR_RING_HOPS, None)?;
             println!(
                 "{n} predators: a hop around a ring of {} processes {:.2} µs ({:.2} context switches)",
                 ring.processes, ring.micros_per_hop, ring.switches_per_hop
@@ -1135,7 +1145,7 @@ pub fn bench_scale(scale: &Scale, episodes: u64, curves: Option<u64>, out: Optio
                     steps as f64 / seconds,
                     row.launched_messages_per_step.unwrap_or(0.0),
                     row.launched_switches_per_step.unwrap_or(0.0),
-                    n as usize + 2
+                    launch_processes(n)
                 );
             }
             rows.push(row);

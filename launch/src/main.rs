@@ -658,7 +658,6 @@ fn run() -> Result<()> {
             launch::bench::bench_scale(&scale, a.episodes.unwrap_or(20), a.curves, a.out.as_deref())?
         }
         Command::Bench(BenchArgs { ring: Some(counts), ring_hops, yield_micros, .. }) => {
-            let yield_micros = yield_micros.unwrap_or(transport::WaitConfig::default().yield_micros);
             launch::bench::bench_ring(&counts, ring_hops, yield_micros)?;
         }
         Command::Bench(a) if a.ipc => launch::bench::bench_ipc(a.round_trips, a.episodes.unwrap_or(20_000))?,
