@@ -771,17 +771,21 @@ impl CompiledRules {
                 let off = match slot[g.scope as usize] {
                     u32::MAX => {
                         let off = batch.values.len();
-                        batch.values.resize(off + len, 0.0);
-                        let mut s = [0; world::MAX_AGENTS];
-                        s[..scope.len as usize].copy_from_slice(scope.as_slice());
                         batch.factors.push(protocol::FactorHeader {
-                            scope: s,
+                            scope: scope.agents,
                             len: scope.len,
                             origin: protocol::NO_ORIGIN,
                             offset: off as u32,
                         });
                         slot[g.scope as usize] = off as u32;
                         scratch.touched.push(g.scope);
+                        if g.complete {
+                            // The table's first group fills it in one pass: 0.0 + v is what
+                            // adding v to a zeroed entry gives (also for v = -0.0).
+                            batch.values.extend(values[g.start as usize..g.end as usize].iter().map(|&v| 0.0 + v));
+                            continue;
+                        }
+                        batch.values.resize(off + len, 0.0);
                         off
                     }
                     off => off as usize,
@@ -861,6 +865,32 @@ mod tests {
         assert_eq!(hit, vec![1.0, 5.0]);
         let back = c.to_definition_order(&c.initial);
         assert_eq!(back, vec![1.0, 2.0, 3.0, 4.0, 5.0]);
+    }
+
+    /// A table filled by its first, complete group holds what adding each value to a zeroed
+    /// entry gives — +0.0 for a rule worth -0.0 — and a second group over the same member set
+    /// adds to it; headers keep their unused scope slots zero.
+    #[test]
+    fn conditioning_fills_a_table_as_sums_over_zeroed_entries() {
+        let rule = |state: Vec<(Feature, u16)>, a: u8, value: f64| ValueRule { state, actions: vec![(0, a)], value };
+        let mut rules: Vec<ValueRule> = (0..5).map(|a| rule(vec![(Feature::Prey, 3)], a, -0.0)).collect();
+        rules[1].value = 1.5;
+        rules.push(rule(vec![], 2, 0.25));
+        let c = CompiledRules::compile(0, &RuleSet { rules }, &[5, 5], &View::full(grid())).unwrap();
+        let mut f = [NO_VALUE; FEATURE_SLOTS];
+        f[0] = 3;
+        let mut b = vec![0; c.patterns()];
+        c.matching(&f, &mut b);
+        let (mut batch, mut scratch) = (FactorBatch::default(), ConditionScratch::default());
+        batch.clear();
+        c.condition_into(&b, &c.initial, &mut batch, &mut scratch);
+        batch.end_lane(0.0);
+        assert_eq!(batch.factors.len(), 1);
+        assert_eq!(batch.factors[0].agents(), &[0]);
+        assert!(batch.factors[0].scope[1..].iter().all(|&s| s == 0));
+        let bits: Vec<u64> = batch.values.iter().map(|v| v.to_bits()).collect();
+        let expected: Vec<u64> = [0.0, 1.5, 0.25, 0.0, 0.0].iter().map(|v: &f64| v.to_bits()).collect();
+        assert_eq!(bits, expected, "{:?}", batch.values);
     }
 
     /// The gates only answer lookups that would miss: on random feature vectors (values of

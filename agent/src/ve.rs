@@ -1611,21 +1611,30 @@ impl Eliminator {
                 continue;
             }
             let mut constant = own.constants[l];
-            sum.clear();
-            sum.resize(n_me, 0.0);
-            for h in own.lane(l) {
-                if h.len == 0 {
-                    constant += own.values[h.offset as usize];
-                } else {
-                    for (s, &v) in sum.iter_mut().zip(own.table(h, n_me)) {
-                        *s += v;
+            let factors = own.lane(l);
+            // One table over me alone (independent learners): maximised where it lies, each
+            // entry as the sum over a zeroed table would have it (0.0 + v).
+            let table: &[f64] = match factors {
+                [h] if h.len == 1 => own.table(h, n_me),
+                _ => {
+                    sum.clear();
+                    sum.resize(n_me, 0.0);
+                    for h in factors {
+                        if h.len == 0 {
+                            constant += own.values[h.offset as usize];
+                        } else {
+                            for (s, &v) in sum.iter_mut().zip(own.table(h, n_me)) {
+                                *s += v;
+                            }
+                        }
                     }
+                    sum
                 }
-            }
+            };
             let mut b = BestAction::new();
             match self.ties.of_lane(l) {
-                Some(stream) => sum.iter().enumerate().for_each(|(a, &v)| b.offer(a as u8, v, stream)),
-                None => sum.iter().enumerate().for_each(|(a, &v)| b.offer(a as u8, v, &mut LowestAction)),
+                Some(stream) => table.iter().enumerate().for_each(|(a, &v)| b.offer(a as u8, 0.0 + v, stream)),
+                None => table.iter().enumerate().for_each(|(a, &v)| b.offer(a as u8, 0.0 + v, &mut LowestAction)),
             }
             self.best.push(b.action);
             self.assignment[l][me as usize] = b.action;
