@@ -871,12 +871,12 @@ mod tests {
     /// entry gives — +0.0 for a rule worth -0.0 — and a second group over the same member set
     /// adds to it; headers keep their unused scope slots zero.
     #[test]
-    fn conditioning_fills_a_table_as_sums_over_zeroed_entries() {
+    fn conditioning_fills_a_table_as_sums_over_zeroed_entries() -> Result<(), RuleError> {
         let rule = |state: Vec<(Feature, u16)>, a: u8, value: f64| ValueRule { state, actions: vec![(0, a)], value };
         let mut rules: Vec<ValueRule> = (0..5).map(|a| rule(vec![(Feature::Prey, 3)], a, -0.0)).collect();
         rules[1].value = 1.5;
         rules.push(rule(vec![], 2, 0.25));
-        let c = CompiledRules::compile(0, &RuleSet { rules }, &[5, 5], &View::full(grid())).unwrap();
+        let c = CompiledRules::compile(0, &RuleSet { rules }, &[5, 5], &View::full(grid()))?;
         let mut f = [NO_VALUE; FEATURE_SLOTS];
         f[0] = 3;
         let mut b = vec![0; c.patterns()];
@@ -891,6 +891,7 @@ mod tests {
         let bits: Vec<u64> = batch.values.iter().map(|v| v.to_bits()).collect();
         let expected: Vec<u64> = [0.0, 1.5, 0.25, 0.0, 0.0].iter().map(|v: &f64| v.to_bits()).collect();
         assert_eq!(bits, expected, "{:?}", batch.values);
+        Ok(())
     }
 
     /// The gates only answer lookups that would miss: on random feature vectors (values of
