@@ -808,6 +808,45 @@ impl CompiledRules {
         scratch.touched.clear();
     }
 
+    /// Whether every member set is the owner alone or empty: conditioning then gives one table
+    /// over the owner and a constant, which [`CompiledRules::condition_alone`] writes densely.
+    pub fn over_owner_only(&self) -> bool {
+        self.scopes.iter().all(|s| s.len == 0 || (s.len == 1 && s.agents[0] == self.owner))
+    }
+
+    /// For a rule set [`CompiledRules::over_owner_only`]: what [`CompiledRules::condition_into`]
+    /// would append for the matched `buckets`, without its headers. Adds the table over the
+    /// owner into `table` (one entry per owner action, given zeroed) and returns the constant
+    /// (the rules without actions). Both are summed from zero in the order `condition_into`
+    /// sums them, so the bits are the same.
+    #[inline]
+    pub fn condition_alone(&self, buckets: &[u32], values: &[f64], table: &mut [f64]) -> f64 {
+        let mut constant = 0.0;
+        for &b in buckets {
+            if b == NO_BUCKET {
+                continue;
+            }
+            for g in self.bucket_groups(b) {
+                let range = g.start as usize..g.end as usize;
+                if self.scopes[g.scope as usize].len == 0 {
+                    // A table of one entry: every rule of the group is it.
+                    for &v in &values[range] {
+                        constant += v;
+                    }
+                } else if g.complete {
+                    for (t, v) in table.iter_mut().zip(&values[range]) {
+                        *t += *v;
+                    }
+                } else {
+                    for r in range {
+                        table[self.entry[r] as usize] += values[r];
+                    }
+                }
+            }
+        }
+        constant
+    }
+
     /// Values in definition order (to export a learned rule set).
     pub fn to_definition_order(&self, values: &[f64]) -> Vec<f64> {
         let mut out = vec![0.0; values.len()];

@@ -848,6 +848,47 @@ pub enum VeState {
     Decided,
 }
 
+/// An agent alone in its plan whose payoff functions are all over itself or constant: per lane,
+/// the one table over its actions and the constant that a [`FactorBatch`] of conditioned
+/// payoffs would carry, without the headers (see [`Eliminator::start_dense`]).
+#[derive(Clone, Debug, Default)]
+pub struct DenseLanes {
+    /// Entries a lane: the agent's actions.
+    n: usize,
+    /// `n` entries per lane, lane after lane.
+    values: Vec<f64>,
+    /// One per lane.
+    constants: Vec<f64>,
+}
+
+impl DenseLanes {
+    /// No lanes yet, of `actions` entries each.
+    pub fn new(actions: u8) -> DenseLanes {
+        DenseLanes { n: actions as usize, ..DenseLanes::default() }
+    }
+
+    /// Lanes filled so far.
+    pub fn lanes(&self) -> usize {
+        self.constants.len()
+    }
+
+    /// Adds a lane and gives its table (zeroed, one entry per action) and constant (0.0) to fill.
+    #[inline]
+    pub fn push_lane(&mut self) -> (&mut [f64], &mut f64) {
+        let start = self.values.len();
+        self.values.resize(start + self.n, 0.0);
+        self.constants.push(0.0);
+        let c = self.constants.len() - 1;
+        (&mut self.values[start..], &mut self.constants[c])
+    }
+
+    /// Drops the lanes (keeps the buffers).
+    pub fn clear(&mut self) {
+        self.values.clear();
+        self.constants.clear();
+    }
+}
+
 /// One agent's side of distributed variable elimination.
 #[derive(Clone, Debug)]
 pub struct Eliminator {
@@ -877,6 +918,8 @@ pub struct Eliminator {
     /// The plan exchanges nothing (no rule of mine is shared, none of others has me): each
     /// lane is a local maximisation (see [`Eliminator::eliminate_alone`]).
     alone: bool,
+    /// With `alone`: steps start from [`DenseLanes`] (see [`Eliminator::use_dense`]).
+    dense_on: bool,
     /// Why the current step was not eliminated (its tables would exceed the bound).
     refusal: Option<String>,
     /// The most table entries a step may build (all lanes together).
@@ -925,6 +968,7 @@ impl Eliminator {
                 pos
             },
             alone,
+            dense_on: false,
             me,
             actions: topology.actions.clone(),
             order: order.to_vec(),
@@ -1157,9 +1201,44 @@ impl Eliminator {
         self.own = batch;
     }
 
+    /// For an agent alone in its plan whose payoff functions are all over itself or constant
+    /// (an independent learner's, DVF's): from now on its steps start from one table a lane
+    /// ([`Eliminator::start_dense`]) instead of a batch, and are maximised where they lie, with
+    /// the same bits as through a batch. False (nothing changed) if this agent's plan
+    /// exchanges something.
+    pub fn use_dense(&mut self) -> bool {
+        self.dense_on = self.alone;
+        self.dense_on
+    }
+
     /// Starts a step with the payoff functions written into [`Eliminator::local_mut`], one lane
     /// per entry of `active` (inactive lanes have no factors and get no action).
     pub fn start(&mut self, header: Header, active: &[bool], out: &mut Outbox) {
+        self.begin(header, active, out);
+        // Pre-round: factors whose first member in the order comes before me go to that member.
+        if !self.plan.local_to.is_empty() {
+            self.send_local(header, out);
+        }
+        self.state = VeState::Collecting;
+        self.try_eliminate(out);
+    }
+
+    /// [`Eliminator::start`] for an agent that [`Eliminator::use_dense`]: the step's payoffs
+    /// are `dense`, one lane per entry of `active`, and the step is decided at once. Refuses
+    /// (see [`Eliminator::take_refusal`]) lanes that do not fit the step.
+    pub fn start_dense(&mut self, header: Header, active: &[bool], dense: &DenseLanes, out: &mut Outbox) {
+        self.begin(header, active, out);
+        self.state = VeState::Collecting;
+        if !self.dense_on {
+            self.refusal = Some(format!("agent {} was given dense payoffs but exchanges payoffs", self.me));
+        } else if self.eliminate_dense(dense) {
+            self.state = VeState::Decided;
+        }
+    }
+
+    /// A step's resets, shared by both starts.
+    #[inline(always)]
+    fn begin(&mut self, header: Header, active: &[bool], out: &mut Outbox) {
         self.header = header;
         self.active.clear();
         self.active.extend_from_slice(active);
@@ -1177,53 +1256,54 @@ impl Eliminator {
         self.ridden = false;
         self.carried.clear();
         self.carried_agents = 0;
-        // Pre-round: factors whose first member in the order comes before me go to that member.
-        if !self.plan.local_to.is_empty() {
-            let local = std::mem::take(&mut self.own);
-            let mut keep: FactorBatch = out.spares.take();
-            keep.clear();
-            let mut sends: SmallVec<[FactorBatch; 4]> = self
-                .plan
-                .local_to
-                .iter()
-                .map(|_| {
-                    let mut b: FactorBatch = out.spares.take();
-                    b.clear();
-                    b
-                })
-                .collect();
-            for l in 0..lanes {
-                for h in local.lane(l) {
-                    let scope = h.agents();
-                    let len: usize = scope.iter().map(|&a| self.actions[a as usize] as usize).product();
-                    let table = local.table(h, len);
-                    let first = scope.iter().copied().min_by_key(|&a| self.position(a));
-                    match first.and_then(|f| self.plan.local_to.iter().position(|&t| t == f)) {
-                        Some(k) => sends[k].push(scope, table),
-                        None => keep.push(scope, table),
-                    }
-                }
-                keep.end_lane(local.constants[l]);
-                for s in sends.iter_mut() {
-                    s.end_lane(0.0);
+    }
+
+    /// The pre-round: sends my factors whose first member in the order comes before me to
+    /// that member, and keeps the rest.
+    fn send_local(&mut self, header: Header, out: &mut Outbox) {
+        let lanes = self.active.len();
+        let local = std::mem::take(&mut self.own);
+        let mut keep: FactorBatch = out.spares.take();
+        keep.clear();
+        let mut sends: SmallVec<[FactorBatch; 4]> = self
+            .plan
+            .local_to
+            .iter()
+            .map(|_| {
+                let mut b: FactorBatch = out.spares.take();
+                b.clear();
+                b
+            })
+            .collect();
+        for l in 0..lanes {
+            for h in local.lane(l) {
+                let scope = h.agents();
+                let len: usize = scope.iter().map(|&a| self.actions[a as usize] as usize).product();
+                let table = local.table(h, len);
+                let first = scope.iter().copied().min_by_key(|&a| self.position(a));
+                match first.and_then(|f| self.plan.local_to.iter().position(|&t| t == f)) {
+                    Some(k) => sends[k].push(scope, table),
+                    None => keep.push(scope, table),
                 }
             }
-            for (k, batch) in sends.into_iter().enumerate() {
-                let msg = Message::Factors(out.spares.boxed(Factors {
-                    header,
-                    from: self.me,
-                    to: self.plan.local_to[k],
-                    round: FactorRound::Local,
-                    batch,
-                    riding: Vec::new(),
-                }));
-                out.send(Endpoint::Agent(self.plan.local_to[k]), msg);
+            keep.end_lane(local.constants[l]);
+            for s in sends.iter_mut() {
+                s.end_lane(0.0);
             }
-            out.spares.give(local);
-            self.own = keep;
         }
-        self.state = VeState::Collecting;
-        self.try_eliminate(out);
+        for (k, batch) in sends.into_iter().enumerate() {
+            let msg = Message::Factors(out.spares.boxed(Factors {
+                header,
+                from: self.me,
+                to: self.plan.local_to[k],
+                round: FactorRound::Local,
+                batch,
+                riding: Vec::new(),
+            }));
+            out.send(Endpoint::Agent(self.plan.local_to[k]), msg);
+        }
+        out.spares.give(local);
+        self.own = keep;
     }
 
     fn position(&self, a: AgentId) -> usize {
@@ -1638,6 +1718,48 @@ impl Eliminator {
             }
             self.best.push(b.action);
             self.assignment[l][me as usize] = b.action;
+            self.payoff[l] = constant + b.value;
+        }
+        true
+    }
+
+    /// [`Eliminator::eliminate_alone`] for the lanes of [`Eliminator::start_dense`]: per
+    /// lane, the best of my actions for its table, offered and summed as `eliminate_alone`
+    /// offers and sums a batch of one table over me and one constant. False, with a refusal,
+    /// if the caller filled another number of lanes than the step has.
+    fn eliminate_dense(&mut self, dense: &DenseLanes) -> bool {
+        let lanes = self.active.len();
+        let (me, n) = (self.me as usize, dense.n);
+        if dense.lanes() != lanes || dense.values.len() != lanes * n {
+            self.refusal = Some(format!(
+                "phase {} step {}: agent {me} was given payoffs for {} lanes of {n} actions, the step has {lanes} lanes",
+                self.header.phase,
+                self.header.step,
+                dense.lanes(),
+            ));
+            return false;
+        }
+        self.strategy_scope.clear();
+        self.strategy_offset.clear();
+        self.best.clear();
+        self.largest_table = self.largest_table.max(n as u64);
+        for l in 0..lanes {
+            self.strategy_offset.push(self.best.len() as u32);
+            self.strategy_scope.push(Scope::default());
+            if !self.active[l] {
+                self.best.push(0);
+                continue;
+            }
+            // The batch's lane constant (0.0) plus its constant table, as `eliminate_alone` sums.
+            let constant = 0.0 + dense.constants[l];
+            let table = &dense.values[l * n..(l + 1) * n];
+            let mut b = BestAction::new();
+            match self.ties.of_lane(l) {
+                Some(stream) => table.iter().enumerate().for_each(|(a, &v)| b.offer(a as u8, 0.0 + v, stream)),
+                None => table.iter().enumerate().for_each(|(a, &v)| b.offer(a as u8, 0.0 + v, &mut LowestAction)),
+            }
+            self.best.push(b.action);
+            self.assignment[l][me] = b.action;
             self.payoff[l] = constant + b.value;
         }
         true
@@ -2216,5 +2338,112 @@ mod tests {
             "{err}"
         );
         assert_eq!(one_step(&t, &dense, 150), Ok(vec![0, 0, 1]));
+    }
+
+    /// An agent alone with rules over itself and constants: conditioning densely and starting
+    /// from one table a lane gives the bits of conditioning into a batch and eliminating it
+    /// (payoff and action, with random ties), on random rule sets with incomplete groups,
+    /// constants and −0.0, some lanes idle; without constants the payoff is Q_i(s', a*) as
+    /// the rule walk sums it. Lanes that do not fit the step are refused.
+    #[test]
+    fn a_lone_agents_dense_step_gives_the_bits_of_its_batch() -> Result<(), String> {
+        use crate::rules::{CompiledRules, ConditionScratch, RuleSet, ValueRule};
+        use rand::SeedableRng;
+        use world::{Feature, View};
+        let grid = world::Grid { width: 5, height: 5 };
+        let topology = Topology::new(vec![5, 5], vec![vec![vec![0]], vec![vec![1]]]);
+        let mut rng = ChaCha8Rng::seed_from_u64(53);
+        let (mut compared, mut ties) = (0, 0);
+        for case in 0..200 {
+            let constants = case % 2 == 0;
+            let rules: Vec<ValueRule> = (0..rng.random_range(1..40))
+                .map(|_| {
+                    let mut state = vec![];
+                    if rng.random_bool(0.7) {
+                        state.push((Feature::Prey, rng.random_range(0..4u16)));
+                    }
+                    if rng.random_bool(0.5) {
+                        state.push((Feature::Predator(1), rng.random_range(0..4u16)));
+                    }
+                    let actions =
+                        if constants && rng.random_bool(0.2) { vec![] } else { vec![(0, rng.random_range(0..5u8))] };
+                    // Few distinct values, so that ties happen; −0.0 among them.
+                    let value = [-0.0, 0.0, 1.5, -2.25, 0.125][rng.random_range(0..5usize)];
+                    ValueRule { state, actions, value }
+                })
+                .collect();
+            let c =
+                CompiledRules::compile(0, &RuleSet { rules }, &[5, 5], &View::full(grid)).map_err(|e| e.to_string())?;
+            assert!(c.over_owner_only());
+            let values: Vec<f64> = c.initial.iter().map(|&v| if rng.random_bool(0.5) { v } else { v + 0.5 }).collect();
+            let lanes = 6;
+            let active: Vec<bool> = (0..lanes).map(|_| rng.random_bool(0.8)).collect();
+            let mut buckets = vec![vec![0u32; c.patterns()]; lanes];
+            for b in &mut buckets {
+                let mut f = [world::NO_VALUE; world::FEATURE_SLOTS];
+                f[0] = rng.random_range(0..4);
+                f[2] = rng.random_range(0..4);
+                c.matching(&f, b);
+            }
+            let streams =
+                |seed: u64| (0..lanes as u64).map(|l| ChaCha8Rng::seed_from_u64(seed + l)).collect::<Vec<_>>();
+            let mut out = Outbox::default();
+            let header = Header::new(1, 0, 0);
+            // Through a batch.
+            let mut batch_way = Eliminator::new(0, &topology, &[0, 1])?;
+            batch_way.set_tie_streams(streams(case));
+            let mut local = batch_way.take_local();
+            let mut scratch = ConditionScratch::default();
+            for l in 0..lanes {
+                if active[l] {
+                    c.condition_into(&buckets[l], &values, &mut local, &mut scratch);
+                }
+                local.end_lane(0.0);
+            }
+            batch_way.put_local(local);
+            batch_way.start(header, &active, &mut out);
+            // Densely.
+            let mut dense_way = Eliminator::new(0, &topology, &[0, 1])?;
+            dense_way.set_tie_streams(streams(case));
+            assert!(dense_way.use_dense());
+            let mut dense = DenseLanes::new(5);
+            for l in 0..lanes {
+                let (table, constant) = dense.push_lane();
+                if active[l] {
+                    *constant = c.condition_alone(&buckets[l], &values, table);
+                }
+            }
+            dense_way.start_dense(header, &active, &dense, &mut out);
+            assert_eq!(batch_way.state(), VeState::Decided);
+            assert_eq!(dense_way.state(), VeState::Decided);
+            for l in 0..lanes {
+                assert_eq!(dense_way.greedy(l), batch_way.greedy(l), "case {case} lane {l}");
+                let (p, q) = (dense_way.payoff()[l], batch_way.payoff()[l]);
+                assert_eq!(p.to_bits(), q.to_bits(), "case {case} lane {l}: {p} against {q}");
+                if active[l] {
+                    compared += 1;
+                    let table = &dense.values[l * 5..(l + 1) * 5];
+                    ties += usize::from(table.iter().filter(|&&v| v == p - (0.0 + dense.constants[l])).count() > 1);
+                }
+                if active[l] && !constants {
+                    let mut q_next = 0.0;
+                    c.for_each_active_with(&buckets[l], &batch_way.assignment()[l], 0, |r, s| {
+                        q_next += values[r] / s.len as f64
+                    });
+                    assert_eq!(q_next.to_bits(), p.to_bits(), "case {case} lane {l}: Q(s', a*) {q_next} against {p}");
+                }
+            }
+            assert!(out.is_empty(), "an agent alone sends nothing");
+        }
+        assert!(compared > 500 && ties > 50, "{compared} lanes compared, {ties} with ties");
+        // Lanes that do not fit the step are refused, not read.
+        let mut e = Eliminator::new(0, &topology, &[0, 1])?;
+        assert!(e.use_dense());
+        let mut out = Outbox::default();
+        e.start_dense(Header::new(1, 0, 3), &[true, true], &DenseLanes::new(5), &mut out);
+        let why = e.take_refusal().ok_or("no refusal")?;
+        assert!(why.contains("payoffs for 0 lanes") && why.contains("the step has 2 lanes"), "{why}");
+        assert_ne!(e.state(), VeState::Decided);
+        Ok(())
     }
 }

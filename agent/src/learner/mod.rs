@@ -35,7 +35,7 @@ use world::{AgentId, WorldConfig, MAX_AGENTS};
 use crate::manual::manual_joint_action;
 use crate::maxplus::MaxPlus;
 use crate::rules::{CompiledRules, ConditionScratch, NO_BUCKET};
-use crate::ve::{Eliminator, Topology, VeState};
+use crate::ve::{DenseLanes, Eliminator, Topology, VeState};
 use protocol::derive_seed;
 
 mod config;
@@ -275,6 +275,14 @@ pub struct Agent {
     strategies: bool,
     /// Whether my strategy may ride with my forward message (see [`Agent::set_riding`]).
     riding: bool,
+    /// This phase, Q_i(s', a*) is the payoff my eliminator maximised (see
+    /// [`Agent::own_deltas_on_the_way`]): it conditions densely and every rule of mine is over
+    /// me alone.
+    q_next_is_payoff: bool,
+    /// This phase my eliminator starts from one table a lane (see [`Eliminator::use_dense`]),
+    /// conditioned into `dense`.
+    dense_on: bool,
+    dense: DenseLanes,
     /// Whether max-plus sends a μ that can no longer change only once (see
     /// [`Agent::set_max_plus_last_messages`]).
     max_plus_last: bool,
@@ -453,6 +461,9 @@ impl Agent {
             strategy_sent: false,
             strategies: false,
             riding: false,
+            q_next_is_payoff: false,
+            dense_on: false,
+            dense: DenseLanes::default(),
             max_plus_last: true,
         };
         for (j, r) in agent.pair_reach.iter().enumerate() {
@@ -681,6 +692,8 @@ impl Agent {
             }
         }
         self.elim = None;
+        self.q_next_is_payoff = false;
+        self.dense_on = false;
         // The first step's s is not known here: every pair counts as within reach.
         *self.prev_distances = crate::maxplus::PairDistances::near();
         self.prev_near = self.peers_near(&self.prev_distances);
@@ -696,6 +709,15 @@ impl Agent {
                     // Whether learning rides on the messages is decided step by step.
                     e.set_hold(false);
                     e.set_riding(self.riding);
+                    if let Behaviour::Rules(rules) = &self.behaviour {
+                        // An agent alone with rules over itself (independent learners, DVF)
+                        // conditions straight into one table a lane.
+                        if rules.over_owner_only() && e.use_dense() {
+                            self.dense_on = true;
+                            self.dense = DenseLanes::new(self.topology.actions[self.me as usize]);
+                            self.q_next_is_payoff = rules.scopes.iter().all(|s| s.len == 1);
+                        }
+                    }
                     self.elim = Some(e);
                 }
                 Maximizer::MaxPlus => {
@@ -786,6 +808,9 @@ impl Agent {
         self.active_rules.clear();
         // The members of my rules that hold in (s, a) in a lane that learns: whose δ I want.
         let mut held_over = 0u32;
+        if self.dense_on {
+            self.dense.clear();
+        }
         let mut local = match (self.elim.as_mut(), self.maxplus.as_mut()) {
             (Some(e), _) => e.take_local(),
             (None, Some(m)) => m.take_local(),
@@ -848,11 +873,20 @@ impl Agent {
             if lo.act {
                 let features = lo.obs.features_for(&self.view, self.derived);
                 rules.matching(&features, buckets);
-                rules.condition_into(buckets, &self.tables[lane.run as usize], &mut local, &mut self.scratch);
             } else {
                 buckets.fill(NO_BUCKET);
             }
-            local.end_lane(0.0);
+            if self.dense_on {
+                let (table, constant) = self.dense.push_lane();
+                if lo.act {
+                    *constant = rules.condition_alone(buckets, &self.tables[lane.run as usize], table);
+                }
+            } else {
+                if lo.act {
+                    rules.condition_into(buckets, &self.tables[lane.run as usize], &mut local, &mut self.scratch);
+                }
+                local.end_lane(0.0);
+            }
         }
         match (self.elim.as_mut(), self.maxplus.as_mut()) {
             (Some(e), _) => e.put_local(local),
@@ -937,7 +971,11 @@ impl Agent {
                                 (true, x) => x,
                             }));
                         }
-                        e.start(self.header, &self.acting, out);
+                        if self.dense_on {
+                            e.start_dense(self.header, &self.acting, &self.dense, out);
+                        } else {
+                            e.start(self.header, &self.acting, out);
+                        }
                         if let Some(why) = e.take_refusal() {
                             return Err(AgentError::Config(why));
                         }
