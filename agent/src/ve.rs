@@ -1858,7 +1858,8 @@ impl Eliminator {
     }
 
     /// Per lane, the payoff maximised out here (the constants this agent received and
-    /// produced); summed over all agents it is the maximal total payoff.
+    /// produced); summed over all agents it is the maximal total payoff. Valid once decided,
+    /// until the next start (also after [`Eliminator::finish`]).
     pub fn payoff(&self) -> &[f64] {
         &self.payoff
     }

@@ -276,8 +276,8 @@ pub struct Agent {
     /// Whether my strategy may ride with my forward message (see [`Agent::set_riding`]).
     riding: bool,
     /// This phase, Q_i(s', a*) is the payoff my eliminator maximised (see
-    /// [`Agent::own_deltas_on_the_way`]): it conditions densely and every rule of mine is over
-    /// me alone.
+    /// [`Agent::own_deltas_on_the_way`] and [`Agent::own_next_value`]): it conditions densely
+    /// and every rule of mine is over me alone.
     q_next_is_payoff: bool,
     /// This phase my eliminator starts from one table a lane (see [`Eliminator::use_dense`]),
     /// conditioned into `dense`.
