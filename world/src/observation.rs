@@ -250,7 +250,26 @@ impl Observation {
 
     /// Checks an observation that came in a message: the observer and the predator count are
     /// in range and every offset is one of the grid's.
+    #[inline]
     pub fn validate(&self, grid: Grid) -> Result<(), String> {
+        // Every observation of a step is checked on arrival: the check is inlined where it is
+        // made, and only a failing one goes on to find what is wrong.
+        let n = self.predators as usize;
+        let counts_ok =
+            n != 0 && n <= MAX_AGENTS && (self.me as usize) < n && (1..=MAX_PREY).contains(&(self.prey_count as usize));
+        if counts_ok
+            && self.prey().iter().chain(&self.others[..n]).fold(true, |all, o| all & grid.is_offset(*o))
+            && self.others[self.me as usize] == Offset::default()
+        {
+            return Ok(());
+        }
+        self.why_invalid(grid)
+    }
+
+    /// What [`Observation::validate`] found wrong (`Ok` if nothing).
+    #[cold]
+    #[inline(never)]
+    fn why_invalid(&self, grid: Grid) -> Result<(), String> {
         let n = self.predators as usize;
         if n == 0 || n > MAX_AGENTS || self.me as usize >= n {
             return Err(format!("observer {} among {} predators", self.me, self.predators));
