@@ -920,6 +920,8 @@ pub struct Eliminator {
     alone: bool,
     /// With `alone`: steps start from [`DenseLanes`] (see [`Eliminator::use_dense`]).
     dense_on: bool,
+    /// Where [`Eliminator::eliminate_alone`] sums a batch (kept for its buffers).
+    alone_lanes: DenseLanes,
     /// Why the current step was not eliminated (its tables would exceed the bound).
     refusal: Option<String>,
     /// The most table entries a step may build (all lanes together).
@@ -969,6 +971,7 @@ impl Eliminator {
             },
             alone,
             dense_on: false,
+            alone_lanes: DenseLanes::default(),
             me,
             actions: topology.actions.clone(),
             order: order.to_vec(),
@@ -1667,66 +1670,47 @@ impl Eliminator {
         self.max_entries = entries;
     }
 
-    /// An agent that exchanges nothing (an independent learner's): per lane, the best of my
-    /// actions for the sum of my factors over me alone, summed and tie-broken exactly as
-    /// [`eliminate`] does, without building the forward batch that nobody would get. False
-    /// (nothing changed) if some lane has a factor over other agents: the general path then
-    /// handles it.
+    /// An agent that exchanges nothing, given a batch (`scq solve`; agents condition densely,
+    /// see [`Eliminator::use_dense`]): its factors over me alone summed per lane into one table
+    /// and its constants into one, in the batch's order, then maximised as
+    /// [`Eliminator::eliminate_dense`] does, without building the forward batch that nobody
+    /// would get. False (nothing changed) if some lane has a factor over other agents: the
+    /// general path then handles it.
     fn eliminate_alone(&mut self) -> bool {
         let me = self.me;
-        let n_me = self.actions[me as usize] as usize;
-        let Eliminator { own, scratch_values: sum, .. } = self;
-        if !own.factors.iter().all(|h| h.len == 0 || (h.len == 1 && h.scope[0] == me)) {
+        let n = self.actions[me as usize] as usize;
+        if !self.own.factors.iter().all(|h| h.len == 0 || (h.len == 1 && h.scope[0] == me)) {
             return false;
         }
-        self.strategy_scope.clear();
-        self.strategy_offset.clear();
-        self.best.clear();
-        self.largest_table = self.largest_table.max(n_me as u64);
+        let mut dense = std::mem::take(&mut self.alone_lanes);
+        dense.n = n;
+        dense.clear();
         for l in 0..self.active.len() {
-            self.strategy_offset.push(self.best.len() as u32);
-            self.strategy_scope.push(Scope::default());
+            let (table, constant) = dense.push_lane();
+            *constant = self.own.constants[l];
             if !self.active[l] {
-                self.best.push(0);
                 continue;
             }
-            let mut constant = own.constants[l];
-            let factors = own.lane(l);
-            // One table over me alone (independent learners): maximised where it lies, each
-            // entry as the sum over a zeroed table would have it (0.0 + v).
-            let table: &[f64] = match factors {
-                [h] if h.len == 1 => own.table(h, n_me),
-                _ => {
-                    sum.clear();
-                    sum.resize(n_me, 0.0);
-                    for h in factors {
-                        if h.len == 0 {
-                            constant += own.values[h.offset as usize];
-                        } else {
-                            for (s, &v) in sum.iter_mut().zip(own.table(h, n_me)) {
-                                *s += v;
-                            }
-                        }
+            for h in self.own.lane(l) {
+                if h.len == 0 {
+                    *constant += self.own.values[h.offset as usize];
+                } else {
+                    for (t, &v) in table.iter_mut().zip(self.own.table(h, n)) {
+                        *t += v;
                     }
-                    sum
                 }
-            };
-            let mut b = BestAction::new();
-            match self.ties.of_lane(l) {
-                Some(stream) => table.iter().enumerate().for_each(|(a, &v)| b.offer(a as u8, 0.0 + v, stream)),
-                None => table.iter().enumerate().for_each(|(a, &v)| b.offer(a as u8, 0.0 + v, &mut LowestAction)),
             }
-            self.best.push(b.action);
-            self.assignment[l][me as usize] = b.action;
-            self.payoff[l] = constant + b.value;
         }
-        true
+        let decided = self.eliminate_dense(&dense);
+        self.alone_lanes = dense;
+        decided
     }
 
-    /// [`Eliminator::eliminate_alone`] for the lanes of [`Eliminator::start_dense`]: per
-    /// lane, the best of my actions for its table, offered and summed as `eliminate_alone`
-    /// offers and sums a batch of one table over me and one constant. False, with a refusal,
+    /// Per lane, the best of my actions for the lane's table in `dense` (each entry offered as
+    /// `0.0 + v`, what a sum over a zeroed table holds, ties broken by the lane's stream as
+    /// [`eliminate`] breaks them), worth that plus the lane's constant. False, with a refusal,
     /// if the caller filled another number of lanes than the step has.
+    #[inline(always)]
     fn eliminate_dense(&mut self, dense: &DenseLanes) -> bool {
         let lanes = self.active.len();
         let (me, n) = (self.me as usize, dense.n);
@@ -1750,7 +1734,8 @@ impl Eliminator {
                 self.best.push(0);
                 continue;
             }
-            // The batch's lane constant (0.0) plus its constant table, as `eliminate_alone` sums.
+            // The lane's constant as a sum from zero holds it (a conditioned batch's lane
+            // constant is 0.0).
             let constant = 0.0 + dense.constants[l];
             let table = &dense.values[l * n..(l + 1) * n];
             let mut b = BestAction::new();
