@@ -790,16 +790,7 @@ impl CompiledRules {
                     }
                     off => off as usize,
                 };
-                let table = &mut batch.values[off..off + len];
-                if g.complete {
-                    for (t, v) in table.iter_mut().zip(&values[g.start as usize..g.end as usize]) {
-                        *t += *v;
-                    }
-                } else {
-                    for r in g.start as usize..g.end as usize {
-                        table[self.entry[r] as usize] += values[r];
-                    }
-                }
+                self.add_group(g, values, &mut batch.values[off..off + len]);
             }
         }
         for &t in &scratch.touched {
@@ -827,24 +818,30 @@ impl CompiledRules {
                 continue;
             }
             for g in self.bucket_groups(b) {
-                let range = g.start as usize..g.end as usize;
                 if self.scopes[g.scope as usize].len == 0 {
-                    // A table of one entry: every rule of the group is it.
-                    for &v in &values[range] {
-                        constant += v;
-                    }
-                } else if g.complete {
-                    for (t, v) in table.iter_mut().zip(&values[range]) {
-                        *t += *v;
-                    }
+                    // The constant is a table of one entry.
+                    self.add_group(g, values, std::slice::from_mut(&mut constant));
                 } else {
-                    for r in range {
-                        table[self.entry[r] as usize] += values[r];
-                    }
+                    self.add_group(g, values, table);
                 }
             }
         }
         constant
+    }
+
+    /// Adds group `g`'s rules with `values` into its member set's `table`, rule by rule in
+    /// order (conditioning's one summation).
+    #[inline(always)]
+    fn add_group(&self, g: &Group, values: &[f64], table: &mut [f64]) {
+        if g.complete {
+            for (t, v) in table.iter_mut().zip(&values[g.start as usize..g.end as usize]) {
+                *t += *v;
+            }
+        } else {
+            for r in g.start as usize..g.end as usize {
+                table[self.entry[r] as usize] += values[r];
+            }
+        }
     }
 
     /// Values in definition order (to export a learned rule set).

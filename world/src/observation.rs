@@ -535,6 +535,54 @@ mod tests {
         assert!(o.validate(g).unwrap_err().contains("own offset is (1, 0)"));
     }
 
+    /// The inlined check of `validate` accepts exactly what the full one accepts, on random
+    /// observations near and beyond every bound (counts, offsets, the observer's own).
+    #[test]
+    fn the_quick_check_accepts_what_the_full_check_accepts() {
+        let g = Grid { width: 7, height: 4 };
+        let mut x = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = |n: u64| {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            x % n
+        };
+        let (mut ok, mut bad) = (0, 0);
+        for _ in 0..50_000 {
+            let mut o = Observation {
+                me: next(6) as u8,
+                predators: if next(50) == 0 { MAX_AGENTS as u8 + 1 } else { next(8) as u8 },
+                prey_count: next(MAX_PREY as u64 + 2) as u8,
+                ..Observation::default()
+            };
+            // Offsets on the grid (−3..=3, −2..=1), now and then one step beyond it.
+            let mut offset = || {
+                if next(40) == 0 {
+                    [off(-4, 0), off(4, 0), off(0, -3), off(0, 2)][next(4) as usize]
+                } else {
+                    off(next(7) as i16 - 3, next(4) as i16 - 2)
+                }
+            };
+            for p in o.prey.iter_mut() {
+                *p = offset();
+            }
+            for q in o.others.iter_mut() {
+                *q = offset();
+            }
+            if next(4) != 0 {
+                o.others[o.me as usize] = Offset::default();
+            }
+            let full = o.why_invalid(g);
+            assert_eq!(o.validate(g), full, "{o:?}");
+            if full.is_ok() {
+                ok += 1;
+            } else {
+                bad += 1;
+            }
+        }
+        assert!(ok > 100 && bad > 100, "{ok} valid, {bad} invalid");
+    }
+
     #[test]
     fn features_through_a_view_hide_what_is_far() {
         let g = Grid { width: 20, height: 20 };

@@ -1094,6 +1094,18 @@ impl Agent {
         }
     }
 
+    /// My rules' part of Q_me(s', a*) in lane `l` as my eliminator maximised it, where that is
+    /// the rule walk's sum bit for bit: my rules are all over me alone (n_j = 1) and none is a
+    /// constant, so the payoff at a* summed the same values from zero in the same order (and a
+    /// sum from 0.0 + v is never −0.0). `None`: walk the rules.
+    #[inline]
+    fn own_q_next_maximised(&self, l: usize) -> Option<f64> {
+        if !self.q_next_is_payoff {
+            return None;
+        }
+        self.elim.as_ref().map(|e| e.payoff()[l]).filter(|p| p.is_finite())
+    }
+
     fn update(&mut self) {
         let Behaviour::Rules(rules) = &self.behaviour else { return };
         let alpha = self.learn.alpha;

@@ -112,18 +112,14 @@ impl Agent {
         let me = self.me as usize;
         let np = rules.patterns();
         let gamma = self.learn.gamma;
-        let q_next_is_payoff = self.q_next_is_payoff;
         for l in 0..self.lanes.len() {
             let joint = e.assignment()[l];
             let lane = &self.lanes[l];
             let mut q = lane.q_current[me];
             let mut q_next = 0.0;
             if lane.learn == Learn::Bootstrap {
-                if q_next_is_payoff && e.payoff()[l].is_finite() {
-                    // Every rule of mine is over me alone (n_j = 1) and none is a constant: the
-                    // payoff maximised at a* summed the same values from zero in the same order,
-                    // and a sum from 0.0 + v is never -0.0, so it is these bits.
-                    q_next = e.payoff()[l];
+                if let Some(p) = self.own_q_next_maximised(l) {
+                    q_next = p;
                 } else {
                     let values = &self.tables[lane.run as usize];
                     rules.for_each_active_with(&self.cur_buckets[l * np..(l + 1) * np], &joint, self.me, |r, s| {

@@ -163,12 +163,8 @@ impl Agent {
         if lane.learn != Learn::Bootstrap || lane.greedy == NO_ACTION {
             return 0.0;
         }
-        if self.q_next_is_payoff {
-            // As in `own_deltas_on_the_way`: my rules are all over me alone, so the payoff my
-            // eliminator maximised at my greedy action is this sum, bit for bit.
-            if let Some(p) = self.elim.as_ref().map(|e| e.payoff()[l]).filter(|p| p.is_finite()) {
-                return p;
-            }
+        if let Some(p) = self.own_q_next_maximised(l) {
+            return p;
         }
         let np = rules.patterns();
         let mut joint = [0u8; MAX_AGENTS];
