@@ -872,20 +872,25 @@ impl DenseLanes {
         self.constants.len()
     }
 
-    /// Adds a lane and gives its table (zeroed, one entry per action) and constant (0.0) to fill.
+    /// Sizes this step's lanes: `lanes` tables of zeros (one entry per action) and constants
+    /// of 0.0, for [`DenseLanes::lane_mut`] to fill. One fill for all lanes (a lane at a time
+    /// it cost a lone learner about 60 instructions a lane).
     #[inline]
-    pub fn push_lane(&mut self) -> (&mut [f64], &mut f64) {
-        let start = self.values.len();
-        self.values.resize(start + self.n, 0.0);
-        self.constants.push(0.0);
-        let c = self.constants.len() - 1;
-        (&mut self.values[start..], &mut self.constants[c])
+    pub fn reset(&mut self, lanes: usize) {
+        self.values.clear();
+        self.values.resize(lanes * self.n, 0.0);
+        self.constants.clear();
+        self.constants.resize(lanes, 0.0);
     }
 
-    /// Drops the lanes (keeps the buffers).
-    pub fn clear(&mut self) {
-        self.values.clear();
-        self.constants.clear();
+    /// Lane `l`'s table and constant.
+    ///
+    /// # Panics
+    ///
+    /// If `l` is not below the lanes of the last [`DenseLanes::reset`].
+    #[inline]
+    pub fn lane_mut(&mut self, l: usize) -> (&mut [f64], &mut f64) {
+        (&mut self.values[l * self.n..(l + 1) * self.n], &mut self.constants[l])
     }
 }
 
@@ -1684,9 +1689,9 @@ impl Eliminator {
         }
         let mut dense = std::mem::take(&mut self.alone_lanes);
         dense.n = n;
-        dense.clear();
+        dense.reset(self.active.len());
         for l in 0..self.active.len() {
-            let (table, constant) = dense.push_lane();
+            let (table, constant) = dense.lane_mut(l);
             *constant = self.own.constants[l];
             if !self.active[l] {
                 continue;
@@ -2393,8 +2398,9 @@ mod tests {
             dense_way.set_tie_streams(streams(case));
             assert!(dense_way.use_dense());
             let mut dense = DenseLanes::new(5);
+            dense.reset(lanes);
             for l in 0..lanes {
-                let (table, constant) = dense.push_lane();
+                let (table, constant) = dense.lane_mut(l);
                 if active[l] {
                     *constant = c.condition_alone(&buckets[l], &values, table);
                 }

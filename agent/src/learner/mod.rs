@@ -809,7 +809,7 @@ impl Agent {
         // The members of my rules that hold in (s, a) in a lane that learns: whose δ I want.
         let mut held_over = 0u32;
         if self.dense_on {
-            self.dense.clear();
+            self.dense.reset(m.lanes.len());
         }
         let mut local = match (self.elim.as_mut(), self.maxplus.as_mut()) {
             (Some(e), _) => e.take_local(),
@@ -877,7 +877,7 @@ impl Agent {
                 buckets.fill(NO_BUCKET);
             }
             if self.dense_on {
-                let (table, constant) = self.dense.push_lane();
+                let (table, constant) = self.dense.lane_mut(l);
                 if lo.act {
                     *constant = rules.condition_alone(buckets, &self.tables[lane.run as usize], table);
                 }
