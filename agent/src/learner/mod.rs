@@ -1112,10 +1112,14 @@ impl Agent {
         let gamma = self.learn.gamma;
         let update = self.learn.update;
         let nscopes = rules.scopes.len();
-        for l in 0..self.lanes.len() {
-            for (k, d) in self.got_deltas.iter_slots() {
-                self.lanes[l].delta[self.members[k] as usize] = d[l];
+        // The members' δ, slot by slot (an agent without members, as IL's, has none).
+        for (k, d) in self.got_deltas.iter_slots() {
+            let m = self.members[k] as usize;
+            for (lane, &d) in self.lanes.iter_mut().zip(d) {
+                lane.delta[m] = d;
             }
+        }
+        for l in 0..self.lanes.len() {
             let lane = &self.lanes[l];
             if lane.learn == Learn::Nothing {
                 continue;
