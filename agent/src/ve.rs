@@ -1219,6 +1219,11 @@ impl Eliminator {
         self.dense_on
     }
 
+    /// Whether steps start from [`DenseLanes`] (after [`Eliminator::use_dense`] agreed).
+    pub fn is_dense(&self) -> bool {
+        self.dense_on
+    }
+
     /// Starts a step with the payoff functions written into [`Eliminator::local_mut`], one lane
     /// per entry of `active` (inactive lanes have no factors and get no action).
     pub fn start(&mut self, header: Header, active: &[bool], out: &mut Outbox) {

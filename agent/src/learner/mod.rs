@@ -279,9 +279,8 @@ pub struct Agent {
     /// [`Agent::own_deltas_on_the_way`] and [`Agent::own_next_value`]): it conditions densely
     /// and every rule of mine is over me alone.
     q_next_is_payoff: bool,
-    /// This phase my eliminator starts from one table a lane (see [`Eliminator::use_dense`]),
-    /// conditioned into `dense`.
-    dense_on: bool,
+    /// Where I condition each lane's one table when my eliminator starts from them (see
+    /// [`Eliminator::use_dense`]; whether it does is the eliminator's to say).
     dense: DenseLanes,
     /// Whether max-plus sends a μ that can no longer change only once (see
     /// [`Agent::set_max_plus_last_messages`]).
@@ -462,7 +461,6 @@ impl Agent {
             strategies: false,
             riding: false,
             q_next_is_payoff: false,
-            dense_on: false,
             dense: DenseLanes::default(),
             max_plus_last: true,
         };
@@ -693,7 +691,6 @@ impl Agent {
         }
         self.elim = None;
         self.q_next_is_payoff = false;
-        self.dense_on = false;
         // The first step's s is not known here: every pair counts as within reach.
         *self.prev_distances = crate::maxplus::PairDistances::near();
         self.prev_near = self.peers_near(&self.prev_distances);
@@ -713,7 +710,6 @@ impl Agent {
                         // An agent alone with rules over itself (independent learners, DVF)
                         // conditions straight into one table a lane.
                         if rules.over_owner_only() && e.use_dense() {
-                            self.dense_on = true;
                             self.dense = DenseLanes::new(self.topology.actions[self.me as usize]);
                             self.q_next_is_payoff = rules.scopes.iter().all(|s| s.len == 1);
                         }
@@ -808,7 +804,9 @@ impl Agent {
         self.active_rules.clear();
         // The members of my rules that hold in (s, a) in a lane that learns: whose δ I want.
         let mut held_over = 0u32;
-        if self.dense_on {
+        // Decided per phase by the eliminator (see `start_phase`), read once a step.
+        let dense = self.elim.as_ref().is_some_and(|e| e.is_dense());
+        if dense {
             self.dense.reset(m.lanes.len());
         }
         let mut local = match (self.elim.as_mut(), self.maxplus.as_mut()) {
@@ -876,7 +874,7 @@ impl Agent {
             } else {
                 buckets.fill(NO_BUCKET);
             }
-            if self.dense_on {
+            if dense {
                 let (table, constant) = self.dense.lane_mut(l);
                 if lo.act {
                     *constant = rules.condition_alone(buckets, &self.tables[lane.run as usize], table);
@@ -971,7 +969,7 @@ impl Agent {
                                 (true, x) => x,
                             }));
                         }
-                        if self.dense_on {
+                        if dense {
                             e.start_dense(self.header, &self.acting, &self.dense, out);
                         } else {
                             e.start(self.header, &self.acting, out);
