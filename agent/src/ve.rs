@@ -592,16 +592,41 @@ impl BestAction {
     /// Considers action `a` worth `v`.
     #[inline(always)]
     pub(crate) fn offer<T: TieBreak>(&mut self, a: u8, v: f64, ties: &mut T) {
-        if v > self.value {
-            self.value = v;
-            self.action = a;
-            self.tied = 1;
-        } else if v == self.value {
+        // Selects, not a branch, where a value beats the best: which of a few learnt values
+        // is the largest is what a branch predictor cannot guess (`perf` put a third of
+        // `maximise_rows`'s time on the instruction after that branch). The same comparisons
+        // as a branch: `v > best` takes v (`maxsd`), equal or NaN keeps the best.
+        let better = v > self.value;
+        if !better && v == self.value {
             self.tied += 1;
             if ties.take_tie(self.tied) {
                 self.action = a;
             }
         }
+        self.action = if better { a } else { self.action };
+        self.tied = if better { 1 } else { self.tied };
+        self.value = greater_or(v, self.value);
+    }
+}
+
+/// `v` where it is greater than `best`, else `best` (equal, or either is NaN): exactly what
+/// `if v > best { v } else { best }` gives, as one `maxsd` on x86-64 (`MAXSD a, b` is
+/// `a > b ? a : b`). Written as a comparison, the compiler branches on it again.
+#[inline(always)]
+fn greater_or(v: f64, best: f64) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: SSE2 is part of every x86-64 target (safe to call since Rust 1.87; `unsafe` for
+    // the older compilers `rust-version` allows).
+    #[allow(unused_unsafe)]
+    unsafe {
+        use std::arch::x86_64::{_mm_cvtsd_f64, _mm_max_sd, _mm_set_sd};
+        _mm_cvtsd_f64(_mm_max_sd(_mm_set_sd(v), _mm_set_sd(best)))
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    if v > best {
+        v
+    } else {
+        best
     }
 }
 
