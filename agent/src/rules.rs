@@ -644,6 +644,19 @@ impl CompiledRules {
         scopes.into_iter().map(|s| self.scopes[s as usize].as_slice().to_vec()).collect()
     }
 
+    /// Asks the cache for the first and last value of each matched bucket's first group in
+    /// `values`, ahead of conditioning on `buckets` (a hint: nothing is read that the program
+    /// sees, and nothing changes).
+    #[inline]
+    pub fn prefetch(&self, buckets: &[u32], values: &[f64]) {
+        for &b in buckets {
+            if let Some(g) = self.groups.get(b as usize) {
+                prefetch_value(values, g.start as usize);
+                prefetch_value(values, (g.end as usize).saturating_sub(1));
+            }
+        }
+    }
+
     /// The groups of a bucket (one at least).
     #[inline]
     pub fn bucket_groups(&self, bucket: u32) -> BucketGroups<'_> {
@@ -857,6 +870,23 @@ impl CompiledRules {
     pub fn from_definition_order(&self, values: &[f64]) -> Vec<f64> {
         self.definition_index.iter().map(|&d| values[d as usize]).collect()
     }
+}
+
+/// A hint to the cache that `values[at]` will be read soon (nothing if it is out of range).
+#[inline(always)]
+fn prefetch_value(values: &[f64], at: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(v) = values.get(at) {
+        // SAFETY: a prefetch reads nothing the program sees, and the address is in `values`
+        // (safe to call since Rust 1.87; `unsafe` for the older compilers `rust-version` allows).
+        #[allow(unused_unsafe)]
+        unsafe {
+            use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+            _mm_prefetch::<_MM_HINT_T0>((v as *const f64).cast::<i8>());
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (values, at);
 }
 
 #[cfg(test)]

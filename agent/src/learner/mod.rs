@@ -871,19 +871,30 @@ impl Agent {
             if lo.act {
                 let features = lo.obs.features_for(&self.view, self.derived);
                 rules.matching(&features, buckets);
+                rules.prefetch(buckets, &self.tables[lane.run as usize]);
             } else {
                 buckets.fill(NO_BUCKET);
             }
-            if dense {
-                let (table, constant) = self.dense.lane_mut(l);
-                if lo.act {
-                    *constant = rules.condition_alone(buckets, &self.tables[lane.run as usize], table);
+        }
+        // Conditioning in a pass of its own, after every lane's values were asked for: a
+        // large table (an independent learner's, over ten runs) misses the cache at the first
+        // value of each lane, and the misses of all lanes now overlap instead of coming one
+        // after the other (`perf`: 40% of IL's time at ten lanes was on that one load).
+        if let Behaviour::Rules(rules) = &self.behaviour {
+            for (l, lo) in m.lanes.iter().enumerate() {
+                let buckets = &self.cur_buckets[l * np..(l + 1) * np];
+                let values = &self.tables[self.lanes[l].run as usize];
+                if dense {
+                    let (table, constant) = self.dense.lane_mut(l);
+                    if lo.act {
+                        *constant = rules.condition_alone(buckets, values, table);
+                    }
+                } else {
+                    if lo.act {
+                        rules.condition_into(buckets, values, &mut local, &mut self.scratch);
+                    }
+                    local.end_lane(0.0);
                 }
-            } else {
-                if lo.act {
-                    rules.condition_into(buckets, &self.tables[lane.run as usize], &mut local, &mut self.scratch);
-                }
-                local.end_lane(0.0);
             }
         }
         match (self.elim.as_mut(), self.maxplus.as_mut()) {
