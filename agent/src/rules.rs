@@ -644,15 +644,30 @@ impl CompiledRules {
         scopes.into_iter().map(|s| self.scopes[s as usize].as_slice().to_vec()).collect()
     }
 
-    /// Asks the cache for the first and last value of each matched bucket's first group in
-    /// `values`, ahead of conditioning on `buckets` (a hint: nothing is read that the program
-    /// sees, and nothing changes).
+    /// Asks the cache for the first group of each matched bucket, ahead of
+    /// [`CompiledRules::prefetch`] (a hint: nothing the program sees is read or changed).
+    #[inline]
+    pub fn prefetch_groups(&self, buckets: &[u32]) {
+        for &b in buckets {
+            if let Some(g) = self.groups.get(b as usize) {
+                prefetch(g);
+            }
+        }
+    }
+
+    /// Asks the cache for the values in `values` of each matched bucket's first group (at
+    /// most [`PREFETCH_LINES`] cache lines a group), ahead of conditioning on `buckets`.
     #[inline]
     pub fn prefetch(&self, buckets: &[u32], values: &[f64]) {
         for &b in buckets {
             if let Some(g) = self.groups.get(b as usize) {
-                prefetch_value(values, g.start as usize);
-                prefetch_value(values, (g.end as usize).saturating_sub(1));
+                let (start, end) = (g.start as usize, (g.end as usize).min(values.len()));
+                for at in (start..end).step_by(LINE_VALUES).take(PREFETCH_LINES) {
+                    prefetch(&values[at]);
+                }
+                if let Some(last) = end.checked_sub(1).filter(|&last| last >= start) {
+                    prefetch(&values[last]);
+                }
             }
         }
     }
@@ -872,21 +887,26 @@ impl CompiledRules {
     }
 }
 
-/// A hint to the cache that `values[at]` will be read soon (nothing if it is out of range).
+/// Values in a 64-byte cache line.
+const LINE_VALUES: usize = 64 / std::mem::size_of::<f64>();
+
+/// The most cache lines of one group [`CompiledRules::prefetch`] asks for: a joint-action
+/// table of two predators (25 values) spans four or five.
+pub const PREFETCH_LINES: usize = 8;
+
+/// A hint to the cache that `x` will be read soon.
 #[inline(always)]
-fn prefetch_value(values: &[f64], at: usize) {
+fn prefetch<T>(x: &T) {
     #[cfg(target_arch = "x86_64")]
-    if let Some(v) = values.get(at) {
-        // SAFETY: a prefetch reads nothing the program sees, and the address is in `values`
-        // (safe to call since Rust 1.87; `unsafe` for the older compilers `rust-version` allows).
-        #[allow(unused_unsafe)]
-        unsafe {
-            use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
-            _mm_prefetch::<_MM_HINT_T0>((v as *const f64).cast::<i8>());
-        }
+    // SAFETY: a prefetch reads nothing the program sees, and the address is a reference's
+    // (safe to call since Rust 1.87; `unsafe` for the older compilers `rust-version` allows).
+    #[allow(unused_unsafe)]
+    unsafe {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        _mm_prefetch::<_MM_HINT_T0>((x as *const T).cast::<i8>());
     }
     #[cfg(not(target_arch = "x86_64"))]
-    let _ = (values, at);
+    let _ = x;
 }
 
 #[cfg(test)]

@@ -871,16 +871,22 @@ impl Agent {
             if lo.act {
                 let features = lo.obs.features_for(&self.view, self.derived);
                 rules.matching(&features, buckets);
-                rules.prefetch(buckets, &self.tables[lane.run as usize]);
+                rules.prefetch_groups(buckets);
             } else {
                 buckets.fill(NO_BUCKET);
             }
         }
-        // Conditioning in a pass of its own, after every lane's values were asked for: a
-        // large table (an independent learner's, over ten runs) misses the cache at the first
-        // value of each lane, and the misses of all lanes now overlap instead of coming one
-        // after the other (`perf`: 40% of IL's time at ten lanes was on that one load).
+        // Conditioning in a pass of its own, after every lane's groups and then values were
+        // asked for: a large table (an independent learner's over ten runs, MDP's) misses the
+        // cache at each lane's group and values, and the misses of all lanes now overlap
+        // instead of coming one after the other (`perf`: 40% of IL's time at ten lanes was on
+        // the first value's load).
         if let Behaviour::Rules(rules) = &self.behaviour {
+            for (l, lo) in m.lanes.iter().enumerate() {
+                if lo.act {
+                    rules.prefetch(&self.cur_buckets[l * np..(l + 1) * np], &self.tables[self.lanes[l].run as usize]);
+                }
+            }
             for (l, lo) in m.lanes.iter().enumerate() {
                 let buckets = &self.cur_buckets[l * np..(l + 1) * np];
                 let values = &self.tables[self.lanes[l].run as usize];
