@@ -980,6 +980,38 @@ mod tests {
         Ok(())
     }
 
+    /// Prefetching is a hint: for matched and unmatched buckets, bucket indices past the
+    /// groups and value slices shorter than the groups' ranges it reads nothing out of
+    /// range, and conditioning after it gives the same table.
+    #[test]
+    fn prefetching_reads_nothing_out_of_range_and_changes_nothing() -> Result<(), RuleError> {
+        let rules: Vec<ValueRule> = (0..5)
+            .map(|a| ValueRule { state: vec![(Feature::Prey, 3)], actions: vec![(0, a)], value: 0.5 * a as f64 })
+            .collect();
+        let c = CompiledRules::compile(0, &RuleSet { rules }, &[5, 5], &View::full(grid()))?;
+        let mut f = [NO_VALUE; FEATURE_SLOTS];
+        f[0] = 3;
+        let mut b = vec![0; c.patterns()];
+        c.matching(&f, &mut b);
+        let condition = |values: &[f64]| {
+            let (mut batch, mut scratch) = (FactorBatch::default(), ConditionScratch::default());
+            batch.clear();
+            c.condition_into(&b, values, &mut batch, &mut scratch);
+            batch.values
+        };
+        let before = condition(&c.initial);
+        let past = c.groups.len() as u32;
+        for buckets in [&b[..], &[NO_BUCKET], &[past, past + 7], &[]] {
+            c.prefetch_groups(buckets);
+            for values in [&c.initial[..], &c.initial[..2], &[]] {
+                c.prefetch(buckets, values);
+            }
+        }
+        assert_eq!(condition(&c.initial), before);
+        assert_eq!(before, [0.0, 0.5, 1.0, 1.5, 2.0]);
+        Ok(())
+    }
+
     /// The gates only answer lookups that would miss: on random feature vectors (values of
     /// every feature's domain, and `NO_VALUE`), matching with them finds the same
     /// buckets as matching without, for the paper's SCQ rules through a full view and with
