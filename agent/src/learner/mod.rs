@@ -818,6 +818,7 @@ impl Agent {
                 b
             }
         };
+        let prefetching = m.lanes.len() > 1;
         for (l, lo) in m.lanes.iter().enumerate() {
             let id = m.lane_ids[l] as usize;
             if lo.act && (lo.obs.me != self.me || lo.obs.predators as usize != self.topology.agents()) {
@@ -871,7 +872,9 @@ impl Agent {
             if lo.act {
                 let features = lo.obs.features_for(&self.view, self.derived);
                 rules.matching(&features, buckets);
-                rules.prefetch_groups(buckets);
+                if prefetching {
+                    rules.prefetch_groups(buckets);
+                }
             } else {
                 buckets.fill(NO_BUCKET);
             }
@@ -880,10 +883,10 @@ impl Agent {
         // asked for: a large table (an independent learner's over ten runs, MDP's) misses the
         // cache at each lane's group and values, and the misses of all lanes now overlap
         // instead of coming one after the other (`perf`: 40% of IL's time at ten lanes was on
-        // the first value's load).
+        // the first value's load). A lone lane has no other to overlap with.
         if let Behaviour::Rules(rules) = &self.behaviour {
             for (l, lo) in m.lanes.iter().enumerate() {
-                if lo.act {
+                if prefetching && lo.act {
                     rules.prefetch(&self.cur_buckets[l * np..(l + 1) * np], &self.tables[self.lanes[l].run as usize]);
                 }
             }
