@@ -48,6 +48,11 @@ pub use config::{Exploration, LearnConfig, Maximizer, Target, Ties, Update, DEFA
 use rounds::{Peers, Slots};
 pub use snapshot::AgentRunSnapshot;
 
+/// How many lanes ahead of its conditioning a lane's values are asked for: enough for a miss
+/// to the last-level cache to arrive, few enough that a step's thousands of test lanes do not
+/// evict them before their turn (a step of ten lanes asks for all of them first).
+const PREFETCH_AHEAD: usize = 16;
+
 /// How an agent chooses actions.
 #[derive(Clone, Debug)]
 pub enum Behaviour {
@@ -881,16 +886,23 @@ impl Agent {
         }
         // Conditioning in a pass of its own, after every lane's groups and then values were
         // asked for: a large table (an independent learner's over ten runs, MDP's) misses the
-        // cache at each lane's group and values, and the misses of all lanes now overlap
+        // cache at each lane's group and values, and the misses of the lanes now overlap
         // instead of coming one after the other (`perf`: 40% of IL's time at ten lanes was on
-        // the first value's load). A lone lane has no other to overlap with.
+        // the first value's load). A lone lane has no other to overlap with. The values are
+        // asked for `PREFETCH_AHEAD` lanes ahead of their use: with thousands of lanes (a test
+        // phase) those asked for first would be evicted before their turn.
         if let Behaviour::Rules(rules) = &self.behaviour {
-            for (l, lo) in m.lanes.iter().enumerate() {
-                if prefetching && lo.act {
+            let ahead = if prefetching { PREFETCH_AHEAD } else { 0 };
+            let prefetch_lane = |l: usize| {
+                if m.lanes.get(l).is_some_and(|lo| lo.act) {
                     rules.prefetch(&self.cur_buckets[l * np..(l + 1) * np], &self.tables[self.lanes[l].run as usize]);
                 }
-            }
+            };
+            (0..ahead).for_each(prefetch_lane);
             for (l, lo) in m.lanes.iter().enumerate() {
+                if prefetching {
+                    prefetch_lane(l + ahead);
+                }
                 let buckets = &self.cur_buckets[l * np..(l + 1) * np];
                 let values = &self.tables[self.lanes[l].run as usize];
                 if dense {
