@@ -249,6 +249,8 @@ pub fn q_values(compiled: &[Arc<CompiledRules>], method: Method) -> u64 {
 pub struct TrainOptions {
     /// Show a progress bar.
     pub progress: bool,
+    /// Draw the progress bar among these (a reproduction's cells side by side).
+    pub bars: Option<indicatif::MultiProgress>,
     /// Worker threads (default: one per core).
     pub threads: Option<usize>,
     /// Training episodes between checkpoints (0: none); see [`crate::checkpoint`].
@@ -261,6 +263,7 @@ impl Default for TrainOptions {
     fn default() -> Self {
         TrainOptions {
             progress: false,
+            bars: None,
             threads: None,
             checkpoint_every: crate::checkpoint::DEFAULT_EVERY,
             resume: false,
@@ -300,7 +303,8 @@ pub fn train(cfg: &ExperimentConfig, out: &Path, opts: &TrainOptions) -> Result<
     let compiled = compile_all(cfg)?;
     let parts = split_runs(cfg.schedule.runs, thread_count(opts.threads));
     let total_points = cfg.schedule.episodes.div_ceil(cfg.schedule.test_interval) + 1;
-    let bar = crate::progress::bar(total_points, &format!("{} training", method.key()), opts.progress);
+    let bar =
+        crate::progress::bar_in(opts.bars.as_ref(), total_points, &format!("{} training", method.key()), opts.progress);
     let checkpoint_lock = std::sync::Mutex::new(());
     let every = opts.checkpoint_every;
     let results: Vec<Result<InProcess>> = std::thread::scope(|scope| {

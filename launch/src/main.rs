@@ -130,8 +130,9 @@ struct ExperimentArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
-    /// Worker threads for in-process training (train, reproduce); the runs are spread over
-    /// them and the results are the same for any number [default: every core].
+    /// Worker threads for in-process training (train, reproduce); train spreads its runs over
+    /// them, reproduce its cells (one thread each, side by side, when there are at least as
+    /// many cells as threads); the results are the same for any number [default: every core].
     #[arg(long)]
     threads: Option<usize>,
 }
@@ -501,6 +502,7 @@ fn run() -> Result<()> {
             let dir = a.out("results/train")?;
             let opts = experiment::TrainOptions {
                 progress: !a.exp.quiet,
+                bars: None,
                 threads: a.exp.threads,
                 checkpoint_every: a.checkpoint_every,
                 resume: a.resume.is_some(),

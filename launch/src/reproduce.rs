@@ -45,19 +45,137 @@ pub struct RunMode {
     pub processes: bool,
     /// Progress bars.
     pub progress: bool,
-    /// Worker threads of in-process training (default: every core).
+    /// Worker threads of in-process training (default: every core); see [`run_cells`].
     pub threads: Option<usize>,
     /// Reuse a method folder whose `summary.json` holds the same configuration instead of
     /// training again (an interrupted grid continues where it stopped).
     pub reuse: bool,
 }
 
-/// Trains `cfg` into `dir` (or reuses what is there, with `mode.reuse`) and returns its summary.
-fn run_cell(cfg: &ExperimentConfig, dir: &Path, mode: &RunMode) -> Result<results::Summary> {
+/// One cell of a reproduction to train: its configuration, its folder and the spec it was
+/// configured from (`scq-everywhere`, a method key) for [`expected_cost`].
+pub struct Cell {
+    /// The cell's whole configuration.
+    pub cfg: ExperimentConfig,
+    /// Where its outputs go.
+    pub dir: PathBuf,
+    /// The method or variant it trains.
+    pub spec: String,
+}
+
+/// About how long a method of the reproduction trains, relative to the others (seconds of
+/// one thread for the paper's protocol, 10 runs × 500,000 episodes, measured on 2026-12-25):
+/// only the order in which [`run_cells`] starts cells depends on it, longest first, so that
+/// the last cells to finish are short ones. Not a result: any order gives the same outputs.
+pub fn expected_cost(spec: &str) -> u32 {
+    match spec {
+        "dvf" => 330,
+        "il" => 310,
+        "scq-everywhere" => 170,
+        "mdp" => 150,
+        "hybrid" => 135,
+        "scq" => 130,
+        "manual" => 0,
+        _ => 100,
+    }
+}
+
+/// How many threads each cell trains with when `cells` cells share `threads` worker threads:
+/// one each when there are at least as many cells as threads (a cell's runs are then lanes
+/// of one thread, which costs a tenth to a quarter less than the same runs split over two
+/// threads beside another cell split so: more lanes a step share each step's messages, and
+/// their cache misses overlap), else the threads divided among the cells.
+pub fn threads_per_cell(cells: usize, threads: usize) -> usize {
+    if cells == 0 {
+        return threads.max(1);
+    }
+    (threads / cells).max(1)
+}
+
+/// Trains (or, with `mode.reuse`, reuses) every cell and returns their summaries in the
+/// order given. In this process the cells share `mode.threads` worker threads (default:
+/// every core): as many cells train side by side as there are threads, each on
+/// [`threads_per_cell`] threads, the longest first ([`expected_cost`]), and the next starts
+/// when one ends. As processes they run one after the other, each launch using the cores.
+/// `done` is called as each cell finishes, with its index (any order). After a failure no
+/// further cell starts, and the first failure in the cells' order is returned.
+pub fn run_cells(
+    cells: &[Cell],
+    mode: &RunMode,
+    done: impl Fn(usize, &results::Summary) + Sync,
+) -> Result<Vec<results::Summary>> {
+    let threads = experiment::thread_count(mode.threads);
+    if mode.processes || threads == 1 || cells.len() <= 1 {
+        let per_cell = if mode.processes { None } else { Some(threads) };
+        let mut summaries = Vec::with_capacity(cells.len());
+        for (k, c) in cells.iter().enumerate() {
+            let s = run_cell(c, mode, per_cell, None).map_err(|e| e.context(format!("cell {}", c.dir.display())))?;
+            done(k, &s);
+            summaries.push(s);
+        }
+        return Ok(summaries);
+    }
+    let per_cell = threads_per_cell(cells.len(), threads);
+    let workers = (threads / per_cell).clamp(1, cells.len());
+    let mut order: Vec<usize> = (0..cells.len()).collect();
+    // Longest first; equal costs in the cells' own order.
+    order.sort_by_key(|&k| std::cmp::Reverse(expected_cost(&cells[k].spec)));
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let failed = std::sync::atomic::AtomicBool::new(false);
+    let bars = mode.progress.then(indicatif::MultiProgress::new);
+    let outcomes: Vec<std::sync::Mutex<Option<Result<results::Summary>>>> =
+        cells.iter().map(|_| std::sync::Mutex::new(None)).collect();
+    std::thread::scope(|scope| {
+        for _ in 0..workers {
+            scope.spawn(|| {
+                use std::sync::atomic::Ordering::SeqCst;
+                while !failed.load(SeqCst) {
+                    let Some(&k) = order.get(next.fetch_add(1, SeqCst)) else { break };
+                    let outcome = run_cell(&cells[k], mode, Some(per_cell), bars.as_ref());
+                    match &outcome {
+                        Ok(s) => match &bars {
+                            Some(b) => b.suspend(|| done(k, s)),
+                            None => done(k, s),
+                        },
+                        Err(_) => failed.store(true, SeqCst),
+                    }
+                    *outcomes[k].lock().unwrap_or_else(|e| e.into_inner()) = Some(outcome);
+                }
+            });
+        }
+    });
+    let mut summaries = Vec::with_capacity(cells.len());
+    for (k, outcome) in outcomes.into_iter().enumerate() {
+        match outcome.into_inner().unwrap_or_else(|e| e.into_inner()) {
+            Some(Ok(s)) => summaries.push(s),
+            Some(Err(e)) => return Err(e.context(format!("cell {}", cells[k].dir.display()))),
+            // Not started because another cell failed: that failure comes later in the order.
+            None => continue,
+        }
+    }
+    if summaries.len() < cells.len() {
+        anyhow::bail!("a cell failed, but its error was lost");
+    }
+    Ok(summaries)
+}
+
+/// Trains one cell into its folder (or reuses what is there, with `mode.reuse`) and returns
+/// its summary; in this process on `threads` threads.
+fn run_cell(
+    cell: &Cell,
+    mode: &RunMode,
+    threads: Option<usize>,
+    bars: Option<&indicatif::MultiProgress>,
+) -> Result<results::Summary> {
+    let (cfg, dir) = (&cell.cfg, cell.dir.as_path());
     if mode.reuse {
         if let Ok(s) = results::read_summary_json(dir.join("summary.json")) {
             if s.config == cfg.to_json() {
-                println!("reusing {} (same configuration)", dir.display());
+                let say = || println!("reusing {} (same configuration)", dir.display());
+                match bars {
+                    Some(b) => b.suspend(say),
+                    None => say(),
+                }
                 return Ok(s);
             }
         }
@@ -73,7 +191,7 @@ fn run_cell(cfg: &ExperimentConfig, dir: &Path, mode: &RunMode) -> Result<result
         experiment::train(
             cfg,
             dir,
-            &experiment::TrainOptions { progress: mode.progress, threads: mode.threads, ..Default::default() },
+            &experiment::TrainOptions { progress: mode.progress, bars: bars.cloned(), threads, ..Default::default() },
         )?
         .summary
     })
@@ -111,28 +229,34 @@ fn series_of(done: &[(String, String, results::Summary, PathBuf)], fallback_epis
 /// `out/<method>/…`, `out/table.md` and `out/curves.svg`.
 pub fn reproduce(base: &ExperimentConfig, methods: &[String], out: &Path, mode: &RunMode) -> Result<()> {
     std::fs::create_dir_all(out)?;
-    let mut rows = Vec::new();
-    let mut done = Vec::new();
+    let mut cells = Vec::with_capacity(methods.len());
+    let mut labels = Vec::with_capacity(methods.len());
     for spec in methods {
         let (cfg, label) = configure(base, spec)?;
-        let dir = out.join(spec);
-        let summary = run_cell(&cfg, &dir, mode)?;
-        let s = &summary;
+        cells.push(Cell { cfg, dir: out.join(spec), spec: spec.clone() });
+        labels.push(label);
+    }
+    let summaries = run_cells(&cells, mode, |k, s| {
         println!(
-            "{label}: capture time {:.2} ± {:.2} ({} runs, {:.0} s)",
-            s.final_capture_time_mean, s.final_capture_time_sd, s.runs, s.wall_seconds
+            "{}: capture time {:.2} ± {:.2} ({} runs, {:.0} s)",
+            labels[k], s.final_capture_time_mean, s.final_capture_time_sd, s.runs, s.wall_seconds
         );
+    })?;
+    let mut rows = Vec::new();
+    let mut done = Vec::new();
+    for ((cell, label), summary) in cells.into_iter().zip(labels).zip(summaries) {
+        let (spec, s) = (&cell.spec, &summary);
         let (paper, paper_q) = if spec == "scq-everywhere" { (None, None) } else { results::paper_reference(spec) };
         rows.push(TableRow {
             method: label.clone(),
             mean: s.final_capture_time_mean,
             sd: s.final_capture_time_sd,
-            q_values: if cfg.method == "manual" { None } else { Some(s.q_values) },
+            q_values: if cell.cfg.method == "manual" { None } else { Some(s.q_values) },
             paper,
             paper_q_values: paper_q,
             capped: s.capped_in_final_window,
         });
-        done.push((spec.clone(), label, summary, dir));
+        done.push((cell.spec, label, summary, cell.dir));
     }
     let series = series_of(&done, base.schedule.episodes)?;
     let note = format!(
@@ -289,46 +413,53 @@ pub fn ablations(
     let mut panels = Vec::new();
     let defaults: [(&str, &str, Option<&Reading>); 1] = [("default", "every choice as the README's defaults", None)];
     let all = defaults.into_iter().chain(READINGS.iter().filter(chosen).map(|r| (r.key, r.label, Some(r))));
-    let mut default_cells: Vec<(results::Summary, PathBuf)> = Vec::new();
+    // Every cell to train, in the grid's order, and for each row which cell stands for each
+    // method: its own, or the default's where the change cannot matter to the method.
+    let mut cells: Vec<Cell> = Vec::new();
+    let mut names: Vec<String> = Vec::new();
+    let mut plan: Vec<PlannedRow> = Vec::new();
     for (key, label, reading) in all {
-        let mut done = Vec::new();
+        let mut row = Vec::new();
         for (k, spec) in methods.iter().enumerate() {
             let (mut cfg, method_label) = configure(base, spec)?;
-            let method = cfg.method.clone();
             if let Some(r) = reading {
-                if !(r.affects)(&method) {
-                    // The change cannot matter here: the default's cell stands for it.
-                    let (s, dir) = default_cells[k].clone();
-                    done.push((spec.clone(), method_label, s, dir));
+                if !(r.affects)(&cfg.method) {
+                    // The default row comes first: its cell k is the method's.
+                    row.push((spec.clone(), method_label, plan[0].3[k].2));
                     continue;
                 }
                 (r.apply)(&mut cfg)?;
                 cfg.validate()?;
             }
-            let dir = out.join(key).join(spec);
-            let s = run_cell(&cfg, &dir, mode)?;
-            if reading.is_none() {
-                default_cells.push((s.clone(), dir.clone()));
-            }
-            println!(
-                "{key} · {method_label}: capture time {:.2} ± {:.2} ({} capped, {:.0} s)",
-                s.final_capture_time_mean, s.final_capture_time_sd, s.capped_in_final_window, s.wall_seconds
-            );
-            done.push((spec.clone(), method_label, s, dir));
+            row.push((spec.clone(), method_label.clone(), cells.len()));
+            names.push(format!("{key} · {method_label}"));
+            cells.push(Cell { cfg, dir: out.join(key).join(spec), spec: spec.clone() });
         }
+        plan.push((key, label, reading.is_some(), row));
+    }
+    let summaries = run_cells(&cells, mode, |k, s| {
+        println!(
+            "{}: capture time {:.2} ± {:.2} ({} capped, {:.0} s)",
+            names[k], s.final_capture_time_mean, s.final_capture_time_sd, s.capped_in_final_window, s.wall_seconds
+        );
+    })?;
+    let default_row: Vec<usize> = plan.first().map(|p| p.3.iter().map(|c| c.2).collect()).unwrap_or_default();
+    for (key, label, is_reading, row) in plan {
+        let done: Vec<_> = row
+            .iter()
+            .map(|(spec, method_label, c)| {
+                (spec.clone(), method_label.clone(), summaries[*c].clone(), cells[*c].dir.clone())
+            })
+            .collect();
         panels.push((key.to_string(), series_of(&done, base.schedule.episodes)?));
-        let default_dir = |k: usize| default_cells.get(k).map(|(_, d)| d.clone());
-        let cells = done
+        let cells = row
             .into_iter()
             .enumerate()
-            .map(|(k, (m, _, s, dir))| {
-                let same = reading.is_some() && default_dir(k).as_ref() == Some(&dir);
-                (m, s, same)
-            })
+            .map(|(k, (m, _, c))| (m, summaries[c].clone(), is_reading && default_row.get(k) == Some(&c)))
             .collect();
         rows.push((key.to_string(), label.to_string(), cells));
     }
-    let threads = experiment::thread_count(mode.threads);
+    let threads = threads_per_cell(cells.len(), experiment::thread_count(mode.threads));
     // The cells' own wall times (reused cells count with the time they took when trained).
     let trained: f64 =
         rows.iter().flat_map(|(_, _, cells)| cells.iter().filter(|c| !c.2).map(|c| c.1.wall_seconds)).sum();
@@ -350,6 +481,10 @@ pub fn ablations(
     println!("table: {}\nfigure: {}", out.join("ablations.md").display(), out.join("ablations.svg").display());
     Ok(())
 }
+
+/// A row of the ablation grid before training: reading key, label, whether it is a reading
+/// (not the default), and per method its spec, label and the cell that stands for it.
+type PlannedRow<'a> = (&'a str, &'a str, bool, Vec<(String, String, usize)>);
 
 /// A row of the ablation table: reading key, label, and per method its summary and whether
 /// the default's cell stands for it.
@@ -429,6 +564,87 @@ mod tests {
             .collect();
         assert!((distance_to_paper(&mixed).unwrap() - 2f64.ln()).abs() < 1e-12);
         assert_eq!(distance_to_paper(&cells[..3]), None);
+    }
+
+    #[test]
+    fn cells_take_one_thread_each_when_they_are_at_least_as_many_as_the_threads() {
+        assert_eq!(threads_per_cell(7, 2), 1);
+        assert_eq!(threads_per_cell(2, 2), 1);
+        assert_eq!(threads_per_cell(1, 2), 2);
+        assert_eq!(threads_per_cell(3, 8), 2);
+        assert_eq!(threads_per_cell(0, 4), 4);
+        assert_eq!(threads_per_cell(5, 0), 1);
+        // Longest first: the slow learners start before the fast ones.
+        let mut specs = ["il", "manual", "scq", "scq-everywhere", "mdp", "hybrid", "dvf"];
+        specs.sort_by_key(|s| std::cmp::Reverse(expected_cost(s)));
+        assert_eq!(specs, ["dvf", "il", "scq-everywhere", "mdp", "hybrid", "scq", "manual"]);
+    }
+
+    /// A few small cells of different methods, in a fresh folder.
+    fn small_cells(name: &str) -> (PathBuf, Vec<Cell>) {
+        let root = std::env::temp_dir().join(format!("scq-cells-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&root);
+        let mut base = ExperimentConfig::default();
+        base.schedule.runs = 2;
+        base.schedule.episodes = 60;
+        base.schedule.test_interval = 30;
+        base.schedule.test_repeats = 1;
+        base.schedule.test_max_steps = 100;
+        base.schedule.final_window = 1;
+        base.schedule.train_max_steps = 200;
+        base.starts.count = 3;
+        let cells = ["il", "manual", "scq", "dvf"]
+            .iter()
+            .map(|spec| {
+                let (cfg, _) = configure(&base, spec).unwrap();
+                Cell { cfg, dir: root.join(spec), spec: spec.to_string() }
+            })
+            .collect();
+        (root, cells)
+    }
+
+    #[test]
+    fn cells_side_by_side_give_the_same_outputs_as_one_after_the_other() {
+        let outputs = |threads: usize| {
+            let (root, cells) = small_cells(&format!("threads-{threads}"));
+            let mode = RunMode { threads: Some(threads), ..RunMode::default() };
+            let finished = std::sync::Mutex::new(Vec::new());
+            let summaries = run_cells(&cells, &mode, |k, _| finished.lock().unwrap().push(k)).unwrap();
+            let mut finished = finished.into_inner().unwrap();
+            finished.sort_unstable();
+            assert_eq!(finished, [0, 1, 2, 3], "every cell reported once");
+            let files: Vec<(String, f64, Vec<u8>, Vec<u8>)> = cells
+                .iter()
+                .zip(&summaries)
+                .map(|(c, s)| {
+                    assert_eq!(s.method, c.cfg.method, "summaries in the cells' order");
+                    let read = |f: &str| std::fs::read(c.dir.join(f)).unwrap();
+                    (s.method.clone(), s.final_capture_time_mean, read("curve.csv"), read("policy-1.bin"))
+                })
+                .collect();
+            let _ = std::fs::remove_dir_all(root);
+            files
+        };
+        let one = outputs(1);
+        assert_eq!(outputs(2), one);
+        assert_eq!(outputs(3), one);
+    }
+
+    #[test]
+    fn a_failing_cell_is_reported_with_its_folder() {
+        for threads in [1, 2] {
+            let (root, mut cells) = small_cells(&format!("failing-{threads}"));
+            std::fs::create_dir_all(&root).unwrap();
+            // A cell whose folder is inside a file cannot write its outputs.
+            let blocked = root.join("blocked");
+            std::fs::write(&blocked, "not a folder").unwrap();
+            cells[2].dir = blocked.join("scq");
+            let mode = RunMode { threads: Some(threads), ..RunMode::default() };
+            let err = run_cells(&cells, &mode, |_, _| {}).unwrap_err();
+            let text = format!("{err:#}");
+            assert!(text.contains("blocked"), "{threads} thread(s): {text}");
+            let _ = std::fs::remove_dir_all(root);
+        }
     }
 
     #[test]
