@@ -892,16 +892,20 @@ impl Agent {
         // asked for `PREFETCH_AHEAD` lanes ahead of their use: with thousands of lanes (a test
         // phase) those asked for first would be evicted before their turn.
         if let Behaviour::Rules(rules) = &self.behaviour {
-            let ahead = if prefetching { PREFETCH_AHEAD } else { 0 };
-            let prefetch_lane = |l: usize| {
-                if m.lanes.get(l).is_some_and(|lo| lo.act) {
+            let lanes = m.lanes.len();
+            // A step of up to `PREFETCH_AHEAD` lanes asks for all of them here, more lanes
+            // for each lane `PREFETCH_AHEAD` lanes ahead of its turn (below).
+            let ahead = if prefetching { PREFETCH_AHEAD.min(lanes) } else { 0 };
+            for (l, lo) in m.lanes[..ahead].iter().enumerate() {
+                if lo.act {
                     rules.prefetch(&self.cur_buckets[l * np..(l + 1) * np], &self.tables[self.lanes[l].run as usize]);
                 }
-            };
-            (0..ahead).for_each(prefetch_lane);
+            }
             for (l, lo) in m.lanes.iter().enumerate() {
-                if prefetching {
-                    prefetch_lane(l + ahead);
+                let next = l + ahead;
+                if next < lanes && ahead > 0 && m.lanes[next].act {
+                    let buckets = &self.cur_buckets[next * np..(next + 1) * np];
+                    rules.prefetch(buckets, &self.tables[self.lanes[next].run as usize]);
                 }
                 let buckets = &self.cur_buckets[l * np..(l + 1) * np];
                 let values = &self.tables[self.lanes[l].run as usize];
