@@ -125,23 +125,35 @@ pub fn run_cells(
     let bars = mode.progress.then(indicatif::MultiProgress::new);
     let outcomes: Vec<std::sync::Mutex<Option<Result<results::Summary>>>> =
         cells.iter().map(|_| std::sync::Mutex::new(None)).collect();
+    let record = |k: usize, outcome: Result<results::Summary>| {
+        *outcomes[k].lock().unwrap_or_else(|e| e.into_inner()) = Some(outcome);
+    };
     std::thread::scope(|scope| {
-        for _ in 0..workers {
-            scope.spawn(|| {
-                use std::sync::atomic::Ordering::SeqCst;
-                while !failed.load(SeqCst) {
-                    let Some(&k) = order.get(next.fetch_add(1, SeqCst)) else { break };
-                    let outcome = run_cell(&cells[k], mode, Some(per_cell), bars.as_ref());
-                    match &outcome {
-                        Ok(s) => match &bars {
-                            Some(b) => b.suspend(|| done(k, s)),
-                            None => done(k, s),
-                        },
-                        Err(_) => failed.store(true, SeqCst),
+        let workers: Vec<_> = (0..workers)
+            .map(|_| {
+                scope.spawn(|| {
+                    use std::sync::atomic::Ordering::SeqCst;
+                    while !failed.load(SeqCst) {
+                        let Some(&k) = order.get(next.fetch_add(1, SeqCst)) else { break };
+                        // What the cell reports if its thread panics before it ends.
+                        record(k, Err(anyhow!("its training thread panicked")));
+                        let outcome = run_cell(&cells[k], mode, Some(per_cell), bars.as_ref());
+                        match &outcome {
+                            Ok(s) => match &bars {
+                                Some(b) => b.suspend(|| done(k, s)),
+                                None => done(k, s),
+                            },
+                            Err(_) => failed.store(true, SeqCst),
+                        }
+                        record(k, outcome);
                     }
-                    *outcomes[k].lock().unwrap_or_else(|e| e.into_inner()) = Some(outcome);
-                }
-            });
+                })
+            })
+            .collect();
+        // Joined here, a panicked worker is its cell's error (recorded above), not a panic of
+        // the whole reproduction.
+        for w in workers {
+            let _ = w.join();
         }
     });
     let mut summaries = Vec::with_capacity(cells.len());
@@ -645,6 +657,17 @@ mod tests {
             assert!(text.contains("blocked"), "{threads} thread(s): {text}");
             let _ = std::fs::remove_dir_all(root);
         }
+    }
+
+    #[test]
+    fn a_panicking_cell_thread_is_that_cells_error_not_a_panic_of_the_reproduction() {
+        let (root, cells) = small_cells("panicking");
+        let mode = RunMode { threads: Some(2), ..RunMode::default() };
+        let manual = cells.iter().position(|c| c.spec == "manual").unwrap();
+        let err = run_cells(&cells, &mode, |k, _| assert_ne!(k, manual, "a report that panics")).unwrap_err();
+        let text = format!("{err:#}");
+        assert!(text.contains("panicked") && text.contains(&cells[manual].dir.display().to_string()), "{text}");
+        let _ = std::fs::remove_dir_all(root);
     }
 
     #[test]
