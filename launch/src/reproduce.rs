@@ -98,31 +98,30 @@ pub fn threads_per_cell(cells: usize, threads: usize) -> usize {
 /// [`threads_per_cell`] threads, the longest first ([`expected_cost`]), and the next starts
 /// when one ends. As processes they run one after the other, each launch using the cores.
 /// `done` is called as each cell finishes, with its index (any order). After a failure no
-/// further cell starts, and the first failure in the cells' order is returned.
+/// further cell starts, and the first failure in the cells' order is returned; a cell whose
+/// thread panics fails so.
 pub fn run_cells(
     cells: &[Cell],
     mode: &RunMode,
     done: impl Fn(usize, &results::Summary) + Sync,
 ) -> Result<Vec<results::Summary>> {
     let threads = experiment::thread_count(mode.threads);
-    if mode.processes || threads == 1 || cells.len() <= 1 {
-        let per_cell = if mode.processes { None } else { Some(threads) };
-        let mut summaries = Vec::with_capacity(cells.len());
-        for (k, c) in cells.iter().enumerate() {
-            let s = run_cell(c, mode, per_cell, None).map_err(|e| e.context(format!("cell {}", c.dir.display())))?;
-            done(k, &s);
-            summaries.push(s);
-        }
-        return Ok(summaries);
-    }
-    let per_cell = threads_per_cell(cells.len(), threads);
-    let workers = (threads / per_cell).clamp(1, cells.len());
+    // As processes a launch uses the cores itself: one cell at a time.
+    let (workers, per_cell) = if mode.processes {
+        (1, None)
+    } else {
+        let per_cell = threads_per_cell(cells.len(), threads);
+        ((threads / per_cell).clamp(1, cells.len().max(1)), Some(per_cell))
+    };
     let mut order: Vec<usize> = (0..cells.len()).collect();
-    // Longest first; equal costs in the cells' own order.
-    order.sort_by_key(|&k| std::cmp::Reverse(expected_cost(&cells[k].spec)));
+    if workers > 1 {
+        // Longest first; equal costs in the cells' own order.
+        order.sort_by_key(|&k| std::cmp::Reverse(expected_cost(&cells[k].spec)));
+    }
     let next = std::sync::atomic::AtomicUsize::new(0);
     let failed = std::sync::atomic::AtomicBool::new(false);
-    let bars = mode.progress.then(indicatif::MultiProgress::new);
+    // One cell at a time draws its own bar, as `train` and `launch` do.
+    let bars = (mode.progress && workers > 1).then(indicatif::MultiProgress::new);
     let outcomes: Vec<std::sync::Mutex<Option<Result<results::Summary>>>> =
         cells.iter().map(|_| std::sync::Mutex::new(None)).collect();
     let record = |k: usize, outcome: Result<results::Summary>| {
@@ -137,7 +136,7 @@ pub fn run_cells(
                         let Some(&k) = order.get(next.fetch_add(1, SeqCst)) else { break };
                         // What the cell reports if its thread panics before it ends.
                         record(k, Err(anyhow!("its training thread panicked")));
-                        let outcome = run_cell(&cells[k], mode, Some(per_cell), bars.as_ref());
+                        let outcome = run_cell(&cells[k], mode, per_cell, bars.as_ref());
                         match &outcome {
                             Ok(s) => match &bars {
                                 Some(b) => b.suspend(|| done(k, s)),

@@ -888,13 +888,12 @@ impl Agent {
         // asked for: a large table (an independent learner's over ten runs, MDP's) misses the
         // cache at each lane's group and values, and the misses of the lanes now overlap
         // instead of coming one after the other (`perf`: 40% of IL's time at ten lanes was on
-        // the first value's load). A lone lane has no other to overlap with. The values are
-        // asked for `PREFETCH_AHEAD` lanes ahead of their use: with thousands of lanes (a test
-        // phase) those asked for first would be evicted before their turn.
+        // the first value's load). A lone lane has no other to overlap with. A step of up to
+        // `PREFETCH_AHEAD` lanes asks for all of them first; with more (a test phase's
+        // thousands) those asked for first would be evicted before their turn, so each lane's
+        // values are asked for `PREFETCH_AHEAD` lanes ahead of it.
         if let Behaviour::Rules(rules) = &self.behaviour {
             let lanes = m.lanes.len();
-            // A step of up to `PREFETCH_AHEAD` lanes asks for all of them here, more lanes
-            // for each lane `PREFETCH_AHEAD` lanes ahead of its turn (below).
             let ahead = if prefetching { PREFETCH_AHEAD.min(lanes) } else { 0 };
             for (l, lo) in m.lanes[..ahead].iter().enumerate() {
                 if lo.act {
