@@ -179,7 +179,13 @@ pub struct Group {
     pub complete: bool,
     /// Whether it is the last group of its bucket (a bucket's groups follow one another).
     pub last: bool,
+    /// The member of a complete group over one agent (an individual rule table: rule
+    /// `start + a` holds when that agent takes action `a`), else [`NO_MEMBER`].
+    pub single: AgentId,
 }
+
+/// [`Group::single`] of a group that is not a complete table over one agent.
+pub const NO_MEMBER: AgentId = AgentId::MAX;
 
 /// The groups of one bucket, in order (see [`CompiledRules::bucket_groups`]).
 #[derive(Clone, Debug)]
@@ -511,7 +517,9 @@ impl CompiledRules {
                 let end = start + instances.len() as u32;
                 let len = scopes[s as usize].table_len(actions);
                 let complete = instances.len() == len && (start..end).all(|k| entry[k as usize] == k - start);
-                groups.push(Group { scope: s, start, end, complete, last: false });
+                let scope = &scopes[s as usize];
+                let single = if complete && scope.len == 1 { scope.agents[0] } else { NO_MEMBER };
+                groups.push(Group { scope: s, start, end, complete, last: false, single });
             }
             // Every bucket has a group: it was made for a key some rule has.
             if let Some(g) = groups.last_mut() {
@@ -775,6 +783,61 @@ impl CompiledRules {
         }
     }
 
+    /// Eq. 9 in the state of `buckets` and joint action `joint`: adds each rule active there,
+    /// its value in `values` divided by its member count, to `q` of every member, appends
+    /// (rule, member set) to `active`, and returns the members met as a bit set. The same
+    /// rules, order and arithmetic as [`CompiledRules::for_each_active_scoped`] with that body,
+    /// but a complete table over one agent is read straight off that agent's action (its value
+    /// divided by one is the value itself, exactly), without the member set's loops. The
+    /// actions of `joint` that a rule's members take must be in range (checked on receipt).
+    #[inline]
+    pub fn add_active_shares(
+        &self,
+        buckets: &[u32],
+        joint: &[u8],
+        values: &[f64],
+        q: &mut [f64; world::MAX_AGENTS],
+        active: &mut Vec<(u32, u16)>,
+    ) -> u32 {
+        let mut members = 0u32;
+        for &b in buckets {
+            if b == NO_BUCKET {
+                continue;
+            }
+            for g in self.bucket_groups(b) {
+                if g.single != NO_MEMBER {
+                    let m = g.single as usize;
+                    debug_assert!(joint[m] < self.actions[m]);
+                    let r = g.start as usize + joint[m] as usize;
+                    active.push((r as u32, g.scope));
+                    q[m] += values[r];
+                    members |= 1 << m;
+                    continue;
+                }
+                let scope = &self.scopes[g.scope as usize];
+                let mut add = |r: usize| {
+                    active.push((r as u32, g.scope));
+                    let share = values[r] / scope.len as f64;
+                    for &i in scope.as_slice() {
+                        q[i as usize] += share;
+                        members |= 1 << i;
+                    }
+                };
+                let e = scope.index_of(&self.actions, joint);
+                if g.complete {
+                    add(g.start as usize + e);
+                } else {
+                    for r in g.start as usize..g.end as usize {
+                        if self.entry[r] as usize == e {
+                            add(r);
+                        }
+                    }
+                }
+            }
+        }
+        members
+    }
+
     /// Appends to `batch` the payoff functions of the matched `buckets` with `values`: one
     /// table per member set, summing the rules of that set (in a fixed order). Does not close
     /// the lane.
@@ -951,6 +1014,65 @@ mod tests {
         assert_eq!(hit, vec![1.0, 5.0]);
         let back = c.to_definition_order(&c.initial);
         assert_eq!(back, vec![1.0, 2.0, 3.0, 4.0, 5.0]);
+    }
+
+    /// Eq. 9's shares read straight off an individual table are those of the generic walk, bit
+    /// for bit, with the same active rules in the same order and the same members met: for
+    /// complete tables over agent 0 and over agent 1, an incomplete one, pairs, constants and
+    /// rules that match nothing, at every joint action.
+    #[test]
+    fn shares_read_off_individual_tables_are_the_generic_walks() -> Result<(), RuleError> {
+        let mut rules = vec![];
+        let mut value = 0.1f64;
+        let mut next = || {
+            value = value * 1.7 % 3.3 - 0.9;
+            value
+        };
+        for a in 0..5 {
+            rules.push(ValueRule { state: vec![(Feature::Prey, 3)], actions: vec![(0, a)], value: next() });
+            rules.push(ValueRule { state: vec![(Feature::Predator(1), 7)], actions: vec![(1, a)], value: next() });
+        }
+        rules.push(ValueRule {
+            state: vec![(Feature::Prey, 3), (Feature::Predator(1), 7)],
+            actions: vec![(0, 2)],
+            value: next(),
+        });
+        for (a, b) in [(0, 1), (2, 2), (4, 0)] {
+            rules.push(ValueRule {
+                state: vec![(Feature::Prey, 3), (Feature::Predator(1), 7)],
+                actions: vec![(0, a), (1, b)],
+                value: next(),
+            });
+        }
+        rules.push(ValueRule { state: vec![], actions: vec![(1, 3)], value: next() });
+        rules.push(ValueRule { state: vec![(Feature::Prey, 3)], actions: vec![], value: next() });
+        rules.push(ValueRule { state: vec![(Feature::Prey, 4)], actions: vec![(0, 1)], value: next() });
+        let c = CompiledRules::compile(0, &RuleSet { rules }, &[5, 5], &View::full(grid()))?;
+        assert!(c.groups.iter().any(|g| g.single == 0) && c.groups.iter().any(|g| g.single == 1));
+        assert!(c.groups.iter().any(|g| g.single == NO_MEMBER && c.scopes[g.scope as usize].len == 1));
+        let mut f = [NO_VALUE; FEATURE_SLOTS];
+        f[0] = 3;
+        f[2] = 7;
+        let mut b = vec![0; c.patterns()];
+        c.matching(&f, &mut b);
+        for joint in (0..25u8).map(|k| [k / 5, k % 5]) {
+            let (mut q, mut active, mut members) = ([0.0; world::MAX_AGENTS], vec![], 0u32);
+            c.for_each_active_scoped(&b, &joint, |r, s, scope| {
+                active.push((r as u32, s));
+                let share = c.initial[r] / scope.len as f64;
+                for &i in scope.as_slice() {
+                    q[i as usize] += share;
+                    members |= 1 << i;
+                }
+            });
+            let (mut fast_q, mut fast_active) = ([0.0; world::MAX_AGENTS], vec![]);
+            let fast_members = c.add_active_shares(&b, &joint, &c.initial, &mut fast_q, &mut fast_active);
+            assert_eq!(fast_active, active, "{joint:?}");
+            assert_eq!(fast_members, members, "{joint:?}");
+            assert_eq!(fast_q.map(f64::to_bits), q.map(f64::to_bits), "{joint:?}");
+            assert!(active.len() >= 3, "{joint:?}: {active:?}");
+        }
+        Ok(())
     }
 
     /// A table filled by its first, complete group holds what adding each value to a zeroed

@@ -860,17 +860,13 @@ impl Agent {
                         what: format!("lane {l}: executed action {act} of agent {a} is out of range"),
                     }));
                 }
-                let table = &self.tables[lane.run as usize];
-                let active = &mut self.active_rules;
-                let q = &mut lane.q_current;
-                rules.for_each_active_scoped(&self.buckets[id * np..(id + 1) * np], &lo.joint_action, |r, s, scope| {
-                    active.push((r as u32, s));
-                    let share = table[r] / scope.len as f64;
-                    for &i in scope.as_slice() {
-                        q[i as usize] += share;
-                        held_over |= 1 << i;
-                    }
-                });
+                held_over |= rules.add_active_shares(
+                    &self.buckets[id * np..(id + 1) * np],
+                    &lo.joint_action,
+                    &self.tables[lane.run as usize],
+                    &mut lane.q_current,
+                    &mut self.active_rules,
+                );
             }
             lane.active_end = self.active_rules.len() as u32;
             let buckets = &mut self.cur_buckets[l * np..(l + 1) * np];
