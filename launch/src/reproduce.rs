@@ -592,7 +592,7 @@ mod tests {
     }
 
     /// A few small cells of different methods, in a fresh folder.
-    fn small_cells(name: &str) -> (PathBuf, Vec<Cell>) {
+    fn small_cells(name: &str) -> Result<(PathBuf, Vec<Cell>)> {
         let root = std::env::temp_dir().join(format!("scq-cells-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&root);
         let mut base = ExperimentConfig::default();
@@ -607,48 +607,58 @@ mod tests {
         let cells = ["il", "manual", "scq", "dvf"]
             .iter()
             .map(|spec| {
-                let (cfg, _) = configure(&base, spec).unwrap();
-                Cell { cfg, dir: root.join(spec), spec: spec.to_string() }
+                let (cfg, _) = configure(&base, spec)?;
+                Ok(Cell { cfg, dir: root.join(spec), spec: spec.to_string() })
             })
-            .collect();
-        (root, cells)
+            .collect::<Result<_>>()?;
+        Ok((root, cells))
     }
 
+    /// A cell's method, capture time, curve and a policy file.
+    type CellOutputs = (String, f64, Vec<u8>, Vec<u8>);
+
     #[test]
-    fn cells_side_by_side_give_the_same_outputs_as_one_after_the_other() {
-        let outputs = |threads: usize| {
-            let (root, cells) = small_cells(&format!("threads-{threads}"));
+    fn cells_side_by_side_give_the_same_outputs_as_one_after_the_other() -> Result<()> {
+        let outputs = |threads: usize| -> Result<Vec<CellOutputs>> {
+            let (root, cells) = small_cells(&format!("threads-{threads}"))?;
             let mode = RunMode { threads: Some(threads), ..RunMode::default() };
             let finished = std::sync::Mutex::new(Vec::new());
-            let summaries = run_cells(&cells, &mode, |k, _| finished.lock().unwrap().push(k)).unwrap();
-            let mut finished = finished.into_inner().unwrap();
+            // A poisoned lock loses the report, which the count below catches.
+            let summaries = run_cells(&cells, &mode, |k, _| {
+                if let Ok(mut f) = finished.lock() {
+                    f.push(k);
+                }
+            })?;
+            let mut finished = finished.into_inner().map_err(|_| anyhow!("a report panicked"))?;
             finished.sort_unstable();
             assert_eq!(finished, [0, 1, 2, 3], "every cell reported once");
-            let files: Vec<(String, f64, Vec<u8>, Vec<u8>)> = cells
+            let files: Vec<CellOutputs> = cells
                 .iter()
                 .zip(&summaries)
                 .map(|(c, s)| {
                     assert_eq!(s.method, c.cfg.method, "summaries in the cells' order");
-                    let read = |f: &str| std::fs::read(c.dir.join(f)).unwrap();
-                    (s.method.clone(), s.final_capture_time_mean, read("curve.csv"), read("policy-1.bin"))
+                    let read =
+                        |f: &str| std::fs::read(c.dir.join(f)).with_context(|| c.dir.join(f).display().to_string());
+                    Ok((s.method.clone(), s.final_capture_time_mean, read("curve.csv")?, read("policy-1.bin")?))
                 })
-                .collect();
+                .collect::<Result<_>>()?;
             let _ = std::fs::remove_dir_all(root);
-            files
+            Ok(files)
         };
-        let one = outputs(1);
-        assert_eq!(outputs(2), one);
-        assert_eq!(outputs(3), one);
+        let one = outputs(1)?;
+        assert_eq!(outputs(2)?, one);
+        assert_eq!(outputs(3)?, one);
+        Ok(())
     }
 
     #[test]
-    fn a_failing_cell_is_reported_with_its_folder() {
+    fn a_failing_cell_is_reported_with_its_folder() -> Result<()> {
         for threads in [1, 2] {
-            let (root, mut cells) = small_cells(&format!("failing-{threads}"));
-            std::fs::create_dir_all(&root).unwrap();
+            let (root, mut cells) = small_cells(&format!("failing-{threads}"))?;
+            std::fs::create_dir_all(&root)?;
             // A cell whose folder is inside a file cannot write its outputs.
             let blocked = root.join("blocked");
-            std::fs::write(&blocked, "not a folder").unwrap();
+            std::fs::write(&blocked, "not a folder")?;
             cells[2].dir = blocked.join("scq");
             let mode = RunMode { threads: Some(threads), ..RunMode::default() };
             let err = run_cells(&cells, &mode, |_, _| {}).unwrap_err();
@@ -656,17 +666,19 @@ mod tests {
             assert!(text.contains("blocked"), "{threads} thread(s): {text}");
             let _ = std::fs::remove_dir_all(root);
         }
+        Ok(())
     }
 
     #[test]
-    fn a_panicking_cell_thread_is_that_cells_error_not_a_panic_of_the_reproduction() {
-        let (root, cells) = small_cells("panicking");
+    fn a_panicking_cell_thread_is_that_cells_error_not_a_panic_of_the_reproduction() -> Result<()> {
+        let (root, cells) = small_cells("panicking")?;
         let mode = RunMode { threads: Some(2), ..RunMode::default() };
-        let manual = cells.iter().position(|c| c.spec == "manual").unwrap();
+        let manual = cells.iter().position(|c| c.spec == "manual").context("no manual cell")?;
         let err = run_cells(&cells, &mode, |k, _| assert_ne!(k, manual, "a report that panics")).unwrap_err();
         let text = format!("{err:#}");
         assert!(text.contains("panicked") && text.contains(&cells[manual].dir.display().to_string()), "{text}");
         let _ = std::fs::remove_dir_all(root);
+        Ok(())
     }
 
     #[test]
